@@ -1,0 +1,87 @@
+use anyhow::Result;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::artifact::{ArtifactType, Image};
+use crate::imaging::resample::resize;
+use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+
+#[derive(Serialize, Deserialize, JsonSchema, Clone, Copy, PartialEq, Eq, Debug)]
+#[serde(rename_all = "snake_case")]
+pub enum Filter {
+    Nearest,
+    Triangle,
+    CatmullRom,
+    Lanczos3,
+}
+
+/// Params of `resize`. Give width, height, or both; a missing side keeps the aspect ratio.
+#[derive(Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ResizeParams {
+    /// Output width in pixels.
+    #[schemars(range(min = 1, max = 16384))]
+    #[serde(default)]
+    pub width: Option<u32>,
+    /// Output height in pixels.
+    #[schemars(range(min = 1, max = 16384))]
+    #[serde(default)]
+    pub height: Option<u32>,
+    /// Resampling filter.
+    #[serde(default = "default_filter")]
+    pub filter: Filter,
+}
+
+fn default_filter() -> Filter {
+    Filter::Triangle
+}
+
+pub struct Resize;
+
+fn target_size(p: &ResizeParams, img: &Image) -> (u32, u32) {
+    let aspect = img.width as f64 / img.height as f64;
+    match (p.width, p.height) {
+        (Some(w), Some(h)) => (w, h),
+        (Some(w), None) => (w, ((w as f64 / aspect).round() as u32).max(1)),
+        (None, Some(h)) => (((h as f64 * aspect).round() as u32).max(1), h),
+        (None, None) => (img.width, img.height),
+    }
+}
+
+impl Node for Resize {
+    type Params = ResizeParams;
+    const NAME: &'static str = "resize";
+    const VERSION: u32 = 1;
+    const DOC: &'static str = "Resample an image to a new size; a missing side keeps the aspect ratio.";
+
+    fn inputs() -> Vec<Port> {
+        vec![Port::required("image", ArtifactType::Image, "image to resize")]
+    }
+    fn outputs() -> Vec<Port> {
+        vec![Port::output("image", ArtifactType::Image, "resized image")]
+    }
+    fn check(p: &ResizeParams) -> Result<(), (String, String)> {
+        for (name, v) in [("width", p.width), ("height", p.height)] {
+            if let Some(v) = v
+                && !(1..=16384).contains(&v)
+            {
+                return Err((name.into(), format!("{name} {v} is out of range 1..=16384")));
+            }
+        }
+        if p.width.is_none() && p.height.is_none() {
+            return Err(("width".into(), "give width, height, or both".into()));
+        }
+        Ok(())
+    }
+    fn run(p: &ResizeParams, inputs: &Inputs, _: &RunContext) -> Result<Outputs> {
+        let img = inputs.get::<Image>("image")?;
+        let (w, h) = target_size(p, img);
+        let filter = match p.filter {
+            Filter::Nearest => image::imageops::FilterType::Nearest,
+            Filter::Triangle => image::imageops::FilterType::Triangle,
+            Filter::CatmullRom => image::imageops::FilterType::CatmullRom,
+            Filter::Lanczos3 => image::imageops::FilterType::Lanczos3,
+        };
+        Ok(Outputs::new().with("image", resize(img, w, h, filter)?))
+    }
+}

@@ -1,0 +1,191 @@
+//! The node API. A node kind is one struct implementing [`Node`]: its name,
+//! version, ports, a params struct (serde + schemars, doc comments become
+//! `iceg nodes` help) and `run`. The engine sees kinds only as `dyn NodeKind`.
+
+use std::any::Any;
+use std::collections::BTreeMap;
+use std::marker::PhantomData;
+use std::path::Path;
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+use crate::artifact::{Artifact, ArtifactKind, ArtifactType};
+use crate::value::{ParamError, Value};
+
+/// A typed input or output port.
+#[derive(Clone, Debug)]
+pub struct Port {
+    pub name: &'static str,
+    pub ty: ArtifactType,
+    /// Inputs only: must the graph link it?
+    pub required: bool,
+    pub doc: &'static str,
+}
+
+impl Port {
+    pub const fn required(name: &'static str, ty: ArtifactType, doc: &'static str) -> Port {
+        Port { name, ty, required: true, doc }
+    }
+    pub const fn optional(name: &'static str, ty: ArtifactType, doc: &'static str) -> Port {
+        Port { name, ty, required: false, doc }
+    }
+    pub const fn output(name: &'static str, ty: ArtifactType, doc: &'static str) -> Port {
+        Port { name, ty, required: true, doc }
+    }
+}
+
+/// How a running node reports progress. The engine turns it into bars or JSON events.
+pub trait Progress: Send + Sync {
+    /// Total number of steps of the current phase (0 = unknown).
+    fn set_steps(&self, total: u64);
+    /// Steps done so far (absolute), with a short status message (may be empty).
+    fn step(&self, done: u64, message: &str);
+    /// A free-form line (e.g. final PSNR).
+    fn log(&self, message: &str);
+}
+
+/// A progress sink that drops everything (library use, tests).
+pub struct NoProgress;
+impl Progress for NoProgress {
+    fn set_steps(&self, _: u64) {}
+    fn step(&self, _: u64, _: &str) {}
+    fn log(&self, _: &str) {}
+}
+
+/// What a node gets besides inputs and params.
+pub struct RunContext<'a> {
+    pub progress: &'a dyn Progress,
+    /// An empty folder private to this run of this node; removed afterwards.
+    pub scratch: &'a Path,
+}
+
+/// Input artifacts by port name.
+#[derive(Default, Clone)]
+pub struct Inputs {
+    map: BTreeMap<String, Arc<Artifact>>,
+}
+
+impl Inputs {
+    pub fn insert(&mut self, port: impl Into<String>, a: Arc<Artifact>) {
+        self.map.insert(port.into(), a);
+    }
+
+    pub fn raw(&self, port: &str) -> Option<&Artifact> {
+        self.map.get(port).map(|a| a.as_ref())
+    }
+
+    /// A required input of type `T`; the engine has checked types already, so a
+    /// mismatch here is a bug in the kind's port declaration.
+    pub fn get<T: ArtifactKind>(&self, port: &str) -> Result<&T> {
+        self.opt::<T>(port)?.with_context(|| format!("input '{port}' is not connected"))
+    }
+
+    pub fn opt<T: ArtifactKind>(&self, port: &str) -> Result<Option<&T>> {
+        match self.map.get(port) {
+            None => Ok(None),
+            Some(a) => T::from_artifact(a)
+                .map(Some)
+                .with_context(|| format!("input '{port}' is {}, expected {}", a.ty(), T::TYPE)),
+        }
+    }
+}
+
+/// Output artifacts by port name.
+#[derive(Default, Debug)]
+pub struct Outputs {
+    pub map: BTreeMap<String, Artifact>,
+}
+
+impl Outputs {
+    pub fn new() -> Self {
+        Self::default()
+    }
+    pub fn with(mut self, port: &str, a: impl ArtifactKind) -> Self {
+        self.map.insert(port.to_string(), a.into_artifact());
+        self
+    }
+}
+
+/// A node kind, written once per kind as a plain struct.
+pub trait Node: Send + Sync + 'static {
+    type Params: DeserializeOwned + Serialize + schemars::JsonSchema + Send + Sync + 'static;
+    const NAME: &'static str;
+    /// Bump when the kind's output for the same inputs and params changes.
+    const VERSION: u32;
+    /// One-paragraph description for `iceg nodes`.
+    const DOC: &'static str;
+    fn inputs() -> Vec<Port>;
+    fn outputs() -> Vec<Port>;
+    /// Checks across fields that serde cannot express: Err((field, message)).
+    fn check(_params: &Self::Params) -> std::result::Result<(), (String, String)> {
+        Ok(())
+    }
+    fn run(params: &Self::Params, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs>;
+}
+
+/// Params after validation: the typed struct (opaque to the engine) and its
+/// canonical JSON form (defaults filled in, field order fixed) for cache keys.
+pub struct ParsedParams {
+    pub canonical: serde_json::Value,
+    typed: Box<dyn Any + Send + Sync>,
+}
+
+/// Object-safe face of a kind, what the engine and registry hold.
+pub trait NodeKind: Send + Sync {
+    fn name(&self) -> &'static str;
+    fn version(&self) -> u32;
+    fn doc(&self) -> &'static str;
+    fn inputs(&self) -> Vec<Port>;
+    fn outputs(&self) -> Vec<Port>;
+    fn params_schema(&self) -> schemars::Schema;
+    fn parse_params(&self, value: &Value) -> std::result::Result<ParsedParams, ParamError>;
+    fn run(&self, params: &ParsedParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs>;
+}
+
+pub struct Kind<N>(PhantomData<N>);
+
+impl<N: Node> Kind<N> {
+    pub fn shared() -> Arc<dyn NodeKind> {
+        Arc::new(Kind::<N>(PhantomData))
+    }
+}
+
+impl<N: Node> NodeKind for Kind<N> {
+    fn name(&self) -> &'static str {
+        N::NAME
+    }
+    fn version(&self) -> u32 {
+        N::VERSION
+    }
+    fn doc(&self) -> &'static str {
+        N::DOC
+    }
+    fn inputs(&self) -> Vec<Port> {
+        N::inputs()
+    }
+    fn outputs(&self) -> Vec<Port> {
+        N::outputs()
+    }
+    fn params_schema(&self) -> schemars::Schema {
+        schemars::schema_for!(N::Params)
+    }
+    fn parse_params(&self, value: &Value) -> std::result::Result<ParsedParams, ParamError> {
+        let typed: N::Params = crate::value::from_value(value)?;
+        if let Err((field, message)) = N::check(&typed) {
+            return Err(ParamError::at_field(value, &field, message));
+        }
+        let canonical = serde_json::to_value(&typed)
+            .map_err(|e| ParamError::new(Some(value.span), format!("params do not serialise: {e}")))?;
+        Ok(ParsedParams { canonical, typed: Box::new(typed) })
+    }
+    fn run(&self, params: &ParsedParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
+        let typed = params
+            .typed
+            .downcast_ref::<N::Params>()
+            .context("params were parsed by a different kind")?;
+        N::run(typed, inputs, ctx)
+    }
+}

@@ -1,0 +1,96 @@
+//! Gaussian rasterisation: the CPU reference (the specification) and the
+//! interface every faster backend (wgpu later) implements.
+
+use crate::camera::Camera;
+use crate::splat::Gaussians;
+
+/// The float type a rasteriser runs in: f32 for work, f64 for finite-difference tests.
+pub trait Real:
+    num_traits::Float + num_traits::FromPrimitive + Default + Send + Sync + std::fmt::Debug + std::iter::Sum + 'static
+{
+}
+impl Real for f32 {}
+impl Real for f64 {}
+
+/// Constants as the 3DGS literature names them.
+pub mod consts {
+    /// Low-pass dilation added to the 2D covariance diagonal.
+    pub const DILATION: f64 = 0.3;
+    /// Camera-space x/z, y/z are clamped to this times tan(half fov) before building J.
+    pub const FOV_CLAMP: f64 = 1.3;
+    pub const ALPHA_CAP: f64 = 0.99;
+    pub const ALPHA_MIN: f64 = 1.0 / 255.0;
+    pub const TRANSMITTANCE_MIN: f64 = 1e-4;
+    pub const NEAR_PLANE: f64 = 0.01;
+    pub const TILE_SIZE: u32 = 16;
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderSettings {
+    /// Linear RGB background composited behind the Gaussians.
+    pub background: [f64; 3],
+    /// Highest SH degree to evaluate (training raises it step by step); None = all.
+    pub active_sh_degree: Option<u32>,
+}
+
+impl Default for RenderSettings {
+    fn default() -> Self {
+        RenderSettings { background: [0.0; 3], active_sh_degree: None }
+    }
+}
+
+/// A rendered view: row-major, `color` h*w*3, `alpha` and `depth` h*w
+/// (depth = alpha-weighted camera-space z, 0 where empty), `features` h*w*F
+/// when per-Gaussian features were given (composited with the same weights, no background).
+#[derive(Clone, Debug, Default)]
+pub struct Rendered<T> {
+    pub width: u32,
+    pub height: u32,
+    pub color: Vec<T>,
+    pub alpha: Vec<T>,
+    pub depth: Vec<T>,
+    pub features: Option<Vec<T>>,
+    pub feature_channels: usize,
+}
+
+/// Gradients of a loss with respect to every raw parameter, same layout as [`Gaussians`],
+/// plus what densification needs.
+#[derive(Clone, Debug, Default)]
+pub struct GaussianGrads<T> {
+    pub params: Gaussians<T>,
+    /// |dL/d(mean2d)| in pixels per Gaussian (INRIA's view-space positional gradient).
+    pub mean2d_norm: Vec<T>,
+    /// Whether each Gaussian was visible (projected, in frustum) in this view.
+    pub visible: Vec<bool>,
+    /// Screen radius in pixels per Gaussian (0 when not visible).
+    pub radius: Vec<T>,
+}
+
+/// dL/d(rendered outputs). Slices are h*w*3, h*w, h*w*F; None means zero.
+pub struct OutputGrads<'a, T> {
+    pub color: &'a [T],
+    pub alpha: Option<&'a [T]>,
+    pub features: Option<&'a [T]>,
+}
+
+/// A rasteriser backend. `forward` returns what `backward` needs in `Saved`.
+pub trait Rasterizer<T: Real>: Send + Sync {
+    type Saved: Send;
+    fn forward(
+        &self,
+        gaussians: &Gaussians<T>,
+        camera: &Camera,
+        settings: &RenderSettings,
+        features: Option<(&[T], usize)>,
+    ) -> (Rendered<T>, Self::Saved);
+
+    fn backward(
+        &self,
+        gaussians: &Gaussians<T>,
+        camera: &Camera,
+        settings: &RenderSettings,
+        features: Option<(&[T], usize)>,
+        saved: &Self::Saved,
+        grads: &OutputGrads<T>,
+    ) -> GaussianGrads<T>;
+}

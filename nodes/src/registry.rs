@@ -1,0 +1,19 @@
+//! Every node kind, in one list a reader can scan.
+
+use crate::kinds;
+use std::sync::Arc;
+
+use crate::node::{Kind, NodeKind};
+
+pub fn all() -> Vec<Arc<dyn NodeKind>> {
+    vec![
+        Kind::<kinds::load_image::LoadImage>::shared(),
+        Kind::<kinds::resize::Resize>::shared(),
+        Kind::<kinds::hsv_recolor::HsvRecolor>::shared(),
+        Kind::<kinds::save_image::SaveImage>::shared(),
+    ]
+}
+
+pub fn find(name: &str) -> Option<Arc<dyn NodeKind>> {
+    all().into_iter().find(|k| k.name() == name)
+}

@@ -1,0 +1,1 @@
+//! Image losses with gradients, the Adam optimiser, and the trainer.

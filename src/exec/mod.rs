@@ -1,0 +1,1 @@
+//! Planning and running a [`crate::graph::model::FlatGraph`] against the cache.
