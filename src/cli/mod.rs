@@ -4,6 +4,7 @@
 use clap::{Parser, Subcommand};
 
 pub mod cache;
+pub mod check;
 pub mod graph;
 pub mod info;
 pub mod nodes;
@@ -24,6 +25,8 @@ pub struct Cli {
 pub enum Command {
     /// Run a graph, executing only nodes whose inputs or params changed.
     Run(run::RunArgs),
+    /// Validate a graph without running it.
+    Check(check::CheckArgs),
     /// Show, for each node, whether it is cached or will run, and why.
     Plan(plan::PlanArgs),
     /// Re-plan and re-run whenever the graph or a file it reads changes.
@@ -54,6 +57,7 @@ pub fn main() -> i32 {
     };
     match cli.command {
         Command::Run(a) => run::run(a),
+        Command::Check(a) => check::run(a),
         Command::Plan(a) => plan::run(a),
         Command::Watch(a) => watch::run(a),
         Command::Nodes(a) => nodes::run(a),
