@@ -2,5 +2,8 @@
 
 pub mod hsv_recolor;
 pub mod load_image;
+pub mod load_views;
+pub mod orbit_views;
 pub mod resize;
+pub mod sample_views;
 pub mod save_image;

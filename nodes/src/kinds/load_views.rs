@@ -1,0 +1,126 @@
+use anyhow::Result;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::artifact::ArtifactType;
+use crate::camera::dataset::{DatasetOptions, open_dataset};
+use crate::camera::downscale::DOWNSCALE_FACTORS;
+use crate::imaging::color::Color;
+use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::params::InputPath;
+
+/// Params of `load_views`.
+#[derive(Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LoadViewsParams {
+    /// A transforms.json file, a folder containing one, or a COLMAP dataset folder
+    /// (`sparse/0/`, `sparse/` or the model folder itself, images in `images/`).
+    pub path: InputPath,
+    /// Integer downscale factor, 1, 2, 4 or 8: images are area-averaged, intrinsics divided.
+    #[serde(default = "one")]
+    pub downscale: u32,
+    /// Colour behind transparent pixels of RGBA images.
+    #[serde(default = "white")]
+    pub background: Color,
+    /// Read the images (false: cameras only).
+    #[serde(default = "yes")]
+    pub load_images: bool,
+    /// Leave out views whose image file is missing (logged) instead of failing.
+    #[serde(default)]
+    pub skip_missing: bool,
+}
+
+fn one() -> u32 {
+    1
+}
+fn white() -> Color {
+    Color([1.0, 1.0, 1.0])
+}
+fn yes() -> bool {
+    true
+}
+
+pub struct LoadViews;
+
+impl LoadViewsParams {
+    fn options(&self) -> DatasetOptions {
+        DatasetOptions {
+            downscale: self.downscale,
+            background: self.background.0,
+            load_images: self.load_images,
+            skip_missing: self.skip_missing,
+        }
+    }
+}
+
+impl Node for LoadViews {
+    type Params = LoadViewsParams;
+    const NAME: &'static str = "load_views";
+    const VERSION: u32 = 1;
+    const DOC: &'static str = "Load a dataset (NeRF-synthetic / nerfstudio transforms.json, or a COLMAP sparse model \
+in .bin or .txt) as views: OpenCV-axes cameras and RGB images composited on `background`. Lens distortion is \
+ignored (logged). Views keep the file's frame order (COLMAP: sorted by image name) and are named by file stem.";
+
+    fn inputs() -> Vec<Port> {
+        vec![]
+    }
+    fn outputs() -> Vec<Port> {
+        vec![Port::output("views", ArtifactType::ViewSet, "cameras with their images")]
+    }
+    fn check(p: &LoadViewsParams) -> Result<(), (String, String)> {
+        if !DOWNSCALE_FACTORS.contains(&p.downscale) {
+            return Err(("downscale".into(), format!("downscale {} is not one of {DOWNSCALE_FACTORS:?}", p.downscale)));
+        }
+        Ok(())
+    }
+    fn run(p: &LoadViewsParams, _: &Inputs, ctx: &RunContext) -> Result<Outputs> {
+        let ds = open_dataset(&p.path.0, &p.options())?;
+        for w in &ds.warnings {
+            ctx.progress.log(&format!("warning: {w}"));
+        }
+        ctx.progress.log(&format!("{} views from {}", ds.views.len(), p.path.0.display()));
+        Ok(Outputs::new().with("views", ds.views))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Artifact;
+    use crate::artifact::Image;
+    use crate::node::NoProgress;
+
+    #[test]
+    fn loads_a_two_frame_transforms_json_downscaled() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut img = Image::new(8, 4, 4);
+        img.data.chunks_exact_mut(4).for_each(|p| p.copy_from_slice(&[1.0, 0.0, 0.0, 0.0]));
+        for name in ["a", "b"] {
+            crate::imaging::io::write_image(&img, &dir.path().join(format!("{name}.png")), false).unwrap();
+        }
+        let eye = "[[1,0,0,0],[0,1,0,0],[0,0,1,4],[0,0,0,1]]";
+        let json = format!(
+            r#"{{"camera_angle_x": 1.0, "frames": [{{"file_path": "a", "transform_matrix": {eye}}},
+               {{"file_path": "./b.png", "transform_matrix": {eye}}}]}}"#
+        );
+        std::fs::write(dir.path().join("transforms.json"), json).unwrap();
+        let p = LoadViewsParams {
+            path: InputPath(dir.path().to_path_buf()),
+            downscale: 2,
+            background: Color([0.0, 0.0, 1.0]),
+            load_images: true,
+            skip_missing: false,
+        };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let out = LoadViews::run(&p, &Inputs::default(), &ctx).unwrap();
+        let Some(Artifact::ViewSet(views)) = out.map.get("views") else { panic!("no views output") };
+        assert_eq!(views.iter().map(|v| v.name.as_str()).collect::<Vec<_>>(), ["a", "b"]);
+        let v = &views[0];
+        assert_eq!((v.camera.width, v.camera.height), (4, 2));
+        let fx = 0.5 * 8.0 / 0.5f64.tan() / 2.0;
+        assert!((v.camera.fx - fx).abs() < 1e-9);
+        // Fully transparent pixels become the background.
+        assert_eq!(v.image.as_ref().unwrap().pixel(1, 1), &[0.0, 0.0, 1.0]);
+        assert!(LoadViews::check(&LoadViewsParams { downscale: 3, ..p }).is_err());
+    }
+}
