@@ -49,7 +49,7 @@ impl<'a> Cursor<'a> {
         let n = self.u64()?;
         ensure!(
             n.checked_mul(min_bytes as u64).is_some_and(|b| b <= self.left() as u64),
-            "{what} count {n} does not fit the {} bytes left in the file",
+            "truncated or corrupt: {what} count {n} does not fit the {} bytes left in the file",
             self.left()
         );
         Ok(n as usize)
