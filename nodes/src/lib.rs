@@ -3,6 +3,7 @@
 //! engine (`iceg` crate) does that through [`node::NodeKind`].
 
 pub mod artifact;
+pub mod atomic_file;
 pub mod node;
 pub mod params;
 pub mod value;

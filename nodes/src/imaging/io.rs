@@ -40,20 +40,13 @@ pub fn write_image(img: &Image, path: &Path, sixteen_bit: bool) -> Result<()> {
     };
     let dynimg = to_dynamic(img, sixteen_bit && format == image::ImageFormat::Png)?;
     let dynimg = if format == image::ImageFormat::Jpeg { image::DynamicImage::ImageRgb8(dynimg.to_rgb8()) } else { dynimg };
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".iceg-tmp-")
-        .tempfile_in(dir)
-        .with_context(|| format!("cannot write in {}", dir.display()))?;
-    {
-        let mut w = std::io::BufWriter::new(tmp.as_file_mut());
-        dynimg.write_to(&mut w, format).with_context(|| format!("cannot encode {}", path.display()))?;
-        std::io::Write::flush(&mut w)?;
-    }
-    tmp.as_file().sync_all()?;
-    tmp.persist(path).with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
+    crate::atomic_file::write_atomic(path, |w| {
+        // The encoders want Seek; encode to memory first (outputs are small).
+        let mut buf = std::io::Cursor::new(Vec::new());
+        dynimg.write_to(&mut buf, format)?;
+        w.write_all(buf.get_ref())?;
+        Ok(())
+    })
 }
 
 pub fn to_dynamic(img: &Image, sixteen_bit: bool) -> Result<image::DynamicImage> {
