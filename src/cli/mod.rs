@@ -8,6 +8,7 @@ pub mod check;
 pub mod graph;
 pub mod info;
 pub mod nodes;
+pub mod progress;
 pub mod plan;
 pub mod render;
 pub mod run;

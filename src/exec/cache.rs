@@ -254,8 +254,9 @@ impl Cache {
         let mut report = GcReport::default();
         let mut kept: HashSet<String> = HashSet::new();
         let mut kept_bytes = 0u64;
-        let mut budget_full = false;
         for info in self.list_entries()? {
+            // Newest first: an entry stays if the objects it adds still fit
+            // (one sharing kept objects, or with none, costs nothing).
             let new: Vec<&ObjectRef> = info
                 .entry
                 .outputs
@@ -263,12 +264,10 @@ impl Cache {
                 .filter(|o| !kept.contains(&o.hash))
                 .collect();
             let extra: u64 = new.iter().map(|o| o.size).sum();
-            if !budget_full && kept_bytes + extra <= max_bytes {
+            if kept_bytes + extra <= max_bytes {
                 kept_bytes += extra;
                 kept.extend(new.into_iter().map(|o| o.hash.clone()));
             } else {
-                // Strict LRU: once one entry does not fit, older ones go too.
-                budget_full = true;
                 fs::remove_file(self.entry_path(&info.key))
                     .with_context(|| format!("cannot remove cache entry {}", info.key))?;
                 report.entries_removed += 1;
