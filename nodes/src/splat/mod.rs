@@ -2,6 +2,20 @@
 
 use anyhow::{Result, ensure};
 
+pub mod compressed_ply;
+pub mod detect;
+pub mod inria;
+pub mod io;
+pub mod ply;
+pub mod quant;
+pub mod splat_file;
+pub mod spz;
+pub mod stats;
+
+pub use detect::SplatFormat;
+pub use io::{read, validate, write};
+pub use stats::{Bounds, Stats};
+
 pub const SH_C0: f64 = 0.28209479177387814;
 
 /// Number of SH coefficients per colour channel for a degree (1, 4, 9, 16).
