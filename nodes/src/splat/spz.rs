@@ -212,7 +212,7 @@ fn decode(h: &Header, pos: &[u8], alpha: &[u8], color: &[u8], scale: &[u8], rot:
     for i in 0..n {
         let p = &pos[i * 9..i * 9 + 9];
         // RUB -> RDF.
-        g.means.push([fixed(&p[0..3]) as f32, -fixed(&p[3..6]) as f32, -fixed(&p[6..9]) as f32]);
+        g.means.push([fixed(&p[0..3]) as f32, neg(fixed(&p[3..6]) as f32), neg(fixed(&p[6..9]) as f32)]);
         g.log_scales.push([0, 1, 2].map(|j| (scale[i * 3 + j] as f64 / 16.0 - 10.0) as f32));
         g.opacity_logits.push(alpha_to_logit(alpha[i] as f64 / 255.0));
         let [x, y, z, w] = if h.version >= 3 {
@@ -221,18 +221,24 @@ fn decode(h: &Header, pos: &[u8], alpha: &[u8], color: &[u8], scale: &[u8], rot:
             let v = [0, 1, 2].map(|j| rot[i * 3 + j] as f64 / 127.5 - 1.0);
             [v[0], v[1], v[2], (1.0 - v.iter().map(|c| c * c).sum::<f64>()).max(0.0).sqrt()]
         };
-        g.rotations.push([w as f32, x as f32, -y as f32, -z as f32]);
+        g.rotations.push([w as f32, x as f32, neg(y as f32), neg(z as f32)]);
         for c in 0..3 {
             g.sh.push(((color[i * 3 + c] as f64 / 255.0 - 0.5) / COLOR_SCALE) as f32);
         }
         for kk in 1..k {
             for c in 0..3 {
                 let b = sh_bytes[(i * (k - 1) + kk - 1) * 3 + c];
-                g.sh.push((b as f32 - 128.0) / 128.0 * SH_FLIP[kk - 1]);
+                let v = (b as f32 - 128.0) / 128.0;
+                g.sh.push(if SH_FLIP[kk - 1] < 0.0 { neg(v) } else { v });
             }
         }
     }
     Ok(g)
+}
+
+/// Negation that maps 0 to +0, so mirrored zeros print and compare as zeros.
+fn neg(v: f32) -> f32 {
+    0.0 - v
 }
 
 /// xyzw from the packed smallest-three form.
