@@ -4,13 +4,35 @@
 use crate::camera::Camera;
 use crate::splat::Gaussians;
 
+pub mod bin;
+pub mod composite;
+pub mod cpu;
+pub mod project;
+pub mod scene;
+pub mod sh;
+
+pub use cpu::{CpuRasterizer, CpuSaved};
+
 /// The float type a rasteriser runs in: f32 for work, f64 for finite-difference tests.
 pub trait Real:
-    num_traits::Float + num_traits::FromPrimitive + Default + Send + Sync + std::fmt::Debug + std::iter::Sum + 'static
+    num_traits::Float
+    + num_traits::FromPrimitive
+    + Default
+    + Send
+    + Sync
+    + std::fmt::Debug
+    + std::iter::Sum
+    + 'static
 {
 }
 impl Real for f32 {}
 impl Real for f64 {}
+
+/// An f64 literal in the working float type.
+#[inline(always)]
+pub fn lit<T: Real>(x: f64) -> T {
+    T::from_f64(x).expect("every f64 converts to f32/f64")
+}
 
 /// Constants as the 3DGS literature names them.
 pub mod consts {
@@ -35,7 +57,10 @@ pub struct RenderSettings {
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        RenderSettings { background: [0.0; 3], active_sh_degree: None }
+        RenderSettings {
+            background: [0.0; 3],
+            active_sh_degree: None,
+        }
     }
 }
 
@@ -58,12 +83,17 @@ pub struct Rendered<T> {
 #[derive(Clone, Debug, Default)]
 pub struct GaussianGrads<T> {
     pub params: Gaussians<T>,
-    /// |dL/d(mean2d)| in pixels per Gaussian (INRIA's view-space positional gradient).
+    /// |dL/d(mean2d)| in pixels per Gaussian (INRIA's view-space positional gradient is
+    /// this with x scaled by W/2 and y by H/2: it differentiates NDC coordinates).
     pub mean2d_norm: Vec<T>,
+    /// dL/d(mean2d) in pixels per Gaussian (x, y), for statistics that need the vector.
+    pub mean2d: Vec<[T; 2]>,
     /// Whether each Gaussian was visible (projected, in frustum) in this view.
     pub visible: Vec<bool>,
     /// Screen radius in pixels per Gaussian (0 when not visible).
     pub radius: Vec<T>,
+    /// dL/d(per-Gaussian features), n*F, when features were rendered.
+    pub features: Option<Vec<T>>,
 }
 
 /// dL/d(rendered outputs). Slices are h*w*3, h*w, h*w*F; None means zero.

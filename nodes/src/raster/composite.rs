@@ -1,0 +1,245 @@
+//! Front-to-back alpha compositing of one tile, and its exact back-to-front backward.
+//! The pixel state of a tile lives in small reused buffers; Gaussians are the outer
+//! loop so each one's constants stay in registers while its pixel box is swept.
+
+use super::consts::{ALPHA_CAP, ALPHA_MIN, TILE_SIZE, TRANSMITTANCE_MIN};
+use super::project::Splat2d;
+use super::{Real, lit};
+
+pub const TILE_PIXELS: usize = (TILE_SIZE * TILE_SIZE) as usize;
+/// Per pair of (tile, Gaussian): d mean2d (2), d conic (3), d opacity, d colour (3), then features.
+pub const PAIR_GRAD_FIXED: usize = 9;
+
+/// Pixel rectangle of a tile: x0, y0 and its clipped size.
+#[derive(Clone, Copy)]
+pub struct TileRect {
+    pub x0: u32,
+    pub y0: u32,
+    pub w: u32,
+    pub h: u32,
+}
+
+/// Alpha of splat `s` at pixel centre (px + 0.5, py + 0.5), or None when skipped
+/// (power > 0, or alpha < ALPHA_MIN). Returns (alpha, raw = opacity * exp(power), dx, dy).
+#[inline(always)]
+pub fn eval_alpha<T: Real>(s: &Splat2d<T>, px: T, py: T) -> Option<(T, T, T, T)> {
+    let dx = s.mean[0] - px;
+    let dy = s.mean[1] - py;
+    let [a, b, c] = s.conic;
+    let power = lit::<T>(-0.5) * (a * dx * dx + c * dy * dy) - b * dx * dy;
+    if power > T::zero() {
+        return None;
+    }
+    let raw = s.opacity * power.exp();
+    let alpha = raw.min(lit(ALPHA_CAP));
+    if alpha < lit(ALPHA_MIN) {
+        return None;
+    }
+    Some((alpha, raw, dx, dy))
+}
+
+/// Pixel box of `s` inside the tile, in tile-local coordinates (inclusive), or None.
+#[inline(always)]
+fn local_box<T>(s: &Splat2d<T>, r: TileRect) -> Option<(u32, u32, u32, u32)> {
+    let [bx0, bx1, by0, by1] = s.pixel_box;
+    let x0 = bx0.max(r.x0 as i32);
+    let x1 = bx1.min((r.x0 + r.w) as i32 - 1);
+    let y0 = by0.max(r.y0 as i32);
+    let y1 = by1.min((r.y0 + r.h) as i32 - 1);
+    if x0 > x1 || y0 > y1 {
+        return None;
+    }
+    Some((
+        x0 as u32 - r.x0,
+        x1 as u32 - r.x0,
+        y0 as u32 - r.y0,
+        y1 as u32 - r.y0,
+    ))
+}
+
+/// Reused per-thread buffers for one tile.
+pub struct TileScratch<T> {
+    pub trans: Vec<T>,
+    pub done: Vec<bool>,
+    pub last: Vec<u32>,
+    pub color: Vec<T>,
+    pub depth: Vec<T>,
+    pub features: Vec<T>,
+    pub feat_acc: Vec<T>,
+}
+
+impl<T: Real> TileScratch<T> {
+    pub fn new(channels: usize) -> Self {
+        TileScratch {
+            trans: vec![T::one(); TILE_PIXELS],
+            done: vec![false; TILE_PIXELS],
+            last: vec![0; TILE_PIXELS],
+            color: vec![T::zero(); TILE_PIXELS * 3],
+            depth: vec![T::zero(); TILE_PIXELS],
+            features: vec![T::zero(); TILE_PIXELS * channels],
+            feat_acc: vec![T::zero(); channels],
+        }
+    }
+}
+
+/// Composites `list` (sorted front to back) into `sc`. Local pixel p = y * TILE_SIZE + x.
+/// Afterwards `sc.trans` holds final transmittance and `sc.last` the number of list
+/// entries up to and including the last one that contributed.
+pub fn forward_tile<T: Real>(
+    r: TileRect,
+    list: &[u32],
+    splats: &[Splat2d<T>],
+    features: Option<(&[T], usize)>,
+    sc: &mut TileScratch<T>,
+) {
+    let ts = TILE_SIZE as usize;
+    sc.trans.fill(T::one());
+    sc.last.fill(0);
+    sc.color.fill(T::zero());
+    sc.depth.fill(T::zero());
+    sc.features.fill(T::zero());
+    sc.done.fill(true);
+    for y in 0..r.h as usize {
+        sc.done[y * ts..y * ts + r.w as usize].fill(false);
+    }
+    let mut remaining = (r.w * r.h) as usize;
+    let t_min: T = lit(TRANSMITTANCE_MIN);
+    for (slot, &id) in list.iter().enumerate() {
+        if remaining == 0 {
+            break;
+        }
+        let s = &splats[id as usize];
+        let Some((x0, x1, y0, y1)) = local_box(s, r) else {
+            continue;
+        };
+        let feat = features.map(|(f, ch)| (&f[id as usize * ch..id as usize * ch + ch], ch));
+        for ly in y0..=y1 {
+            let py = lit::<T>((r.y0 + ly) as f64 + 0.5);
+            for lx in x0..=x1 {
+                let p = ly as usize * ts + lx as usize;
+                if sc.done[p] {
+                    continue;
+                }
+                let px = lit::<T>((r.x0 + lx) as f64 + 0.5);
+                let Some((alpha, _, _, _)) = eval_alpha(s, px, py) else {
+                    continue;
+                };
+                let t = sc.trans[p];
+                let next = t * (T::one() - alpha);
+                if next < t_min {
+                    sc.done[p] = true;
+                    remaining -= 1;
+                    continue;
+                }
+                let w = alpha * t;
+                for ch in 0..3 {
+                    sc.color[p * 3 + ch] = sc.color[p * 3 + ch] + w * s.color[ch];
+                }
+                sc.depth[p] = sc.depth[p] + w * s.depth;
+                if let Some((f, ch)) = feat {
+                    for k in 0..ch {
+                        sc.features[p * ch + k] = sc.features[p * ch + k] + w * f[k];
+                    }
+                }
+                sc.trans[p] = next;
+                sc.last[p] = slot as u32 + 1;
+            }
+        }
+    }
+}
+
+/// Upstream gradients and saved state of one tile, tile-local layout (p = y * TILE_SIZE + x).
+pub struct TileGradIn<'a, T> {
+    pub final_trans: &'a [T],
+    pub last: &'a [u32],
+    pub v_color: &'a [T],
+    pub v_alpha: Option<&'a [T]>,
+    pub v_features: Option<&'a [T]>,
+    pub background: [T; 3],
+}
+
+/// Back-to-front pass over one tile. `sc.trans`, `sc.color` (colour accumulated behind)
+/// and `sc.features` are used as running state. Writes one gradient record per list
+/// entry into `out` (stride PAIR_GRAD_FIXED + channels).
+pub fn backward_tile<T: Real>(
+    r: TileRect,
+    list: &[u32],
+    splats: &[Splat2d<T>],
+    features: Option<(&[T], usize)>,
+    g: &TileGradIn<T>,
+    sc: &mut TileScratch<T>,
+    out: &mut [T],
+) {
+    let ts = TILE_SIZE as usize;
+    let ch = features.map_or(0, |(_, c)| c);
+    let stride = PAIR_GRAD_FIXED + ch;
+    out.fill(T::zero());
+    sc.trans.copy_from_slice(g.final_trans);
+    sc.color.fill(T::zero());
+    sc.features.fill(T::zero());
+    let max_last = g.last.iter().copied().max().unwrap_or(0) as usize;
+    let zero = T::zero();
+    let (half, cap): (T, T) = (lit(0.5), lit(ALPHA_CAP));
+    for slot in (0..max_last).rev() {
+        let id = list[slot] as usize;
+        let s = &splats[id];
+        let Some((x0, x1, y0, y1)) = local_box(s, r) else {
+            continue;
+        };
+        let feat = features.map(|(f, c)| &f[id * c..id * c + c]);
+        let mut acc = [zero; PAIR_GRAD_FIXED];
+        sc.feat_acc.fill(zero);
+        for ly in y0..=y1 {
+            let py = lit::<T>((r.y0 + ly) as f64 + 0.5);
+            for lx in x0..=x1 {
+                let p = ly as usize * ts + lx as usize;
+                if slot as u32 >= g.last[p] {
+                    continue;
+                }
+                let px = lit::<T>((r.x0 + lx) as f64 + 0.5);
+                let Some((alpha, raw, dx, dy)) = eval_alpha(s, px, py) else {
+                    continue;
+                };
+                let one_minus = T::one() - alpha;
+                let t_before = sc.trans[p] / one_minus;
+                let t_final = g.final_trans[p];
+                let w = alpha * t_before;
+                let mut v_alpha = zero;
+                for c in 0..3 {
+                    let vc = g.v_color[p * 3 + c];
+                    acc[6 + c] = acc[6 + c] + w * vc;
+                    let behind = sc.color[p * 3 + c] + t_final * g.background[c];
+                    v_alpha = v_alpha + vc * (s.color[c] * t_before - behind / one_minus);
+                    sc.color[p * 3 + c] = sc.color[p * 3 + c] + w * s.color[c];
+                }
+                if let Some(va) = g.v_alpha {
+                    v_alpha = v_alpha + va[p] * t_final / one_minus;
+                }
+                if let (Some(f), Some(vf)) = (feat, g.v_features) {
+                    for k in 0..ch {
+                        let v = vf[p * ch + k];
+                        sc.feat_acc[k] = sc.feat_acc[k] + w * v;
+                        v_alpha =
+                            v_alpha + v * (f[k] * t_before - sc.features[p * ch + k] / one_minus);
+                        sc.features[p * ch + k] = sc.features[p * ch + k] + w * f[k];
+                    }
+                }
+                sc.trans[p] = t_before;
+                if raw < cap {
+                    let g_exp = raw / s.opacity;
+                    acc[5] = acc[5] + v_alpha * g_exp;
+                    let v_power = v_alpha * alpha;
+                    let [a, b, c] = s.conic;
+                    acc[0] = acc[0] - v_power * (a * dx + b * dy);
+                    acc[1] = acc[1] - v_power * (b * dx + c * dy);
+                    acc[2] = acc[2] - v_power * half * dx * dx;
+                    acc[3] = acc[3] - v_power * dx * dy;
+                    acc[4] = acc[4] - v_power * half * dy * dy;
+                }
+            }
+        }
+        let rec = &mut out[slot * stride..(slot + 1) * stride];
+        rec[..PAIR_GRAD_FIXED].copy_from_slice(&acc);
+        rec[PAIR_GRAD_FIXED..].copy_from_slice(&sc.feat_acc);
+    }
+}
