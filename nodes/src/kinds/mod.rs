@@ -2,5 +2,6 @@
 
 pub mod hsv_recolor;
 pub mod load_image;
+pub mod render_views;
 pub mod resize;
 pub mod save_image;

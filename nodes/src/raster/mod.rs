@@ -49,7 +49,8 @@ pub mod consts {
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct RenderSettings {
-    /// Linear RGB background composited behind the Gaussians.
+    /// RGB background composited behind the Gaussians, in the splat's colour space
+    /// (display values for scenes trained on ordinary photos).
     pub background: [f64; 3],
     /// Highest SH degree to evaluate (training raises it step by step); None = all.
     pub active_sh_degree: Option<u32>,
