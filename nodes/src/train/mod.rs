@@ -1,1 +1,4 @@
 //! Image losses with gradients, the Adam optimiser, and the trainer.
+
+pub mod loss;
+pub mod ssim;
