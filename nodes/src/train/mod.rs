@@ -2,3 +2,4 @@
 
 pub mod loss;
 pub mod ssim;
+pub mod adam;
