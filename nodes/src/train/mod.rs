@@ -4,3 +4,4 @@ pub mod loss;
 pub mod ssim;
 pub mod adam;
 pub mod densify;
+pub mod init;
