@@ -21,7 +21,8 @@ pub enum Group {
 }
 
 impl Group {
-    pub const ALL: [Group; 6] = [Group::Means, Group::Scales, Group::Rotations, Group::Opacity, Group::ShDc, Group::ShRest];
+    pub const ALL: [Group; 6] =
+        [Group::Means, Group::Scales, Group::Rotations, Group::Opacity, Group::ShDc, Group::ShRest];
 }
 
 /// Learning rates per group; means decay exponentially from `means` to `means_final`
@@ -186,7 +187,13 @@ impl Adam {
         let lr = |g: Group| StepConsts { lr: c.lr.at(g, self.step) as f32, ..base };
         let (m, v) = (&mut self.m, &mut self.v);
         if !c.is_frozen(Group::Means) {
-            update(params.means.as_flattened_mut(), grads.means.as_flattened(), m.means.as_flattened_mut(), v.means.as_flattened_mut(), lr(Group::Means));
+            update(
+                params.means.as_flattened_mut(),
+                grads.means.as_flattened(),
+                m.means.as_flattened_mut(),
+                v.means.as_flattened_mut(),
+                lr(Group::Means),
+            );
         }
         if !c.is_frozen(Group::Scales) {
             update(
@@ -207,7 +214,13 @@ impl Adam {
             );
         }
         if !c.is_frozen(Group::Opacity) {
-            update(&mut params.opacity_logits, &grads.opacity_logits, &mut m.opacity_logits, &mut v.opacity_logits, lr(Group::Opacity));
+            update(
+                &mut params.opacity_logits,
+                &grads.opacity_logits,
+                &mut m.opacity_logits,
+                &mut v.opacity_logits,
+                lr(Group::Opacity),
+            );
         }
         let (dc_frozen, rest_frozen) = (c.is_frozen(Group::ShDc), c.is_frozen(Group::ShRest));
         if !(dc_frozen && rest_frozen) {
@@ -256,12 +269,19 @@ mod tests {
 
     /// Gradient of 0.5 |p - target|^2 over every raw parameter.
     fn quad_grad(p: &Gaussians<f32>, target: &Gaussians<f32>) -> Gaussians<f32> {
-        let d3 = |a: &[[f32; 3]], b: &[[f32; 3]]| a.iter().zip(b).map(|(x, y)| [x[0] - y[0], x[1] - y[1], x[2] - y[2]]).collect();
+        let d3 = |a: &[[f32; 3]], b: &[[f32; 3]]| {
+            a.iter().zip(b).map(|(x, y)| [x[0] - y[0], x[1] - y[1], x[2] - y[2]]).collect()
+        };
         Gaussians {
             sh_degree: p.sh_degree,
             means: d3(&p.means, &target.means),
             log_scales: d3(&p.log_scales, &target.log_scales),
-            rotations: p.rotations.iter().zip(&target.rotations).map(|(x, y)| [0, 1, 2, 3].map(|k| x[k] - y[k])).collect(),
+            rotations: p
+                .rotations
+                .iter()
+                .zip(&target.rotations)
+                .map(|(x, y)| [0, 1, 2, 3].map(|k| x[k] - y[k]))
+                .collect(),
             opacity_logits: p.opacity_logits.iter().zip(&target.opacity_logits).map(|(x, y)| x - y).collect(),
             sh: p.sh.iter().zip(&target.sh).map(|(x, y)| x - y).collect(),
         }

@@ -199,7 +199,8 @@ pub fn densify_and_prune(
     for &i in &splits {
         idx.extend(std::iter::repeat_n(i, SPLIT_CHILDREN));
     }
-    let radius: Vec<f32> = idx.iter().enumerate().map(|(j, &i)| if j < first_child { stats.max_radius[i] } else { 0.0 }).collect();
+    let radius: Vec<f32> =
+        idx.iter().enumerate().map(|(j, &i)| if j < first_child { stats.max_radius[i] } else { 0.0 }).collect();
     apply(g, adam, &idx, kept);
     // Children: positions sampled from the parent's Gaussian, scales shrunk.
     let shrink = SPLIT_SCALE_DIVISOR.ln() as f32;
@@ -216,7 +217,8 @@ pub fn densify_and_prune(
     let keep: Vec<usize> = (0..g.len())
         .filter(|&i| {
             let transparent = sigmoid(g.opacity_logits[i]) < cfg.min_opacity;
-            let large = prune_large && (radius[i] as f64 > cfg.max_screen_radius || max_scale(g, i) > cfg.max_world_scale * extent);
+            let large = prune_large
+                && (radius[i] as f64 > cfg.max_screen_radius || max_scale(g, i) > cfg.max_world_scale * extent);
             !(transparent || large)
         })
         .collect();
@@ -341,7 +343,8 @@ mod tests {
         stats.grad_sum = vec![3e-4, 9e-4, 5e-4, 1e-3];
         stats.count = vec![1; 4];
         let cfg = DensifyConfig { max_gaussians: 6, ..Default::default() };
-        let rep = densify_and_prune(&mut g, &mut adam, &mut stats, &cfg, 10.0, false, &mut rand_pcg::Pcg64::seed_from_u64(0));
+        let rep =
+            densify_and_prune(&mut g, &mut adam, &mut stats, &cfg, 10.0, false, &mut rand_pcg::Pcg64::seed_from_u64(0));
         assert_eq!(rep.cloned, 2);
         assert_eq!(g.len(), 6);
         // The two highest gradients (3 and 1) were cloned, in index order.

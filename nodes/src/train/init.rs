@@ -30,7 +30,8 @@ pub fn from_points(positions: &[[f32; 3]], colors: &[[f32; 3]], sh_degree: u32) 
         }
     }
     let logit = (INIT_OPACITY / (1.0 - INIT_OPACITY)).ln() as f32;
-    let log_scales = knn_mean_dist2(positions).into_iter().map(|d2| [(0.5 * d2.max(MIN_DIST2).ln()) as f32; 3]).collect();
+    let log_scales =
+        knn_mean_dist2(positions).into_iter().map(|d2| [(0.5 * d2.max(MIN_DIST2).ln()) as f32; 3]).collect();
     Ok(Gaussians {
         sh_degree,
         means: positions.to_vec(),
@@ -43,7 +44,13 @@ pub fn from_points(positions: &[[f32; 3]], colors: &[[f32; 3]], sh_degree: u32) 
 
 /// `n` points uniform in the cube centre +- half, with near-grey colours (INRIA's
 /// synthetic-scene init draws SH DC values uniformly in 0..1/255).
-pub fn random_in_cube(n: usize, center: [f64; 3], half: f64, sh_degree: u32, rng: &mut impl Rng) -> Result<Gaussians<f32>> {
+pub fn random_in_cube(
+    n: usize,
+    center: [f64; 3],
+    half: f64,
+    sh_degree: u32,
+    rng: &mut impl Rng,
+) -> Result<Gaussians<f32>> {
     ensure!(n > 0, "random initialisation needs at least one point");
     ensure!(half > 0.0 && half.is_finite(), "random initialisation cube half-size {half} must be positive");
     let positions: Vec<[f32; 3]> =
@@ -76,9 +83,8 @@ pub fn knn_mean_dist2(p: &[[f32; 3]]) -> Vec<f64> {
     let max_dim = (4.0 * n as f64).cbrt().ceil().max(1.0);
     cell = cell.max(span.iter().cloned().fold(0.0, f64::max) / max_dim);
     let dims = span.map(|s| ((s / cell).floor() as usize + 1).min(max_dim as usize + 1));
-    let cell_of = |q: &[f32; 3]| -> [usize; 3] {
-        [0, 1, 2].map(|a| (((q[a] as f64 - lo[a]) / cell) as usize).min(dims[a] - 1))
-    };
+    let cell_of =
+        |q: &[f32; 3]| -> [usize; 3] { [0, 1, 2].map(|a| (((q[a] as f64 - lo[a]) / cell) as usize).min(dims[a] - 1)) };
     let flat = |c: [usize; 3]| (c[2] * dims[1] + c[1]) * dims[0] + c[0];
     // Counting sort of point indices by cell.
     let ncells = dims[0] * dims[1] * dims[2];

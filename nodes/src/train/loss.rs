@@ -128,7 +128,16 @@ impl ImageLoss for DSsim {
         let (w, wsum) = pixel_weights(mask, target.pixel_count());
         let t = target_rgb(target);
         let mut grad = vec![0.0; rendered.len()];
-        let s = ssim::ssim_with_grad(rendered, &t, target.width as usize, target.height as usize, &w, wsum, -1.0, &mut grad);
+        let s = ssim::ssim_with_grad(
+            rendered,
+            &t,
+            target.width as usize,
+            target.height as usize,
+            &w,
+            wsum,
+            -1.0,
+            &mut grad,
+        );
         Ok((1.0 - s, grad))
     }
 }

@@ -1,7 +1,8 @@
 //! Image losses with gradients, the Adam optimiser, and the trainer.
 
-pub mod loss;
-pub mod ssim;
 pub mod adam;
 pub mod densify;
 pub mod init;
+pub mod loss;
+pub mod ssim;
+pub mod trainer;

@@ -78,10 +78,8 @@ pub fn ssim_with_grad<T: Real>(
         return 0.0;
     }
     let g = window().map(|v| T::from_f64(v).unwrap());
-    let per_channel: Vec<(f64, Vec<T>)> = (0..3usize)
-        .into_par_iter()
-        .map(|c| channel(x, y, w, h, c, weights, wsum, &g))
-        .collect();
+    let per_channel: Vec<(f64, Vec<T>)> =
+        (0..3usize).into_par_iter().map(|c| channel(x, y, w, h, c, weights, wsum, &g)).collect();
     let mut total = 0.0;
     for (c, (s, gplane)) in per_channel.iter().enumerate() {
         total += s;
@@ -244,7 +242,9 @@ mod tests {
         let x = random(w * h * 3, 1);
         let y = random(w * h * 3, 2);
         let weights: Vec<f32> = random(w * h, 3).iter().map(|&v| if v < 0.2 { 0.0 } else { v as f32 }).collect();
-        for (wts, sum) in [(vec![1.0f32; w * h], (w * h) as f64), (weights.clone(), weights.iter().map(|&v| v as f64).sum())] {
+        for (wts, sum) in
+            [(vec![1.0f32; w * h], (w * h) as f64), (weights.clone(), weights.iter().map(|&v| v as f64).sum())]
+        {
             let mut grad = vec![0.0; x.len()];
             ssim_with_grad(&x, &y, w, h, &wts, sum, 1.0, &mut grad);
             let eval = |x: &[f64]| {

@@ -1,0 +1,433 @@
+//! The training loop, generic over the rasteriser and the loss: fine-tuning an
+//! existing splat on (edited) views, or training from scratch with density control.
+
+use anyhow::{Result, bail, ensure};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+
+use crate::artifact::Image;
+use crate::camera::Camera;
+use crate::node::Progress;
+use crate::raster::{OutputGrads, Rasterizer, RenderSettings};
+use crate::splat::Gaussians;
+use crate::train::adam::{Adam, AdamConfig};
+use crate::train::densify::{self, DensifyConfig, DensifyReport, DensifyStats};
+use crate::train::loss::{ImageLoss, psnr};
+
+/// One training target: what the camera should see, optionally weighted per pixel.
+#[derive(Clone, Copy)]
+pub struct TrainView<'a> {
+    pub camera: &'a Camera,
+    pub target: &'a Image,
+    pub mask: Option<&'a Image>,
+}
+
+#[derive(Clone, Debug)]
+pub struct TrainConfig {
+    pub iters: u64,
+    /// Seeds the view order and split sampling.
+    pub seed: u64,
+    pub adam: AdamConfig,
+    /// Background composited behind the Gaussians (match the targets' background).
+    pub background: [f64; 3],
+    /// Density control (from-scratch training); None keeps the Gaussian set fixed.
+    pub densify: Option<DensifyConfig>,
+    /// Raise the rendered SH degree by one every this many steps; 0 uses all bands at once.
+    pub sh_degree_interval: u64,
+    /// Scene extent (camera radius) for learning rates and densification thresholds.
+    pub extent: f64,
+}
+
+impl TrainConfig {
+    /// INRIA defaults for a scene of `extent`, without densification.
+    pub fn new(iters: u64, seed: u64, extent: f64) -> Self {
+        TrainConfig {
+            iters,
+            seed,
+            adam: AdamConfig::inria(extent),
+            background: [0.0; 3],
+            densify: None,
+            sh_degree_interval: 1000,
+            extent,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TrainSummary {
+    pub steps: u64,
+    /// Exponential moving average of the loss (weight 0.4 on the newest, as INRIA logs).
+    pub loss_ema: f64,
+    /// Mean PSNR of the last views.len() steps (each view rendered before its update).
+    pub train_psnr: f64,
+    pub gaussians: usize,
+    pub cloned: usize,
+    pub split: usize,
+    pub pruned: usize,
+}
+
+/// INRIA's scene extent: 1.1 times the largest distance of a camera centre from their mean.
+/// Falls back to 1 for a single camera (or coincident ones).
+pub fn scene_extent<'a>(cameras: impl IntoIterator<Item = &'a Camera>) -> f64 {
+    let centers: Vec<[f64; 3]> = cameras.into_iter().map(|c| c.center()).collect();
+    if centers.is_empty() {
+        return 1.0;
+    }
+    let n = centers.len() as f64;
+    let mean = [0, 1, 2].map(|a| centers.iter().map(|c| c[a]).sum::<f64>() / n);
+    let radius =
+        centers.iter().map(|c| (0..3).map(|a| (c[a] - mean[a]).powi(2)).sum::<f64>().sqrt()).fold(0.0, f64::max);
+    if radius > 1e-9 { 1.1 * radius } else { 1.0 }
+}
+
+/// Indices of training and held-out views: views 0, 8, 16, ... are held out.
+pub fn holdout_split(n: usize) -> (Vec<usize>, Vec<usize>) {
+    (0..n).partition(|i| i % 8 != 0)
+}
+
+fn check_views(views: &[TrainView]) -> Result<()> {
+    ensure!(!views.is_empty(), "no views to train on");
+    for (i, v) in views.iter().enumerate() {
+        let (w, h) = (v.camera.width, v.camera.height);
+        ensure!(w > 0 && h > 0, "view {i}: camera is {w}x{h}");
+        ensure!(
+            (v.target.width, v.target.height) == (w, h),
+            "view {i}: target image is {}x{} but its camera is {w}x{h}",
+            v.target.width,
+            v.target.height
+        );
+        ensure!(v.target.channels >= 3, "view {i}: target image has {} channels, needs RGB", v.target.channels);
+        if let Some(m) = v.mask {
+            ensure!(
+                (m.width, m.height) == (w, h),
+                "view {i}: mask is {}x{} but its camera is {w}x{h}",
+                m.width,
+                m.height
+            );
+        }
+    }
+    Ok(())
+}
+
+fn settings(cfg: &TrainConfig, g: &Gaussians<f32>, step: u64) -> RenderSettings {
+    let active = if cfg.sh_degree_interval == 0 {
+        None
+    } else {
+        Some(((step / cfg.sh_degree_interval) as u32).min(g.sh_degree))
+    };
+    RenderSettings { background: cfg.background, active_sh_degree: active }
+}
+
+/// Trains `gaussians` in place. Deterministic for a given seed (with a deterministic rasteriser).
+pub fn train<R: Rasterizer<f32>>(
+    raster: &R,
+    gaussians: &mut Gaussians<f32>,
+    views: &[TrainView],
+    loss: &dyn ImageLoss,
+    cfg: &TrainConfig,
+    progress: &dyn Progress,
+) -> Result<TrainSummary> {
+    check_views(views)?;
+    gaussians.check_shapes()?;
+    ensure!(cfg.extent > 0.0 && cfg.extent.is_finite(), "scene extent {} must be positive", cfg.extent);
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(cfg.seed);
+    let mut adam = Adam::new(cfg.adam.clone(), gaussians);
+    let mut stats = DensifyStats::new(gaussians.len());
+    let mut totals = DensifyReport::default();
+    let mut order: Vec<usize> = Vec::new();
+    // PSNR of the last views.len() steps, oldest first.
+    let mut recent_psnr: std::collections::VecDeque<f64> = std::collections::VecDeque::with_capacity(views.len());
+    let mut ema = 0.0;
+    let white = cfg.background.iter().all(|&b| b >= 1.0);
+    progress.set_steps(cfg.iters);
+    for step in 0..cfg.iters {
+        if order.is_empty() {
+            order.extend(0..views.len());
+            order.shuffle(&mut rng);
+        }
+        let view = views[order.pop().expect("refilled above")];
+        let rs = settings(cfg, gaussians, step);
+        let (rendered, saved) = raster.forward(gaussians, view.camera, &rs, None);
+        let (value, grad) = loss.eval(&rendered.color, view.target, view.mask)?;
+        if !value.is_finite() {
+            bail!("training diverged at step {}: loss is {value}", step + 1);
+        }
+        let view_psnr = psnr(&rendered.color, view.target)?;
+        if recent_psnr.len() == views.len() {
+            recent_psnr.pop_front();
+        }
+        recent_psnr.push_back(view_psnr);
+        ema = if step == 0 { value } else { 0.4 * value + 0.6 * ema };
+        let out = OutputGrads { color: &grad, alpha: None, features: None };
+        let grads = raster.backward(gaussians, view.camera, &rs, None, &saved, &out);
+        let s = step + 1;
+        if let Some(d) = &cfg.densify
+            && s < d.until_step
+        {
+            stats.add(&grads, view.camera.width, view.camera.height);
+        }
+        adam.step(gaussians, &grads.params);
+        if let Some(d) = &cfg.densify {
+            if d.densifies_at(s) {
+                let prune_large = s > d.opacity_reset_interval;
+                let r =
+                    densify::densify_and_prune(gaussians, &mut adam, &mut stats, d, cfg.extent, prune_large, &mut rng);
+                totals.cloned += r.cloned;
+                totals.split += r.split;
+                totals.pruned += r.pruned;
+            }
+            if d.resets_opacity_at(s) || (white && s == d.from_step) {
+                densify::reset_opacity(gaussians, &mut adam, d.reset_opacity);
+            }
+        }
+        progress.step(s, &format!("loss {ema:.4}  psnr {:.2}  gaussians {}", view_psnr, gaussians.len()));
+    }
+    Ok(TrainSummary {
+        steps: cfg.iters,
+        loss_ema: ema,
+        train_psnr: recent_psnr.iter().sum::<f64>() / recent_psnr.len().max(1) as f64,
+        gaussians: gaussians.len(),
+        cloned: totals.cloned,
+        split: totals.split,
+        pruned: totals.pruned,
+    })
+}
+
+/// PSNR of each view rendered with all SH bands.
+pub fn evaluate<R: Rasterizer<f32>>(
+    raster: &R,
+    gaussians: &Gaussians<f32>,
+    views: &[TrainView],
+    background: [f64; 3],
+) -> Result<Vec<f64>> {
+    check_views(views)?;
+    let rs = RenderSettings { background, active_sh_degree: None };
+    views
+        .iter()
+        .map(|v| {
+            let (r, _) = raster.forward(gaussians, v.camera, &rs, None);
+            psnr(&r.color, v.target)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::node::NoProgress;
+    use crate::raster::{GaussianGrads, Rendered};
+    use crate::splat::SH_C0;
+    use crate::train::adam::Group;
+    use crate::train::adam::zeros_like;
+    use crate::train::loss::GsLoss;
+    use rand::Rng;
+
+    /// A differentiable stand-in renderer for loop tests: every Gaussian adds a
+    /// fixed-width isotropic blob of its DC colour at its projected mean, weighted by
+    /// its opacity (no occlusion). Gradients flow to colour and opacity only.
+    pub(crate) struct BlobRaster;
+
+    fn blob_weights(g: &Gaussians<f32>, cam: &Camera) -> Vec<Vec<f32>> {
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        g.means
+            .iter()
+            .zip(&g.opacity_logits)
+            .map(|(m, &o)| {
+                let r = &cam.rotation;
+                let p = [0, 1, 2].map(|a| {
+                    r[a][0] * m[0] as f64 + r[a][1] * m[1] as f64 + r[a][2] * m[2] as f64 + cam.translation[a]
+                });
+                let mut wt = vec![0.0f32; w * h];
+                if p[2] > 0.1 {
+                    let (u, v) = (cam.fx * p[0] / p[2] + cam.cx, cam.fy * p[1] / p[2] + cam.cy);
+                    let a = 1.0 / (1.0 + (-o as f64).exp());
+                    for y in 0..h {
+                        for x in 0..w {
+                            let d2 = (x as f64 + 0.5 - u).powi(2) + (y as f64 + 0.5 - v).powi(2);
+                            wt[y * w + x] = (a * (-d2 / 32.0).exp()) as f32;
+                        }
+                    }
+                }
+                wt
+            })
+            .collect()
+    }
+
+    impl Rasterizer<f32> for BlobRaster {
+        type Saved = Vec<Vec<f32>>;
+        fn forward(
+            &self,
+            g: &Gaussians<f32>,
+            cam: &Camera,
+            s: &RenderSettings,
+            _: Option<(&[f32], usize)>,
+        ) -> (Rendered<f32>, Self::Saved) {
+            let wts = blob_weights(g, cam);
+            let n = cam.width as usize * cam.height as usize;
+            let k = g.coeffs_per_channel() * 3;
+            let mut color: Vec<f32> = (0..n * 3).map(|i| s.background[i % 3] as f32).collect();
+            for (i, wt) in wts.iter().enumerate() {
+                for p in 0..n {
+                    for c in 0..3 {
+                        color[p * 3 + c] += wt[p] * (SH_C0 as f32 * g.sh[i * k + c] + 0.5);
+                    }
+                }
+            }
+            let r = Rendered {
+                width: cam.width,
+                height: cam.height,
+                color,
+                alpha: vec![0.0; n],
+                depth: vec![0.0; n],
+                features: None,
+                feature_channels: 0,
+            };
+            (r, wts)
+        }
+        fn backward(
+            &self,
+            g: &Gaussians<f32>,
+            _: &Camera,
+            _: &RenderSettings,
+            _: Option<(&[f32], usize)>,
+            wts: &Self::Saved,
+            out: &OutputGrads<f32>,
+        ) -> GaussianGrads<f32> {
+            let mut params = zeros_like(g);
+            let k = g.coeffs_per_channel() * 3;
+            for (i, wt) in wts.iter().enumerate() {
+                let a = 1.0 / (1.0 + (-g.opacity_logits[i]).exp());
+                for (p, &wp) in wt.iter().enumerate() {
+                    for c in 0..3 {
+                        let d = out.color[p * 3 + c];
+                        params.sh[i * k + c] += d * wp * SH_C0 as f32;
+                        params.opacity_logits[i] += d * wp * (1.0 - a) * (SH_C0 as f32 * g.sh[i * k + c] + 0.5);
+                    }
+                }
+            }
+            GaussianGrads {
+                params,
+                mean2d_norm: vec![0.0; g.len()],
+                visible: vec![true; g.len()],
+                radius: vec![1.0; g.len()],
+            }
+        }
+    }
+
+    pub(crate) fn camera_looking_at_origin(angle: f64, size: u32) -> Camera {
+        // Camera on a circle of radius 4 in the xz plane, looking at the origin (OpenCV axes).
+        let c = [4.0 * angle.sin(), 0.3, -4.0 * angle.cos()];
+        let fwd = [-c[0] / 4.0, -c[1] / 4.0, -c[2] / 4.0];
+        let norm = |v: [f64; 3]| {
+            let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            v.map(|x| x / l)
+        };
+        let fwd = norm(fwd);
+        let down = [0.0, 1.0, 0.0];
+        let right = norm([
+            down[1] * fwd[2] - down[2] * fwd[1],
+            down[2] * fwd[0] - down[0] * fwd[2],
+            down[0] * fwd[1] - down[1] * fwd[0],
+        ]);
+        let down = [
+            fwd[1] * right[2] - fwd[2] * right[1],
+            fwd[2] * right[0] - fwd[0] * right[2],
+            fwd[0] * right[1] - fwd[1] * right[0],
+        ];
+        let rotation = [right, down, fwd];
+        let translation = [0, 1, 2].map(|a| -(rotation[a][0] * c[0] + rotation[a][1] * c[1] + rotation[a][2] * c[2]));
+        let f = size as f64 * 1.2;
+        Camera {
+            width: size,
+            height: size,
+            fx: f,
+            fy: f,
+            cx: size as f64 / 2.0,
+            cy: size as f64 / 2.0,
+            rotation,
+            translation,
+        }
+    }
+
+    fn random_scene(n: usize, seed: u64) -> Gaussians<f32> {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
+        Gaussians {
+            sh_degree: 0,
+            means: (0..n).map(|_| [0, 1, 2].map(|_| rng.random::<f32>() - 0.5)).collect(),
+            log_scales: vec![[-3.0; 3]; n],
+            rotations: vec![[1.0, 0.0, 0.0, 0.0]; n],
+            opacity_logits: (0..n).map(|_| rng.random::<f32>() - 2.5).collect(),
+            sh: (0..n * 3).map(|_| rng.random::<f32>() * 2.0 - 1.0).collect(),
+        }
+    }
+
+    #[test]
+    fn fine_tune_with_frozen_geometry_fits_colours() {
+        let truth = random_scene(12, 1);
+        let cams: Vec<Camera> = (0..6).map(|i| camera_looking_at_origin(i as f64, 24)).collect();
+        let targets: Vec<Image> = cams
+            .iter()
+            .map(|c| {
+                let (r, _) = BlobRaster.forward(&truth, c, &RenderSettings::default(), None);
+                Image { width: 24, height: 24, channels: 3, data: r.color }
+            })
+            .collect();
+        let views: Vec<TrainView> =
+            cams.iter().zip(&targets).map(|(c, t)| TrainView { camera: c, target: t, mask: None }).collect();
+        let mut g = truth.clone();
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(2);
+        g.sh.iter_mut().for_each(|v| *v = rng.random::<f32>() * 2.0 - 1.0);
+        let before = evaluate(&BlobRaster, &g, &views, [0.0; 3]).unwrap();
+        let mut cfg = TrainConfig::new(300, 7, scene_extent(&cams));
+        cfg.adam.frozen = vec![Group::Means, Group::Scales, Group::Rotations, Group::Opacity];
+        cfg.adam.lr.sh_dc = 0.02;
+        let summary = train(&BlobRaster, &mut g, &views, &GsLoss::default(), &cfg, &NoProgress).unwrap();
+        let after = evaluate(&BlobRaster, &g, &views, [0.0; 3]).unwrap();
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        assert!(mean(&before) < 32.0, "start {}", mean(&before));
+        assert!(mean(&after) > mean(&before) + 20.0, "{} -> {}", mean(&before), mean(&after));
+        assert_eq!(g.means, truth.means);
+        assert_eq!(g.opacity_logits, truth.opacity_logits);
+        assert_eq!(summary.steps, 300);
+        assert!(summary.train_psnr > mean(&before));
+
+        // Same seed, same bytes; another seed, another view order.
+        let mut g2 = g.clone();
+        let mut g3 = g.clone();
+        let mut g4 = g.clone();
+        let short = TrainConfig { iters: 20, ..cfg.clone() };
+        train(&BlobRaster, &mut g2, &views, &GsLoss::default(), &short, &NoProgress).unwrap();
+        train(&BlobRaster, &mut g3, &views, &GsLoss::default(), &short, &NoProgress).unwrap();
+        train(&BlobRaster, &mut g4, &views, &GsLoss::default(), &TrainConfig { seed: 8, ..short }, &NoProgress)
+            .unwrap();
+        assert_eq!(g2, g3);
+        assert_ne!(g2, g4);
+    }
+
+    #[test]
+    fn bad_views_are_errors() {
+        let cam = camera_looking_at_origin(0.0, 8);
+        let target = Image::new(8, 7, 3);
+        let mut g = random_scene(2, 1);
+        let views = [TrainView { camera: &cam, target: &target, mask: None }];
+        let err = train(&BlobRaster, &mut g, &views, &GsLoss::default(), &TrainConfig::new(1, 0, 1.0), &NoProgress)
+            .unwrap_err();
+        assert!(err.to_string().contains("view 0"), "{err}");
+        assert!(
+            train(&BlobRaster, &mut g, &[], &GsLoss::default(), &TrainConfig::new(1, 0, 1.0), &NoProgress).is_err()
+        );
+    }
+
+    #[test]
+    fn extent_and_holdout() {
+        let cams: Vec<Camera> =
+            (0..4).map(|i| camera_looking_at_origin(i as f64 * std::f64::consts::FRAC_PI_2, 8)).collect();
+        let e = scene_extent(&cams);
+        let r = (16.0f64 + 0.0).sqrt();
+        assert!((e - 1.1 * r).abs() < 1e-9, "{e}");
+        assert_eq!(scene_extent(&cams[..1]), 1.0);
+        let (tr, te) = holdout_split(25);
+        assert_eq!(te, vec![0, 8, 16, 24]);
+        assert_eq!(tr.len(), 21);
+    }
+}
