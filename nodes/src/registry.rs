@@ -14,6 +14,7 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::load_views::LoadViews>::shared(),
         Kind::<kinds::orbit_views::OrbitViews>::shared(),
         Kind::<kinds::sample_views::SampleViews>::shared(),
+        Kind::<kinds::render_views::RenderViews>::shared(),
     ]
 }
 
