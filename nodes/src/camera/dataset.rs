@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail, ensure};
 
-use super::downscale::{DOWNSCALE_FACTORS, downscale_image, to_rgb};
+use super::downscale::{DOWNSCALE_FACTORS, downscale_image};
 use super::{Camera, colmap, transforms_json};
 use crate::artifact::{Image, View};
 
@@ -147,19 +147,17 @@ pub(crate) fn load_view_image(job: &ImageJob, opts: &DatasetOptions) -> Result<(
         };
         return Ok((size, None));
     }
-    let raw = crate::imaging::io::read_image(&job.path)?;
+    let rgb = super::view_image::read_rgb(&job.path, opts.background)?;
     if let Some((w, h)) = job.expected_size {
         ensure!(
-            (raw.width, raw.height) == (w, h),
+            (rgb.width, rgb.height) == (w, h),
             "image {} is {}x{} but its camera says {w}x{h}",
             job.path.display(),
-            raw.width,
-            raw.height
+            rgb.width,
+            rgb.height
         );
     }
-    let size = (raw.width, raw.height);
-    let rgb = to_rgb(&raw, opts.background);
-    drop(raw);
+    let size = (rgb.width, rgb.height);
     let img = downscale_image(&rgb, opts.downscale).with_context(|| format!("image {}", job.path.display()))?;
     Ok((size, Some(img)))
 }

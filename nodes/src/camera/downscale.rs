@@ -12,10 +12,10 @@ pub const DOWNSCALE_FACTORS: [u32; 4] = [1, 2, 4, 8];
 /// A 3-channel image: grey is replicated, alpha (2 or 4 channels) composites the colour
 /// over `background` as c a + b (1 - a), in the image's own (display) encoding, as the
 /// NeRF-synthetic convention does.
-pub fn to_rgb(img: &Image, background: [f32; 3]) -> Image {
+pub fn to_rgb(img: Image, background: [f32; 3]) -> Image {
     let c = img.channels as usize;
     if c == 3 {
-        return img.clone();
+        return img;
     }
     let mut out = Image::new(img.width, img.height, 3);
     let w = img.width as usize;
@@ -42,22 +42,35 @@ pub fn downscale_image(img: &Image, factor: u32) -> Result<Image> {
     if factor == 1 {
         return Ok(img.clone());
     }
-    let f = factor as usize;
     let (w, h) = (img.width / factor, img.height / factor);
     ensure!(w > 0 && h > 0, "a {}x{} image is too small to downscale by {factor}", img.width, img.height);
-    let c = img.channels as usize;
-    let src_row = img.width as usize * c;
     let mut out = Image::new(w, h, img.channels);
+    // One monomorphised loop per channel count keeps the inner loop unrolled.
+    match img.channels {
+        1 => box_average::<1>(img, factor as usize, &mut out),
+        2 => box_average::<2>(img, factor as usize, &mut out),
+        3 => box_average::<3>(img, factor as usize, &mut out),
+        _ => box_average::<4>(img, factor as usize, &mut out),
+    }
+    Ok(out)
+}
+
+fn box_average<const C: usize>(img: &Image, f: usize, out: &mut Image) {
+    let src_row = img.width as usize * C;
+    let w = out.width as usize;
     let norm = 1.0 / (f * f) as f32;
-    out.data.par_chunks_mut(w as usize * c).enumerate().for_each(|(y, dst)| {
+    out.data.par_chunks_mut(w * C).enumerate().for_each(|(y, dst)| {
         for sy in y * f..(y + 1) * f {
             let row = &img.data[sy * src_row..(sy + 1) * src_row];
-            for (x, d) in dst.chunks_exact_mut(c).enumerate() {
-                let block = &row[x * f * c..(x + 1) * f * c];
-                for px in block.chunks_exact(c) {
-                    for k in 0..c {
-                        d[k] += px[k];
+            for (d, block) in dst.chunks_exact_mut(C).zip(row.chunks_exact(f * C)) {
+                let mut acc = [0.0f32; C];
+                for px in block.chunks_exact(C) {
+                    for k in 0..C {
+                        acc[k] += px[k];
                     }
+                }
+                for k in 0..C {
+                    d[k] += acc[k];
                 }
             }
         }
@@ -65,7 +78,6 @@ pub fn downscale_image(img: &Image, factor: u32) -> Result<Image> {
             *v *= norm;
         }
     });
-    Ok(out)
 }
 
 #[cfg(test)]
@@ -75,11 +87,11 @@ mod tests {
     #[test]
     fn composites_rgba_and_grey_alpha_exactly() {
         let img = Image { width: 2, height: 1, channels: 4, data: vec![1.0, 0.0, 0.0, 0.25, 0.2, 0.4, 0.6, 1.0] };
-        let out = to_rgb(&img, [0.0, 0.0, 1.0]);
+        let out = to_rgb(img, [0.0, 0.0, 1.0]);
         assert_eq!(out.channels, 3);
         assert_eq!(out.data, vec![0.25, 0.0, 0.75, 0.2, 0.4, 0.6]);
         let la = Image { width: 1, height: 1, channels: 2, data: vec![0.5, 0.5] };
-        assert_eq!(to_rgb(&la, [1.0, 1.0, 1.0]).data, vec![0.75, 0.75, 0.75]);
+        assert_eq!(to_rgb(la, [1.0, 1.0, 1.0]).data, vec![0.75, 0.75, 0.75]);
     }
 
     #[test]

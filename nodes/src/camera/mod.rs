@@ -8,6 +8,7 @@ pub mod downscale;
 pub mod orbit;
 pub mod transforms_json;
 pub mod vec3;
+pub mod view_image;
 
 pub use dataset::{Dataset, DatasetOptions, Points3D, load_dataset, load_points, open_dataset};
 pub use orbit::{Bounds, OrbitSpec, orbit_cameras};
