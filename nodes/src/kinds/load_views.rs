@@ -10,12 +10,17 @@ use crate::node::{Inputs, Node, Outputs, Port, RunContext};
 use crate::params::InputPath;
 
 /// Params of `load_views`.
-#[derive(Serialize, Deserialize, JsonSchema)]
+#[derive(Clone, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LoadViewsParams {
     /// A transforms.json file, a folder containing one, or a COLMAP dataset folder
     /// (`sparse/0/`, `sparse/` or the model folder itself, images in `images/`).
+    /// Give the folder (not the json) so the cache also notices changed images.
     pub path: InputPath,
+    /// A json file inside the `path` folder to read instead of transforms.json
+    /// (for example "transforms_present.json").
+    #[serde(default)]
+    pub transforms: Option<String>,
     /// Integer downscale factor, 1, 2, 4 or 8: images are area-averaged, intrinsics divided.
     #[serde(default = "one")]
     pub downscale: u32,
@@ -68,17 +73,27 @@ ignored (logged). Views keep the file's frame order (COLMAP: sorted by image nam
         vec![Port::output("views", ArtifactType::ViewSet, "cameras with their images")]
     }
     fn check(p: &LoadViewsParams) -> Result<(), (String, String)> {
+        if let Some(t) = &p.transforms {
+            let rel = std::path::Path::new(t);
+            if t.is_empty() || rel.is_absolute() || rel.components().any(|c| c == std::path::Component::ParentDir) {
+                return Err(("transforms".into(), format!("transforms \"{t}\" must be a file name inside `path`")));
+            }
+        }
         if !DOWNSCALE_FACTORS.contains(&p.downscale) {
             return Err(("downscale".into(), format!("downscale {} is not one of {DOWNSCALE_FACTORS:?}", p.downscale)));
         }
         Ok(())
     }
     fn run(p: &LoadViewsParams, _: &Inputs, ctx: &RunContext) -> Result<Outputs> {
-        let ds = open_dataset(&p.path.0, &p.options())?;
+        let target = match &p.transforms {
+            Some(t) => p.path.0.join(t),
+            None => p.path.0.clone(),
+        };
+        let ds = open_dataset(&target, &p.options())?;
         for w in &ds.warnings {
             ctx.progress.log(&format!("warning: {w}"));
         }
-        ctx.progress.log(&format!("{} views from {}", ds.views.len(), p.path.0.display()));
+        ctx.progress.log(&format!("{} views from {}", ds.views.len(), target.display()));
         Ok(Outputs::new().with("views", ds.views))
     }
 }
@@ -103,9 +118,10 @@ mod tests {
             r#"{{"camera_angle_x": 1.0, "frames": [{{"file_path": "a", "transform_matrix": {eye}}},
                {{"file_path": "./b.png", "transform_matrix": {eye}}}]}}"#
         );
-        std::fs::write(dir.path().join("transforms.json"), json).unwrap();
+        std::fs::write(dir.path().join("two.json"), json).unwrap();
         let p = LoadViewsParams {
             path: InputPath(dir.path().to_path_buf()),
+            transforms: Some("two.json".into()),
             downscale: 2,
             background: Color([0.0, 0.0, 1.0]),
             load_images: true,
@@ -121,6 +137,7 @@ mod tests {
         assert!((v.camera.fx - fx).abs() < 1e-9);
         // Fully transparent pixels become the background.
         assert_eq!(v.image.as_ref().unwrap().pixel(1, 1), &[0.0, 0.0, 1.0]);
-        assert!(LoadViews::check(&LoadViewsParams { downscale: 3, ..p }).is_err());
+        assert!(LoadViews::check(&LoadViewsParams { transforms: Some("../x.json".into()), ..p.clone() }).is_err());
+        assert!(LoadViews::check(&LoadViewsParams { downscale: 3, transforms: None, ..p }).is_err());
     }
 }
