@@ -111,6 +111,14 @@ pub struct ColmapImage {
     pub name: String,
 }
 
+/// A point record of `points3D.bin` / `points3D.txt` (its track is skipped).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ColmapPoint {
+    pub id: u64,
+    pub xyz: [f32; 3],
+    pub rgb: [u8; 3],
+}
+
 /// Where a model's files and its images are.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Layout {
@@ -159,10 +167,10 @@ impl Layout {
             return Ok(None);
         }
         let mut pts = if self.binary { colmap_bin::read_points(&p)? } else { colmap_txt::read_points(&p)? };
-        pts.sort_by_key(|(id, _, _)| *id);
+        pts.sort_by_key(|p| p.id);
         Ok(Some(Points3D {
-            xyz: pts.iter().map(|p| p.1).collect(),
-            rgb: pts.iter().map(|p| p.2.map(|c| c as f32 / 255.0)).collect(),
+            xyz: pts.iter().map(|p| p.xyz).collect(),
+            rgb: pts.iter().map(|p| p.rgb.map(|c| c as f32 / 255.0)).collect(),
         }))
     }
 }

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail, ensure};
 
-use super::colmap::{CameraModel, ColmapCamera, ColmapImage, check_camera, check_image};
+use super::colmap::{CameraModel, ColmapCamera, ColmapImage, ColmapPoint, check_camera, check_image};
 
 /// Longest image name accepted (bytes).
 const MAX_NAME: usize = 4096;
@@ -129,13 +129,13 @@ fn parse_images(bytes: &[u8]) -> Result<Vec<ColmapImage>> {
 }
 
 /// `points3D.bin`: u64 count, then per point u64 id, f64 xyz[3], u8 rgb[3], f64 error,
-/// u64 track length, (i32 image id, i32 point2D index) each. Returns (id, xyz, rgb).
-pub fn read_points(path: &Path) -> Result<Vec<(u64, [f32; 3], [u8; 3])>> {
+/// u64 track length, (i32 image id, i32 point2D index) each.
+pub fn read_points(path: &Path) -> Result<Vec<ColmapPoint>> {
     let bytes = read_file(path)?;
     parse_points(&bytes).with_context(|| format!("malformed COLMAP file {}", path.display()))
 }
 
-fn parse_points(bytes: &[u8]) -> Result<Vec<(u64, [f32; 3], [u8; 3])>> {
+fn parse_points(bytes: &[u8]) -> Result<Vec<ColmapPoint>> {
     let mut c = Cursor { buf: bytes, pos: 0 };
     let n = c.count(8 + 24 + 3 + 8 + 8, "point")?;
     let mut out = Vec::with_capacity(n);
@@ -149,7 +149,7 @@ fn parse_points(bytes: &[u8]) -> Result<Vec<(u64, [f32; 3], [u8; 3])>> {
         if !xyz.iter().all(|v| v.is_finite()) {
             bail!("point {id} has a non-finite position {xyz:?}");
         }
-        out.push((id, xyz.map(|v| v as f32), rgb));
+        out.push(ColmapPoint { id, xyz: xyz.map(|v| v as f32), rgb });
     }
     c.finish()?;
     Ok(out)

@@ -5,7 +5,7 @@ use std::str::FromStr;
 
 use anyhow::{Context, Result, ensure};
 
-use super::colmap::{CameraModel, ColmapCamera, ColmapImage, check_camera, check_image};
+use super::colmap::{CameraModel, ColmapCamera, ColmapImage, ColmapPoint, check_camera, check_image};
 
 fn read_lines(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))
@@ -71,8 +71,8 @@ pub fn read_images(path: &Path) -> Result<Vec<ColmapImage>> {
     Ok(out)
 }
 
-/// `points3D.txt`: POINT3D_ID X Y Z R G B ERROR TRACK... Returns (id, xyz, rgb).
-pub fn read_points(path: &Path) -> Result<Vec<(u64, [f32; 3], [u8; 3])>> {
+/// `points3D.txt`: POINT3D_ID X Y Z R G B ERROR TRACK...
+pub fn read_points(path: &Path) -> Result<Vec<ColmapPoint>> {
     let text = read_lines(path)?;
     let mut out = Vec::new();
     for (n, line) in content_lines(&text).filter(|(_, l)| !l.is_empty()) {
@@ -89,7 +89,7 @@ pub fn read_points(path: &Path) -> Result<Vec<(u64, [f32; 3], [u8; 3])>> {
         for (i, c) in rgb.iter_mut().enumerate() {
             *c = field(&f, i + 4, "colour (0..255)").with_context(at)?;
         }
-        out.push((id, xyz.map(|v| v as f32), rgb));
+        out.push(ColmapPoint { id, xyz: xyz.map(|v| v as f32), rgb });
     }
     Ok(out)
 }

@@ -200,7 +200,7 @@ fn positive(v: Option<f64>, key: &str) -> Result<Option<f64>> {
 }
 
 fn side(v: f64, key: &str) -> Result<u32> {
-    ensure!(v >= 1.0 && v <= MAX_SIDE && v.fract() == 0.0, "\"{key}\" {v} is not an image size in pixels");
+    ensure!((1.0..=MAX_SIDE).contains(&v) && v.fract() == 0.0, "\"{key}\" {v} is not an image size in pixels");
     Ok(v as u32)
 }
 

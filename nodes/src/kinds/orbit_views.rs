@@ -109,10 +109,10 @@ its centre: for scenes that come without a dataset. Centre and distance come fro
             return bad("fov", format!("fov {} must be in (0, 180) degrees", p.fov));
         }
         let limit = if p.elevation_max.is_some() { 90.0 } else { 89.9 };
-        if !(p.elevation.abs() <= limit) {
+        if p.elevation.is_nan() || p.elevation.abs() > limit {
             return bad("elevation", format!("elevation {} must be within +-{limit} degrees", p.elevation));
         }
-        if p.elevation_max.is_some_and(|e| !(e.abs() <= 90.0)) {
+        if p.elevation_max.is_some_and(|e| e.is_nan() || e.abs() > 90.0) {
             return bad("elevation_max", "elevation_max must be within +-90 degrees".into());
         }
         if p.radius.is_some_and(|r| !(r.is_finite() && r > 0.0)) {
