@@ -73,3 +73,30 @@ fn tiny_dataset_uses_per_frame_fl_x_over_camera_angle() {
     let c = &ds.views[0].camera;
     assert_eq!((c.width, c.height, c.fx, c.fy, c.cx, c.cy), (50, 50, 50.0, 50.0, 25.0, 25.0));
 }
+
+#[test]
+#[ignore = "needs ../shared/data; run by .ci/run"]
+fn orbit_views_frame_a_real_scene() {
+    use iceg_nodes::camera::Bounds;
+    use iceg_nodes::kinds::orbit_views::{OrbitViews, OrbitViewsParams};
+    use iceg_nodes::node::{Inputs, NoProgress, Node, RunContext};
+    use iceg_nodes::{Artifact, splat};
+
+    let (g, _) = splat::io::read(&data().join("splats/biker.spz")).unwrap();
+    let params: OrbitViewsParams = serde_json::from_str(r#"{"count": 8, "width": 96, "height": 64}"#).unwrap();
+    let bounds = Bounds::from_points_trimmed(&g.means, params.trim).unwrap();
+    let mut inputs = Inputs::default();
+    inputs.insert("splat", std::sync::Arc::new(Artifact::Splat(g)));
+    let dir = tempfile::tempdir().unwrap();
+    let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+    let out = OrbitViews::run(&params, &inputs, &ctx).unwrap();
+    let Some(Artifact::ViewSet(views)) = out.map.get("views") else { panic!("no views") };
+    assert_eq!(views.len(), 8);
+    for v in views {
+        for corner in 0..8 {
+            let p = [0, 1, 2].map(|a| if corner >> a & 1 == 1 { bounds.max[a] } else { bounds.min[a] });
+            let [u, w] = v.camera.project(p).expect("corner in front");
+            assert!((0.0..96.0).contains(&u) && (0.0..64.0).contains(&w), "{}: corner at ({u}, {w})", v.name);
+        }
+    }
+}

@@ -13,12 +13,9 @@ use crate::params::InputPath;
 #[derive(Clone, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LoadViewsParams {
-    /// A transforms.json file, a folder containing one, or a COLMAP dataset folder
-    /// (`sparse/0/`, `sparse/` or the model folder itself, images in `images/`).
-    /// Give the folder (not the json) so the cache also notices changed images.
+    /// A transforms.json file, a folder containing one, or a COLMAP dataset folder (`sparse/0/`, `sparse/` or the model folder itself, images in `images/`). Give the folder (not the json) so the cache also notices changed images.
     pub path: InputPath,
-    /// A json file inside the `path` folder to read instead of transforms.json
-    /// (for example "transforms_present.json").
+    /// A json file inside the `path` folder to read instead of transforms.json (for example "transforms_present.json").
     #[serde(default)]
     pub transforms: Option<String>,
     /// Integer downscale factor, 1, 2, 4 or 8: images are area-averaged, intrinsics divided.

@@ -19,8 +19,7 @@ pub struct OrbitViewsParams {
     #[schemars(range(min = -90.0, max = 90.0))]
     #[serde(default = "default_elevation")]
     pub elevation: f64,
-    /// When set, cameras spiral from `elevation` to this elevation (degrees), evenly over that
-    /// band of the sphere; otherwise they share one circle.
+    /// When set, cameras spiral from `elevation` to this elevation (degrees), evenly over that band of the sphere; otherwise they share one circle.
     #[serde(default)]
     pub elevation_max: Option<f64>,
     /// Image width in pixels.
@@ -35,23 +34,21 @@ pub struct OrbitViewsParams {
     #[schemars(range(min = 1.0, max = 170.0))]
     #[serde(default = "default_fov")]
     pub fov: f64,
-    /// World up direction (NeRF-synthetic scenes: [0, 0, 1]; COLMAP scenes often [0, -1, 0]).
+    /// World up direction. Default [0, -1, 0], right for COLMAP-trained scenes (the usual downloaded splat); NeRF-synthetic scenes use [0, 0, 1].
     #[serde(default = "default_up")]
     pub up: [f64; 3],
     /// Point the cameras look at; default the centre of the splat's bounds.
     #[serde(default)]
     pub center: Option<[f64; 3]>,
-    /// Camera distance from the centre; default: the splat's bounding sphere just fits the
-    /// view, times `margin`.
+    /// Camera distance from the centre; default: the splat's bounding sphere just fits the view, times `margin`.
     #[serde(default)]
     pub radius: Option<f64>,
     /// Extra distance factor when the radius comes from the bounds.
     #[schemars(range(min = 0.1, max = 100.0))]
     #[serde(default = "default_margin")]
     pub margin: f64,
-    /// Fraction of Gaussian centres ignored at each end of every axis when taking the bounds
-    /// (floaters of trained scenes).
-    #[schemars(range(min = 0.0, max = 0.4))]
+    /// Fraction of Gaussian centres ignored at each end of every axis when taking the bounds (floaters of trained scenes).
+    #[schemars(range(min = 0.0, max = 0.45))]
     #[serde(default = "default_trim")]
     pub trim: f64,
     /// Azimuth of the first camera, degrees.
@@ -72,7 +69,7 @@ fn default_fov() -> f64 {
     50.0
 }
 fn default_up() -> [f64; 3] {
-    [0.0, 0.0, 1.0]
+    [0.0, -1.0, 0.0]
 }
 fn default_margin() -> f64 {
     1.1
@@ -105,8 +102,8 @@ its centre: for scenes that come without a dataset. Centre and distance come fro
         if p.width == 0 || p.height == 0 {
             return bad("width", format!("image size {}x{} must be positive", p.width, p.height));
         }
-        if !(p.fov > 0.0 && p.fov < 180.0) {
-            return bad("fov", format!("fov {} must be in (0, 180) degrees", p.fov));
+        if !(1.0..=170.0).contains(&p.fov) {
+            return bad("fov", format!("fov {} must be in 1..=170 degrees", p.fov));
         }
         let limit = if p.elevation_max.is_some() { 90.0 } else { 89.9 };
         if p.elevation.is_nan() || p.elevation.abs() > limit {
@@ -124,8 +121,8 @@ its centre: for scenes that come without a dataset. Centre and distance come fro
         if !(p.margin > 0.0 && p.margin.is_finite()) {
             return bad("margin", "margin must be positive".into());
         }
-        if !(0.0..0.5).contains(&p.trim) {
-            return bad("trim", "trim must be in [0, 0.5)".into());
+        if !(0.0..=0.45).contains(&p.trim) {
+            return bad("trim", "trim must be in 0..=0.45".into());
         }
         if p.up.iter().all(|v| *v == 0.0) || !p.up.iter().all(|v| v.is_finite()) {
             return bad("up", "up must be a finite non-zero vector".into());
