@@ -251,6 +251,32 @@ fn nerfstudio_mask_path_becomes_the_view_mask() {
     assert_eq!(views[0].mask.as_ref().unwrap(), &mask);
 }
 
+#[test]
+fn nerfstudio_ply_file_path_gives_the_points() {
+    let dir = tempfile::tempdir().unwrap();
+    write_png(&dir.path().join("f.png"), &gradient(4, 4));
+    let mut ply = b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n\
+property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n0 1 2 255 0 0\n-1 -2 -3.5 0 51 255\n"
+        .to_vec();
+    std::fs::write(dir.path().join("sparse_pc.ply"), &ply).unwrap();
+    let json = format!(
+        r#"{{"camera_angle_x": 1.0, "ply_file_path": "sparse_pc.ply", "frames": [{{"file_path": "f", "transform_matrix": {GL_AT_Z4}}}]}}"#
+    );
+    write_json(dir.path(), "transforms.json", &json);
+    let ds = open_dataset(dir.path(), &opts()).unwrap();
+    let pts = ds.points.clone().expect("points from ply_file_path");
+    assert_eq!(pts.xyz, vec![[0.0, 1.0, 2.0], [-1.0, -2.0, -3.5]]);
+    assert_eq!(pts.rgb, vec![[1.0, 0.0, 0.0], [0.0, 0.2, 1.0]]);
+    assert_eq!(load_points(dir.path()).unwrap(), ds.points);
+    // A broken or missing ply is an error naming it.
+    ply.truncate(ply.len() - 10);
+    std::fs::write(dir.path().join("sparse_pc.ply"), &ply).unwrap();
+    assert!(err_text(load_points(dir.path())).contains("sparse_pc.ply"));
+    std::fs::remove_file(dir.path().join("sparse_pc.ply")).unwrap();
+    let e = err_text(open_dataset(dir.path(), &opts()));
+    assert!(e.contains("ply_file_path") && e.contains("transforms.json"), "{e}");
+}
+
 // ---------------------------------------------------------------- downscale
 
 #[test]

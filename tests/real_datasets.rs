@@ -72,6 +72,10 @@ fn tiny_dataset_uses_per_frame_fl_x_over_camera_angle() {
     assert_eq!(ds.views.len(), 1);
     let c = &ds.views[0].camera;
     assert_eq!((c.width, c.height, c.fx, c.fy, c.cx, c.cy), (50, 50, 50.0, 50.0, 25.0, 25.0));
+    // Its init cloud (xyz + uchar rgba) reads as points for training initialisation.
+    let pts = iceg_nodes::camera::points_ply::read_points_ply(&data().join("tiny_dataset/init.ply")).unwrap();
+    assert_eq!((pts.xyz.len(), pts.rgb.len()), (100, 100));
+    assert!(pts.rgb.iter().flatten().all(|v| (0.0..=1.0).contains(v)));
 }
 
 #[test]

@@ -90,11 +90,11 @@ pub fn load_dataset(path: &Path, opts: &DatasetOptions) -> Result<Vec<View>> {
     Ok(ds.views)
 }
 
-/// The sparse points of a dataset (COLMAP points3D), without reading any image;
-/// None when the format or the folder has none.
+/// The sparse points of a dataset (COLMAP points3D, or the PLY a transforms.json names in
+/// `ply_file_path`), without reading any image; None when the dataset has none.
 pub fn load_points(path: &Path) -> Result<Option<Points3D>> {
     match detect(path)? {
-        Detected::Transforms(_) => Ok(None),
+        Detected::Transforms(json) => transforms_json::load_points(&json),
         Detected::Colmap(layout) => colmap::load_points(&layout),
     }
 }

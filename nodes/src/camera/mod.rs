@@ -6,6 +6,7 @@ pub mod colmap_txt;
 pub mod dataset;
 pub mod downscale;
 pub mod orbit;
+pub mod points_ply;
 pub mod transforms_json;
 pub mod vec3;
 pub mod view_image;

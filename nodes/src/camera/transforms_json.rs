@@ -12,6 +12,7 @@
 //! - Lens distortion (`k1`..`k4`, `p1`, `p2`) is ignored with a warning: images are used as if
 //!   undistorted. Fisheye / equirectangular `camera_model`s are rejected.
 //! - A frame's optional nerfstudio `mask_path` is read as the view's mask (first channel).
+//! - The optional top-level nerfstudio `ply_file_path` is read as the dataset's points.
 
 use std::path::{Path, PathBuf};
 
@@ -21,9 +22,10 @@ use serde_json::{Map, Value};
 
 use super::Camera;
 use super::dataset::{
-    Dataset, DatasetFormat, DatasetOptions, ImageJob, finish_camera, load_view_image, stem_of, unique_names,
+    Dataset, DatasetFormat, DatasetOptions, ImageJob, Points3D, finish_camera, load_view_image, stem_of, unique_names,
 };
 use super::downscale::downscale_image;
+use super::points_ply::read_points_ply;
 use crate::artifact::{Image, View};
 
 const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
@@ -93,7 +95,24 @@ pub fn load(json_path: &Path, opts: &DatasetOptions) -> Result<Dataset> {
         v.name = n;
     }
     warnings.sort();
-    Ok(Dataset { format: DatasetFormat::TransformsJson, views, points: None, warnings })
+    let points = read_ply_points(&root, json_path)?;
+    Ok(Dataset { format: DatasetFormat::TransformsJson, views, points, warnings })
+}
+
+/// The points named by `ply_file_path`, without reading any image.
+pub fn load_points(json_path: &Path) -> Result<Option<Points3D>> {
+    let text = std::fs::read_to_string(json_path).with_context(|| format!("cannot read {}", json_path.display()))?;
+    let root: Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not valid JSON", json_path.display()))?;
+    read_ply_points(&root, json_path)
+}
+
+fn read_ply_points(root: &Value, json_path: &Path) -> Result<Option<Points3D>> {
+    let Some(entry) = root.get("ply_file_path").filter(|v| !v.is_null()) else { return Ok(None) };
+    let rel = entry.as_str().with_context(|| format!("{}: \"ply_file_path\" is not a string", json_path.display()))?;
+    let path = json_path.parent().unwrap_or(Path::new(".")).join(rel);
+    ensure!(path.is_file(), "{}: ply_file_path \"{rel}\" not found ({})", json_path.display(), path.display());
+    Ok(Some(read_points_ply(&path)?))
 }
 
 fn parse(root: &Value, json_path: &Path, opts: &DatasetOptions) -> Result<(Vec<Frame>, Vec<String>)> {
