@@ -127,7 +127,10 @@ fn plan_says_why_each_node_will_run() {
     let item = |id: &str| items.iter().find(|i| i["node"] == id).unwrap().clone();
     assert_eq!(item("photo")["state"], "cached");
     assert_eq!(item("tinted")["state"], "will_run");
-    assert_eq!(item("tinted")["reasons"][0], r#"param color: "#3060ff" -> "#00ff00""#.replace("#3060ff", &color_json("#3060ff")).replace("#00ff00", &color_json("#00ff00")));
+    assert_eq!(
+        item("tinted")["reasons"][0],
+        r##"param color: "#3060ff" -> "#00ff00""##
+    );
     assert_eq!(item("out")["reasons"][0], "upstream will run: tinted");
     assert!(
         item("thumb_out")["reasons"][0]
@@ -140,29 +143,6 @@ fn plan_says_why_each_node_will_run() {
     // Plan changes nothing: the run afterwards still has the same work.
     let r = p.run_json("g.ron", &[]).ok();
     assert_eq!(r.nodes("ran"), ["thumb_out"]);
-}
-
-/// How a colour param appears in canonical params (whatever the Color type serialises to).
-fn color_json(hex: &str) -> String {
-    let v = iceg_nodes::registry::find("hsv_recolor").unwrap();
-    let value = iceg_nodes::value::Value {
-        kind: iceg_nodes::value::ValueKind::Map(vec![(
-            iceg_nodes::value::Value {
-                kind: iceg_nodes::value::ValueKind::Str("color".into()),
-                span: Default::default(),
-            },
-            iceg_nodes::value::Value {
-                kind: iceg_nodes::value::ValueKind::Str(hex.into()),
-                span: Default::default(),
-            },
-        )]),
-        span: Default::default(),
-    };
-    let parsed = v.parse_params(&value).unwrap();
-    parsed.canonical["color"]
-        .to_string()
-        .trim_matches('"')
-        .to_string()
 }
 
 #[test]

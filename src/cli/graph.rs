@@ -36,8 +36,12 @@ pub fn run(args: GraphArgs) -> i32 {
     }
 }
 
+fn dot_escape(s: &str) -> String {
+    s.replace('\\', "\\\\").replace('"', "\\\"")
+}
+
 fn quote(s: &str) -> String {
-    format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
+    format!("\"{}\"", dot_escape(s))
 }
 
 pub fn to_dot(graph: &FlatGraph, items: &[PlanItem]) -> String {
@@ -53,12 +57,13 @@ pub fn to_dot(graph: &FlatGraph, items: &[PlanItem]) -> String {
             PlanState::Cached => ("#b8e0b0", "cached"),
             PlanState::WillRun => ("#f5c38a", "will run"),
         };
-        let label = format!("{}\n{} ({tag})", node.id, node.kind.name());
+        // A literal `\n` in a dot string is a line break.
+        let label = format!("{}\\n{} ({tag})", dot_escape(&node.id), node.kind.name());
         let _ = writeln!(
             out,
             "  {} [label={}, fillcolor=\"{fill}\"];",
             quote(&node.id),
-            quote(&label)
+            format!("\"{label}\"")
         );
     }
     for node in &graph.nodes {
