@@ -161,26 +161,15 @@ pub fn run(args: WatchArgs) -> i32 {
     let mut runs = 0u64;
     loop {
         runs += 1;
-        match args.source.load() {
-            Ok(graph) => {
-                interest = Interest::of(&graph);
-                run_once(&args, &graph, &opts_base, runs);
-            }
+        let loaded = args.source.load();
+        match &loaded {
+            Ok(graph) => interest = Interest::of(graph),
+            // Keep watching what we knew, plus the graph file itself.
             Err(_) => {
-                // Diagnostics are on stderr; keep watching what we knew plus the graph.
                 interest.files.insert(absolute(&args.source.graph));
-                if args.json {
-                    json_line(
-                        &json!({"event": "invalid", "run": runs, "graph": args.source.graph}),
-                    );
-                } else {
-                    eprintln!("[run {runs}] graph is invalid; waiting for changes");
-                }
             }
         }
-        if args.max_runs.is_some_and(|m| runs >= m) {
-            return 0;
-        }
+        // Watch before running, so a change made during the run is seen.
         let roots = interest.watch_roots();
         for old in watched.difference(&roots) {
             let _ = debouncer.unwatch(&old.0);
@@ -196,6 +185,17 @@ pub fn run(args: WatchArgs) -> i32 {
             }
         }
         watched = roots;
+        match loaded {
+            Ok(graph) => run_once(&args, &graph, &opts_base, runs),
+            // The diagnostics are on stderr already.
+            Err(_) if args.json => {
+                json_line(&json!({"event": "invalid", "run": runs, "graph": args.source.graph}))
+            }
+            Err(_) => eprintln!("[run {runs}] graph is invalid; waiting for changes"),
+        }
+        if args.max_runs.is_some_and(|m| runs >= m) {
+            return 0;
+        }
         loop {
             match rx.recv() {
                 Ok(Wake::Changed(paths)) => {
