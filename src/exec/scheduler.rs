@@ -100,6 +100,21 @@ pub fn execute(
         let mut to_run: VecDeque<(usize, NodeRecord, Vec<String>)> = VecDeque::new();
         let mut running = 0usize;
         let mut stop = false;
+        // Links still to be consumed per node: at zero its artifacts leave memory.
+        let mut uses_left: Vec<usize> = consumers.iter().map(Vec::len).collect();
+        let done_with = |i: usize, uses_left: &mut Vec<usize>| {
+            for link in &graph.nodes[i].inputs {
+                uses_left[link.from] -= 1;
+                if uses_left[link.from] == 0
+                    && let Some(outs) = &shared.outputs.lock().unwrap()[link.from]
+                {
+                    let mut loaded = shared.loaded.lock().unwrap();
+                    for r in outs.values() {
+                        loaded.remove(&r.hash);
+                    }
+                }
+            }
+        };
         let release = |i: usize, deps_left: &mut Vec<usize>, ready: &mut VecDeque<usize>| {
             for &c in &consumers[i] {
                 deps_left[c] -= 1;
@@ -134,6 +149,7 @@ pub fn execute(
                             vec![],
                         );
                         release(i, &mut deps_left, &mut ready);
+                        done_with(i, &mut uses_left);
                     }
                     Lookup::Miss(reasons) => {
                         to_run.push_back((i, rec, reasons.iter().map(|r| r.to_string()).collect()));
@@ -173,6 +189,7 @@ pub fn execute(
             let (i, rec, reasons, seconds, result) =
                 done_rx.recv().context("a worker thread vanished")?;
             running -= 1;
+            done_with(i, &mut uses_left);
             let node = &graph.nodes[i];
             match result {
                 Ok(entry) => {
@@ -203,7 +220,13 @@ pub fn execute(
     })?;
 
     summary.skipped = n - summary.ran - summary.cached - summary.failed;
-    LastRun::update(cache, &graph.root, records).context("cannot record the last run")?;
+    // A null re-run changes no record: skip the write (and its fsync).
+    if records
+        .iter()
+        .any(|(id, r)| resolver.last.nodes.get(id) != Some(r))
+    {
+        LastRun::update(cache, &graph.root, records).context("cannot record the last run")?;
+    }
     summary.seconds = t0.elapsed().as_secs_f64();
     Ok(summary)
 }
