@@ -105,6 +105,7 @@ fn chain(dir: &Path, resize_params: Value) -> FlatGraph {
 struct Run {
     summary: Summary,
     events: Vec<NodeEvent>,
+    logs: Vec<String>,
 }
 
 impl Run {
@@ -125,17 +126,20 @@ fn run(graph: &FlatGraph, cache_dir: &Path, opts: RunOptions) -> Run {
     let (tx, rx) = mpsc::channel();
     let summary = execute(graph, &cache, &opts, &tx).unwrap();
     drop(tx);
-    let events = rx
-        .into_iter()
-        .filter_map(|e| {
-            if let ExecEvent::Finished(n) = e {
-                Some(n)
-            } else {
-                None
-            }
-        })
-        .collect();
-    Run { summary, events }
+    let mut events = Vec::new();
+    let mut logs = Vec::new();
+    for e in rx {
+        match e {
+            ExecEvent::Finished(n) => events.push(n),
+            ExecEvent::Log { message, .. } => logs.push(message),
+            _ => {}
+        }
+    }
+    Run {
+        summary,
+        events,
+        logs,
+    }
 }
 
 fn setup() -> (tempfile::TempDir, PathBuf) {
@@ -234,15 +238,7 @@ fn corrupt_cached_object_is_recomputed_when_needed() {
         RunOptions::default(),
     );
     let clean = std::fs::read(dir.path().join("out/result.png")).unwrap();
-    // Corrupt every object in place (sizes unchanged, so the hits still look valid).
-    for fan in std::fs::read_dir(cache_dir.join("objects")).unwrap() {
-        for f in std::fs::read_dir(fan.unwrap().path()).unwrap() {
-            let p = f.unwrap().path();
-            let mut b = std::fs::read(&p).unwrap();
-            *b.last_mut().unwrap() ^= 0xff;
-            std::fs::write(&p, b).unwrap();
-        }
-    }
+    corrupt_all_objects(&cache_dir);
     std::fs::remove_file(dir.path().join("out/result.png")).unwrap();
     let r = run(
         &chain(dir.path(), width(4)),
@@ -255,6 +251,37 @@ fn corrupt_cached_object_is_recomputed_when_needed() {
         std::fs::read(dir.path().join("out/result.png")).unwrap(),
         clean
     );
+    assert_eq!(
+        r.logs.len(),
+        3,
+        "each corrupt object on the way is reported: {:?}",
+        r.logs
+    );
+    assert!(r.logs[0].contains("corrupt"), "{:?}", r.logs);
+}
+
+/// Flip a byte of every object (sizes unchanged, so hits still look valid).
+fn corrupt_all_objects(cache_dir: &Path) {
+    for fan in std::fs::read_dir(cache_dir.join("objects")).unwrap() {
+        for f in std::fs::read_dir(fan.unwrap().path()).unwrap() {
+            let p = f.unwrap().path();
+            let mut b = std::fs::read(&p).unwrap();
+            *b.last_mut().unwrap() ^= 0xff;
+            std::fs::write(&p, b).unwrap();
+        }
+    }
+}
+
+#[test]
+fn a_full_hit_loads_no_artifact() {
+    let (dir, cache_dir) = setup();
+    let g = chain(dir.path(), width(4));
+    run(&g, &cache_dir, RunOptions::default());
+    // Had any object been read, its corruption would be reported and its node re-run.
+    corrupt_all_objects(&cache_dir);
+    let r = run(&g, &cache_dir, RunOptions::default());
+    assert_eq!((r.summary.cached, r.summary.ran), (4, 0));
+    assert!(r.logs.is_empty(), "{:?}", r.logs);
 }
 
 /// A kind that panics, to check a panic is a node failure.
