@@ -10,7 +10,7 @@ use crate::exec::{Cache, LockMode};
 /// Which cache: `--cache DIR`, else `.iceg/` beside GRAPH, else `./.iceg`.
 #[derive(Args, Debug)]
 pub struct CacheLocation {
-    /// A graph file; its cache is `.iceg/` in the same folder.
+    /// A graph file; its cache is `.iceg/` in the same folder [default: ./.iceg].
     pub graph: Option<PathBuf>,
     /// The cache folder itself (wins over GRAPH).
     #[arg(long, value_name = "DIR")]
@@ -38,7 +38,7 @@ pub enum CacheCommand {
         json: bool,
     },
     /// Drop least recently used entries until the objects fit in --max-size; also
-    /// delete unreferenced objects and leftover temp files. Waits for running runs.
+    /// delete unreferenced objects and leftover temp files. Waits until no run uses the cache.
     Gc {
         #[command(flatten)]
         at: CacheLocation,
@@ -46,7 +46,7 @@ pub enum CacheCommand {
         #[arg(long, value_name = "SIZE", value_parser = parse_size)]
         max_size: u64,
     },
-    /// Delete everything in the cache. Waits for running runs.
+    /// Delete everything in the cache. Waits until no run uses the cache.
     Clean {
         #[command(flatten)]
         at: CacheLocation,

@@ -468,4 +468,24 @@ mod tests {
         assert!(cache.list_entries().unwrap().is_empty());
         assert_eq!(cache.objects_size().unwrap(), 0);
     }
+
+    #[test]
+    fn a_run_holds_the_lock_shared_and_gc_needs_it_alone() {
+        let dir = tempfile::tempdir().unwrap();
+        let run_a = Cache::open(dir.path(), LockMode::Shared).unwrap();
+        let _run_b = Cache::open(dir.path(), LockMode::Shared).unwrap();
+        let probe = File::options()
+            .write(true)
+            .open(dir.path().join("lock"))
+            .unwrap();
+        assert!(
+            probe.try_lock().is_err(),
+            "exclusive lock must wait while runs hold it"
+        );
+        assert!(probe.try_lock_shared().is_ok());
+        probe.unlock().unwrap();
+        drop(run_a);
+        drop(_run_b);
+        assert!(probe.try_lock().is_ok(), "free once the runs are gone");
+    }
 }
