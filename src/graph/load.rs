@@ -63,6 +63,8 @@ struct Draft {
     params: Value,
     /// Spans of substituted `$param` values -> their path origin.
     origins: HashMap<Span, PathBuf>,
+    /// False when `$param` substitution failed (already reported).
+    params_ok: bool,
     inputs: Vec<InputLink>,
 }
 
@@ -209,7 +211,9 @@ impl Loader {
         let prefix = self.scopes[scope].prefix.clone();
         for (index, node) in loaded.doc.nodes.iter().enumerate() {
             let mut origins = HashMap::new();
+            let before = self.diags.len();
             let params = params::substitute(&node.params, env, &loaded.file, &mut origins, &mut self.diags);
+            let params_ok = self.diags.len() == before;
             let local = if node.kind.ends_with(".ron") {
                 self.instantiate_subgraph(scope, index, params, &origins)
             } else if let Some(kind) = self.kinds.get(node.kind.as_str()).cloned() {
@@ -222,6 +226,7 @@ impl Loader {
                     node: index,
                     params,
                     origins,
+                    params_ok,
                     inputs: Vec::new(),
                 });
                 Local::Real(self.drafts.len() - 1)
@@ -538,6 +543,9 @@ impl Loader {
             let loaded = self.scopes[d.scope].loaded.clone();
             let file = &loaded.file;
             let node = &loaded.doc.nodes[d.node];
+            if !d.params_ok {
+                continue;
+            }
             let before = self.diags.len();
             let mut params = d.params;
             for (field, range) in &d.info.params.ranges {

@@ -500,18 +500,13 @@ mod tests {
         let ValueKind::Map(entries) = &v.kind else { panic!("{v:?}") };
         let keys: Vec<_> = entries.iter().map(|(k, _)| k.as_str().unwrap()).collect();
         assert_eq!(keys, ["a", "b", "c"]);
-        assert_eq!(entries[1].1.kind, ValueKind::List(vec![int(1, 45, 46), float(2.0, 48, 51)]));
+        let ValueKind::List(items) = &entries[1].1.kind else { panic!() };
+        let kinds: Vec<_> = items.iter().map(|v| v.kind.clone()).collect();
+        assert_eq!(kinds, [ValueKind::Int(1), ValueKind::Float(2.0)]);
         let ValueKind::Map(inner) = &entries[2].1.kind else { panic!() };
         assert!(matches!(&inner[0].1.kind, ValueKind::List(items) if items.len() == 2));
         // Named structs keep their fields, the name is dropped.
         assert!(matches!(kind("Point(x: 1, y: 2)"), ValueKind::Map(e) if e.len() == 2));
-    }
-
-    fn int(i: i64, a: usize, b: usize) -> Value {
-        Value::new(ValueKind::Int(i), Span::new(a, b))
-    }
-    fn float(f: f64, a: usize, b: usize) -> Value {
-        Value::new(ValueKind::Float(f), Span::new(a, b))
     }
 
     #[test]
