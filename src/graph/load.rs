@@ -661,3 +661,181 @@ fn cycle_through(g: &DiGraph<(), ()>, scc: &[NodeIndex], start: NodeIndex) -> Ve
     path.reverse();
     path
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use iceg_nodes::node::Kind;
+    use iceg_nodes::{Inputs, Node, Outputs, RunContext};
+    use schemars::JsonSchema;
+    use serde::{Deserialize, Serialize};
+
+    #[derive(Serialize, Deserialize, JsonSchema)]
+    #[serde(deny_unknown_fields)]
+    struct NoParams {}
+
+    /// Produces Json; `take_image` below consumes an Image.
+    struct MakeJson;
+    impl Node for MakeJson {
+        type Params = NoParams;
+        const NAME: &'static str = "make_json";
+        const VERSION: u32 = 1;
+        const DOC: &'static str = "test";
+        fn inputs() -> Vec<Port> {
+            vec![]
+        }
+        fn outputs() -> Vec<Port> {
+            vec![Port::output("doc", ArtifactType::Json, "")]
+        }
+        fn run(_: &NoParams, _: &Inputs, _: &RunContext) -> anyhow::Result<Outputs> {
+            Ok(Outputs::new())
+        }
+    }
+
+    struct TakeImage;
+    impl Node for TakeImage {
+        type Params = NoParams;
+        const NAME: &'static str = "take_image";
+        const VERSION: u32 = 1;
+        const DOC: &'static str = "test";
+        fn inputs() -> Vec<Port> {
+            vec![Port::required("image", ArtifactType::Image, ""), Port::optional("extra", ArtifactType::Json, "")]
+        }
+        fn outputs() -> Vec<Port> {
+            vec![Port::output("image", ArtifactType::Image, "")]
+        }
+        fn run(_: &NoParams, _: &Inputs, _: &RunContext) -> anyhow::Result<Outputs> {
+            Ok(Outputs::new())
+        }
+    }
+
+    struct MakeImage;
+    impl Node for MakeImage {
+        type Params = NoParams;
+        const NAME: &'static str = "make_image";
+        const VERSION: u32 = 1;
+        const DOC: &'static str = "test";
+        fn inputs() -> Vec<Port> {
+            vec![]
+        }
+        fn outputs() -> Vec<Port> {
+            vec![Port::output("image", ArtifactType::Image, "")]
+        }
+        fn run(_: &NoParams, _: &Inputs, _: &RunContext) -> anyhow::Result<Outputs> {
+            Ok(Outputs::new())
+        }
+    }
+
+    fn kinds() -> Vec<Arc<dyn NodeKind>> {
+        vec![Kind::<MakeJson>::shared(), Kind::<TakeImage>::shared(), Kind::<MakeImage>::shared()]
+    }
+
+    fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn output_feeding_an_input_of_another_type_names_both() {
+        let dir = tempfile::tempdir().unwrap();
+        let text = "(nodes: {\n \"j\": (kind: \"make_json\"),\n \"t\": (kind: \"take_image\", inputs: { \"image\": \"j.doc\", \"extra\": \"j.doc\" }),\n})";
+        let path = write(dir.path(), "g.ron", text);
+        let e = Loader::new(kinds()).load(&path, &[]).err().expect("type mismatch");
+        let lines: Vec<String> = e.diagnostics().iter().map(|d| d.line()).collect();
+        assert_eq!(
+            lines,
+            [format!("{}:3:47: type mismatch: \"j.doc\" is Json, but input `image` of `t` (take_image) takes Image", path.display())]
+        );
+    }
+
+    const INNER: &str = r#"(inputs: { "x": "Image" }, nodes: { "t": (kind: "take_image", inputs: { "image": "in.x" }) }, outputs: { "same": "in.x", "done": "t.image" })"#;
+    const MIDDLE: &str = r#"(inputs: { "x": "Image" }, nodes: { "deep": (kind: "inner.ron", inputs: { "x": "in.x" }) }, outputs: { "out": "deep.done", "raw": "deep.same" })"#;
+
+    fn links(g: &FlatGraph, id: &str) -> Vec<(String, String, String)> {
+        let n = g.nodes.iter().find(|n| n.id == id).unwrap_or_else(|| panic!("no node {id}"));
+        let mut l: Vec<_> =
+            n.inputs.iter().map(|l| (l.port.clone(), g.nodes[l.from].id.clone(), l.from_port.clone())).collect();
+        l.sort();
+        l
+    }
+    fn link(port: &str, from: &str, from_port: &str) -> (String, String, String) {
+        (port.into(), from.into(), from_port.into())
+    }
+
+    #[test]
+    fn nested_subgraphs_and_pass_through_outputs_flatten() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "inner.ron", INNER);
+        write(dir.path(), "middle.ron", MIDDLE);
+        let root = write(
+            dir.path(),
+            "root.ron",
+            r#"(nodes: {
+                "src": (kind: "make_image"),
+                "m": (kind: "middle.ron", inputs: { "x": "src.image" }),
+                "raw": (kind: "take_image", inputs: { "image": "m.raw" }),
+                "done": (kind: "take_image", inputs: { "image": "m.out" }),
+            })"#,
+        );
+        let g = Loader::new(kinds()).load(&root, &[]).unwrap_or_else(|e| panic!("{e}"));
+        let ids: Vec<&str> = g.nodes.iter().map(|n| n.id.as_str()).collect();
+        assert_eq!(ids, ["src", "m/deep/t", "raw", "done"]);
+        assert_eq!(links(&g, "m/deep/t"), [link("image", "src", "image")]);
+        // `m.raw` passes `src.image` straight through two levels.
+        assert_eq!(links(&g, "raw"), [link("image", "src", "image")]);
+        assert_eq!(links(&g, "done"), [link("image", "m/deep/t", "image")]);
+        assert_eq!(g.files.len(), 3);
+    }
+
+    #[test]
+    fn cycles_through_subgraph_levels_name_flattened_ids() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "inner.ron", INNER);
+        write(dir.path(), "middle.ron", MIDDLE);
+        let root = write(
+            dir.path(),
+            "root.ron",
+            r#"(nodes: {
+                "m": (kind: "middle.ron", inputs: { "x": "first.image" }),
+                "first": (kind: "take_image", inputs: { "image": "other.image" }),
+                "other": (kind: "take_image", inputs: { "image": "m.out" }),
+            })"#,
+        );
+        let e = Loader::new(kinds()).load(&root, &[]).err().expect("cycle");
+        let msgs: Vec<&str> = e.diagnostics().iter().map(|d| d.message.as_str()).collect();
+        assert_eq!(msgs, ["cycle: m/deep/t -> other -> first -> m/deep/t"]);
+        // A node fed by itself through a pass-through output.
+        let root = write(dir.path(), "root.ron", r#"(nodes: { "a": (kind: "take_image", inputs: { "image": "m.raw" }), "m": (kind: "middle.ron", inputs: { "x": "a.image" }) })"#);
+        let e = Loader::new(kinds()).load(&root, &[]).err().expect("self cycle");
+        let msgs: Vec<&str> = e.diagnostics().iter().map(|d| d.message.as_str()).collect();
+        assert_eq!(msgs, ["cycle: a -> a"]);
+    }
+
+    #[test]
+    fn subgraph_boundary_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "inner.ron", INNER);
+        let root = write(
+            dir.path(),
+            "root.ron",
+            r#"(nodes: {
+                "j": (kind: "make_json"),
+                "a": (kind: "inner.ron", inputs: { "x": "j.doc", "y": "j.doc" }, params: (size: 3)),
+                "b": (kind: "inner.ron"),
+                "c": (kind: "take_image", inputs: { "image": "a.nope" }),
+            })"#,
+        );
+        let e = Loader::new(kinds()).load(&root, &[]).err().expect("invalid");
+        let msgs: Vec<&str> = e.diagnostics().iter().map(|d| d.message.as_str()).collect();
+        for expected in [
+            "subgraph inner.ron has no param `size` (it has no params)",
+            "subgraph inner.ron has no input `y` (its inputs: `x`)",
+            "node `b` (subgraph inner.ron) is missing input `x` (Image)",
+        ] {
+            assert!(msgs.contains(&expected), "{expected:?} not in {msgs:?}");
+        }
+        assert!(msgs.iter().any(|m| m.starts_with("type mismatch: \"j.doc\" is Json, but subgraph input `x` of")), "{msgs:?}");
+        assert!(msgs.iter().any(|m| m.starts_with("link \"a.nope\": subgraph `a`") && m.ends_with("has no output `nope` (its outputs: `same`, `done`)")), "{msgs:?}");
+    }
+}
