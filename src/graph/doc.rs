@@ -217,13 +217,16 @@ impl Reader<'_> {
                 }
                 "params" => {
                     // Duplicate params are reported here, where the key spans are.
-                    if matches!(fv.kind, ValueKind::Map(_)) {
+                    params = fv.clone();
+                    if let ValueKind::Map(all) = &fv.kind {
                         let unique = self.string_map(fv, "param", &[]).unwrap_or_default();
-                        let entries =
-                            unique.into_iter().map(|(k, s, v)| (Value::new(ValueKind::Str(k.into()), s), v.clone())).collect();
-                        params = Value::new(ValueKind::Map(entries), fv.span);
-                    } else {
-                        params = fv.clone();
+                        if unique.len() != all.len() {
+                            let entries = unique
+                                .into_iter()
+                                .map(|(k, s, v)| (Value::new(ValueKind::Str(k.into()), s), v.clone()))
+                                .collect();
+                            params = Value::new(ValueKind::Map(entries), fv.span);
+                        }
                     }
                 }
                 _ => unreachable!("string_map only returns known fields"),

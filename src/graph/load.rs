@@ -512,7 +512,8 @@ impl Loader {
             }
         }
         let mut cycles = Vec::new();
-        for scc in petgraph::algo::tarjan_scc(&g) {
+        // kosaraju_scc walks with explicit stacks; petgraph's tarjan_scc recurses per node.
+        for scc in petgraph::algo::kosaraju_scc(&g) {
             let first = scc.iter().copied().min().expect("components are never empty");
             if scc.len() > 1 || g.contains_edge(first, first) {
                 cycles.push(cycle_through(&g, &scc, first));
