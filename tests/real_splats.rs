@@ -70,7 +70,8 @@ fn every_real_splat_loads_with_its_count() {
 fn lod_tiles_have_zero_higher_bands_and_fruit_drops_ignores_its_transform() {
     let (g, _) = load("splats/lod5_tile_0.ply");
     let k = g.coeffs_per_channel();
-    let nonzero = (0..g.len()).flat_map(|i| (3..k * 3).map(move |j| (i, j))).filter(|&(i, j)| g.sh[i * k * 3 + j] != 0.0).count();
+    let nonzero =
+        (0..g.len()).flat_map(|i| (3..k * 3).map(move |j| (i, j))).filter(|&(i, j)| g.sh[i * k * 3 + j] != 0.0).count();
     assert_eq!(nonzero, 0, "SOURCES.md says the higher SH bands of the LoD tiles are zero");
     let (g, _) = load("fruit_drops/fruit_drops_minimal.ply");
     assert!(g.sh.iter().any(|&v| v != 0.0));

@@ -28,7 +28,9 @@ fn random_gaussians(n: usize, sh_degree: u32, seed: u64) -> Gaussians {
         sh_degree,
         means: (0..n).map(|_| [r.uniform(-5.0, 5.0), r.uniform(-5.0, 5.0), r.uniform(-5.0, 5.0)]).collect(),
         log_scales: (0..n).map(|_| [r.uniform(-6.0, -1.0), r.uniform(-6.0, -1.0), r.uniform(-6.0, -1.0)]).collect(),
-        rotations: (0..n).map(|_| [r.uniform(-1.0, 1.0), r.uniform(-1.0, 1.0), r.uniform(-1.0, 1.0), r.uniform(0.1, 1.0)]).collect(),
+        rotations: (0..n)
+            .map(|_| [r.uniform(-1.0, 1.0), r.uniform(-1.0, 1.0), r.uniform(-1.0, 1.0), r.uniform(0.1, 1.0)])
+            .collect(),
         opacity_logits: (0..n).map(|_| r.uniform(-4.0, 4.0)).collect(),
         sh: (0..n * k * 3).map(|j| if j % (k * 3) < 3 { r.uniform(-1.5, 1.5) } else { r.uniform(-0.3, 0.3) }).collect(),
     }
@@ -72,7 +74,8 @@ enum Enc {
 /// the vertices.
 fn handmade_ply(g: &Gaussians, enc: Enc, seed: u64) -> Vec<u8> {
     let mut r = Rng(seed | 1);
-    let mut props: Vec<(String, bool)> = splat::inria::property_names(g.sh_degree).into_iter().map(|n| (n, false)).collect();
+    let mut props: Vec<(String, bool)> =
+        splat::inria::property_names(g.sh_degree).into_iter().map(|n| (n, false)).collect();
     props.push(("transform".into(), false));
     props.push(("red".into(), false));
     for i in (1..props.len()).rev() {
@@ -87,10 +90,18 @@ fn handmade_ply(g: &Gaussians, enc: Enc, seed: u64) -> Vec<u8> {
         Enc::Big => "binary_big_endian",
         Enc::Little => "binary_little_endian",
     };
-    let mut h = format!("ply\nformat {format} 1.0\ncomment made by a test\nelement camera 1\nproperty float fov\nproperty list uchar int ids\n");
+    let mut h = format!(
+        "ply\nformat {format} 1.0\ncomment made by a test\nelement camera 1\nproperty float fov\nproperty list uchar int ids\n"
+    );
     writeln!(h, "element vertex {}", g.len()).unwrap();
     for (name, double) in &props {
-        let ty = if name == "red" { "uchar" } else if *double { "double" } else { "float" };
+        let ty = if name == "red" {
+            "uchar"
+        } else if *double {
+            "double"
+        } else {
+            "float"
+        };
         writeln!(h, "property {ty} {name}").unwrap();
     }
     h.push_str("element face 1\nproperty list uchar int vertex_indices\nend_header\n");
@@ -162,7 +173,10 @@ fn ply_round_trip_is_bit_exact_for_every_sh_degree() {
         let props: Vec<&str> = header.lines().filter_map(|l| l.strip_prefix("property float ")).collect();
         assert_eq!(props[..9], ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]);
         assert_eq!(props.len(), 17 + 3 * (sh_coeffs(degree) - 1));
-        assert_eq!(props[props.len() - 8..], ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]);
+        assert_eq!(
+            props[props.len() - 8..],
+            ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+        );
         assert!(header.contains("format binary_little_endian 1.0"));
     }
 }
@@ -242,7 +256,10 @@ fn splat_written_by_iceg_round_trips_through_ply_byte_identically() {
         for a in 0..3 {
             assert!((from_splat.log_scales[i][a] - g.log_scales[i][a]).abs() < 1e-5);
             let c = |dc: f32| 0.5 + 0.282_094_8 * dc;
-            assert!((c(from_splat.sh[i * 3 + a]).clamp(0.0, 1.0) - c(g.sh[i * 27 + a]).clamp(0.0, 1.0)).abs() <= 0.5 / 255.0 + 1e-6);
+            assert!(
+                (c(from_splat.sh[i * 3 + a]).clamp(0.0, 1.0) - c(g.sh[i * 27 + a]).clamp(0.0, 1.0)).abs()
+                    <= 0.5 / 255.0 + 1e-6
+            );
         }
         let alpha = |l: f32| 1.0 / (1.0 + (-l).exp());
         assert!((alpha(from_splat.opacity_logits[i]) - alpha(g.opacity_logits[i])).abs() <= 0.5 / 255.0 + 1e-6);
@@ -268,7 +285,10 @@ fn assert_close_after_quantisation(g: &Gaussians, back: &Gaussians, what: &str) 
             assert!(d <= 0.5 / (0.15 * 255.0) + 1e-5, "{what}: dc {i}: {d}");
         }
         let alpha = |l: f32| 1.0 / (1.0 + (-l).exp());
-        assert!((alpha(back.opacity_logits[i]) - alpha(g.opacity_logits[i])).abs() <= 0.5 / 255.0 + 1e-6, "{what}: alpha {i}");
+        assert!(
+            (alpha(back.opacity_logits[i]) - alpha(g.opacity_logits[i])).abs() <= 0.5 / 255.0 + 1e-6,
+            "{what}: alpha {i}"
+        );
         assert!(quat_dot(back.rotations[i], g.rotations[i]) > 0.9995, "{what}: rotation {i}");
         for kk in 1..k {
             for c in 0..3 {
@@ -321,7 +341,20 @@ fn spz_stores_rub_axes() {
 fn compressed_ply(n: usize, with_sh: bool) -> (Vec<u8>, Vec<[f32; 3]>) {
     let chunks = n.div_ceil(256);
     let mut h = format!("ply\nformat binary_little_endian 1.0\nelement chunk {chunks}\n");
-    for p in ["min_x", "min_y", "min_z", "max_x", "max_y", "max_z", "min_scale_x", "min_scale_y", "min_scale_z", "max_scale_x", "max_scale_y", "max_scale_z"] {
+    for p in [
+        "min_x",
+        "min_y",
+        "min_z",
+        "max_x",
+        "max_y",
+        "max_z",
+        "min_scale_x",
+        "min_scale_y",
+        "min_scale_z",
+        "max_scale_x",
+        "max_scale_y",
+        "max_scale_z",
+    ] {
         writeln!(h, "property float {p}").unwrap();
     }
     writeln!(h, "element vertex {n}").unwrap();
@@ -474,7 +507,9 @@ fn bad_values_and_layouts_are_clear_errors() {
     let ply = encode(&g, SplatFormat::Ply);
     let end = ply.windows(11).position(|w| w == b"end_header\n").unwrap();
     let header = String::from_utf8_lossy(&ply[..end]).into_owned();
-    let mut bad = header.replacen("property float f_rest_8\n", "property float f_rest_8\nproperty float f_rest_9\n", 1).into_bytes();
+    let mut bad = header
+        .replacen("property float f_rest_8\n", "property float f_rest_8\nproperty float f_rest_9\n", 1)
+        .into_bytes();
     bad.extend_from_slice(&ply[end..]);
     bad.extend_from_slice(&[0; 8]);
     let err = format!("{:#}", read_bytes(&bad, "rest.ply").unwrap_err());
@@ -516,7 +551,10 @@ fn write_is_atomic_and_never_touches_other_files() {
     // Replacing an existing file goes through a rename; no temporary is left behind.
     splat::write(&out, &loaded, SplatFormat::Splat).unwrap();
     assert_eq!(std::fs::metadata(&out).unwrap().len(), 320);
-    let names: Vec<String> = std::fs::read_dir(dir.path().join("nested")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    let names: Vec<String> = std::fs::read_dir(dir.path().join("nested"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
     assert_eq!(names, ["out.spz"]);
     // A failed write leaves the old file as it was.
     let mut bad = loaded.clone();

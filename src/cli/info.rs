@@ -58,11 +58,16 @@ fn human(v: &serde_json::Value) -> String {
     let mut out = String::new();
     let line = |out: &mut String, k: &str, val: String| out.push_str(&format!("{k:<11} {val}\n"));
     line(&mut out, "file", v["file"].as_str().unwrap_or("").to_string());
-    line(&mut out, "format", format!("{} ({})", v["format_description"].as_str().unwrap_or(""), v["format"].as_str().unwrap_or("")));
+    line(
+        &mut out,
+        "format",
+        format!("{} ({})", v["format_description"].as_str().unwrap_or(""), v["format"].as_str().unwrap_or("")),
+    );
     line(&mut out, "gaussians", v["count"].to_string());
     line(&mut out, "sh degree", v["sh_degree"].to_string());
     let vec3 = |x: &serde_json::Value| -> String {
-        let parts: Vec<String> = x.as_array().into_iter().flatten().map(|c| format!("{:.4}", c.as_f64().unwrap_or(f64::NAN))).collect();
+        let parts: Vec<String> =
+            x.as_array().into_iter().flatten().map(|c| format!("{:.4}", c.as_f64().unwrap_or(f64::NAN))).collect();
         format!("({})", parts.join(", "))
     };
     if !v["bounds"].is_null() {

@@ -47,7 +47,10 @@ file, by `format` or the path's extension; atomically (temp file, then rename)."
         let format = Self::format(p).map_err(|e| ("path".to_string(), e.to_string()))?;
         if !format.can_write() {
             let field = if p.format.is_some() { "format" } else { "path" };
-            return Err((field.into(), format!("writing {} is not supported; use ply, splat or spz", format.description())));
+            return Err((
+                field.into(),
+                format!("writing {} is not supported; use ply, splat or spz", format.description()),
+            ));
         }
         Ok(())
     }

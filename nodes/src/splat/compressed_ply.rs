@@ -20,8 +20,18 @@ use super::{Gaussians, sh_coeffs};
 pub const CHUNK_SIZE: usize = 256;
 
 const CHUNK_RANGES: [&str; 12] = [
-    "min_x", "min_y", "min_z", "max_x", "max_y", "max_z", "min_scale_x", "min_scale_y", "min_scale_z", "max_scale_x",
-    "max_scale_y", "max_scale_z",
+    "min_x",
+    "min_y",
+    "min_z",
+    "max_x",
+    "max_y",
+    "max_z",
+    "min_scale_x",
+    "min_scale_y",
+    "min_scale_z",
+    "max_scale_x",
+    "max_scale_y",
+    "max_scale_z",
 ];
 const CHUNK_COLORS: [&str; 6] = ["min_r", "min_g", "min_b", "max_r", "max_g", "max_b"];
 const PACKED: [&str; 4] = ["packed_position", "packed_rotation", "packed_scale", "packed_color"];
@@ -99,7 +109,8 @@ pub fn read(ply: &PlyFile) -> Result<Gaussians> {
             let cols = (0..count)
                 .map(|j| {
                     let name = format!("f_rest_{j}");
-                    let col = sh.column(&name).with_context(|| format!("compressed PLY 'sh' element lacks '{name}'"))?;
+                    let col =
+                        sh.column(&name).with_context(|| format!("compressed PLY 'sh' element lacks '{name}'"))?;
                     ensure!(col.ty.is_integer(), "compressed PLY '{name}' must be a byte");
                     Ok((0..n).map(|i| sh.get_f64(col, i) as u8).collect::<Vec<u8>>())
                 })

@@ -23,7 +23,8 @@ pub enum SplatFormat {
 }
 
 impl SplatFormat {
-    pub const ALL: [SplatFormat; 4] = [SplatFormat::Ply, SplatFormat::Splat, SplatFormat::Spz, SplatFormat::CompressedPly];
+    pub const ALL: [SplatFormat; 4] =
+        [SplatFormat::Ply, SplatFormat::Splat, SplatFormat::Spz, SplatFormat::CompressedPly];
 
     /// Name as used in params and `iceg info --json`.
     pub fn name(self) -> &'static str {
@@ -89,7 +90,9 @@ pub fn detect(bytes: &[u8], path: &Path) -> Result<SplatFormat> {
     let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
     match ext.as_deref() {
         Some("splat") => Ok(SplatFormat::Splat),
-        Some("ksplat") => bail!("unsupported format: .ksplat (mkkellogg GaussianSplats3D) is not read by iceg; convert it to .ply"),
+        Some("ksplat") => {
+            bail!("unsupported format: .ksplat (mkkellogg GaussianSplats3D) is not read by iceg; convert it to .ply")
+        }
         Some("sog") => bail!("unsupported format: .sog (PlayCanvas SOGS) is not read by iceg; convert it to .ply"),
         _ => bail!(
             "unknown splat format: no PLY ('ply') or SPZ (gzip / 'NGSP') magic, and the name does not end in .splat"

@@ -79,7 +79,8 @@ fn read_vertex(v: &ElementData, sh_degree: u32) -> Result<Gaussians> {
 
 /// INRIA property names in file order for a degree.
 pub fn property_names(sh_degree: u32) -> Vec<String> {
-    let mut names: Vec<String> = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"].map(String::from).into();
+    let mut names: Vec<String> =
+        ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"].map(String::from).into();
     names.extend((0..3 * (sh_coeffs(sh_degree) - 1)).map(|j| format!("f_rest_{j}")));
     names.extend(["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"].map(String::from));
     names

@@ -74,7 +74,9 @@ pub fn encode(g: &Gaussians, format: SplatFormat, w: &mut dyn Write) -> Result<(
         SplatFormat::Ply => inria::write(w, g),
         SplatFormat::Splat => splat_file::write(w, g),
         SplatFormat::Spz => spz::write(w, g, SpzVersion::V3),
-        SplatFormat::CompressedPly => bail!("writing PlayCanvas compressed PLY is not supported; write .ply, .splat or .spz"),
+        SplatFormat::CompressedPly => {
+            bail!("writing PlayCanvas compressed PLY is not supported; write .ply, .splat or .spz")
+        }
     }
 }
 
@@ -83,7 +85,11 @@ pub fn encode(g: &Gaussians, format: SplatFormat, w: &mut dyn Write) -> Result<(
 /// existing file at `path` is replaced whole, never modified in place.
 pub fn write(path: &Path, g: &Gaussians, format: SplatFormat) -> Result<()> {
     let name = path.display();
-    ensure!(format.can_write(), "{name}: writing {} is not supported; write .ply, .splat or .spz", format.description());
+    ensure!(
+        format.can_write(),
+        "{name}: writing {} is not supported; write .ply, .splat or .spz",
+        format.description()
+    );
     validate(g).with_context(|| format!("{name}: refusing to write invalid Gaussians"))?;
     ensure!(!path.is_dir(), "{name} is a folder");
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));

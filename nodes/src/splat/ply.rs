@@ -167,7 +167,10 @@ pub fn parse_header(bytes: &[u8]) -> Result<Header> {
                         _ => bail!("{}: bad list property types", at()),
                     }
                 } else {
-                    PropertyType::Scalar(ScalarType::parse(first).with_context(|| format!("{}: unknown property type '{first}'", at()))?)
+                    PropertyType::Scalar(
+                        ScalarType::parse(first)
+                            .with_context(|| format!("{}: unknown property type '{first}'", at()))?,
+                    )
                 };
                 let name = words.next().with_context(|| format!("{}: property without a name", at()))?;
                 ensure!(
@@ -307,7 +310,12 @@ impl<'a> PlyFile<'a> {
                             )
                         })?;
                         let data = &bytes[pos..pos + need];
-                        elements.push(Some(ElementData { decl: decl.clone(), stride, big_endian, bytes: Cow::Borrowed(data) }));
+                        elements.push(Some(ElementData {
+                            decl: decl.clone(),
+                            stride,
+                            big_endian,
+                            bytes: Cow::Borrowed(data),
+                        }));
                         pos += need;
                     } else {
                         pos = skip_binary_lists(decl, bytes, pos, big_endian)?;

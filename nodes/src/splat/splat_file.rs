@@ -15,7 +15,9 @@ use std::io::Write;
 
 use anyhow::{Result, ensure};
 
-use super::quant::{alpha_to_logit, color_to_dc, dc_to_color, linear_to_log_scale, log_to_linear_scale, sigmoid, unorm8};
+use super::quant::{
+    alpha_to_logit, color_to_dc, dc_to_color, linear_to_log_scale, log_to_linear_scale, sigmoid, unorm8,
+};
 use super::{Gaussians, sh_coeffs};
 
 pub const BYTES_PER_SPLAT: usize = 32;

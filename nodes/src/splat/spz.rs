@@ -104,10 +104,7 @@ impl Sizes {
 
 fn check_count(count: usize, file_len: usize) -> Result<()> {
     let limit = (file_len as u64).saturating_mul(MAX_EXPANSION) / 9;
-    ensure!(
-        (count as u64) <= limit,
-        "spz header claims {count} Gaussians, more than a {file_len}-byte file can hold"
-    );
+    ensure!((count as u64) <= limit, "spz header claims {count} Gaussians, more than a {file_len}-byte file can hold");
     Ok(())
 }
 
@@ -183,7 +180,8 @@ fn decode_v4(h: &Header, bytes: &[u8]) -> Result<Gaussians> {
     }
     let mut it = streams.iter().map(Vec::as_slice);
     let mut next = |len: usize| if len == 0 { &[][..] } else { it.next().unwrap_or(&[]) };
-    let (p, a, c, sc, r, sh) = (next(s.positions), next(s.alphas), next(s.colors), next(s.scales), next(s.rotations), next(s.sh));
+    let (p, a, c, sc, r, sh) =
+        (next(s.positions), next(s.alphas), next(s.colors), next(s.scales), next(s.rotations), next(s.sh));
     decode(h, p, a, c, sc, r, sh)
 }
 
@@ -196,7 +194,15 @@ fn unzstd(frame: &[u8], want: usize) -> Result<Vec<u8>> {
     Ok(out)
 }
 
-fn decode(h: &Header, pos: &[u8], alpha: &[u8], color: &[u8], scale: &[u8], rot: &[u8], sh_bytes: &[u8]) -> Result<Gaussians> {
+fn decode(
+    h: &Header,
+    pos: &[u8],
+    alpha: &[u8],
+    color: &[u8],
+    scale: &[u8],
+    rot: &[u8],
+    sh_bytes: &[u8],
+) -> Result<Gaussians> {
     let n = h.count;
     let k = sh_coeffs(h.sh_degree);
     let step = 0.5f64.powi(h.fractional_bits as i32);
@@ -309,7 +315,12 @@ pub fn write(w: &mut dyn Write, g: &Gaussians, version: SpzVersion) -> Result<()
     ensure!(n <= u32::MAX as usize, "{n} Gaussians do not fit an spz count");
     let fb = fractional_bits_for(g)?;
     let k = g.coeffs_per_channel();
-    let h = Header { version: if version == SpzVersion::V3 { 3 } else { 4 }, count: n, sh_degree: g.sh_degree, fractional_bits: fb };
+    let h = Header {
+        version: if version == SpzVersion::V3 { 3 } else { 4 },
+        count: n,
+        sh_degree: g.sh_degree,
+        fractional_bits: fb,
+    };
     let s = h.sizes();
     let (mut pos, mut alpha, mut color, mut scale, mut rot, mut sh) = (
         Vec::with_capacity(s.positions),
