@@ -595,3 +595,37 @@ fn iceg_info_prints_facts_and_fails_with_exit_codes() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("bad.spz"));
     assert_eq!(iceg(&["info".as_ref()]).status.code(), Some(2));
 }
+
+#[test]
+fn corrupted_bytes_never_panic() {
+    let g = random_gaussians(12, 2, 80);
+    let mut v4 = Vec::new();
+    splat::spz::write(&mut v4, &g, splat::spz::SpzVersion::V4).unwrap();
+    let files: Vec<(&str, Vec<u8>)> = vec![
+        ("c.ply", encode(&g, SplatFormat::Ply)),
+        ("c.ply", handmade_ply(&g, Enc::Ascii, 81)),
+        ("c.ply", handmade_ply(&g, Enc::Big, 82)),
+        ("c.splat", encode(&g, SplatFormat::Splat)),
+        ("c.spz", encode(&g, SplatFormat::Spz)),
+        ("c.spz", v4),
+        ("c.ply", compressed_ply(20, true).0),
+    ];
+    let mut r = Rng(83);
+    for (name, bytes) in &files {
+        for _ in 0..300 {
+            let mut b = bytes.clone();
+            for _ in 0..1 + r.next() % 4 {
+                // Bias towards the header, where counts and offsets live.
+                let limit = if r.next() % 2 == 0 { b.len().min(64) } else { b.len() };
+                let at = r.next() as usize % limit;
+                b[at] = match r.next() % 3 {
+                    0 => 0xff,
+                    1 => 0,
+                    _ => r.next() as u8,
+                };
+            }
+            let outcome = std::panic::catch_unwind(|| read_bytes(&b, name).map(|_| ()));
+            assert!(outcome.is_ok(), "{name}: a corrupted file made the reader panic");
+        }
+    }
+}

@@ -7,7 +7,7 @@ use std::io::Write;
 
 use anyhow::{Context, Result, bail, ensure};
 
-use super::ply::{ElementData, PlyFile};
+use super::ply::{Column, ElementData, PlyFile};
 use super::{Gaussians, sh_coeffs};
 
 const REQUIRED: [&str; 14] = [
@@ -48,33 +48,40 @@ pub fn read(ply: &PlyFile) -> Result<Gaussians> {
 fn read_vertex(v: &ElementData, sh_degree: u32) -> Result<Gaussians> {
     let n = v.len();
     let col = |name: &str| v.column(name).with_context(|| format!("missing property '{name}'"));
-    let triple = |names: [&str; 3]| -> Result<Vec<[f32; 3]>> {
-        let c = [col(names[0])?, col(names[1])?, col(names[2])?];
-        Ok((0..n).map(|i| c.map(|c| v.get_f32(c, i))).collect())
-    };
-    let means = triple(["x", "y", "z"])?;
-    let log_scales = triple(["scale_0", "scale_1", "scale_2"])?;
-    let rc = [col("rot_0")?, col("rot_1")?, col("rot_2")?, col("rot_3")?];
-    let rotations = (0..n).map(|i| rc.map(|c| v.get_f32(c, i))).collect();
-    let oc = col("opacity")?;
-    let opacity_logits = (0..n).map(|i| v.get_f32(oc, i)).collect();
-
+    let cols = |names: &[&str]| names.iter().map(|name| col(name)).collect::<Result<Vec<_>>>();
+    let (pos, scale, rot, opacity) = (
+        cols(&["x", "y", "z"])?,
+        cols(&["scale_0", "scale_1", "scale_2"])?,
+        cols(&["rot_0", "rot_1", "rot_2", "rot_3"])?,
+        col("opacity")?,
+    );
+    // Source column of each SH value in our order (coefficient-major, channel
+    // innermost); f_rest is channel-major: red's higher coefficients, then green's, then blue's.
     let k = sh_coeffs(sh_degree);
-    let mut sh = vec![0f32; n * k * 3];
-    for c in 0..3 {
-        let dc = col(&format!("f_dc_{c}"))?;
-        for i in 0..n {
-            sh[i * k * 3 + c] = v.get_f32(dc, i);
-        }
-        // f_rest is channel-major: all of red's higher coefficients, then green's, then blue's.
-        for kk in 1..k {
-            let rest = col(&format!("f_rest_{}", c * (k - 1) + kk - 1))?;
-            for i in 0..n {
-                sh[(i * k + kk) * 3 + c] = v.get_f32(rest, i);
-            }
+    let mut sh_cols = Vec::with_capacity(k * 3);
+    for kk in 0..k {
+        for c in 0..3 {
+            sh_cols.push(if kk == 0 { col(&format!("f_dc_{c}"))? } else { col(&format!("f_rest_{}", c * (k - 1) + kk - 1))? });
         }
     }
-    Ok(Gaussians { sh_degree, means, log_scales, rotations, opacity_logits, sh })
+    let mut g = Gaussians {
+        sh_degree,
+        means: Vec::with_capacity(n),
+        log_scales: Vec::with_capacity(n),
+        rotations: Vec::with_capacity(n),
+        opacity_logits: Vec::with_capacity(n),
+        sh: Vec::with_capacity(n * k * 3),
+    };
+    // Record by record: the file is row-major, so this reads it once, in order.
+    for i in 0..n {
+        let get = |c: &Column| v.get_f32(*c, i);
+        g.means.push([get(&pos[0]), get(&pos[1]), get(&pos[2])]);
+        g.log_scales.push([get(&scale[0]), get(&scale[1]), get(&scale[2])]);
+        g.rotations.push([get(&rot[0]), get(&rot[1]), get(&rot[2]), get(&rot[3])]);
+        g.opacity_logits.push(get(&opacity));
+        g.sh.extend(sh_cols.iter().map(get));
+    }
+    Ok(g)
 }
 
 /// INRIA property names in file order for a degree.

@@ -418,6 +418,9 @@ fn ascii_element<'a>(decl: &ElementDecl, tokens: &mut AsciiTokens) -> Result<Opt
         }
         return Ok(None);
     };
+    if decl.properties.is_empty() {
+        return Ok(Some(ElementData { decl: decl.clone(), stride: 0, big_endian: false, bytes: Cow::Owned(Vec::new()) }));
+    }
     // Every value takes at least one character and a separator.
     let values = decl.count.checked_mul(decl.properties.len()).unwrap_or(usize::MAX);
     ensure!(

@@ -363,7 +363,7 @@ pub fn write(w: &mut dyn Write, g: &Gaussians, version: SpzVersion) -> Result<()
     match version {
         SpzVersion::V3 => {
             header.push(0);
-            let mut enc = flate2::write::GzEncoder::new(w, flate2::Compression::default());
+            let mut enc = flate2::write::GzEncoder::new(w, flate2::Compression::fast());
             enc.write_all(&header)?;
             for b in &blocks {
                 enc.write_all(b)?;
