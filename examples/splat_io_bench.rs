@@ -46,9 +46,11 @@ fn main() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     println!("synthetic scene: {n} Gaussians, SH degree {degree}");
     println!("{:<8} {:>10} {:>10} {:>12} {:>12}", "format", "MB", "write s", "read s", "read M/s");
-    for (label, format, name) in
-        [("ply", SplatFormat::Ply, "a.ply"), ("splat", SplatFormat::Splat, "a.splat"), ("spz v3", SplatFormat::Spz, "a.spz")]
-    {
+    for (label, format, name) in [
+        ("ply", SplatFormat::Ply, "a.ply"),
+        ("splat", SplatFormat::Splat, "a.splat"),
+        ("spz v3", SplatFormat::Spz, "a.spz"),
+    ] {
         let path = dir.path().join(name);
         let w = best(|| splat::write(&path, &g, format).unwrap());
         let r = best(|| splat::read(&path).unwrap());

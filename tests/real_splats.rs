@@ -2,6 +2,8 @@
 //! with the right count and plausible values, the minimal.* fixtures agree,
 //! and `iceg info --json` reports them.
 
+#![allow(clippy::needless_range_loop)]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

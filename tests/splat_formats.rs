@@ -1,6 +1,9 @@
 //! Splat file formats on synthetic scenes: round trips, PLY variants written
 //! here by hand, and malformed files (which must be errors, never panics).
 
+// Bit fields are spelled out in full, zeros included.
+#![allow(clippy::identity_op, clippy::needless_range_loop)]
+
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -83,7 +86,7 @@ fn handmade_ply(g: &Gaussians, enc: Enc, seed: u64) -> Vec<u8> {
     }
     // Doubles for about a quarter of the properties; `red` is a uchar.
     for p in props.iter_mut() {
-        p.1 = r.next() % 4 == 0;
+        p.1 = r.next().is_multiple_of(4);
     }
     let format = match enc {
         Enc::Ascii => "ascii",
@@ -195,7 +198,7 @@ fn splat_bits(g: &Gaussians) -> Vec<u32> {
 fn f_rest_is_channel_major_in_the_file() {
     let mut g = random_gaussians(1, 1, 3);
     g.sh = vec![0.0; 12];
-    g.sh[(1) * 3 + 1] = 7.0; // coefficient 1, green
+    g.sh[3 + 1] = 7.0; // coefficient 1, green
     let bytes = encode(&g, SplatFormat::Ply);
     let data = &bytes[bytes.len() - (17 + 9) * 4..];
     let f = |j: usize| f32::from_le_bytes(data[j * 4..j * 4 + 4].try_into().unwrap());
@@ -616,7 +619,7 @@ fn corrupted_bytes_never_panic() {
             let mut b = bytes.clone();
             for _ in 0..1 + r.next() % 4 {
                 // Bias towards the header, where counts and offsets live.
-                let limit = if r.next() % 2 == 0 { b.len().min(64) } else { b.len() };
+                let limit = if r.next().is_multiple_of(2) { b.len().min(64) } else { b.len() };
                 let at = r.next() as usize % limit;
                 b[at] = match r.next() % 3 {
                     0 => 0xff,

@@ -61,7 +61,11 @@ fn read_vertex(v: &ElementData, sh_degree: u32) -> Result<Gaussians> {
     let mut sh_cols = Vec::with_capacity(k * 3);
     for kk in 0..k {
         for c in 0..3 {
-            sh_cols.push(if kk == 0 { col(&format!("f_dc_{c}"))? } else { col(&format!("f_rest_{}", c * (k - 1) + kk - 1))? });
+            sh_cols.push(if kk == 0 {
+                col(&format!("f_dc_{c}"))?
+            } else {
+                col(&format!("f_rest_{}", c * (k - 1) + kk - 1))?
+            });
         }
     }
     let mut g = Gaussians {

@@ -136,7 +136,9 @@ pub fn parse_header(bytes: &[u8]) -> Result<Header> {
         let at = || format!("PLY header line {}: '{line}'", lineno + 1);
         match words.next() {
             None => continue,
-            Some("comment" | "obj_info") => comments.push(line.splitn(2, ' ').nth(1).unwrap_or("").to_string()),
+            Some("comment" | "obj_info") => {
+                comments.push(line.split_once(' ').map_or("", |(_, rest)| rest).to_string())
+            }
             Some("format") => {
                 let enc = match words.next() {
                     Some("ascii") => Encoding::Ascii,
@@ -419,10 +421,15 @@ fn ascii_element<'a>(decl: &ElementDecl, tokens: &mut AsciiTokens) -> Result<Opt
         return Ok(None);
     };
     if decl.properties.is_empty() {
-        return Ok(Some(ElementData { decl: decl.clone(), stride: 0, big_endian: false, bytes: Cow::Owned(Vec::new()) }));
+        return Ok(Some(ElementData {
+            decl: decl.clone(),
+            stride: 0,
+            big_endian: false,
+            bytes: Cow::Owned(Vec::new()),
+        }));
     }
     // Every value takes at least one character and a separator.
-    let values = decl.count.checked_mul(decl.properties.len()).unwrap_or(usize::MAX);
+    let values = decl.count.saturating_mul(decl.properties.len());
     ensure!(
         values <= tokens.left() / 2 + 1,
         "element '{}' declares {} records but the file is too short to hold them",

@@ -25,7 +25,7 @@ pub const BYTES_PER_SPLAT: usize = 32;
 pub fn read(bytes: &[u8]) -> Result<Gaussians> {
     ensure!(!bytes.is_empty(), ".splat file is empty");
     ensure!(
-        bytes.len() % BYTES_PER_SPLAT == 0,
+        bytes.len().is_multiple_of(BYTES_PER_SPLAT),
         ".splat file is {} bytes, not a multiple of {BYTES_PER_SPLAT} (truncated or not a .splat file)",
         bytes.len()
     );

@@ -57,8 +57,8 @@ impl<T: Copy + Into<f64>> Gaussians<T> {
         let first = self.means.first()?;
         let mut b = Bounds { min: first.map(|v| v.into() as f32), max: first.map(|v| v.into() as f32) };
         for m in &self.means {
-            for a in 0..3 {
-                let v = m[a].into() as f32;
+            for (a, &v) in m.iter().enumerate() {
+                let v = v.into() as f32;
                 b.min[a] = b.min[a].min(v);
                 b.max[a] = b.max[a].max(v);
             }
