@@ -15,6 +15,8 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::orbit_views::OrbitViews>::shared(),
         Kind::<kinds::sample_views::SampleViews>::shared(),
         Kind::<kinds::render_views::RenderViews>::shared(),
+        Kind::<kinds::load_splat::LoadSplat>::shared(),
+        Kind::<kinds::save_splat::SaveSplat>::shared(),
     ]
 }
 

@@ -5,6 +5,8 @@ pub mod load_image;
 pub mod load_views;
 pub mod orbit_views;
 pub mod render_views;
+pub mod load_splat;
 pub mod resize;
 pub mod sample_views;
 pub mod save_image;
+pub mod save_splat;
