@@ -39,6 +39,15 @@ fn evaluated(saved: &CpuSaved<f32>, width: u32) -> u64 {
     total
 }
 
+/// Process CPU time (all threads) in ms, from /proc/self/stat (10 ms ticks): on a shared
+/// machine this is the honest figure, wall time includes waiting for a core.
+fn cpu_ms() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<f64> = after.split_whitespace().map(|v| v.parse().unwrap_or(0.0)).collect();
+    if f.len() < 13 { f64::NAN } else { (f[11] + f[12]) * 10.0 }
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -55,23 +64,27 @@ fn main() {
     let sizes: &[u32] = if quick { &[256] } else { &[256, 800] };
     let counts: &[usize] = if quick { &[10_000, 100_000] } else { &[10_000, 100_000, 1_000_000] };
     println!("threads {}, overdraw {OVERDRAW}, SH degree 3, median of {reps}", rayon::current_num_threads());
-    println!("| image | Gaussians | forward ms | fwd+bwd ms | pairs | walked M | evaluated M | fwd Meval/s (walked) | fwd Meval/s (evaluated) |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!(
+        "| image | Gaussians | fwd wall ms | fwd+bwd wall ms | fwd CPU ms | fwd+bwd CPU ms | pairs | walked M | evaluated M | fwd Meval/CPU-s (walked) | (evaluated) |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     let settings = RenderSettings { background: [0.0; 3], active_sh_degree: None };
     for &size in sizes {
         let cam = camera(size, size, size as f64 * 0.9);
         for &n in counts {
             let g = random_gaussians(&cam, &SceneSpec::covering(&cam, n, OVERDRAW, 3), 1).map(|v| v as f32);
             let v_color: Vec<f32> = (0..(size * size * 3) as usize).map(|i| ((i % 7) as f32 - 3.0) * 1e-3).collect();
-            let (mut fwd, mut both) = (Vec::new(), Vec::new());
+            let (mut fwd, mut both, mut fwd_cpu, mut both_cpu) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
             let mut stats = None;
             for _ in 0..reps {
-                let t0 = Instant::now();
+                let (t0, c0) = (Instant::now(), cpu_ms());
                 let (img, saved) = CpuRasterizer.forward(&g, &cam, &settings, None);
-                let t1 = Instant::now();
+                let (t1, c1) = (Instant::now(), cpu_ms());
                 let grads = OutputGrads { color: &v_color, alpha: None, features: None };
                 let out = CpuRasterizer.backward(&g, &cam, &settings, None, &saved, &grads);
-                let t2 = Instant::now();
+                let (t2, c2) = (Instant::now(), cpu_ms());
+                fwd_cpu.push(c1 - c0);
+                both_cpu.push(c2 - c0);
                 std::hint::black_box((&img.color, &out.params.means));
                 fwd.push((t1 - t0).as_secs_f64() * 1e3);
                 both.push((t2 - t0).as_secs_f64() * 1e3);
@@ -81,13 +94,13 @@ fn main() {
                 });
             }
             let (pairs, walked, eval) = stats.unwrap();
-            let (f, b) = (median(fwd), median(both));
+            let (f, b, fc, bc) = (median(fwd), median(both), median(fwd_cpu), median(both_cpu));
             println!(
-                "| {size}x{size} | {n} | {f:.1} | {b:.1} | {pairs} | {:.1} | {:.1} | {:.0} | {:.0} |",
+                "| {size}x{size} | {n} | {f:.1} | {b:.1} | {fc:.0} | {bc:.0} | {pairs} | {:.1} | {:.1} | {:.0} | {:.0} |",
                 walked as f64 / 1e6,
                 eval as f64 / 1e6,
-                walked as f64 / f / 1e3,
-                eval as f64 / f / 1e3
+                walked as f64 / fc / 1e3,
+                eval as f64 / fc / 1e3
             );
         }
     }
