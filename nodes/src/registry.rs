@@ -11,6 +11,7 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::resize::Resize>::shared(),
         Kind::<kinds::hsv_recolor::HsvRecolor>::shared(),
         Kind::<kinds::save_image::SaveImage>::shared(),
+        Kind::<kinds::train::Train>::shared(),
     ]
 }
 

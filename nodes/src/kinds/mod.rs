@@ -4,3 +4,4 @@ pub mod hsv_recolor;
 pub mod load_image;
 pub mod resize;
 pub mod save_image;
+pub mod train;

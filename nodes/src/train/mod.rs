@@ -4,5 +4,6 @@ pub mod adam;
 pub mod densify;
 pub mod init;
 pub mod loss;
+pub mod session;
 pub mod ssim;
 pub mod trainer;

@@ -1,0 +1,255 @@
+use anyhow::Result;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::artifact::{ArtifactType, View};
+use crate::imaging::color::Color;
+use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::raster::Rasterizer;
+use crate::splat::Gaussians;
+use crate::train::session::{self, SessionOptions, Start};
+
+/// Params of `train`.
+#[derive(Serialize, Deserialize, JsonSchema, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TrainParams {
+    /// Optimisation steps (one view each).
+    #[schemars(range(min = 1, max = 1000000))]
+    #[serde(default = "default_iters")]
+    pub iters: u64,
+    /// Seeds the view order, the random start and split sampling.
+    #[serde(default)]
+    pub seed: u64,
+    /// Train colour only: positions, scales, rotations and opacity stay fixed.
+    #[serde(default)]
+    pub freeze_geometry: bool,
+    /// Multiplies every learning rate (INRIA defaults).
+    #[serde(default = "one")]
+    pub lr_scale: f64,
+    /// SSIM weight in L_GS = (1 - lambda) L1 + lambda (1 - SSIM).
+    #[schemars(range(min = 0.0, max = 1.0))]
+    #[serde(default = "default_lambda")]
+    pub lambda: f32,
+    /// Background behind the Gaussians; RGBA targets are composited over it.
+    #[serde(default = "black")]
+    pub background: Color,
+    /// INRIA density control: clone, split, prune, opacity reset (not with freeze_geometry).
+    #[serde(default)]
+    pub densify: bool,
+    /// Upper bound on the Gaussian count while densifying.
+    #[serde(default = "default_max_gaussians")]
+    pub max_gaussians: usize,
+    /// Hold out views 0, 8, 16, ... and report their PSNR in `metrics`.
+    #[serde(default)]
+    pub holdout: bool,
+    /// Without a `splat` input: number of random start points in the cube.
+    #[serde(default = "default_random_points")]
+    pub random_points: usize,
+    /// Without a `splat` input: half the side of the start cube around the origin.
+    #[serde(default = "default_half_size")]
+    pub random_half_size: f64,
+    /// Without a `splat` input: SH degree of the new Gaussians (0..=3).
+    #[schemars(range(min = 0, max = 3))]
+    #[serde(default = "default_sh_degree")]
+    pub sh_degree: u32,
+}
+
+fn default_iters() -> u64 {
+    1000
+}
+fn one() -> f64 {
+    1.0
+}
+fn default_lambda() -> f32 {
+    0.2
+}
+fn black() -> Color {
+    Color([0.0; 3])
+}
+fn default_max_gaussians() -> usize {
+    300_000
+}
+fn default_random_points() -> usize {
+    20_000
+}
+fn default_half_size() -> f64 {
+    1.3
+}
+fn default_sh_degree() -> u32 {
+    3
+}
+
+impl TrainParams {
+    pub fn options(&self) -> SessionOptions {
+        SessionOptions {
+            iters: self.iters,
+            seed: self.seed,
+            freeze_geometry: self.freeze_geometry,
+            lr_scale: self.lr_scale,
+            lambda: self.lambda,
+            background: self.background.0,
+            densify: self.densify,
+            max_gaussians: self.max_gaussians,
+            holdout: self.holdout,
+            random_points: self.random_points,
+            random_half_size: self.random_half_size,
+            sh_degree: self.sh_degree,
+        }
+    }
+}
+
+pub struct Train;
+
+/// The node's work with any rasteriser (tests use a small stand-in).
+pub fn run_with<R: Rasterizer<f32>>(raster: &R, p: &TrainParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
+    let views = inputs.get::<Vec<View>>("views")?;
+    let start = match inputs.opt::<Gaussians>("splat")? {
+        Some(g) => Start::Splat(g),
+        None => Start::RandomCube,
+    };
+    let result = session::run(raster, start, views, &p.options(), ctx.progress)?;
+    if let Some(psnr) = result.heldout_psnr {
+        ctx.progress.log(&format!("held-out PSNR {psnr:.2} dB over {} views", result.heldout_views));
+    }
+    let metrics = result.metrics();
+    Ok(Outputs::new().with("splat", result.splat).with("metrics", metrics))
+}
+
+impl Node for Train {
+    type Params = TrainParams;
+    const NAME: &'static str = "train";
+    const VERSION: u32 = 1;
+    const DOC: &'static str = "Optimise a splat so its renders match the views' images (masks weight pixels), \
+with L_GS = (1 - lambda) L1 + lambda (1 - SSIM) and Adam at INRIA's learning rates. With a `splat` input \
+it fine-tunes (freeze_geometry keeps the shape and trains colour only); without one it trains from a \
+random cube of points, usually with densify.";
+
+    fn inputs() -> Vec<Port> {
+        vec![
+            Port::optional("splat", ArtifactType::Splat, "splat to fine-tune; absent: train from scratch"),
+            Port::required("views", ArtifactType::ViewSet, "cameras with target images and optional weight masks"),
+        ]
+    }
+    fn outputs() -> Vec<Port> {
+        vec![
+            Port::output("splat", ArtifactType::Splat, "trained splat"),
+            Port::output("metrics", ArtifactType::Json, "steps, final loss, PSNR, Gaussian count, held-out PSNR"),
+        ]
+    }
+    fn check(p: &TrainParams) -> Result<(), (String, String)> {
+        if !(p.lr_scale > 0.0 && p.lr_scale.is_finite()) {
+            return Err(("lr_scale".into(), format!("lr_scale {} must be a positive number", p.lr_scale)));
+        }
+        if !(0.0..=1.0).contains(&p.lambda) {
+            return Err(("lambda".into(), format!("lambda {} is outside 0..=1", p.lambda)));
+        }
+        if p.densify && p.freeze_geometry {
+            return Err(("densify".into(), "densify needs geometry to train; drop freeze_geometry".into()));
+        }
+        if p.sh_degree > 3 {
+            return Err(("sh_degree".into(), format!("sh_degree {} > 3", p.sh_degree)));
+        }
+        if p.iters == 0 {
+            return Err(("iters".into(), "iters must be at least 1".into()));
+        }
+        if !(p.random_half_size > 0.0 && p.random_half_size.is_finite()) {
+            return Err((
+                "random_half_size".into(),
+                format!("random_half_size {} must be positive", p.random_half_size),
+            ));
+        }
+        if p.random_points == 0 {
+            return Err(("random_points".into(), "random_points must be at least 1".into()));
+        }
+        Ok(())
+    }
+    fn run(p: &TrainParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
+        let _ = (p, inputs, ctx);
+        anyhow::bail!("the train node needs the CPU rasteriser, which is not in this build yet")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Artifact;
+    use crate::artifact::Image;
+    use crate::camera::Camera;
+    use crate::node::NoProgress;
+    use crate::raster::RenderSettings;
+    use crate::train::trainer::tests::{BlobRaster, camera_looking_at_origin};
+    use std::sync::Arc;
+
+    fn params(ron: serde_json::Value) -> TrainParams {
+        serde_json::from_value(ron).unwrap()
+    }
+
+    #[test]
+    fn defaults_and_checks() {
+        let p = params(serde_json::json!({}));
+        assert_eq!(p.iters, 1000);
+        assert_eq!(p.lambda, 0.2);
+        assert!(!p.densify && !p.freeze_geometry);
+        assert!(Train::check(&p).is_ok());
+        let bad = params(serde_json::json!({"densify": true, "freeze_geometry": true}));
+        assert_eq!(Train::check(&bad).unwrap_err().0, "densify");
+        assert_eq!(Train::check(&params(serde_json::json!({"lr_scale": 0.0}))).unwrap_err().0, "lr_scale");
+        assert!(serde_json::from_value::<TrainParams>(serde_json::json!({"iter": 5})).is_err());
+    }
+
+    #[test]
+    fn fine_tunes_colour_on_masked_rgba_views() {
+        let truth = Gaussians {
+            sh_degree: 0,
+            means: vec![[0.0, 0.0, 0.0], [0.3, -0.2, 0.1]],
+            log_scales: vec![[-3.0; 3]; 2],
+            rotations: vec![[1.0, 0.0, 0.0, 0.0]; 2],
+            opacity_logits: vec![-1.5, -2.0],
+            sh: vec![0.8, -0.5, 0.1, -0.6, 0.4, 0.9],
+        };
+        let cams: Vec<Camera> = (0..4).map(|i| camera_looking_at_origin(i as f64 * 0.4, 16)).collect();
+        let views: Vec<View> = cams
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let (r, _) = BlobRaster.forward(&truth, c, &RenderSettings::default(), None);
+                // RGBA target, opaque: compositing must keep it.
+                let data = r.color.chunks_exact(3).flat_map(|p| [p[0], p[1], p[2], 1.0]).collect();
+                let mut mask = Image::new(16, 16, 1);
+                mask.data.fill(1.0);
+                mask.data[0] = 0.0;
+                View {
+                    name: format!("v{i}"),
+                    camera: c.clone(),
+                    image: Some(Image { width: 16, height: 16, channels: 4, data }),
+                    mask: Some(mask),
+                }
+            })
+            .collect();
+        let mut start = truth.clone();
+        start.sh = vec![0.0; 6];
+        let mut inputs = Inputs::default();
+        inputs.insert("splat", Arc::new(Artifact::Splat(start.clone())));
+        inputs.insert("views", Arc::new(Artifact::ViewSet(views)));
+        let dir = tempfile::tempdir().unwrap();
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let p = params(serde_json::json!({"iters": 200, "freeze_geometry": true, "lr_scale": 8.0}));
+        let out = run_with(&BlobRaster, &p, &inputs, &ctx).unwrap();
+        let Artifact::Splat(g) = &out.map["splat"] else { panic!("splat output") };
+        let Artifact::Json(m) = &out.map["metrics"] else { panic!("metrics output") };
+        assert_eq!(g.means, start.means);
+        for (a, b) in g.sh.iter().zip(&truth.sh) {
+            assert!((a - b).abs() < 0.05, "{:?} vs {:?}", g.sh, truth.sh);
+        }
+        assert_eq!(m["steps"], 200);
+        assert!(m["train_psnr"].as_f64().unwrap() > 35.0, "{m}");
+        assert!(m["heldout_psnr"].is_null());
+
+        // A view without an image is an error naming it.
+        let mut inputs2 = Inputs::default();
+        let v = View { name: "bare".into(), camera: cams[0].clone(), image: None, mask: None };
+        inputs2.insert("views", Arc::new(Artifact::ViewSet(vec![v])));
+        let err = run_with(&BlobRaster, &p, &inputs2, &ctx).unwrap_err();
+        assert!(err.to_string().contains("'bare'"), "{err}");
+    }
+}
