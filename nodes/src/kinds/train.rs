@@ -6,6 +6,7 @@ use crate::artifact::{ArtifactType, View};
 use crate::imaging::color::Color;
 use crate::node::{Inputs, Node, Outputs, Port, RunContext};
 use crate::raster::Rasterizer;
+use crate::raster::cpu::CpuRasterizer;
 use crate::splat::Gaussians;
 use crate::train::session::{self, SessionOptions, Start};
 
@@ -164,8 +165,7 @@ random cube of points, usually with densify.";
         Ok(())
     }
     fn run(p: &TrainParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
-        let _ = (p, inputs, ctx);
-        anyhow::bail!("the train node needs the CPU rasteriser, which is not in this build yet")
+        run_with(&CpuRasterizer, p, inputs, ctx)
     }
 }
 
