@@ -130,6 +130,8 @@ pub fn run<R: Rasterizer<f32>>(
 
     let extent = trainer::scene_extent(views.iter().map(|v| &v.camera));
     let mut rng = rand_pcg::Pcg64::seed_from_u64(opts.seed ^ 0x1ce6);
+    // A given splat is already trained: all its SH bands render from the first step.
+    let fine_tune = matches!(start, Start::Splat(_));
     let mut g = match start {
         Start::Splat(g) => g.clone(),
         Start::Points(p, c) => init::from_points(p, c, opts.sh_degree)?,
@@ -140,6 +142,9 @@ pub fn run<R: Rasterizer<f32>>(
     let mut cfg = TrainConfig::new(opts.iters, opts.seed, extent);
     cfg.adam.lr = cfg.adam.lr.scaled(opts.lr_scale);
     cfg.background = opts.background.map(|v| v as f64);
+    if fine_tune {
+        cfg.sh_degree_interval = 0;
+    }
     if opts.freeze_geometry {
         cfg.adam.frozen = vec![Group::Means, Group::Scales, Group::Rotations, Group::Opacity];
     }
