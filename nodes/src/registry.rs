@@ -17,6 +17,7 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::render_views::RenderViews>::shared(),
         Kind::<kinds::load_splat::LoadSplat>::shared(),
         Kind::<kinds::save_splat::SaveSplat>::shared(),
+        Kind::<kinds::train::Train>::shared(),
     ]
 }
 

@@ -10,3 +10,4 @@ pub mod resize;
 pub mod sample_views;
 pub mod save_image;
 pub mod save_splat;
+pub mod train;
