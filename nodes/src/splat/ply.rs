@@ -136,7 +136,9 @@ pub fn parse_header(bytes: &[u8]) -> Result<Header> {
         let at = || format!("PLY header line {}: '{line}'", lineno + 1);
         match words.next() {
             None => continue,
-            Some("comment" | "obj_info") => comments.push(line.splitn(2, ' ').nth(1).unwrap_or("").to_string()),
+            Some("comment" | "obj_info") => {
+                comments.push(line.split_once(' ').map_or("", |(_, rest)| rest).to_string())
+            }
             Some("format") => {
                 let enc = match words.next() {
                     Some("ascii") => Encoding::Ascii,
@@ -167,7 +169,10 @@ pub fn parse_header(bytes: &[u8]) -> Result<Header> {
                         _ => bail!("{}: bad list property types", at()),
                     }
                 } else {
-                    PropertyType::Scalar(ScalarType::parse(first).with_context(|| format!("{}: unknown property type '{first}'", at()))?)
+                    PropertyType::Scalar(
+                        ScalarType::parse(first)
+                            .with_context(|| format!("{}: unknown property type '{first}'", at()))?,
+                    )
                 };
                 let name = words.next().with_context(|| format!("{}: property without a name", at()))?;
                 ensure!(
@@ -307,7 +312,12 @@ impl<'a> PlyFile<'a> {
                             )
                         })?;
                         let data = &bytes[pos..pos + need];
-                        elements.push(Some(ElementData { decl: decl.clone(), stride, big_endian, bytes: Cow::Borrowed(data) }));
+                        elements.push(Some(ElementData {
+                            decl: decl.clone(),
+                            stride,
+                            big_endian,
+                            bytes: Cow::Borrowed(data),
+                        }));
                         pos += need;
                     } else {
                         pos = skip_binary_lists(decl, bytes, pos, big_endian)?;
@@ -410,8 +420,16 @@ fn ascii_element<'a>(decl: &ElementDecl, tokens: &mut AsciiTokens) -> Result<Opt
         }
         return Ok(None);
     };
+    if decl.properties.is_empty() {
+        return Ok(Some(ElementData {
+            decl: decl.clone(),
+            stride: 0,
+            big_endian: false,
+            bytes: Cow::Owned(Vec::new()),
+        }));
+    }
     // Every value takes at least one character and a separator.
-    let values = decl.count.checked_mul(decl.properties.len()).unwrap_or(usize::MAX);
+    let values = decl.count.saturating_mul(decl.properties.len());
     ensure!(
         values <= tokens.left() / 2 + 1,
         "element '{}' declares {} records but the file is too short to hold them",

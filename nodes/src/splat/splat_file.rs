@@ -15,7 +15,9 @@ use std::io::Write;
 
 use anyhow::{Result, ensure};
 
-use super::quant::{alpha_to_logit, color_to_dc, dc_to_color, linear_to_log_scale, log_to_linear_scale, sigmoid, unorm8};
+use super::quant::{
+    alpha_to_logit, color_to_dc, dc_to_color, linear_to_log_scale, log_to_linear_scale, sigmoid, unorm8,
+};
 use super::{Gaussians, sh_coeffs};
 
 pub const BYTES_PER_SPLAT: usize = 32;
@@ -23,7 +25,7 @@ pub const BYTES_PER_SPLAT: usize = 32;
 pub fn read(bytes: &[u8]) -> Result<Gaussians> {
     ensure!(!bytes.is_empty(), ".splat file is empty");
     ensure!(
-        bytes.len() % BYTES_PER_SPLAT == 0,
+        bytes.len().is_multiple_of(BYTES_PER_SPLAT),
         ".splat file is {} bytes, not a multiple of {BYTES_PER_SPLAT} (truncated or not a .splat file)",
         bytes.len()
     );
