@@ -128,6 +128,10 @@ fn parse(root: &Value, json_path: &Path, opts: &DatasetOptions) -> Result<(Vec<F
             "camera_model {model} is not supported (only pinhole models, distortion ignored: {PINHOLE_MODELS:?})"
         );
     }
+    ensure!(
+        !top.get("is_fisheye").is_some_and(|v| v.as_bool() == Some(true)),
+        "fisheye cameras (is_fisheye) are not supported; undistort the images first"
+    );
     let mut distorted = false;
     let mut out = Vec::with_capacity(frames.len());
     for (i, frame) in frames.iter().enumerate() {
