@@ -118,15 +118,6 @@ fn parse(root: &Value, json_path: &Path, opts: &DatasetOptions) -> Result<(Vec<F
             .get("file_path")
             .and_then(Value::as_str)
             .with_context(|| format!("frame {i} has no \"file_path\" string"))?;
-        let Some(image_path) = resolve_image(base, file_path) else {
-            let msg = format!(
-                "frame {i}: image \"{file_path}\" not found (looked for {} with and without .png/.jpg/.jpeg)",
-                base.join(file_path).display()
-            );
-            ensure!(opts.skip_missing, "{msg}; set skip_missing to leave such frames out");
-            warnings.push(format!("{}: {msg}; frame skipped", json_path.display()));
-            continue;
-        };
         let mask = match frame.get("mask_path") {
             None | Some(Value::Null) => None,
             Some(m) => {
@@ -150,6 +141,21 @@ fn parse(root: &Value, json_path: &Path, opts: &DatasetOptions) -> Result<(Vec<F
         let expected_size = match (field("w")?, field("h")?) {
             (Some(w), Some(h)) => Some((side(w, "w").with_context(ctx)?, side(h, "h").with_context(ctx)?)),
             _ => None,
+        };
+        // Cameras alone (rendering new views) need no image file when w and h are given.
+        let cameras_only = !opts.load_images && expected_size.is_some();
+        let image_path = match resolve_image(base, file_path) {
+            Some(p) => p,
+            None if cameras_only => base.join(file_path),
+            None => {
+                let msg = format!(
+                    "frame {i}: image \"{file_path}\" not found (looked for {} with and without .png/.jpg/.jpeg)",
+                    base.join(file_path).display()
+                );
+                ensure!(opts.skip_missing, "{msg}; set skip_missing to leave such frames out");
+                warnings.push(format!("{}: {msg}; frame skipped", json_path.display()));
+                continue;
+            }
         };
         for key in DISTORTION_KEYS {
             distorted |= field(key)?.is_some_and(|v| v != 0.0);
