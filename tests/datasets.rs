@@ -182,6 +182,14 @@ fn missing_image_names_the_entry_or_is_skipped() {
     let ds = open_dataset(dir.path(), &DatasetOptions { skip_missing: true, ..opts() }).unwrap();
     assert_eq!(ds.views.len(), 1);
     assert!(ds.warnings.iter().any(|w| w.contains("gone.jpg")));
+    // Cameras only: without w, h the image is needed for its size; with them it is not.
+    let cams = DatasetOptions { load_images: false, ..opts() };
+    assert!(err_text(open_dataset(dir.path(), &cams)).contains("gone.jpg"));
+    let json = std::fs::read_to_string(dir.path().join("transforms.json")).unwrap();
+    write_json(dir.path(), "transforms.json", &json.replacen("{", r#"{"w": 4, "h": 4, "#, 1));
+    assert_eq!(open_dataset(dir.path(), &cams).unwrap().views.len(), 2);
+    let skip = DatasetOptions { skip_missing: true, ..cams };
+    assert_eq!(open_dataset(dir.path(), &skip).unwrap().views.len(), 1);
 }
 
 #[test]

@@ -57,12 +57,14 @@ fn fox_loads_with_distortion_warning_and_names_missing_frames() {
     assert!(small.views.iter().all(|v| v.image.as_ref().is_some_and(|i| (i.width, i.height) == (135, 240))));
     assert_eq!(small.views[7].camera, ds.views[7].camera.scaled(8));
 
-    // The original transforms.json lists 67 frames, 17 of them not on disk.
-    let e = format!("{:#}", open_dataset(&fox, &cams_only).unwrap_err());
+    // The original transforms.json lists 67 frames, 17 of them not on disk: an error when
+    // images are wanted, skipped on request; cameras alone need no files (w, h are given).
+    let e = format!("{:#}", open_dataset(&fox, &DatasetOptions { downscale: 8, ..Default::default() }).unwrap_err());
     assert!(e.contains("transforms.json") && e.contains("images/") && e.contains("not found"), "{e}");
-    let skipped = open_dataset(&fox, &DatasetOptions { skip_missing: true, ..cams_only }).unwrap();
+    let skipped = open_dataset(&fox, &DatasetOptions { skip_missing: true, ..cams_only.clone() }).unwrap();
     assert_eq!(skipped.views.len(), 50);
     assert_eq!(skipped.warnings.iter().filter(|w| w.contains("skipped")).count(), 17);
+    assert_eq!(open_dataset(&fox, &cams_only).unwrap().views.len(), 67);
 }
 
 #[test]

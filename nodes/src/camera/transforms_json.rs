@@ -8,7 +8,8 @@
 //!   the camera y and z axes are flipped to get OpenCV axes.
 //! - `file_path` is relative to the json's folder, with or without extension (then `.png`,
 //!   `.jpg`, `.jpeg` are tried). A missing image is an error naming the json and the entry,
-//!   unless `skip_missing` is set (then the frame is left out with a warning).
+//!   unless `skip_missing` is set (then the frame is left out with a warning), or only
+//!   cameras are loaded and `w`, `h` are given (then no image file is needed).
 //! - Lens distortion (`k1`..`k4`, `p1`, `p2`) is ignored with a warning: images are used as if
 //!   undistorted. Fisheye / equirectangular `camera_model`s are rejected.
 //! - A frame's optional nerfstudio `mask_path` is read as the view's mask (first channel).
@@ -165,8 +166,9 @@ fn parse(root: &Value, json_path: &Path, opts: &DatasetOptions) -> Result<(Vec<F
             (Some(w), Some(h)) => Some((side(w, "w").with_context(ctx)?, side(h, "h").with_context(ctx)?)),
             _ => None,
         };
-        // Cameras alone (rendering new views) need no image file when w and h are given.
-        let cameras_only = !opts.load_images && expected_size.is_some();
+        // Cameras alone (rendering new views) need no image file when w and h are given,
+        // unless missing frames are to be skipped.
+        let cameras_only = !opts.load_images && expected_size.is_some() && !opts.skip_missing;
         let image_path = match resolve_image(base, file_path) {
             Some(p) => p,
             None if cameras_only => base.join(file_path),
