@@ -101,7 +101,7 @@ fn parse_cameras(bytes: &[u8]) -> Result<Vec<ColmapCamera>> {
     Ok(out)
 }
 
-/// `images.bin`: u64 count, then per image i32 id, f64 qvec[4], f64 tvec[3], i32 camera id,
+/// `images.bin`: u64 count, then per image i32 id, `f64 qvec[4]`, `f64 tvec[3]`, i32 camera id,
 /// NUL-terminated name, u64 number of 2D points, (f64 x, f64 y, i64 point id) each.
 pub fn read_images(path: &Path) -> Result<Vec<ColmapImage>> {
     let bytes = read_file(path)?;
@@ -128,7 +128,7 @@ fn parse_images(bytes: &[u8]) -> Result<Vec<ColmapImage>> {
     Ok(out)
 }
 
-/// `points3D.bin`: u64 count, then per point u64 id, f64 xyz[3], u8 rgb[3], f64 error,
+/// `points3D.bin`: u64 count, then per point u64 id, `f64 xyz[3]`, `u8 rgb[3]`, f64 error,
 /// u64 track length, (i32 image id, i32 point2D index) each.
 pub fn read_points(path: &Path) -> Result<Vec<ColmapPoint>> {
     let bytes = read_file(path)?;

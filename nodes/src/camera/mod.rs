@@ -1,4 +1,10 @@
 //! Cameras and dataset loaders.
+//!
+//! [`Camera`] is the one pinhole model everything uses (OpenCV axes, world-to-camera pose).
+//! Datasets open through [`open_dataset`] / [`load_dataset`]: `transforms_json` (NeRF-synthetic,
+//! instant-ngp, nerfstudio) and `colmap` (+ `colmap_bin`, `colmap_txt`), with `view_image` and
+//! `downscale` preparing images; `points_ply` reads point clouds; `orbit` makes cameras for
+//! scenes without a dataset.
 
 pub mod colmap;
 pub mod colmap_bin;
