@@ -694,12 +694,34 @@ fn sample_views_keeps_fraction_or_count_deterministically() {
     assert!(SampleViews::check(&p(0.2, Some(0), SampleMode::Even, 0)).is_err());
 }
 
+/// Params as a graph file writes them, through the registry: defaults filled in, bad values refused.
+fn parse_params(kind: &str, ron: &str) -> Result<serde_json::Value, String> {
+    let k = iceg_nodes::registry::find(kind).unwrap_or_else(|| panic!("{kind} is not registered"));
+    let value = iceg::graph::ron::parse(ron).expect("test RON parses");
+    k.parse_params(&value).map(|p| p.canonical).map_err(|e| e.message)
+}
+
 #[test]
-fn dataset_kinds_are_registered() {
-    for name in ["load_views", "orbit_views", "sample_views"] {
-        let kind = iceg_nodes::registry::find(name).unwrap_or_else(|| panic!("{name} is not registered"));
-        assert!(!kind.outputs().is_empty());
-    }
+fn dataset_kinds_parse_graph_params_with_defaults_and_checks() {
+    let lv = parse_params("load_views", r#"(path: "data/lego")"#).unwrap();
+    assert_eq!(lv["downscale"], 1);
+    assert_eq!(lv["background"], "#ffffff");
+    assert_eq!((lv["load_images"].as_bool(), lv["skip_missing"].as_bool()), (Some(true), Some(false)));
+    assert!(parse_params("load_views", r#"(path: "x", downscale: 3)"#).unwrap_err().contains("downscale"));
+    assert!(parse_params("load_views", r#"(path: "x", transforms: "../t.json")"#).unwrap_err().contains("transforms"));
+    assert!(parse_params("load_views", r#"(path: "x", zoom: 2)"#).is_err());
+
+    let ov = parse_params("orbit_views", "()").unwrap();
+    assert_eq!((ov["count"].as_u64(), ov["width"].as_u64()), (Some(24), Some(512)));
+    assert_eq!(ov["up"], serde_json::json!([0.0, -1.0, 0.0]));
+    assert!(parse_params("orbit_views", "(elevation: 95.0)").unwrap_err().contains("elevation"));
+    assert!(parse_params("orbit_views", "(count: 0)").unwrap_err().contains("count"));
+    assert!(parse_params("orbit_views", "(up: [0.0, 0.0, 0.0])").unwrap_err().contains("up"));
+
+    let sv = parse_params("sample_views", "()").unwrap();
+    assert_eq!((sv["fraction"].as_f64(), sv["mode"].as_str()), (Some(0.2), Some("even")));
+    assert_eq!(parse_params("sample_views", "(count: 7, mode: random, seed: 4)").unwrap()["count"], 7);
+    assert!(parse_params("sample_views", "(fraction: 1.5)").unwrap_err().contains("fraction"));
 }
 
 #[test]

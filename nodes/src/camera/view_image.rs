@@ -11,7 +11,9 @@ use rayon::prelude::*;
 use super::downscale::to_rgb;
 use crate::artifact::Image;
 
-/// Decode `path` and composite it onto `background` as 3-channel RGB (see [`to_rgb`]).
+/// Decode `path` and composite it onto `background` as 3-channel RGB (see [`to_rgb`]). EXIF
+/// orientation is not applied: COLMAP and instant-ngp do not apply it either, so camera sizes
+/// refer to the stored pixel grid.
 pub fn read_rgb(path: &Path, background: [f32; 3]) -> Result<Image> {
     let dynimg = image::ImageReader::open(path)
         .with_context(|| format!("cannot open image {}", path.display()))?
