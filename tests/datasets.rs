@@ -646,6 +646,7 @@ fn malformed_colmap_text_names_file_and_line() {
     case("cameras.txt", "PINHOLE 12 8 10.0 11.0", "PINHOLE 12 8 10.0", "parameters");
     case("cameras.txt", "PINHOLE 12 8 10.0", "PINHOLE 12 8 NaN", "non-finite");
     case("cameras.txt", "1 PINHOLE", "1 FOV", "FOV");
+    case("cameras.txt", "7 SIMPLE_RADIAL", "1 SIMPLE_RADIAL", "appears twice");
     case("images.txt", "0.1 -0.2 3.0 7", "0.1 -0.2 3.0", "line 2");
     case("images.txt", "0.1 -0.2 3.0 7", "0.1 -0.2 inf 7", "non-finite");
     case("points3D.txt", "255 0 51", "256 0 51", "colour");

@@ -182,7 +182,11 @@ pub fn load_points(layout: &Layout) -> Result<Option<Points3D>> {
 pub fn load(layout: &Layout, opts: &DatasetOptions) -> Result<Dataset> {
     let cameras_file = layout.file("cameras");
     let images_file = layout.file("images");
-    let cameras: BTreeMap<i64, ColmapCamera> = layout.read_cameras()?.into_iter().map(|c| (c.id, c)).collect();
+    let mut cameras = BTreeMap::new();
+    for cam in layout.read_cameras()? {
+        let id = cam.id;
+        ensure!(cameras.insert(id, cam).is_none(), "{}: camera {id} appears twice", cameras_file.display());
+    }
     let mut images = layout.read_images()?;
     ensure!(!images.is_empty(), "{} has no images", images_file.display());
     images.sort_by(|a, b| a.name.cmp(&b.name));
