@@ -339,7 +339,10 @@ struct ColmapImg {
     name: &'static str,
 }
 
-fn sample_model() -> (Vec<ColmapCam>, Vec<ColmapImg>, Vec<(u64, [f64; 3], [u8; 3])>) {
+/// (id, xyz, rgb) of a points3D record.
+type Point = (u64, [f64; 3], [u8; 3]);
+
+fn sample_model() -> (Vec<ColmapCam>, Vec<ColmapImg>, Vec<Point>) {
     let cams = vec![
         ColmapCam { id: 1, model: "PINHOLE", model_id: 1, w: 12, h: 8, params: vec![10.0, 11.0, 6.0, 4.0] },
         ColmapCam { id: 7, model: "SIMPLE_RADIAL", model_id: 2, w: 12, h: 8, params: vec![9.0, 5.5, 4.5, 0.02] },
@@ -353,7 +356,7 @@ fn sample_model() -> (Vec<ColmapCam>, Vec<ColmapImg>, Vec<(u64, [f64; 3], [u8; 3
     (cams, imgs, points)
 }
 
-fn write_colmap_bin(dir: &Path, cams: &[ColmapCam], imgs: &[ColmapImg], points: &[(u64, [f64; 3], [u8; 3])]) {
+fn write_colmap_bin(dir: &Path, cams: &[ColmapCam], imgs: &[ColmapImg], points: &[Point]) {
     std::fs::create_dir_all(dir).unwrap();
     let mut b = Vec::new();
     b.extend((cams.len() as u64).to_le_bytes());
@@ -396,7 +399,7 @@ fn write_colmap_bin(dir: &Path, cams: &[ColmapCam], imgs: &[ColmapImg], points: 
     std::fs::write(dir.join("points3D.bin"), &b).unwrap();
 }
 
-fn write_colmap_txt(dir: &Path, cams: &[ColmapCam], imgs: &[ColmapImg], points: &[(u64, [f64; 3], [u8; 3])]) {
+fn write_colmap_txt(dir: &Path, cams: &[ColmapCam], imgs: &[ColmapImg], points: &[Point]) {
     std::fs::create_dir_all(dir).unwrap();
     let mut s = String::from(
         "# Camera list with one line of data per camera:\n#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n",
@@ -510,7 +513,9 @@ fn colmap_layouts_sparse0_sparse_and_model_folder() {
 
 #[test]
 fn each_colmap_camera_model_maps_to_pinhole_intrinsics() {
-    let models: [(&str, i32, Vec<f64>, [f64; 4], bool); 5] = [
+    // (name, id, params, expected fx fy cx cy, distortion warning)
+    type Case = (&'static str, i32, Vec<f64>, [f64; 4], bool);
+    let models: [Case; 5] = [
         ("SIMPLE_PINHOLE", 0, vec![10.0, 6.0, 4.0], [10.0, 10.0, 6.0, 4.0], false),
         ("PINHOLE", 1, vec![10.0, 12.0, 6.0, 4.0], [10.0, 12.0, 6.0, 4.0], false),
         ("SIMPLE_RADIAL", 2, vec![10.0, 6.0, 4.0, 0.0], [10.0, 10.0, 6.0, 4.0], false),

@@ -130,7 +130,7 @@ fn parse(root: &Value, json_path: &Path, opts: &DatasetOptions) -> Result<(Vec<F
         );
     }
     ensure!(
-        !top.get("is_fisheye").is_some_and(|v| v.as_bool() == Some(true)),
+        top.get("is_fisheye").and_then(Value::as_bool) != Some(true),
         "fisheye cameras (is_fisheye) are not supported; undistort the images first"
     );
     let mut distorted = false;
