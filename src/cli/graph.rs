@@ -61,9 +61,8 @@ pub fn to_dot(graph: &FlatGraph, items: &[PlanItem]) -> String {
         let label = format!("{}\\n{} ({tag})", dot_escape(&node.id), node.kind.name());
         let _ = writeln!(
             out,
-            "  {} [label={}, fillcolor=\"{fill}\"];",
-            quote(&node.id),
-            format!("\"{label}\"")
+            "  {} [label=\"{label}\", fillcolor=\"{fill}\"];",
+            quote(&node.id)
         );
     }
     for node in &graph.nodes {

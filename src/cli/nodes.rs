@@ -142,7 +142,7 @@ fn type_name(s: &J, defs: &J) -> String {
         }
     }
     let format = s.get("format").and_then(J::as_str);
-    let base = match (s.get("type"), format) {
+    match (s.get("type"), format) {
         (_, Some(iceg_nodes::params::INPUT_PATH_FORMAT)) => "input path".to_string(),
         (_, Some(iceg_nodes::params::OUTPUT_PATH_FORMAT)) => "output path".to_string(),
         (Some(J::String(t)), _) if t == "array" => {
@@ -161,11 +161,10 @@ fn type_name(s: &J, defs: &J) -> String {
                 .filter_map(J::as_str)
                 .filter(|t| *t != "null")
                 .collect();
-            return format!("{}{}", names.join("|"), if nullable { "?" } else { "" });
+            format!("{}{}", names.join("|"), if nullable { "?" } else { "" })
         }
         _ => "any".to_string(),
-    };
-    base
+    }
 }
 
 fn human(d: &J) -> String {
