@@ -131,3 +131,31 @@ fn watch_ignores_its_own_outputs_and_stops_when_stdin_closes() {
     drop(w.child.stdin.take());
     assert_eq!(w.wait_exit(), 0);
 }
+
+#[test]
+fn watch_reruns_when_a_subgraph_file_changes() {
+    let p = Project::new();
+    p.png("in.png", 8, 1);
+    let sub = r##"(
+  params: { "color": "#ff0000" },
+  inputs: { "image": "Image" },
+  nodes: { "tint": (kind: "hsv_recolor", inputs: { "image": "in.image" }, params: (color: "$color")) },
+  outputs: { "image": "tint.image" },
+)"##;
+    p.write("parts/tint.ron", sub);
+    p.write(
+        "g.ron",
+        r#"(
+  nodes: {
+    "photo": (kind: "load_image", params: (path: "in.png")),
+    "part":  (kind: "parts/tint.ron", inputs: { "image": "photo.image" }),
+    "out":   (kind: "save_image", inputs: { "image": "part.image" }, params: (path: "out/x.png")),
+  },
+)"#,
+    );
+    let mut w = Watcher::start(&p, &["--max-runs", "2"]);
+    assert_eq!(ran(&w.next_run()), ["out", "part/tint", "photo"]);
+    p.write("parts/tint.ron", &sub.replace("#ff0000", "#00ff00"));
+    assert_eq!(ran(&w.next_run()), ["out", "part/tint"]);
+    assert_eq!(w.wait_exit(), 0);
+}
