@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 use std::io::{IsTerminal, Write};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde_json::json;
@@ -21,7 +21,18 @@ enum Mode {
 
 pub struct Reporter {
     mode: Mode,
+    running: HashMap<usize, Running>,
 }
+
+/// A node that started and has not finished yet.
+struct Running {
+    id: String,
+    total: u64,
+    last_progress_line: Option<Instant>,
+}
+
+/// JSON progress lines per node are at most this frequent.
+const PROGRESS_INTERVAL: Duration = Duration::from_millis(250);
 
 impl Reporter {
     pub fn new(json: bool) -> Self {
@@ -35,7 +46,10 @@ impl Reporter {
         } else {
             Mode::Plain
         };
-        Reporter { mode }
+        Reporter {
+            mode,
+            running: HashMap::new(),
+        }
     }
 
     pub fn is_json(&self) -> bool {
@@ -43,10 +57,51 @@ impl Reporter {
     }
 
     pub fn event(&mut self, e: &ExecEvent) {
+        match e {
+            ExecEvent::Started { index, id, .. } => {
+                self.running.insert(
+                    *index,
+                    Running {
+                        id: id.clone(),
+                        total: 0,
+                        last_progress_line: None,
+                    },
+                );
+            }
+            ExecEvent::Steps { index, total } => {
+                if let Some(r) = self.running.get_mut(index) {
+                    r.total = *total;
+                }
+            }
+            _ => {}
+        }
         match (&mut self.mode, e) {
             (Mode::Json, ExecEvent::Finished(n)) => json_line(&node_json(n)),
-            (Mode::Json, ExecEvent::Log { index: _, message }) => {
-                json_line(&json!({"event": "log", "message": message}))
+            (Mode::Json, ExecEvent::Log { index, message }) => {
+                let node = self.running.get(index).map(|r| r.id.as_str());
+                json_line(&json!({"event": "log", "node": node, "message": message}))
+            }
+            (
+                Mode::Json,
+                ExecEvent::Step {
+                    index,
+                    done,
+                    message,
+                },
+            ) => {
+                if let Some(r) = self.running.get_mut(index)
+                    && r.last_progress_line
+                        .is_none_or(|t| t.elapsed() >= PROGRESS_INTERVAL)
+                {
+                    r.last_progress_line = Some(Instant::now());
+                    json_line(&json!({
+                        "event": "progress",
+                        "node": r.id,
+                        "done": done,
+                        "total": r.total,
+                        "message": message,
+                    }));
+                }
             }
             (Mode::Json, _) => {}
             (Mode::Bars { multi, bars }, ExecEvent::Started { index, id, .. }) => {
@@ -100,9 +155,13 @@ impl Reporter {
             (Mode::Plain, ExecEvent::Log { message, .. }) => eprintln!("  {message}"),
             (Mode::Plain, _) => {}
         }
+        if let ExecEvent::Finished(n) = e {
+            self.running.remove(&n.index);
+        }
     }
 
     pub fn summary(&mut self, s: &Summary) {
+        self.running.clear();
         if let Mode::Bars { multi, bars } = &mut self.mode {
             for (_, bar) in bars.drain() {
                 bar.finish_and_clear();

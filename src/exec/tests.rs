@@ -368,3 +368,71 @@ fn without_keep_going_nothing_new_starts_after_a_failure() {
     assert!(r.summary.ran <= 1, "{:?}", r.summary);
     assert_eq!(r.summary.skipped, 5 - 1 - r.summary.ran);
 }
+
+/// A kind that reports progress, to check its reports reach the event channel.
+struct Counts;
+impl Node for Counts {
+    type Params = NoParams;
+    const NAME: &'static str = "test_counts";
+    const VERSION: u32 = 1;
+    const DOC: &'static str = "counts to 3";
+    fn inputs() -> Vec<Port> {
+        vec![]
+    }
+    fn outputs() -> Vec<Port> {
+        vec![Port::output("report", ArtifactType::Json, "done")]
+    }
+    fn run(_: &NoParams, _: &Inputs, ctx: &RunContext) -> anyhow::Result<Outputs> {
+        assert!(
+            ctx.scratch.is_dir() && std::fs::read_dir(ctx.scratch)?.next().is_none(),
+            "empty scratch folder"
+        );
+        std::fs::write(ctx.scratch.join("junk"), b"x")?;
+        ctx.progress.set_steps(3);
+        for i in 1..=3 {
+            ctx.progress.step(i, &format!("step {i}"));
+        }
+        ctx.progress.log("counted");
+        Ok(Outputs::new().with("report", serde_json::json!({"n": 3})))
+    }
+}
+
+#[test]
+fn progress_reaches_the_event_channel_and_scratch_is_removed() {
+    let (dir, cache_dir) = setup();
+    let g = FlatGraph {
+        root: dir.path().join("g.ron"),
+        files: vec![],
+        nodes: vec![node("count", Kind::<Counts>::shared(), map(&[]), &[])],
+    };
+    let cache = Cache::open(&cache_dir, LockMode::Shared).unwrap();
+    let (tx, rx) = mpsc::channel();
+    let summary = execute(&g, &cache, &RunOptions::default(), &tx).unwrap();
+    drop(tx);
+    assert_eq!(summary.ran, 1);
+    let events: Vec<ExecEvent> = rx.into_iter().collect();
+    assert!(matches!(&events[0], ExecEvent::Started { index: 0, id, .. } if id == "count"));
+    assert!(matches!(events[1], ExecEvent::Steps { index: 0, total: 3 }));
+    let steps: Vec<u64> = events
+        .iter()
+        .filter_map(|e| {
+            if let ExecEvent::Step { done, .. } = e {
+                Some(*done)
+            } else {
+                None
+            }
+        })
+        .collect();
+    assert_eq!(steps, [1, 2, 3]);
+    assert!(
+        events
+            .iter()
+            .any(|e| matches!(e, ExecEvent::Log { message, .. } if message == "counted"))
+    );
+    assert!(matches!(events.last().unwrap(), ExecEvent::Finished(n) if n.status == Status::Ran));
+    assert_eq!(
+        std::fs::read_dir(cache.tmp_dir()).unwrap().count(),
+        0,
+        "scratch folder removed"
+    );
+}
