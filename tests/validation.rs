@@ -368,3 +368,56 @@ fn ten_thousand_nodes_validate_quickly() {
     assert_eq!(e.diagnostics().len(), 1);
     assert!(e.diagnostics()[0].message.starts_with("cycle: n0 -> n1 -> n2"), "{}", e.diagnostics()[0].message);
 }
+
+#[test]
+fn columns_count_characters_not_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("utf8.ron");
+    // "é" is two bytes: the bad kind starts at character 26, byte 27.
+    std::fs::write(&path, "(nodes: { \"café\": (kind: \"ü_nope\") })").unwrap();
+    let out = check(path.to_str().unwrap(), &[]);
+    assert_eq!(out.code, 2);
+    assert!(out.stderr.contains(&format!("[{}:1:26]", path.display())), "{}", out.stderr);
+}
+
+#[test]
+fn mutated_graph_files_never_panic_the_loader() {
+    let dir = tempfile::tempdir().unwrap();
+    let sub_dir = dir.path().join("sub");
+    std::fs::create_dir(&sub_dir).unwrap();
+    let fixtures = fixtures_dir();
+    let sub = std::fs::read(fixtures.join("sub/recolor_part.ron")).unwrap();
+    let root = std::fs::read(fixtures.join("with_subgraph.ron")).unwrap();
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = move || {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (state >> 33) as usize
+    };
+    let alphabet = b"()[]{}:,.\"$/\\#0123456789-eabinrs_ \n";
+    for round in 0..300 {
+        // Mutate either file: a byte replaced, inserted or dropped, or a truncation.
+        let (mut r, mut s) = (root.clone(), sub.clone());
+        let target = if round % 2 == 0 { &mut r } else { &mut s };
+        for _ in 0..1 + next() % 4 {
+            let at = next() % target.len();
+            match next() % 4 {
+                0 => target[at] = alphabet[next() % alphabet.len()],
+                1 => target.insert(at, (next() % 256) as u8),
+                2 => {
+                    target.remove(at);
+                }
+                _ => target.truncate(at.max(1)),
+            }
+        }
+        std::fs::write(dir.path().join("with_subgraph.ron"), &r).unwrap();
+        std::fs::write(sub_dir.join("recolor_part.ron"), &s).unwrap();
+        match iceg::graph::load(&dir.path().join("with_subgraph.ron"), &[("tint".into(), "#00f".into())]) {
+            Ok(g) => assert!(!g.nodes.is_empty()),
+            Err(e) => {
+                assert!(!e.diagnostics().is_empty());
+                let text = e.render_with(false);
+                assert!(text.contains('×'), "{text}");
+            }
+        }
+    }
+}
