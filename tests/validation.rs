@@ -34,11 +34,27 @@ fn fixture(name: &str) -> String {
 /// `iceg check` fails with exit 2, and the report holds `message` at `location`.
 fn assert_invalid(graph: &str, sets: &[&str], location: &str, message: &str) -> Out {
     let out = check(graph, sets);
-    assert_eq!(out.code, 2, "exit code for {graph}; stderr:\n{}", out.stderr);
-    assert!(out.stderr.contains(message), "expected message {message:?} in:\n{}", out.stderr);
-    assert!(out.stderr.contains(&format!("[{location}]")), "expected location {location} in:\n{}", out.stderr);
+    assert_eq!(
+        out.code, 2,
+        "exit code for {graph}; stderr:\n{}",
+        out.stderr
+    );
+    assert!(
+        out.stderr.contains(message),
+        "expected message {message:?} in:\n{}",
+        out.stderr
+    );
+    assert!(
+        out.stderr.contains(&format!("[{location}]")),
+        "expected location {location} in:\n{}",
+        out.stderr
+    );
     assert!(!out.stderr.contains("panicked"), "{}", out.stderr);
-    assert!(!out.stderr.contains('\u{1b}'), "no colour codes when not a terminal:\n{}", out.stderr);
+    assert!(
+        !out.stderr.contains('\u{1b}'),
+        "no colour codes when not a terminal:\n{}",
+        out.stderr
+    );
     out
 }
 
@@ -49,58 +65,110 @@ fn err(name: &str) -> String {
 #[test]
 fn valid_graph_checks_ok() {
     let out = check(&fixture("valid.ron"), &[]);
-    assert_eq!((out.code, out.stdout.as_str()), (0, "ok: 4 nodes\n"), "{}", out.stderr);
+    assert_eq!(
+        (out.code, out.stdout.as_str()),
+        (0, "ok: 4 nodes\n"),
+        "{}",
+        out.stderr
+    );
 }
 
 #[test]
 fn syntax_error() {
     let f = err("syntax");
-    assert_invalid(&f, &[], &format!("{f}:3:34"), "syntax error: expected `,` or `)`: found `p`");
+    assert_invalid(
+        &f,
+        &[],
+        &format!("{f}:3:34"),
+        "syntax error: expected `,` or `)`: found `p`",
+    );
 }
 
 #[test]
 fn unknown_kind_suggests_closest() {
     let f = err("unknown_kind");
     let out = assert_invalid(&f, &[], &format!("{f}:4:21"), "unknown node kind `resise`");
-    assert!(out.stderr.contains("did you mean `resize`?"), "{}", out.stderr);
+    assert!(
+        out.stderr.contains("did you mean `resize`?"),
+        "{}",
+        out.stderr
+    );
 }
 
 #[test]
 fn unknown_param() {
     let f = err("unknown_param");
-    assert_invalid(&f, &[], &format!("{f}:4:76"), "unknown field `widht`, did you mean `width`?");
+    assert_invalid(
+        &f,
+        &[],
+        &format!("{f}:4:76"),
+        "unknown field `widht`, did you mean `width`?",
+    );
 }
 
 #[test]
 fn missing_required_param() {
     let f = err("missing_param");
-    assert_invalid(&f, &[], &format!("{f}:3:43"), "invalid params for `photo` (load_image): missing field `path`");
+    assert_invalid(
+        &f,
+        &[],
+        &format!("{f}:3:43"),
+        "invalid params for `photo` (load_image): missing field `path`",
+    );
 }
 
 #[test]
 fn wrong_param_type() {
     let f = err("wrong_type");
-    assert_invalid(&f, &[], &format!("{f}:4:83"), "expected u32, found string \"abc\"");
+    assert_invalid(
+        &f,
+        &[],
+        &format!("{f}:4:83"),
+        "expected u32, found string \"abc\"",
+    );
 }
 
 #[test]
 fn out_of_range_value() {
     let f = err("out_of_range");
-    assert_invalid(&f, &[], &format!("{f}:4:110"), "param `strength` of `tinted` (hsv_recolor) is out of range: 1.5 must be at most 1");
+    assert_invalid(
+        &f,
+        &[],
+        &format!("{f}:4:110"),
+        "param `strength` of `tinted` (hsv_recolor) is out of range: 1.5 must be at most 1",
+    );
 }
 
 #[test]
 fn link_to_unknown_node() {
     let f = err("unknown_node");
-    let out = assert_invalid(&f, &[], &format!("{f}:4:50"), "link \"phot.image\": there is no node `phot`");
-    assert!(out.stderr.contains("did you mean `photo`?"), "{}", out.stderr);
+    let out = assert_invalid(
+        &f,
+        &[],
+        &format!("{f}:4:50"),
+        "link \"phot.image\": there is no node `phot`",
+    );
+    assert!(
+        out.stderr.contains("did you mean `photo`?"),
+        "{}",
+        out.stderr
+    );
 }
 
 #[test]
 fn link_to_unknown_output_port() {
     let f = err("unknown_output");
-    let out = assert_invalid(&f, &[], &format!("{f}:4:50"), "node `photo` (load_image) has no output `imag`");
-    assert!(out.stderr.contains("did you mean `photo.image`?"), "{}", out.stderr);
+    let out = assert_invalid(
+        &f,
+        &[],
+        &format!("{f}:4:50"),
+        "node `photo` (load_image) has no output `imag`",
+    );
+    assert!(
+        out.stderr.contains("did you mean `photo.image`?"),
+        "{}",
+        out.stderr
+    );
 }
 
 #[test]
@@ -115,27 +183,50 @@ fn type_mismatch_names_both_types() {
     );
     // Inside (pointing into the subgraph file): the Splat input feeds an Image port.
     let sub = format!("{FIXTURES}/errors/../sub/takes_splat.ron");
-    assert_invalid(&f, &[], &format!("{sub}:5:50"), "\"in.scene\" is Splat, but input `image` of `small` (resize) takes Image");
+    assert_invalid(
+        &f,
+        &[],
+        &format!("{sub}:5:50"),
+        "\"in.scene\" is Splat, but input `image` of `small` (resize) takes Image",
+    );
 }
 
 #[test]
 fn missing_required_input() {
     let f = err("missing_input");
-    assert_invalid(&f, &[], &format!("{f}:4:5"), "node `small` (resize) is missing required input `image` (Image)");
+    assert_invalid(
+        &f,
+        &[],
+        &format!("{f}:4:5"),
+        "node `small` (resize) is missing required input `image` (Image)",
+    );
 }
 
 #[test]
 fn unknown_input_port() {
     let f = err("unknown_input_port");
-    let out = assert_invalid(&f, &[], &format!("{f}:4:65"), "node `small` (resize) has no input `imgae`");
-    assert!(out.stderr.contains("did you mean `image`?"), "{}", out.stderr);
+    let out = assert_invalid(
+        &f,
+        &[],
+        &format!("{f}:4:65"),
+        "node `small` (resize) has no input `imgae`",
+    );
+    assert!(
+        out.stderr.contains("did you mean `image`?"),
+        "{}",
+        out.stderr
+    );
 }
 
 #[test]
 fn duplicate_node_id_points_at_the_second_and_labels_the_first() {
     let f = err("duplicate_id");
     let out = assert_invalid(&f, &[], &format!("{f}:5:5"), "duplicate node id `photo`");
-    assert!(out.stderr.contains("first defined here") && out.stderr.contains("defined again here"), "{}", out.stderr);
+    assert!(
+        out.stderr.contains("first defined here") && out.stderr.contains("defined again here"),
+        "{}",
+        out.stderr
+    );
 }
 
 #[test]
@@ -147,33 +238,77 @@ fn cycle_names_every_node_in_order() {
 #[test]
 fn unknown_param_reference() {
     let f = err("unknown_param_ref");
-    let out = assert_invalid(&f, &[], &format!("{f}:5:89"), "unknown graph param `$colour`");
-    assert!(out.stderr.contains("did you mean `$color`?"), "{}", out.stderr);
+    let out = assert_invalid(
+        &f,
+        &[],
+        &format!("{f}:5:89"),
+        "unknown graph param `$colour`",
+    );
+    assert!(
+        out.stderr.contains("did you mean `$color`?"),
+        "{}",
+        out.stderr
+    );
     // The node's params are not parsed again with the unsubstituted text.
-    assert!(!out.stderr.contains("must start with '#'"), "{}", out.stderr);
+    assert!(
+        !out.stderr.contains("must start with '#'"),
+        "{}",
+        out.stderr
+    );
 }
 
 #[test]
 fn unknown_set_key() {
     let out = check(&fixture("valid.ron"), &["colr=#ffffff"]);
     assert_eq!(out.code, 2);
-    assert!(out.stderr.contains("--set colr=#ffffff: the graph has no param `colr`"), "{}", out.stderr);
-    assert!(out.stderr.contains("did you mean `color`?"), "{}", out.stderr);
+    assert!(
+        out.stderr
+            .contains("--set colr=#ffffff: the graph has no param `colr`"),
+        "{}",
+        out.stderr
+    );
+    assert!(
+        out.stderr.contains("did you mean `color`?"),
+        "{}",
+        out.stderr
+    );
 }
 
 #[test]
 fn set_values_keep_the_default_type() {
     // Strings are literal, other types parse as RON and must match the default.
-    assert_eq!(check(&fixture("valid.ron"), &["color=#00ff00", "width=64"]).code, 0);
-    let out = assert_invalid(&fixture("valid.ron"), &["width=abc"], "--set width:1:1", "--set width=abc: expected integer like the default, found string");
+    assert_eq!(
+        check(&fixture("valid.ron"), &["color=#00ff00", "width=64"]).code,
+        0
+    );
+    let out = assert_invalid(
+        &fixture("valid.ron"),
+        &["width=abc"],
+        "--set width:1:1",
+        "--set width=abc: expected integer like the default, found string",
+    );
     assert!(out.stderr.contains("abc"));
     // The substituted value is still checked by the node that uses it.
     let f = fixture("valid.ron");
-    assert_invalid(&f, &["width=0"], &format!("{f}:6:84"), "param `width` of `small` (resize) is out of range: 0 must be at least 1");
-    assert_invalid(&f, &["color=blue"], &format!("{f}:7:89"), "colour \"blue\" must start with '#'");
+    assert_invalid(
+        &f,
+        &["width=0"],
+        &format!("{f}:6:84"),
+        "param `width` of `small` (resize) is out of range: 0 must be at least 1",
+    );
+    assert_invalid(
+        &f,
+        &["color=blue"],
+        &format!("{f}:7:89"),
+        "colour \"blue\" must start with '#'",
+    );
     let bad_syntax = check(&f, &["width=[1,"]);
     assert_eq!(bad_syntax.code, 2);
-    assert!(bad_syntax.stderr.contains("--set width: syntax error"), "{}", bad_syntax.stderr);
+    assert!(
+        bad_syntax.stderr.contains("--set width: syntax error"),
+        "{}",
+        bad_syntax.stderr
+    );
     // Malformed --set is a usage error (exit 2) from clap.
     assert_eq!(check(&f, &["novalue"]).code, 2);
 }
@@ -181,7 +316,12 @@ fn set_values_keep_the_default_type() {
 #[test]
 fn missing_subgraph_file() {
     let f = err("subgraph_missing");
-    assert_invalid(&f, &[], &format!("{f}:3:20"), "cannot read graph file tests/fixtures/graphs/errors/../sub/does_not_exist.ron");
+    assert_invalid(
+        &f,
+        &[],
+        &format!("{f}:3:20"),
+        "cannot read graph file tests/fixtures/graphs/errors/../sub/does_not_exist.ron",
+    );
 }
 
 #[test]
@@ -189,34 +329,61 @@ fn invalid_subgraph_points_into_that_file() {
     let f = err("subgraph_invalid");
     let sub = format!("{FIXTURES}/errors/../sub/broken.ron");
     assert_invalid(&f, &[], &format!("{sub}:5:5"), "duplicate node id `small`");
-    assert_invalid(&f, &[], &format!("{f}:4:20"), "subgraph tests/fixtures/graphs/errors/../sub/broken.ron is invalid");
+    assert_invalid(
+        &f,
+        &[],
+        &format!("{f}:4:20"),
+        "subgraph tests/fixtures/graphs/errors/../sub/broken.ron is invalid",
+    );
 }
 
 #[test]
 fn recursive_inclusion() {
     let f = err("recursive_a");
     let b = err("recursive_b");
-    assert_invalid(&f, &[], &format!("{b}:3:17"), "includes itself: recursive_a.ron -> recursive_b.ron -> recursive_a.ron");
+    assert_invalid(
+        &f,
+        &[],
+        &format!("{b}:3:17"),
+        "includes itself: recursive_a.ron -> recursive_b.ron -> recursive_a.ron",
+    );
 }
 
 #[test]
 fn missing_graph_file() {
     let out = check("tests/fixtures/graphs/nope.ron", &[]);
     assert_eq!(out.code, 2);
-    assert!(out.stderr.contains("cannot read graph file tests/fixtures/graphs/nope.ron"), "{}", out.stderr);
+    assert!(
+        out.stderr
+            .contains("cannot read graph file tests/fixtures/graphs/nope.ron"),
+        "{}",
+        out.stderr
+    );
 }
 
 #[test]
 fn deep_nesting_is_a_diagnostic_not_a_stack_overflow() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("deep.ron");
-    let text = format!("( nodes: {{}}, params: {{ \"x\": {} }} )", "[".repeat(50_000));
+    let text = format!(
+        "( nodes: {{}}, params: {{ \"x\": {} }} )",
+        "[".repeat(50_000)
+    );
     std::fs::write(&path, text).unwrap();
     let out = check(path.to_str().unwrap(), &[]);
     assert_eq!(out.code, 2, "{}", out.stderr);
-    assert!(out.stderr.contains("nested more than 128 levels deep"), "{}", out.stderr);
+    assert!(
+        out.stderr.contains("nested more than 128 levels deep"),
+        "{}",
+        out.stderr
+    );
     // `(` and `{` are two levels: the 127th `[` (after 28 other characters) is the 129th.
-    assert!(out.stderr.contains(&format!("{}:1:{}]", path.display(), 28 + 127)), "{}", out.stderr);
+    assert!(
+        out.stderr
+            .contains(&format!("{}:1:{}]", path.display(), 28 + 127)),
+        "{}",
+        out.stderr
+    );
 }
 
 #[test]
@@ -239,7 +406,11 @@ fn several_independent_errors_are_reported_together() {
         (format!("{p}:4:46"), "there is no node `zz`"),
         (format!("{p}:5:83"), "expected f32, found string \"x\""),
     ] {
-        assert!(out.stderr.contains(&format!("[{loc}]")) && out.stderr.contains(msg), "{loc} {msg}:\n{}", out.stderr);
+        assert!(
+            out.stderr.contains(&format!("[{loc}]")) && out.stderr.contains(msg),
+            "{loc} {msg}:\n{}",
+            out.stderr
+        );
     }
     assert!(out.stderr.contains("3 errors"), "{}", out.stderr);
 }
@@ -247,7 +418,10 @@ fn several_independent_errors_are_reported_together() {
 // ---- loader results, through the library ----
 
 fn load(rel: &str, sets: &[(&str, &str)]) -> iceg::graph::FlatGraph {
-    let sets: Vec<(String, String)> = sets.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
+    let sets: Vec<(String, String)> = sets
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
     let path = Path::new(ROOT).join(FIXTURES).join(rel);
     iceg::graph::load(&path, &sets).unwrap_or_else(|e| panic!("{}", e.render_with(false)))
 }
@@ -260,21 +434,49 @@ fn fixtures_dir() -> PathBuf {
 fn subgraphs_flatten_with_prefixed_ids_rewired_links_and_bound_params() {
     let g = load("with_subgraph.ron", &[]);
     let ids: Vec<&str> = g.nodes.iter().map(|n| n.id.as_str()).collect();
-    assert_eq!(ids, ["photo", "part/mask", "part/tint", "other/mask", "other/tint", "out"]);
+    assert_eq!(
+        ids,
+        [
+            "photo",
+            "part/mask",
+            "part/tint",
+            "other/mask",
+            "other/tint",
+            "out"
+        ]
+    );
     let by_id = |id: &str| g.nodes.iter().position(|n| n.id == id).unwrap();
     let links = |id: &str| {
         let mut l: Vec<(String, String, String)> = g.nodes[by_id(id)]
             .inputs
             .iter()
-            .map(|l| (l.port.clone(), g.nodes[l.from].id.clone(), l.from_port.clone()))
+            .map(|l| {
+                (
+                    l.port.clone(),
+                    g.nodes[l.from].id.clone(),
+                    l.from_port.clone(),
+                )
+            })
             .collect();
         l.sort();
         l
     };
     let s = |a: &str, b: &str, c: &str| (a.to_string(), b.to_string(), c.to_string());
     // `in.image` of `part` is `photo.image`; of `other` it is `part.image` = `part/tint.image`.
-    assert_eq!(links("part/tint"), [s("image", "photo", "image"), s("mask", "part/mask", "image")]);
-    assert_eq!(links("other/tint"), [s("image", "part/tint", "image"), s("mask", "other/mask", "image")]);
+    assert_eq!(
+        links("part/tint"),
+        [
+            s("image", "photo", "image"),
+            s("mask", "part/mask", "image")
+        ]
+    );
+    assert_eq!(
+        links("other/tint"),
+        [
+            s("image", "part/tint", "image"),
+            s("mask", "other/mask", "image")
+        ]
+    );
     assert_eq!(links("out"), [s("image", "other/tint", "image")]);
     // Params bound by the including node, defaults otherwise, `$tint` from the outer graph.
     let canon = |id: &str| g.nodes[by_id(id)].params.canonical.clone();
@@ -283,7 +485,11 @@ fn subgraphs_flatten_with_prefixed_ids_rewired_links_and_bound_params() {
     assert_eq!(canon("other/tint")["color"], "#00ff00");
     assert_eq!(canon("other/tint")["strength"], 1.0);
     // Every file read, root first, each once.
-    let names: Vec<String> = g.files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
+    let names: Vec<String> = g
+        .files
+        .iter()
+        .map(|f| f.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
     assert_eq!(names, ["with_subgraph.ron", "recolor_part.ron"]);
 }
 
@@ -299,9 +505,15 @@ fn relative_paths_resolve_against_the_file_that_gave_the_value() {
     // The subgraph's own default: its folder.
     assert_eq!(node("part/mask").input_files, [dir.join("sub/mask.png")]);
     // Bound from the root graph's `$mask`: the root's folder.
-    assert_eq!(node("other/mask").input_files, [dir.join("masks/outer.png")]);
+    assert_eq!(
+        node("other/mask").input_files,
+        [dir.join("masks/outer.png")]
+    );
     // The typed params see the resolved path too.
-    assert_eq!(node("other/mask").params.canonical["path"], dir.join("masks/outer.png").to_str().unwrap());
+    assert_eq!(
+        node("other/mask").params.canonical["path"],
+        dir.join("masks/outer.png").to_str().unwrap()
+    );
     // `--set` values resolve against the current directory.
     let g = load("with_subgraph.ron", &[("mask", "elsewhere/m.png")]);
     let other = g.nodes.iter().find(|n| n.id == "other/mask").unwrap();
@@ -336,7 +548,13 @@ fn dollar_escapes_and_bad_references() {
     std::fs::write(&path, text).unwrap();
     let e = iceg::graph::load(&path, &[]).err().expect("invalid");
     let lines: Vec<String> = e.diagnostics().iter().map(|d| d.line()).collect();
-    assert_eq!(lines, [format!("{}:4:89: \"$ red\" is not a graph param reference", path.display())]);
+    assert_eq!(
+        lines,
+        [format!(
+            "{}:4:89: \"$ red\" is not a graph param reference",
+            path.display()
+        )]
+    );
     std::fs::write(&path, text.replace("$ red", "#ff0000")).unwrap();
     let g = iceg::graph::load(&path, &[]).unwrap();
     assert_eq!(g.nodes[0].input_files, [dir.path().join("$weird.png")]);
@@ -347,7 +565,9 @@ fn ten_thousand_nodes_validate_quickly() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("big.ron");
     let n = 10_000;
-    let mut text = String::from("( params: { \"w\": 8 }, nodes: {\n \"n0\": (kind: \"load_image\", params: (path: \"a.png\")),\n");
+    let mut text = String::from(
+        "( params: { \"w\": 8 }, nodes: {\n \"n0\": (kind: \"load_image\", params: (path: \"a.png\")),\n",
+    );
     for i in 1..n {
         text.push_str(&format!(" \"n{i}\": (kind: \"resize\", inputs: {{ \"image\": \"n{}.image\" }}, params: (width: \"$w\")),\n", i - 1));
     }
@@ -366,7 +586,13 @@ fn ten_thousand_nodes_validate_quickly() {
     std::fs::write(&path, cyclic).unwrap();
     let e = iceg::graph::load(&path, &[]).err().expect("cycle");
     assert_eq!(e.diagnostics().len(), 1);
-    assert!(e.diagnostics()[0].message.starts_with("cycle: n0 -> n1 -> n2"), "{}", e.diagnostics()[0].message);
+    assert!(
+        e.diagnostics()[0]
+            .message
+            .starts_with("cycle: n0 -> n1 -> n2"),
+        "{}",
+        e.diagnostics()[0].message
+    );
 }
 
 #[test]
@@ -377,7 +603,11 @@ fn columns_count_characters_not_bytes() {
     std::fs::write(&path, "(nodes: { \"café\": (kind: \"ü_nope\") })").unwrap();
     let out = check(path.to_str().unwrap(), &[]);
     assert_eq!(out.code, 2);
-    assert!(out.stderr.contains(&format!("[{}:1:26]", path.display())), "{}", out.stderr);
+    assert!(
+        out.stderr.contains(&format!("[{}:1:26]", path.display())),
+        "{}",
+        out.stderr
+    );
 }
 
 #[test]
@@ -390,7 +620,9 @@ fn mutated_graph_files_never_panic_the_loader() {
     let root = std::fs::read(fixtures.join("with_subgraph.ron")).unwrap();
     let mut state = 0x9e37_79b9_7f4a_7c15u64;
     let mut next = move || {
-        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (state >> 33) as usize
     };
     let alphabet = b"()[]{}:,.\"$/\\#0123456789-eabinrs_ \n";
@@ -411,7 +643,10 @@ fn mutated_graph_files_never_panic_the_loader() {
         }
         std::fs::write(dir.path().join("with_subgraph.ron"), &r).unwrap();
         std::fs::write(sub_dir.join("recolor_part.ron"), &s).unwrap();
-        match iceg::graph::load(&dir.path().join("with_subgraph.ron"), &[("tint".into(), "#00f".into())]) {
+        match iceg::graph::load(
+            &dir.path().join("with_subgraph.ron"),
+            &[("tint".into(), "#00f".into())],
+        ) {
             Ok(g) => assert!(!g.nodes.is_empty()),
             Err(e) => {
                 assert!(!e.diagnostics().is_empty());
@@ -420,4 +655,18 @@ fn mutated_graph_files_never_panic_the_loader() {
             }
         }
     }
+}
+
+#[test]
+fn errors_list_the_files_read_so_far() {
+    let path = Path::new(ROOT)
+        .join(FIXTURES)
+        .join("errors/subgraph_invalid.ron");
+    let e = iceg::graph::load(&path, &[]).err().expect("invalid");
+    let names: Vec<String> = e
+        .files()
+        .iter()
+        .map(|f| f.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["subgraph_invalid.ron", "broken.ron"]);
 }

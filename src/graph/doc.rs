@@ -79,20 +79,30 @@ struct Reader<'a> {
 pub fn read(value: &Value, file: &Arc<SourceFile>, diags: &mut Vec<Diagnostic>) -> GraphDoc {
     let mut r = Reader { file, diags };
     let mut doc = GraphDoc::default();
-    let Some(fields) = r.string_map(value, "graph field", &GRAPH_FIELDS) else { return doc };
+    let Some(fields) = r.string_map(value, "graph field", &GRAPH_FIELDS) else {
+        return doc;
+    };
     let mut has_nodes = false;
     for (name, name_span, v) in fields {
         match name {
             "params" => {
                 for (n, s, p) in r.string_map(v, "graph param", &[]).unwrap_or_default() {
-                    doc.params.push(Named { name: n.to_string(), name_span: s, value: p.clone() });
+                    doc.params.push(Named {
+                        name: n.to_string(),
+                        name_span: s,
+                        value: p.clone(),
+                    });
                 }
             }
             "inputs" => {
                 doc.inputs_key = Some(name_span);
                 for (n, s, ty) in r.string_map(v, "graph input", &[]).unwrap_or_default() {
                     if let Some(ty) = r.artifact_type(ty) {
-                        doc.inputs.push(Named { name: n.to_string(), name_span: s, value: ty });
+                        doc.inputs.push(Named {
+                            name: n.to_string(),
+                            name_span: s,
+                            value: ty,
+                        });
                     }
                 }
             }
@@ -109,7 +119,11 @@ pub fn read(value: &Value, file: &Arc<SourceFile>, diags: &mut Vec<Diagnostic>) 
             "outputs" => {
                 for (n, s, link) in r.string_map(v, "graph output", &[]).unwrap_or_default() {
                     if let Some(link) = r.link(link) {
-                        doc.outputs.push(Named { name: n.to_string(), name_span: s, value: link });
+                        doc.outputs.push(Named {
+                            name: n.to_string(),
+                            name_span: s,
+                            value: link,
+                        });
                     }
                 }
             }
@@ -117,21 +131,29 @@ pub fn read(value: &Value, file: &Arc<SourceFile>, diags: &mut Vec<Diagnostic>) 
         }
     }
     if !has_nodes {
-        r.diags.push(Diagnostic::at(file, value.span, "this graph", "graph has no `nodes` field").with_help(
-            "a graph file is `( nodes: { \"id\": (kind: \"...\", params: (...)) } )`",
-        ));
+        r.diags.push(
+            Diagnostic::at(file, value.span, "this graph", "graph has no `nodes` field").with_help(
+                "a graph file is `( nodes: { \"id\": (kind: \"...\", params: (...)) } )`",
+            ),
+        );
     }
     doc
 }
 
 impl Reader<'_> {
     fn error(&mut self, span: Span, label: &str, message: String) {
-        self.diags.push(Diagnostic::at(self.file, span, label, message));
+        self.diags
+            .push(Diagnostic::at(self.file, span, label, message));
     }
 
     /// Entries of a map or struct with string keys. Duplicate keys are reported
     /// (and the repeat dropped); with `allowed` non-empty, other keys are too.
-    fn string_map<'v>(&mut self, v: &'v Value, what: &str, allowed: &[&str]) -> Option<Vec<(&'v str, Span, &'v Value)>> {
+    fn string_map<'v>(
+        &mut self,
+        v: &'v Value,
+        what: &str,
+        allowed: &[&str],
+    ) -> Option<Vec<(&'v str, Span, &'v Value)>> {
         let entries = match &v.kind {
             ValueKind::Map(entries) => entries.as_slice(),
             ValueKind::Unit => &[],
@@ -150,15 +172,30 @@ impl Reader<'_> {
                 continue;
             };
             if !allowed.is_empty() && !allowed.contains(&name) {
-                let help = closest(name, allowed.iter().copied()).map(|c| format!("did you mean `{c}`?"));
-                let list = allowed.iter().map(|a| format!("`{a}`")).collect::<Vec<_>>().join(", ");
-                let d = Diagnostic::at(self.file, k.span, "unknown", format!("unknown {what} `{name}` (expected one of {list})"));
+                let help =
+                    closest(name, allowed.iter().copied()).map(|c| format!("did you mean `{c}`?"));
+                let list = allowed
+                    .iter()
+                    .map(|a| format!("`{a}`"))
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                let d = Diagnostic::at(
+                    self.file,
+                    k.span,
+                    "unknown",
+                    format!("unknown {what} `{name}` (expected one of {list})"),
+                );
                 self.diags.push(d.with_help_opt(help));
                 continue;
             }
             if let Some(&first) = seen.get(name) {
-                let d = Diagnostic::at(self.file, k.span, "defined again here", format!("duplicate {what} `{name}`"))
-                    .with_label(first, "first defined here");
+                let d = Diagnostic::at(
+                    self.file,
+                    k.span,
+                    "defined again here",
+                    format!("duplicate {what} `{name}`"),
+                )
+                .with_label(first, "first defined here");
                 self.diags.push(d);
                 continue;
             }
@@ -169,29 +206,35 @@ impl Reader<'_> {
     }
 
     fn node_id_ok(&mut self, id: &str, span: Span) -> bool {
+        let bad_char = id
+            .chars()
+            .find(|c| matches!(c, '.' | '/' | '$') || c.is_whitespace());
         let problem = if id.is_empty() {
-            Some("node id is empty".to_string())
+            "node id is empty".to_string()
         } else if id == INPUTS_NODE {
-            Some(format!("node id `{INPUTS_NODE}` is reserved (links `in.port` name a subgraph's inputs)"))
-        } else if let Some(c) = id.chars().find(|c| matches!(c, '.' | '/' | '$') || c.is_whitespace()) {
-            Some(format!("node id `{id}` contains `{}`; ids may not contain `.`, `/`, `$` or spaces", c.escape_debug()))
+            format!(
+                "node id `{INPUTS_NODE}` is reserved (links `in.port` name a subgraph's inputs)"
+            )
+        } else if let Some(c) = bad_char {
+            format!(
+                "node id `{id}` contains `{}`; ids may not contain `.`, `/`, `$` or spaces",
+                c.escape_debug()
+            )
         } else {
-            None
+            return true;
         };
-        match problem {
-            Some(msg) => {
-                self.error(span, "invalid id", msg);
-                false
-            }
-            None => true,
-        }
+        self.error(span, "invalid id", problem);
+        false
     }
 
     fn node(&mut self, id: &str, id_span: Span, v: &Value) -> Option<NodeDoc> {
         let fields = match &v.kind {
             ValueKind::Map(_) => self.string_map(v, "node field", &NODE_FIELDS)?,
             other => {
-                let msg = format!("node `{id}` must be `(kind: \"...\", inputs: {{...}}, params: (...))`, found {}", other.describe());
+                let msg = format!(
+                    "node `{id}` must be `(kind: \"...\", inputs: {{...}}, params: (...))`, found {}",
+                    other.describe()
+                );
                 self.error(v.span, "expected a node", msg);
                 return None;
             }
@@ -204,14 +247,21 @@ impl Reader<'_> {
                 "kind" => match fv.as_str() {
                     Some(k) => kind = Some((k.to_string(), fv.span)),
                     None => {
-                        let msg = format!("node kind must be a string, found {}", fv.kind.describe());
+                        let msg =
+                            format!("node kind must be a string, found {}", fv.kind.describe());
                         self.error(fv.span, "expected a string", msg)
                     }
                 },
                 "inputs" => {
-                    for (port, port_span, link) in self.string_map(fv, "input port", &[]).unwrap_or_default() {
+                    for (port, port_span, link) in
+                        self.string_map(fv, "input port", &[]).unwrap_or_default()
+                    {
                         if let Some(link) = self.link(link) {
-                            inputs.push(Named { name: port.to_string(), name_span: port_span, value: link });
+                            inputs.push(Named {
+                                name: port.to_string(),
+                                name_span: port_span,
+                                value: link,
+                            });
                         }
                     }
                 }
@@ -223,7 +273,9 @@ impl Reader<'_> {
                         if unique.len() != all.len() {
                             let entries = unique
                                 .into_iter()
-                                .map(|(k, s, v)| (Value::new(ValueKind::Str(k.into()), s), v.clone()))
+                                .map(|(k, s, v)| {
+                                    (Value::new(ValueKind::Str(k.into()), s), v.clone())
+                                })
                                 .collect();
                             params = Value::new(ValueKind::Map(entries), fv.span);
                         }
@@ -236,21 +288,39 @@ impl Reader<'_> {
             self.error(id_span, "this node", format!("node `{id}` has no `kind`"));
             return None;
         };
-        Some(NodeDoc { id: id.to_string(), id_span, kind, kind_span, inputs, params })
+        Some(NodeDoc {
+            id: id.to_string(),
+            id_span,
+            kind,
+            kind_span,
+            inputs,
+            params,
+        })
     }
 
     fn link(&mut self, v: &Value) -> Option<LinkRef> {
         let Some(text) = v.as_str() else {
-            let msg = format!("a link must be a string \"node.port\", found {}", v.kind.describe());
+            let msg = format!(
+                "a link must be a string \"node.port\", found {}",
+                v.kind.describe()
+            );
             self.error(v.span, "expected \"node.port\"", msg);
             return None;
         };
         match text.split_once('.') {
             Some((node, port)) if !node.is_empty() && !port.is_empty() && !port.contains('.') => {
-                Some(LinkRef { node: node.to_string(), port: port.to_string(), span: v.span })
+                Some(LinkRef {
+                    node: node.to_string(),
+                    port: port.to_string(),
+                    span: v.span,
+                })
             }
             _ => {
-                self.error(v.span, "expected \"node.port\"", format!("link \"{text}\" must be \"node.port\""));
+                self.error(
+                    v.span,
+                    "expected \"node.port\"",
+                    format!("link \"{text}\" must be \"node.port\""),
+                );
                 None
             }
         }
@@ -258,11 +328,26 @@ impl Reader<'_> {
 
     fn artifact_type(&mut self, v: &Value) -> Option<ArtifactType> {
         let names = ArtifactType::ALL.map(|t| t.name());
-        let found = v.as_str().and_then(|s| ArtifactType::ALL.into_iter().find(|t| t.name() == s));
+        let found = v
+            .as_str()
+            .and_then(|s| ArtifactType::ALL.into_iter().find(|t| t.name() == s));
         if found.is_none() {
-            let what = v.as_str().map_or_else(|| v.kind.describe().to_string(), |s| format!("`{s}`"));
-            let help = v.as_str().and_then(|s| closest(s, names)).map(|c| format!("did you mean `{c}`?"));
-            let d = Diagnostic::at(self.file, v.span, "unknown type", format!("unknown artifact type {what} (expected one of {})", names.join(", ")));
+            let what = v
+                .as_str()
+                .map_or_else(|| v.kind.describe().to_string(), |s| format!("`{s}`"));
+            let help = v
+                .as_str()
+                .and_then(|s| closest(s, names))
+                .map(|c| format!("did you mean `{c}`?"));
+            let d = Diagnostic::at(
+                self.file,
+                v.span,
+                "unknown type",
+                format!(
+                    "unknown artifact type {what} (expected one of {})",
+                    names.join(", ")
+                ),
+            );
             self.diags.push(d.with_help_opt(help));
         }
         found

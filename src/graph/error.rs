@@ -32,25 +32,44 @@ pub struct Diagnostic {
 impl Diagnostic {
     /// A problem that belongs to no file (for example a `--set` key).
     pub fn new(message: impl Into<String>) -> Diagnostic {
-        Diagnostic { message: message.into(), help: None, file: None, labels: Vec::new(), named: None }
+        Diagnostic {
+            message: message.into(),
+            help: None,
+            file: None,
+            labels: Vec::new(),
+            named: None,
+        }
     }
 
     /// A problem at `span` of `file`, the span labelled `label`.
-    pub fn at(file: &Arc<SourceFile>, span: Span, label: impl Into<String>, message: impl Into<String>) -> Diagnostic {
+    pub fn at(
+        file: &Arc<SourceFile>,
+        span: Span,
+        label: impl Into<String>,
+        message: impl Into<String>,
+    ) -> Diagnostic {
         let (line, col) = file.line_col(span.start);
         let name = format!("{}:{line}:{col}", file.path.display());
         Diagnostic {
             message: message.into(),
             help: None,
             file: Some(file.clone()),
-            labels: vec![Label { span, text: label.into(), primary: true }],
+            labels: vec![Label {
+                span,
+                text: label.into(),
+                primary: true,
+            }],
             named: Some(NamedSource::new(name, file.text.clone())),
         }
     }
 
     /// A secondary label in the same file.
     pub fn with_label(mut self, span: Span, text: impl Into<String>) -> Diagnostic {
-        self.labels.push(Label { span, text: text.into(), primary: false });
+        self.labels.push(Label {
+            span,
+            text: text.into(),
+            primary: false,
+        });
         self
     }
 
@@ -76,8 +95,16 @@ impl Diagnostic {
     /// Identity for de-duplication: the same problem reached twice (a subgraph file
     /// included by two nodes) is reported once.
     fn key(&self) -> (Option<PathBuf>, usize, usize, &str) {
-        let (start, end) = self.labels.first().map_or((0, 0), |l| (l.span.start, l.span.end));
-        (self.file.as_ref().map(|f| f.path.clone()), start, end, &self.message)
+        let (start, end) = self
+            .labels
+            .first()
+            .map_or((0, 0), |l| (l.span.start, l.span.end));
+        (
+            self.file.as_ref().map(|f| f.path.clone()),
+            start,
+            end,
+            &self.message,
+        )
     }
 }
 
@@ -102,7 +129,9 @@ impl std::error::Error for Diagnostic {}
 
 impl miette::Diagnostic for Diagnostic {
     fn help<'a>(&'a self) -> Option<Box<dyn fmt::Display + 'a>> {
-        self.help.as_ref().map(|h| Box::new(h) as Box<dyn fmt::Display>)
+        self.help
+            .as_ref()
+            .map(|h| Box::new(h) as Box<dyn fmt::Display>)
     }
     fn source_code(&self) -> Option<&dyn SourceCode> {
         self.named.as_ref().map(|n| n as &dyn SourceCode)
@@ -114,7 +143,11 @@ impl miette::Diagnostic for Diagnostic {
             let start = l.span.start.min(len);
             let span = (start, l.span.end.clamp(start, len) - start);
             let text = (!l.text.is_empty()).then(|| l.text.clone());
-            if l.primary { LabeledSpan::new_primary_with_span(text, span) } else { LabeledSpan::new_with_span(text, span) }
+            if l.primary {
+                LabeledSpan::new_primary_with_span(text, span)
+            } else {
+                LabeledSpan::new_with_span(text, span)
+            }
         })))
     }
 }
@@ -123,6 +156,7 @@ impl miette::Diagnostic for Diagnostic {
 #[derive(Debug, Clone)]
 pub struct GraphError {
     diagnostics: Vec<Diagnostic>,
+    files: Vec<PathBuf>,
 }
 
 impl GraphError {
@@ -137,11 +171,25 @@ impl GraphError {
                 unique.push(d);
             }
         }
-        GraphError { diagnostics: unique }
+        GraphError {
+            diagnostics: unique,
+            files: Vec::new(),
+        }
+    }
+
+    pub fn with_files(mut self, files: Vec<PathBuf>) -> GraphError {
+        self.files = files;
+        self
     }
 
     pub fn diagnostics(&self) -> &[Diagnostic] {
         &self.diagnostics
+    }
+
+    /// The graph files read before the problems were found (so `watch` can wait
+    /// for a fix even when the graph never loaded).
+    pub fn files(&self) -> &[PathBuf] {
+        &self.files
     }
 
     /// miette's graphical report of every diagnostic; colours only on a terminal.
@@ -150,9 +198,15 @@ impl GraphError {
     }
 
     pub fn render_with(&self, colour: bool) -> String {
-        let theme = if colour { GraphicalTheme::unicode() } else { GraphicalTheme::unicode_nocolor() };
-        let handler =
-            GraphicalReportHandler::new_themed(theme).with_wrap_lines(false).without_primary_span_start().with_links(false);
+        let theme = if colour {
+            GraphicalTheme::unicode()
+        } else {
+            GraphicalTheme::unicode_nocolor()
+        };
+        let handler = GraphicalReportHandler::new_themed(theme)
+            .with_wrap_lines(false)
+            .without_primary_span_start()
+            .with_links(false);
         let mut out = String::new();
         for d in &self.diagnostics {
             if handler.render_report(&mut out, d).is_err() {
@@ -185,7 +239,11 @@ impl std::error::Error for GraphError {}
 
 impl miette::Diagnostic for GraphError {
     fn help<'a>(&'a self) -> Option<Box<dyn fmt::Display + 'a>> {
-        self.diagnostics.first()?.help.as_ref().map(|h| Box::new(h) as Box<dyn fmt::Display>)
+        self.diagnostics
+            .first()?
+            .help
+            .as_ref()
+            .map(|h| Box::new(h) as Box<dyn fmt::Display>)
     }
     fn source_code(&self) -> Option<&dyn SourceCode> {
         miette::Diagnostic::source_code(self.diagnostics.first()?)
@@ -194,6 +252,11 @@ impl miette::Diagnostic for GraphError {
         miette::Diagnostic::labels(self.diagnostics.first()?)
     }
     fn related<'a>(&'a self) -> Option<Box<dyn Iterator<Item = &'a dyn miette::Diagnostic> + 'a>> {
-        Some(Box::new(self.diagnostics.iter().skip(1).map(|d| d as &dyn miette::Diagnostic)))
+        Some(Box::new(
+            self.diagnostics
+                .iter()
+                .skip(1)
+                .map(|d| d as &dyn miette::Diagnostic),
+        ))
     }
 }
