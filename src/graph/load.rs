@@ -386,6 +386,17 @@ impl Loader {
                 );
                 continue;
             }
+            let default = &sub.doc.param(name).expect("checked above").value;
+            if !params::same_type(&default.kind, &value.kind) {
+                let msg = format!(
+                    "param `{name}` of subgraph {}: expected {} like its default, found {}",
+                    node.kind,
+                    default.kind.describe(),
+                    value.kind.describe()
+                );
+                self.diags.push(Diagnostic::at(&outer.file, value.span, "wrong type", msg));
+                continue;
+            }
             let origin = origins
                 .get(&value.span)
                 .cloned()
@@ -1134,12 +1145,14 @@ mod tests {
     fn subgraph_boundary_errors() {
         let dir = tempfile::tempdir().unwrap();
         write(dir.path(), "inner.ron", INNER);
+        write(dir.path(), "typed.ron", r#"(params: { "level": 1, "scale": 1.0 }, nodes: { "m": (kind: "make_json") })"#);
         let root = write(
             dir.path(),
             "root.ron",
             r#"(nodes: {
                 "j": (kind: "make_json"),
                 "a": (kind: "inner.ron", inputs: { "x": "j.doc", "y": "j.doc" }, params: (size: 3)),
+                "typed": (kind: "typed.ron", params: (level: "high", scale: 2)),
                 "b": (kind: "inner.ron"),
                 "c": (kind: "take_image", inputs: { "image": "a.nope" }),
             })"#,
@@ -1153,6 +1166,7 @@ mod tests {
             "subgraph inner.ron has no param `size` (it has no params)",
             "subgraph inner.ron has no input `y` (its inputs: `x`)",
             "node `b` (subgraph inner.ron) is missing input `x` (Image)",
+            "param `level` of subgraph typed.ron: expected integer like its default, found string",
         ] {
             assert!(msgs.contains(&expected), "{expected:?} not in {msgs:?}");
         }

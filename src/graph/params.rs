@@ -39,7 +39,7 @@ pub fn defaults(doc: &GraphDoc, dir: &Path) -> Env {
 
 /// Can a value of kind `new` replace default `old`? (Integers may stand for floats;
 /// a `None` / `()` default accepts anything.)
-fn same_type(old: &ValueKind, new: &ValueKind) -> bool {
+pub(super) fn same_type(old: &ValueKind, new: &ValueKind) -> bool {
     matches!(
         (old, new),
         (ValueKind::Unit, _) | (ValueKind::Float(_), ValueKind::Int(_))
