@@ -670,3 +670,17 @@ fn errors_list_the_files_read_so_far() {
         .collect();
     assert_eq!(names, ["subgraph_invalid.ron", "broken.ron"]);
 }
+
+#[test]
+fn non_utf8_graph_file_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("latin1.ron");
+    std::fs::write(&path, b"(nodes: { \"caf\xe9\": (kind: \"resize\") })").unwrap();
+    let out = check(path.to_str().unwrap(), &[]);
+    assert_eq!(out.code, 2);
+    let expected = format!(
+        "graph file {} is not UTF-8 (bad byte at offset 14)",
+        path.display()
+    );
+    assert!(out.stderr.contains(&expected), "{}", out.stderr);
+}

@@ -394,7 +394,8 @@ impl Loader {
                     default.kind.describe(),
                     value.kind.describe()
                 );
-                self.diags.push(Diagnostic::at(&outer.file, value.span, "wrong type", msg));
+                self.diags
+                    .push(Diagnostic::at(&outer.file, value.span, "wrong type", msg));
                 continue;
             }
             let origin = origins
@@ -1145,7 +1146,11 @@ mod tests {
     fn subgraph_boundary_errors() {
         let dir = tempfile::tempdir().unwrap();
         write(dir.path(), "inner.ron", INNER);
-        write(dir.path(), "typed.ron", r#"(params: { "level": 1, "scale": 1.0 }, nodes: { "m": (kind: "make_json") })"#);
+        write(
+            dir.path(),
+            "typed.ron",
+            r#"(params: { "level": 1, "scale": 1.0 }, nodes: { "m": (kind: "make_json") })"#,
+        );
         let root = write(
             dir.path(),
             "root.ron",

@@ -23,10 +23,16 @@ pub struct SyntaxError {
 }
 
 pub fn parse(text: &str) -> Result<Value, SyntaxError> {
+    // A UTF-8 byte order mark (some Windows editors write one) is not content.
+    let start = if text.starts_with('\u{feff}') {
+        '\u{feff}'.len_utf8()
+    } else {
+        0
+    };
     let mut p = Parser {
         src: text,
         bytes: text.as_bytes(),
-        pos: 0,
+        pos: start,
         depth: 0,
     };
     p.skip_trivia()?;
@@ -595,6 +601,7 @@ mod tests {
         assert_eq!(kind(r##"r#"raw "quoted" \n"#"##), s("raw \"quoted\" \\n"));
         assert_eq!(kind("'x'"), s("x"));
         assert_eq!(kind("\"héllo wörld\""), s("héllo wörld"));
+        assert_eq!(kind("\u{feff}\r\n 7 \r\n"), ValueKind::Int(7));
     }
 
     #[test]
