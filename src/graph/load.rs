@@ -144,7 +144,21 @@ impl Loader {
         self.check_cycles();
         let nodes = self.parse_all_params();
         if !self.diags.is_empty() {
-            return Err(GraphError::new(self.diags).with_files(self.files));
+            // Read like a compiler: by file (in the order read), then by position.
+            let order: HashMap<&PathBuf, usize> =
+                self.files.iter().enumerate().map(|(i, f)| (f, i)).collect();
+            let mut keyed: Vec<_> = std::mem::take(&mut self.diags)
+                .into_iter()
+                .map(|d| {
+                    let key = d.location().map(|(path, line, col)| {
+                        (order.get(&path).copied().unwrap_or(usize::MAX), line, col)
+                    });
+                    (key, d)
+                })
+                .collect();
+            keyed.sort_by_key(|(key, _)| *key);
+            let diags = keyed.into_iter().map(|(_, d)| d).collect();
+            return Err(GraphError::new(diags).with_files(self.files));
         }
         Ok(FlatGraph {
             root: path.to_path_buf(),
