@@ -13,6 +13,10 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::save_image::SaveImage>::shared(),
         Kind::<kinds::load_splat::LoadSplat>::shared(),
         Kind::<kinds::save_splat::SaveSplat>::shared(),
+        Kind::<kinds::load_views::LoadViews>::shared(),
+        Kind::<kinds::orbit_views::OrbitViews>::shared(),
+        Kind::<kinds::sample_views::SampleViews>::shared(),
+        Kind::<kinds::render_views::RenderViews>::shared(),
     ]
 }
 
