@@ -308,8 +308,10 @@ pub(crate) mod tests {
             GaussianGrads {
                 params,
                 mean2d_norm: vec![0.0; g.len()],
+                mean2d: vec![[0.0; 2]; g.len()],
                 visible: vec![true; g.len()],
                 radius: vec![1.0; g.len()],
+                features: None,
             }
         }
     }
