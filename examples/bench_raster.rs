@@ -9,29 +9,37 @@
 
 use std::time::Instant;
 
+use iceg_nodes::raster::composite::eval_alpha;
+use iceg_nodes::raster::consts::TRANSMITTANCE_MIN;
 use iceg_nodes::raster::scene::{SceneSpec, camera, random_gaussians};
 use iceg_nodes::raster::{CpuRasterizer, CpuSaved, OutputGrads, Rasterizer, RenderSettings};
 
 const OVERDRAW: f64 = 20.0;
 
-fn evaluated(saved: &CpuSaved<f32>, width: u32) -> u64 {
+/// (pixel, Gaussian) evaluations the forward performs: the same walk as
+/// `composite::forward_tile`, counting the pairs inside each Gaussian's pixel box.
+fn evaluated(saved: &CpuSaved<f32>, width: u32, height: u32) -> u64 {
     let bins = &saved.bins;
     let mut total = 0u64;
     for ty in 0..bins.tiles_y {
         for tx in 0..bins.tiles_x {
             let list = bins.tile((ty * bins.tiles_x + tx) as usize);
-            for y in ty * 16..(ty * 16 + 16) {
-                for x in tx * 16..(tx * 16 + 16) {
-                    if x >= width || (y * width + x) as usize >= saved.last.len() {
-                        continue;
-                    }
-                    let last = saved.last[(y * width + x) as usize] as usize;
-                    for &id in &list[..last] {
-                        let b = saved.splats[id as usize].pixel_box;
-                        if (b[0]..=b[1]).contains(&(x as i32))
-                            && (b[2]..=b[3]).contains(&(y as i32))
-                        {
-                            total += 1;
+            for y in ty * 16..(ty * 16 + 16).min(height) {
+                for x in tx * 16..(tx * 16 + 16).min(width) {
+                    let mut t = 1.0f32;
+                    for &id in list {
+                        let s = &saved.splats[id as usize];
+                        let b = s.pixel_box;
+                        if !((b[0]..=b[1]).contains(&(x as i32)) && (b[2]..=b[3]).contains(&(y as i32))) {
+                            continue;
+                        }
+                        total += 1;
+                        if let Some((alpha, ..)) = eval_alpha(s, x as f32 + 0.5, y as f32 + 0.5) {
+                            let next = t * (1.0 - alpha);
+                            if next < TRANSMITTANCE_MIN as f32 {
+                                break;
+                            }
+                            t = next;
                         }
                     }
                 }
@@ -125,7 +133,7 @@ fn main() {
                 both.push((t2 - t0).as_secs_f64() * 1e3);
                 stats.get_or_insert_with(|| {
                     let walked: u64 = saved.last.iter().map(|&l| l as u64).sum();
-                    (saved.pair_count(), walked, evaluated(&saved, size))
+                    (saved.pair_count(), walked, evaluated(&saved, size, size))
                 });
             }
             let (pairs, walked, eval) = stats.unwrap();
