@@ -2,7 +2,7 @@
 //! optimiser on their own, then trains from a random cube with densification and
 //! reports iterations per second and held-out PSNR.
 //!
-//! cargo run --release -j 1 --example train_lego -- [ITERS] [DOWNSCALE]
+//! cargo run --release -j 1 --example train_lego -- [ITERS=7000] [DOWNSCALE=4] [MAX_GAUSSIANS=300000]
 //! Data: $ICEG_SHARED_DATA/lego (default ../shared/data/lego).
 
 use std::path::PathBuf;
@@ -44,6 +44,7 @@ fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let iters: u64 = args.get(1).map_or(Ok(7000), |s| s.parse())?;
     let downscale: u32 = args.get(2).map_or(Ok(4), |s| s.parse())?;
+    let max_gaussians: usize = args.get(3).map_or(Ok(300_000), |s| s.parse())?;
     let data = std::env::var_os("ICEG_SHARED_DATA")
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data")));
@@ -74,6 +75,7 @@ fn main() -> anyhow::Result<()> {
         background: white,
         densify: true,
         holdout: true,
+        max_gaussians,
         random_points: 20_000,
         sh_degree: 3,
         ..Default::default()

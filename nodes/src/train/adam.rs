@@ -157,8 +157,9 @@ fn update(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: StepConsts)
         .zip(m.par_chunks_mut(CHUNK))
         .zip(v.par_chunks_mut(CHUNK))
         .for_each(|(((p, g), m), v)| {
-            for i in 0..p.len() {
-                k.apply(&mut p[i], g[i], &mut m[i], &mut v[i], k.lr);
+            // Zipped iterators: no bounds checks, so the loop vectorises.
+            for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                k.apply(p, g, m, v, k.lr);
             }
         });
 }
@@ -227,17 +228,34 @@ impl Adam {
             // Interleaved per Gaussian: the first 3 values are DC, the rest are bands 1..3.
             let per = params.coeffs_per_channel() * 3;
             let (dc, rest) = (lr(Group::ShDc), lr(Group::ShRest));
+            // Chunks of whole Gaussians; within each, DC and rest are separate zipped runs.
+            let chunk = per * (CHUNK / per).max(1);
             params
                 .sh
-                .par_chunks_mut(per)
-                .zip(grads.sh.par_chunks(per))
-                .zip(m.sh.par_chunks_mut(per))
-                .zip(v.sh.par_chunks_mut(per))
+                .par_chunks_mut(chunk)
+                .zip(grads.sh.par_chunks(chunk))
+                .zip(m.sh.par_chunks_mut(chunk))
+                .zip(v.sh.par_chunks_mut(chunk))
                 .for_each(|(((p, g), m), v)| {
-                    for i in 0..p.len() {
-                        let (frozen, k) = if i < 3 { (dc_frozen, dc) } else { (rest_frozen, rest) };
-                        if !frozen {
-                            k.apply(&mut p[i], g[i], &mut m[i], &mut v[i], k.lr);
+                    let runs = p
+                        .chunks_exact_mut(per)
+                        .zip(g.chunks_exact(per))
+                        .zip(m.chunks_exact_mut(per))
+                        .zip(v.chunks_exact_mut(per));
+                    for (((p, g), m), v) in runs {
+                        let (pd, pr) = p.split_at_mut(3);
+                        let (md, mr) = m.split_at_mut(3);
+                        let (vd, vr) = v.split_at_mut(3);
+                        let (gd, gr) = g.split_at(3);
+                        if !dc_frozen {
+                            for (((p, &g), m), v) in pd.iter_mut().zip(gd).zip(md.iter_mut()).zip(vd.iter_mut()) {
+                                dc.apply(p, g, m, v, dc.lr);
+                            }
+                        }
+                        if !rest_frozen {
+                            for (((p, &g), m), v) in pr.iter_mut().zip(gr).zip(mr.iter_mut()).zip(vr.iter_mut()) {
+                                rest.apply(p, g, m, v, rest.lr);
+                            }
                         }
                     }
                 });

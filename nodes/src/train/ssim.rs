@@ -30,22 +30,27 @@ pub fn window() -> [f64; WINDOW] {
 }
 
 /// Zero-padded separable Gaussian blur of a w*h plane into `dst`, via `tmp`.
+/// Both passes are sums of shifted rows (axpy), which the compiler vectorises.
 fn blur<T: Real>(src: &[T], w: usize, g: &[T; WINDOW], tmp: &mut [T], dst: &mut [T]) {
     let r = WINDOW / 2;
-    tmp.par_chunks_mut(w).zip(src.par_chunks(w)).for_each(|(out, row)| {
-        for (x, o) in out.iter_mut().enumerate() {
-            let lo = x.saturating_sub(r);
-            let hi = (x + r).min(w - 1);
-            let mut s = T::zero();
-            for xi in lo..=hi {
-                s = s + g[xi + r - x] * row[xi];
+    tmp.par_chunks_mut(w).zip(src.par_chunks(w)).with_min_len(4).for_each(|(out, row)| {
+        out.fill(T::zero());
+        for (k, &gk) in g.iter().enumerate() {
+            // out[x] += gk * row[x + k - r] where 0 <= x + k - r < w.
+            let x0 = r.saturating_sub(k);
+            let x1 = (w + r).saturating_sub(k).min(w);
+            if x0 >= x1 {
+                continue;
             }
-            *o = s;
+            let s0 = x0 + k - r;
+            for (o, &v) in out[x0..x1].iter_mut().zip(&row[s0..s0 + (x1 - x0)]) {
+                *o = *o + gk * v;
+            }
         }
     });
     let h = src.len() / w;
     let tmp = &*tmp;
-    dst.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+    dst.par_chunks_mut(w).enumerate().with_min_len(4).for_each(|(y, out)| {
         out.fill(T::zero());
         let lo = y.saturating_sub(r);
         let hi = (y + r).min(h - 1);
@@ -106,17 +111,16 @@ fn channel<T: Real>(
     let xs: Vec<T> = (0..n).map(|p| x[p * 3 + c]).collect();
     let ys: Vec<T> = (0..n).map(|p| y[p * 3 + c]).collect();
     let mut tmp = vec![T::zero(); n];
-    let mut blurred = |f: &dyn Fn(usize) -> T| {
-        let src: Vec<T> = (0..n).map(f).collect();
+    let mut blurred = |src: Vec<T>| {
         let mut dst = vec![T::zero(); n];
         blur(&src, w, g, &mut tmp, &mut dst);
         dst
     };
-    let mu_x = blurred(&|p| xs[p]);
-    let mu_y = blurred(&|p| ys[p]);
-    let e_xx = blurred(&|p| xs[p] * xs[p]);
-    let e_yy = blurred(&|p| ys[p] * ys[p]);
-    let e_xy = blurred(&|p| xs[p] * ys[p]);
+    let mu_x = blurred(xs.clone());
+    let mu_y = blurred(ys.clone());
+    let e_xx = blurred(xs.iter().map(|&v| v * v).collect());
+    let e_yy = blurred(ys.iter().map(|&v| v * v).collect());
+    let e_xy = blurred(xs.iter().zip(&ys).map(|(&a, &b)| a * b).collect());
 
     let c1 = T::from_f64(C1).unwrap();
     let c2 = T::from_f64(C2).unwrap();
