@@ -134,7 +134,7 @@ struct StepConsts {
     b1: f32,
     b2: f32,
     bc1: f32,
-    bc2_sqrt: f32,
+    inv_bc2_sqrt: f32,
     eps: f32,
 }
 
@@ -143,9 +143,8 @@ impl StepConsts {
     fn apply(&self, p: &mut f32, g: f32, m: &mut f32, v: &mut f32, lr: f32) {
         *m = self.b1 * *m + (1.0 - self.b1) * g;
         *v = self.b2 * *v + (1.0 - self.b2) * g * g;
-        let mhat = *m / self.bc1;
-        let denom = v.sqrt() / self.bc2_sqrt + self.eps;
-        *p -= lr * mhat / denom;
+        // lr * m_hat / (sqrt(v_hat) + eps), with one division.
+        *p -= (lr / self.bc1) * *m / (v.sqrt() * self.inv_bc2_sqrt + self.eps);
     }
 }
 
@@ -182,7 +181,7 @@ impl Adam {
             b1,
             b2,
             bc1: (1.0 - (b1 as f64).powf(t)) as f32,
-            bc2_sqrt: (1.0 - (b2 as f64).powf(t)).sqrt() as f32,
+            inv_bc2_sqrt: (1.0 / (1.0 - (b2 as f64).powf(t)).sqrt()) as f32,
             eps: c.eps as f32,
         };
         let lr = |g: Group| StepConsts { lr: c.lr.at(g, self.step) as f32, ..base };
