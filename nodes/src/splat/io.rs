@@ -92,18 +92,5 @@ pub fn write(path: &Path, g: &Gaussians, format: SplatFormat) -> Result<()> {
     );
     validate(g).with_context(|| format!("{name}: refusing to write invalid Gaussians"))?;
     ensure!(!path.is_dir(), "{name} is a folder");
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".iceg-tmp-")
-        .tempfile_in(dir)
-        .with_context(|| format!("cannot write in {}", dir.display()))?;
-    {
-        let mut w = std::io::BufWriter::with_capacity(1 << 20, tmp.as_file_mut());
-        encode(g, format, &mut w).with_context(|| format!("cannot encode {name}"))?;
-        w.flush().with_context(|| format!("cannot write {name}"))?;
-    }
-    tmp.as_file().sync_all().with_context(|| format!("cannot write {name}"))?;
-    tmp.persist(path).with_context(|| format!("cannot write {name}"))?;
-    Ok(())
+    crate::atomic_file::write_atomic(path, |w| encode(g, format, w).with_context(|| format!("cannot encode {name}")))
 }
