@@ -77,6 +77,19 @@ fn main() -> anyhow::Result<()> {
             let count = splat::read(p)?.0.len();
             println!("{rel:<32} {count:>8} Gaussians  read {r:.4} s  ({:.2} M/s)", count as f64 / r / 1e6);
         }
+        // Re-encoding a real scene: how our spz writer's sizes compare with the original.
+        let src = data.join("splats/biker.spz");
+        let (g, _) = splat::read(&src)?;
+        let out = dir.path().join("biker.spz");
+        let w = best(|| splat::write(&out, &g, SplatFormat::Spz).unwrap());
+        let mut v4 = Vec::new();
+        spz::write(&mut v4, &g, spz::SpzVersion::V4)?;
+        println!(
+            "biker.spz re-encoded: original {:.2} MB, iceg v3 {:.2} MB ({w:.3} s), iceg v4 {:.2} MB",
+            std::fs::metadata(&src)?.len() as f64 / 1e6,
+            std::fs::metadata(&out)?.len() as f64 / 1e6,
+            v4.len() as f64 / 1e6
+        );
     }
     Ok(())
 }

@@ -48,6 +48,9 @@ pub fn linear_to_log_scale(s: f32) -> f32 {
     let (mut up, mut down) = (guess, guess);
     let mut best = guess;
     let mut best_err = (log_to_linear_scale(guess) as f64 - s as f64).abs();
+    if best_err == 0.0 {
+        return guess;
+    }
     for _ in 0..4 {
         up = next_up(up);
         down = next_down(down);
@@ -57,6 +60,9 @@ pub fn linear_to_log_scale(s: f32) -> f32 {
                 best = l;
                 best_err = err;
             }
+        }
+        if best_err == 0.0 {
+            break;
         }
     }
     best
