@@ -632,3 +632,41 @@ fn corrupted_bytes_never_panic() {
         }
     }
 }
+
+#[test]
+fn graph_converts_between_formats_with_load_and_save_splat() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = random_gaussians(8, 1, 90);
+    splat::write(&dir.path().join("in.ply"), &g, SplatFormat::Ply).unwrap();
+    let graph = dir.path().join("convert.ron");
+    std::fs::write(
+        &graph,
+        r#"(
+  nodes: {
+    "load": (kind: "load_splat", params: (path: "in.ply")),
+    "as_spz": (kind: "save_splat", inputs: { "splat": "load.splat" }, params: (path: "out/scene.spz")),
+    "as_splat": (kind: "save_splat", inputs: { "splat": "load.splat" }, params: (path: "out/scene.bin", format: "splat")),
+  },
+)"#,
+    )
+    .unwrap();
+    let out = iceg(&["run".as_ref(), graph.as_os_str()]);
+    assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let (spz, f) = splat::read(&dir.path().join("out/scene.spz")).unwrap();
+    assert_eq!(f, SplatFormat::Spz);
+    assert_close_after_quantisation(&g, &spz, "graph spz");
+    assert_eq!(std::fs::metadata(dir.path().join("out/scene.bin")).unwrap().len(), 8 * 32);
+
+    // An unwritable format is refused before anything runs.
+    std::fs::write(
+        &graph,
+        r#"(nodes: {
+    "load": (kind: "load_splat", params: (path: "in.ply")),
+    "bad": (kind: "save_splat", inputs: { "splat": "load.splat" }, params: (path: "x.compressed.ply")),
+})"#,
+    )
+    .unwrap();
+    let out = iceg(&["run".as_ref(), graph.as_os_str()]);
+    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not supported"));
+}
