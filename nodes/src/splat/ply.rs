@@ -117,14 +117,8 @@ pub fn has_magic(bytes: &[u8]) -> bool {
 
 pub fn parse_header(bytes: &[u8]) -> Result<Header> {
     ensure!(has_magic(bytes), "not a PLY file (it does not start with the line 'ply')");
-    let search = &bytes[..bytes.len().min(MAX_HEADER_BYTES)];
-    let end = find(search, b"end_header").context("PLY header has no 'end_header' line (file truncated?)")?;
-    let mut data_offset = end + b"end_header".len();
-    match bytes.get(data_offset..) {
-        Some([b'\r', b'\n', ..]) => data_offset += 2,
-        Some([b'\n', ..]) => data_offset += 1,
-        _ => bail!("PLY header's 'end_header' is not followed by a newline"),
-    }
+    let (end, data_offset) = find_end_header(&bytes[..bytes.len().min(MAX_HEADER_BYTES)])
+        .context("PLY header has no 'end_header' line (file truncated?)")?;
     let text = std::str::from_utf8(&bytes[..end]).context("PLY header is not UTF-8 text")?;
 
     let mut encoding = None;
@@ -190,8 +184,19 @@ pub fn parse_header(bytes: &[u8]) -> Result<Header> {
     Ok(Header { encoding, elements, comments, data_offset })
 }
 
-fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {
-    hay.windows(needle.len()).position(|w| w == needle)
+/// Start of the line that is exactly `end_header` (so a comment mentioning it
+/// is not taken for it), and the offset just past that line's newline.
+fn find_end_header(bytes: &[u8]) -> Option<(usize, usize)> {
+    let mut start = 0;
+    while start < bytes.len() {
+        let nl = start + bytes[start..].iter().position(|&b| b == b'\n')?;
+        let line = &bytes[start..nl];
+        if line.strip_suffix(b"\r").unwrap_or(line) == b"end_header" {
+            return Some((start, nl + 1));
+        }
+        start = nl + 1;
+    }
+    None
 }
 
 /// One element's records, as fixed-stride binary (scalar properties only).
@@ -487,6 +492,14 @@ mod tests {
         let v = ply.element("vertex").unwrap().unwrap();
         assert_eq!(v.f32_column("x").unwrap(), vec![0.5, 100.0]);
         assert_eq!(v.f32_column("n").unwrap(), vec![-3.0, 4.0]);
+    }
+
+    #[test]
+    fn end_header_must_be_a_line_of_its_own() {
+        let ply = b"ply\nformat ascii 1.0\ncomment no end_header here\nelement v 1\nproperty uchar a\nend_header\n5\n";
+        let v = PlyFile::parse(ply).unwrap();
+        assert_eq!(v.element("v").unwrap().unwrap().f32_column("a").unwrap(), vec![5.0]);
+        assert!(parse_header(b"ply\nformat ascii 1.0\nend_header").is_err());
     }
 
     #[test]
