@@ -20,9 +20,14 @@
 //! negated, quaternion y and z negated, and the SH coefficients odd in y xor z
 //! negated. (The minimal-v3/v4 fixtures, written by Niantic's library from RDF,
 //! therefore decode to the same positions as minimal.splat; the hand-made
-//! minimal-raw/v2 fixtures skipped that conversion and decode mirrored in z.)
+//! minimal-raw/v2 fixtures skipped that conversion and decode mirrored in z.
+//! biker.spz agrees with the spec: its raw y runs from 0 to +3.2, a scene on a
+//! ground plane with y up, and converts to the y-down RDF layout the
+//! PlayCanvas guitar.compressed.ply also has. Beware that splat-transform 3.x
+//! writes spz without the conversion, so its files come in mirrored.)
 //!
-//! Written as v3 (gzip), which every spz reader accepts; v4 on request. The
+//! Written as v3 (gzip), which every spz reader accepts; v4 on request. Positions
+//! get 12 fractional bits, fewer when a coordinate would not fit 24 bits. The
 //! header's antialiasing flag is ignored on read and never set on write.
 
 use std::io::{Read, Write};
