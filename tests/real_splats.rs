@@ -196,3 +196,17 @@ fn iceg_info_json_reports_every_real_splat() {
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("unsupported format"));
 }
+
+/// biker.spz stands on a ground plane at y = 0 with y up (spz's RUB); read
+/// into INRIA's RDF frame it must hang below y = 0, as the PlayCanvas guitar
+/// (a PLY, RDF) does.
+#[test]
+#[ignore = "needs ../shared/data; run by .ci/run"]
+fn biker_spz_comes_out_y_down_like_the_ply_scenes() {
+    let (biker, _) = load("splats/biker.spz");
+    let b = biker.bounds().unwrap();
+    assert!(b.max[1] <= 1e-3 && b.min[1] < -3.0, "biker bounds {b:?}");
+    let (guitar, _) = load("splats/guitar.compressed.ply");
+    let b = guitar.bounds().unwrap();
+    assert!(b.max[1] < 0.1 && b.min[1] < -4.0, "guitar bounds {b:?}");
+}
