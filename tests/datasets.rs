@@ -182,6 +182,14 @@ fn missing_image_names_the_entry_or_is_skipped() {
     let ds = open_dataset(dir.path(), &DatasetOptions { skip_missing: true, ..opts() }).unwrap();
     assert_eq!(ds.views.len(), 1);
     assert!(ds.warnings.iter().any(|w| w.contains("gone.jpg")));
+    // Cameras only: without w, h the image is needed for its size; with them it is not.
+    let cams = DatasetOptions { load_images: false, ..opts() };
+    assert!(err_text(open_dataset(dir.path(), &cams)).contains("gone.jpg"));
+    let json = std::fs::read_to_string(dir.path().join("transforms.json")).unwrap();
+    write_json(dir.path(), "transforms.json", &json.replacen("{", r#"{"w": 4, "h": 4, "#, 1));
+    assert_eq!(open_dataset(dir.path(), &cams).unwrap().views.len(), 2);
+    let skip = DatasetOptions { skip_missing: true, ..cams };
+    assert_eq!(open_dataset(dir.path(), &skip).unwrap().views.len(), 1);
 }
 
 #[test]
@@ -249,6 +257,32 @@ fn nerfstudio_mask_path_becomes_the_view_mask() {
     );
     let views = load_dataset(dir.path(), &opts()).unwrap();
     assert_eq!(views[0].mask.as_ref().unwrap(), &mask);
+}
+
+#[test]
+fn nerfstudio_ply_file_path_gives_the_points() {
+    let dir = tempfile::tempdir().unwrap();
+    write_png(&dir.path().join("f.png"), &gradient(4, 4));
+    let mut ply = b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n\
+property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n0 1 2 255 0 0\n-1 -2 -3.5 0 51 255\n"
+        .to_vec();
+    std::fs::write(dir.path().join("sparse_pc.ply"), &ply).unwrap();
+    let json = format!(
+        r#"{{"camera_angle_x": 1.0, "ply_file_path": "sparse_pc.ply", "frames": [{{"file_path": "f", "transform_matrix": {GL_AT_Z4}}}]}}"#
+    );
+    write_json(dir.path(), "transforms.json", &json);
+    let ds = open_dataset(dir.path(), &opts()).unwrap();
+    let pts = ds.points.clone().expect("points from ply_file_path");
+    assert_eq!(pts.xyz, vec![[0.0, 1.0, 2.0], [-1.0, -2.0, -3.5]]);
+    assert_eq!(pts.rgb, vec![[1.0, 0.0, 0.0], [0.0, 0.2, 1.0]]);
+    assert_eq!(load_points(dir.path()).unwrap(), ds.points);
+    // A broken or missing ply is an error naming it.
+    ply.truncate(ply.len() - 10);
+    std::fs::write(dir.path().join("sparse_pc.ply"), &ply).unwrap();
+    assert!(err_text(load_points(dir.path())).contains("sparse_pc.ply"));
+    std::fs::remove_file(dir.path().join("sparse_pc.ply")).unwrap();
+    let e = err_text(open_dataset(dir.path(), &opts()));
+    assert!(e.contains("ply_file_path") && e.contains("transforms.json"), "{e}");
 }
 
 // ---------------------------------------------------------------- downscale
@@ -660,12 +694,34 @@ fn sample_views_keeps_fraction_or_count_deterministically() {
     assert!(SampleViews::check(&p(0.2, Some(0), SampleMode::Even, 0)).is_err());
 }
 
+/// Params as a graph file writes them, through the registry: defaults filled in, bad values refused.
+fn parse_params(kind: &str, ron: &str) -> Result<serde_json::Value, String> {
+    let k = iceg_nodes::registry::find(kind).unwrap_or_else(|| panic!("{kind} is not registered"));
+    let value = iceg::graph::ron::parse(ron).expect("test RON parses");
+    k.parse_params(&value).map(|p| p.canonical).map_err(|e| e.message)
+}
+
 #[test]
-fn dataset_kinds_are_registered() {
-    for name in ["load_views", "orbit_views", "sample_views"] {
-        let kind = iceg_nodes::registry::find(name).unwrap_or_else(|| panic!("{name} is not registered"));
-        assert!(!kind.outputs().is_empty());
-    }
+fn dataset_kinds_parse_graph_params_with_defaults_and_checks() {
+    let lv = parse_params("load_views", r#"(path: "data/lego")"#).unwrap();
+    assert_eq!(lv["downscale"], 1);
+    assert_eq!(lv["background"], "#ffffff");
+    assert_eq!((lv["load_images"].as_bool(), lv["skip_missing"].as_bool()), (Some(true), Some(false)));
+    assert!(parse_params("load_views", r#"(path: "x", downscale: 3)"#).unwrap_err().contains("downscale"));
+    assert!(parse_params("load_views", r#"(path: "x", transforms: "../t.json")"#).unwrap_err().contains("transforms"));
+    assert!(parse_params("load_views", r#"(path: "x", zoom: 2)"#).is_err());
+
+    let ov = parse_params("orbit_views", "()").unwrap();
+    assert_eq!((ov["count"].as_u64(), ov["width"].as_u64()), (Some(24), Some(512)));
+    assert_eq!(ov["up"], serde_json::json!([0.0, -1.0, 0.0]));
+    assert!(parse_params("orbit_views", "(elevation: 95.0)").unwrap_err().contains("elevation"));
+    assert!(parse_params("orbit_views", "(count: 0)").unwrap_err().contains("count"));
+    assert!(parse_params("orbit_views", "(up: [0.0, 0.0, 0.0])").unwrap_err().contains("up"));
+
+    let sv = parse_params("sample_views", "()").unwrap();
+    assert_eq!((sv["fraction"].as_f64(), sv["mode"].as_str()), (Some(0.2), Some("even")));
+    assert_eq!(parse_params("sample_views", "(count: 7, mode: random, seed: 4)").unwrap()["count"], 7);
+    assert!(parse_params("sample_views", "(fraction: 1.5)").unwrap_err().contains("fraction"));
 }
 
 #[test]

@@ -57,12 +57,14 @@ fn fox_loads_with_distortion_warning_and_names_missing_frames() {
     assert!(small.views.iter().all(|v| v.image.as_ref().is_some_and(|i| (i.width, i.height) == (135, 240))));
     assert_eq!(small.views[7].camera, ds.views[7].camera.scaled(8));
 
-    // The original transforms.json lists 67 frames, 17 of them not on disk.
-    let e = format!("{:#}", open_dataset(&fox, &cams_only).unwrap_err());
+    // The original transforms.json lists 67 frames, 17 of them not on disk: an error when
+    // images are wanted, skipped on request; cameras alone need no files (w, h are given).
+    let e = format!("{:#}", open_dataset(&fox, &DatasetOptions { downscale: 8, ..Default::default() }).unwrap_err());
     assert!(e.contains("transforms.json") && e.contains("images/") && e.contains("not found"), "{e}");
-    let skipped = open_dataset(&fox, &DatasetOptions { skip_missing: true, ..cams_only }).unwrap();
+    let skipped = open_dataset(&fox, &DatasetOptions { skip_missing: true, ..cams_only.clone() }).unwrap();
     assert_eq!(skipped.views.len(), 50);
     assert_eq!(skipped.warnings.iter().filter(|w| w.contains("skipped")).count(), 17);
+    assert_eq!(open_dataset(&fox, &cams_only).unwrap().views.len(), 67);
 }
 
 #[test]
@@ -72,4 +74,35 @@ fn tiny_dataset_uses_per_frame_fl_x_over_camera_angle() {
     assert_eq!(ds.views.len(), 1);
     let c = &ds.views[0].camera;
     assert_eq!((c.width, c.height, c.fx, c.fy, c.cx, c.cy), (50, 50, 50.0, 50.0, 25.0, 25.0));
+    // Its init cloud (xyz + uchar rgba) reads as points for training initialisation.
+    let pts = iceg_nodes::camera::points_ply::read_points_ply(&data().join("tiny_dataset/init.ply")).unwrap();
+    assert_eq!((pts.xyz.len(), pts.rgb.len()), (100, 100));
+    assert!(pts.rgb.iter().flatten().all(|v| (0.0..=1.0).contains(v)));
+}
+
+#[test]
+#[ignore = "needs ../shared/data; run by .ci/run"]
+fn orbit_views_frame_a_real_scene() {
+    use iceg_nodes::camera::Bounds;
+    use iceg_nodes::kinds::orbit_views::{OrbitViews, OrbitViewsParams};
+    use iceg_nodes::node::{Inputs, NoProgress, Node, RunContext};
+    use iceg_nodes::{Artifact, splat};
+
+    let (g, _) = splat::io::read(&data().join("splats/biker.spz")).unwrap();
+    let params: OrbitViewsParams = serde_json::from_str(r#"{"count": 8, "width": 96, "height": 64}"#).unwrap();
+    let bounds = Bounds::from_points_trimmed(&g.means, params.trim).unwrap();
+    let mut inputs = Inputs::default();
+    inputs.insert("splat", std::sync::Arc::new(Artifact::Splat(g)));
+    let dir = tempfile::tempdir().unwrap();
+    let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+    let out = OrbitViews::run(&params, &inputs, &ctx).unwrap();
+    let Some(Artifact::ViewSet(views)) = out.map.get("views") else { panic!("no views") };
+    assert_eq!(views.len(), 8);
+    for v in views {
+        for corner in 0..8 {
+            let p = [0, 1, 2].map(|a| if corner >> a & 1 == 1 { bounds.max[a] } else { bounds.min[a] });
+            let [u, w] = v.camera.project(p).expect("corner in front");
+            assert!((0.0..96.0).contains(&u) && (0.0..64.0).contains(&w), "{}: corner at ({u}, {w})", v.name);
+        }
+    }
 }

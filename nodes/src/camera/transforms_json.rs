@@ -8,10 +8,12 @@
 //!   the camera y and z axes are flipped to get OpenCV axes.
 //! - `file_path` is relative to the json's folder, with or without extension (then `.png`,
 //!   `.jpg`, `.jpeg` are tried). A missing image is an error naming the json and the entry,
-//!   unless `skip_missing` is set (then the frame is left out with a warning).
+//!   unless `skip_missing` is set (then the frame is left out with a warning), or only
+//!   cameras are loaded and `w`, `h` are given (then no image file is needed).
 //! - Lens distortion (`k1`..`k4`, `p1`, `p2`) is ignored with a warning: images are used as if
 //!   undistorted. Fisheye / equirectangular `camera_model`s are rejected.
 //! - A frame's optional nerfstudio `mask_path` is read as the view's mask (first channel).
+//! - The optional top-level nerfstudio `ply_file_path` is read as the dataset's points.
 
 use std::path::{Path, PathBuf};
 
@@ -21,9 +23,10 @@ use serde_json::{Map, Value};
 
 use super::Camera;
 use super::dataset::{
-    Dataset, DatasetFormat, DatasetOptions, ImageJob, finish_camera, load_view_image, stem_of, unique_names,
+    Dataset, DatasetFormat, DatasetOptions, ImageJob, Points3D, finish_camera, load_view_image, stem_of, unique_names,
 };
 use super::downscale::downscale_image;
+use super::points_ply::read_points_ply;
 use crate::artifact::{Image, View};
 
 const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
@@ -93,7 +96,24 @@ pub fn load(json_path: &Path, opts: &DatasetOptions) -> Result<Dataset> {
         v.name = n;
     }
     warnings.sort();
-    Ok(Dataset { format: DatasetFormat::TransformsJson, views, points: None, warnings })
+    let points = read_ply_points(&root, json_path)?;
+    Ok(Dataset { format: DatasetFormat::TransformsJson, views, points, warnings })
+}
+
+/// The points named by `ply_file_path`, without reading any image.
+pub fn load_points(json_path: &Path) -> Result<Option<Points3D>> {
+    let text = std::fs::read_to_string(json_path).with_context(|| format!("cannot read {}", json_path.display()))?;
+    let root: Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not valid JSON", json_path.display()))?;
+    read_ply_points(&root, json_path)
+}
+
+fn read_ply_points(root: &Value, json_path: &Path) -> Result<Option<Points3D>> {
+    let Some(entry) = root.get("ply_file_path").filter(|v| !v.is_null()) else { return Ok(None) };
+    let rel = entry.as_str().with_context(|| format!("{}: \"ply_file_path\" is not a string", json_path.display()))?;
+    let path = json_path.parent().unwrap_or(Path::new(".")).join(rel);
+    ensure!(path.is_file(), "{}: ply_file_path \"{rel}\" not found ({})", json_path.display(), path.display());
+    Ok(Some(read_points_ply(&path)?))
 }
 
 fn parse(root: &Value, json_path: &Path, opts: &DatasetOptions) -> Result<(Vec<Frame>, Vec<String>)> {
@@ -109,6 +129,10 @@ fn parse(root: &Value, json_path: &Path, opts: &DatasetOptions) -> Result<(Vec<F
             "camera_model {model} is not supported (only pinhole models, distortion ignored: {PINHOLE_MODELS:?})"
         );
     }
+    ensure!(
+        !top.get("is_fisheye").is_some_and(|v| v.as_bool() == Some(true)),
+        "fisheye cameras (is_fisheye) are not supported; undistort the images first"
+    );
     let mut distorted = false;
     let mut out = Vec::with_capacity(frames.len());
     for (i, frame) in frames.iter().enumerate() {
@@ -118,15 +142,6 @@ fn parse(root: &Value, json_path: &Path, opts: &DatasetOptions) -> Result<(Vec<F
             .get("file_path")
             .and_then(Value::as_str)
             .with_context(|| format!("frame {i} has no \"file_path\" string"))?;
-        let Some(image_path) = resolve_image(base, file_path) else {
-            let msg = format!(
-                "frame {i}: image \"{file_path}\" not found (looked for {} with and without .png/.jpg/.jpeg)",
-                base.join(file_path).display()
-            );
-            ensure!(opts.skip_missing, "{msg}; set skip_missing to leave such frames out");
-            warnings.push(format!("{}: {msg}; frame skipped", json_path.display()));
-            continue;
-        };
         let mask = match frame.get("mask_path") {
             None | Some(Value::Null) => None,
             Some(m) => {
@@ -150,6 +165,22 @@ fn parse(root: &Value, json_path: &Path, opts: &DatasetOptions) -> Result<(Vec<F
         let expected_size = match (field("w")?, field("h")?) {
             (Some(w), Some(h)) => Some((side(w, "w").with_context(ctx)?, side(h, "h").with_context(ctx)?)),
             _ => None,
+        };
+        // Cameras alone (rendering new views) need no image file when w and h are given,
+        // unless missing frames are to be skipped.
+        let cameras_only = !opts.load_images && expected_size.is_some() && !opts.skip_missing;
+        let image_path = match resolve_image(base, file_path) {
+            Some(p) => p,
+            None if cameras_only => base.join(file_path),
+            None => {
+                let msg = format!(
+                    "frame {i}: image \"{file_path}\" not found (looked for {} with and without .png/.jpg/.jpeg)",
+                    base.join(file_path).display()
+                );
+                ensure!(opts.skip_missing, "{msg}; set skip_missing to leave such frames out");
+                warnings.push(format!("{}: {msg}; frame skipped", json_path.display()));
+                continue;
+            }
         };
         for key in DISTORTION_KEYS {
             distorted |= field(key)?.is_some_and(|v| v != 0.0);
