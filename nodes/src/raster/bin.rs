@@ -45,20 +45,14 @@ pub fn tile_rect<T: Real>(s: &Splat2d<T>, tiles_x: u32, tiles_y: u32) -> [u32; 4
     ]
 }
 
-pub fn bin<T: Real>(splats: &[Splat2d<T>], visible: &[bool], width: u32, height: u32) -> TileBins {
+/// Bins `splats` (all visible); `orig_ids[i]` is splat i's index in the scene, the depth tie-break.
+pub fn bin<T: Real>(splats: &[Splat2d<T>], orig_ids: &[u32], width: u32, height: u32) -> TileBins {
     let tiles_x = width.div_ceil(TILE_SIZE);
     let tiles_y = height.div_ceil(TILE_SIZE);
     let n_tiles = (tiles_x * tiles_y) as usize;
     let rects: Vec<[u32; 4]> = splats
         .par_iter()
-        .zip(visible.par_iter())
-        .map(|(s, &v)| {
-            if v {
-                tile_rect(s, tiles_x, tiles_y)
-            } else {
-                [0; 4]
-            }
-        })
+        .map(|s| tile_rect(s, tiles_x, tiles_y))
         .collect();
     let mut offsets = vec![0usize; n_tiles + 1];
     for r in &rects {
@@ -95,7 +89,7 @@ pub fn bin<T: Real>(splats: &[Splat2d<T>], visible: &[bool], width: u32, height:
             let (da, db) = (splats[a as usize].depth, splats[b as usize].depth);
             da.partial_cmp(&db)
                 .unwrap_or(std::cmp::Ordering::Equal)
-                .then(a.cmp(&b))
+                .then(orig_ids[a as usize].cmp(&orig_ids[b as usize]))
         })
     });
     TileBins {
@@ -104,4 +98,46 @@ pub fn bin<T: Real>(splats: &[Splat2d<T>], visible: &[bool], width: u32, height:
         offsets,
         ids,
     }
+}
+
+/// Visible Gaussians in the order of the tile holding their centre (then by index): tile
+/// lists then read a small region of the splat array instead of all of it (cache locality).
+/// Returns the scene indices in that order.
+pub fn spatial_order<T: Real>(
+    projected: &[Option<Splat2d<T>>],
+    width: u32,
+    height: u32,
+) -> Vec<u32> {
+    let tiles_x = width.div_ceil(TILE_SIZE);
+    let tiles_y = height.div_ceil(TILE_SIZE);
+    let ts = TILE_SIZE as f64;
+    let key = |s: &Splat2d<T>| {
+        let tx = (s.mean[0].to_f64().unwrap_or(0.0) / ts)
+            .floor()
+            .clamp(0.0, (tiles_x - 1) as f64) as usize;
+        let ty = (s.mean[1].to_f64().unwrap_or(0.0) / ts)
+            .floor()
+            .clamp(0.0, (tiles_y - 1) as f64) as usize;
+        ty * tiles_x as usize + tx
+    };
+    let keys: Vec<usize> = projected
+        .par_iter()
+        .map(|p| p.as_ref().map_or(usize::MAX, key))
+        .collect();
+    let n_tiles = (tiles_x * tiles_y) as usize;
+    let mut start = vec![0usize; n_tiles + 1];
+    for &k in keys.iter().filter(|&&k| k != usize::MAX) {
+        start[k + 1] += 1;
+    }
+    for t in 0..n_tiles {
+        start[t + 1] += start[t];
+    }
+    let mut order = vec![0u32; start[n_tiles]];
+    for (i, &k) in keys.iter().enumerate() {
+        if k != usize::MAX {
+            order[start[k]] = i as u32;
+            start[k] += 1;
+        }
+    }
+    order
 }

@@ -21,21 +21,66 @@ pub struct TileRect {
 
 /// Alpha of splat `s` at pixel centre (px + 0.5, py + 0.5), or None when skipped
 /// (power > 0, or alpha < ALPHA_MIN). Returns (alpha, raw = opacity * exp(power), dx, dy).
+/// The per-pixel form of [`row_alphas`], bit-identical to it.
 #[inline(always)]
 pub fn eval_alpha<T: Real>(s: &Splat2d<T>, px: T, py: T) -> Option<(T, T, T, T)> {
     let dx = s.mean[0] - px;
     let dy = s.mean[1] - py;
+    let (alpha, raw) = falloff(s, dx, dy);
+    (alpha > T::zero()).then_some((alpha, raw, dx, dy))
+}
+
+/// (alpha, raw) with alpha = 0 where the pixel is skipped. Branch-free so rows vectorise.
+#[inline(always)]
+fn falloff<T: Real>(s: &Splat2d<T>, dx: T, dy: T) -> (T, T) {
     let [a, b, c] = s.conic;
-    let power = lit::<T>(-0.5) * (a * dx * dx + c * dy * dy) - b * dx * dy;
-    if power > T::zero() {
-        return None;
-    }
-    let raw = s.opacity * power.exp();
+    let half: T = lit(0.5);
+    let power = -(half * (a * dx * dx + c * dy * dy)) - b * dx * dy;
+    let raw = s.opacity * power.max(lit(-80.0)).exp_fast();
     let alpha = raw.min(lit(ALPHA_CAP));
-    if alpha < lit(ALPHA_MIN) {
-        return None;
+    let keep = power <= T::zero() && alpha >= lit(ALPHA_MIN);
+    (if keep { alpha } else { T::zero() }, raw)
+}
+
+/// Falloff of `s` at the pixel centres x0 + k (k < N) of row y: alpha (0 where skipped)
+/// and raw = opacity * exp(power). A fixed lane count lets the loop vectorise.
+#[inline(always)]
+fn row_lanes<T: Real, const N: usize>(
+    s: &Splat2d<T>,
+    x0: u32,
+    y: u32,
+    alpha: &mut [T],
+    raw: &mut [T],
+) {
+    let dy = s.mean[1] - lit::<T>(y as f64 + 0.5);
+    let (alpha, raw) = (&mut alpha[..N], &mut raw[..N]);
+    for k in 0..N {
+        let dx = s.mean[0] - lit::<T>((x0 + k as u32) as f64 + 0.5);
+        let (al, r) = falloff(s, dx, dy);
+        alpha[k] = al;
+        raw[k] = r;
     }
-    Some((alpha, raw, dx, dy))
+}
+
+/// Falloff of `s` along tile row y for local columns lx0..=lx1 of the tile starting at
+/// pixel x `tile_x0`; results land at `alpha[lx]`, `raw[lx]` (other entries are stale).
+/// Narrow boxes evaluate 8 lanes instead of 16.
+#[inline(always)]
+pub fn row_alphas<T: Real>(
+    s: &Splat2d<T>,
+    tile_x0: u32,
+    y: u32,
+    (lx0, lx1): (u32, u32),
+    alpha: &mut [T; 16],
+    raw: &mut [T; 16],
+) {
+    if lx1 - lx0 < 8 {
+        let start = lx0.min(8);
+        let at = start as usize;
+        row_lanes::<T, 8>(s, tile_x0 + start, y, &mut alpha[at..], &mut raw[at..]);
+    } else {
+        row_lanes::<T, 16>(s, tile_x0, y, alpha, raw);
+    }
 }
 
 /// Pixel box of `s` inside the tile, in tile-local coordinates (inclusive), or None.
@@ -66,6 +111,8 @@ pub struct TileScratch<T> {
     pub depth: Vec<T>,
     pub features: Vec<T>,
     pub feat_acc: Vec<T>,
+    row_alpha: [T; 16],
+    row_raw: [T; 16],
 }
 
 impl<T: Real> TileScratch<T> {
@@ -78,6 +125,8 @@ impl<T: Real> TileScratch<T> {
             depth: vec![T::zero(); TILE_PIXELS],
             features: vec![T::zero(); TILE_PIXELS * channels],
             feat_acc: vec![T::zero(); channels],
+            row_alpha: [T::zero(); 16],
+            row_raw: [T::zero(); 16],
         }
     }
 }
@@ -114,16 +163,20 @@ pub fn forward_tile<T: Real>(
         };
         let feat = features.map(|(f, ch)| (&f[id as usize * ch..id as usize * ch + ch], ch));
         for ly in y0..=y1 {
-            let py = lit::<T>((r.y0 + ly) as f64 + 0.5);
+            row_alphas(
+                s,
+                r.x0,
+                r.y0 + ly,
+                (x0, x1),
+                &mut sc.row_alpha,
+                &mut sc.row_raw,
+            );
             for lx in x0..=x1 {
                 let p = ly as usize * ts + lx as usize;
-                if sc.done[p] {
+                let alpha = sc.row_alpha[lx as usize];
+                if alpha == T::zero() || sc.done[p] {
                     continue;
                 }
-                let px = lit::<T>((r.x0 + lx) as f64 + 0.5);
-                let Some((alpha, _, _, _)) = eval_alpha(s, px, py) else {
-                    continue;
-                };
                 let t = sc.trans[p];
                 let next = t * (T::one() - alpha);
                 if next < t_min {
@@ -190,16 +243,23 @@ pub fn backward_tile<T: Real>(
         let mut acc = [zero; PAIR_GRAD_FIXED];
         sc.feat_acc.fill(zero);
         for ly in y0..=y1 {
-            let py = lit::<T>((r.y0 + ly) as f64 + 0.5);
+            row_alphas(
+                s,
+                r.x0,
+                r.y0 + ly,
+                (x0, x1),
+                &mut sc.row_alpha,
+                &mut sc.row_raw,
+            );
+            let dy = s.mean[1] - lit::<T>((r.y0 + ly) as f64 + 0.5);
             for lx in x0..=x1 {
                 let p = ly as usize * ts + lx as usize;
-                if slot as u32 >= g.last[p] {
+                let alpha = sc.row_alpha[lx as usize];
+                if alpha == T::zero() || slot as u32 >= g.last[p] {
                     continue;
                 }
-                let px = lit::<T>((r.x0 + lx) as f64 + 0.5);
-                let Some((alpha, raw, dx, dy)) = eval_alpha(s, px, py) else {
-                    continue;
-                };
+                let raw = sc.row_raw[lx as usize];
+                let dx = s.mean[0] - lit::<T>((r.x0 + lx) as f64 + 0.5);
                 let one_minus = T::one() - alpha;
                 let t_before = sc.trans[p] / one_minus;
                 let t_final = g.final_trans[p];

@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 
-use super::bin::{TileBins, bin};
+use super::bin::{TileBins, bin, spatial_order};
 use super::composite::{
     PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, backward_tile, forward_tile,
 };
@@ -20,7 +20,11 @@ pub struct CpuRasterizer;
 
 /// What forward keeps for backward.
 pub struct CpuSaved<T> {
+    /// Projected visible Gaussians in spatial order; `bins` index into this.
     pub splats: Vec<Splat2d<T>>,
+    /// Scene index of each entry of `splats`.
+    pub scene_ids: Vec<u32>,
+    /// Per scene Gaussian: survived culling.
     pub visible: Vec<bool>,
     pub bins: TileBins,
     /// Final transmittance per pixel (h*w).
@@ -103,11 +107,24 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
             .map(|i| project(gaussians, i, &cam, degree))
             .collect();
         let visible: Vec<bool> = projected.iter().map(Option::is_some).collect();
-        let splats: Vec<Splat2d<T>> = projected
-            .into_iter()
-            .map(Option::unwrap_or_default)
+        let scene_ids = spatial_order(&projected, camera.width, camera.height);
+        let splats: Vec<Splat2d<T>> = scene_ids
+            .iter()
+            .map(|&i| projected[i as usize].unwrap_or_default())
             .collect();
-        let bins = bin(&splats, &visible, camera.width, camera.height);
+        drop(projected);
+        let bins = bin(&splats, &scene_ids, camera.width, camera.height);
+        // Features gathered into the same order as `splats`.
+        let ordered_features: Option<(Vec<T>, usize)> = features.map(|(f, c)| {
+            (
+                scene_ids
+                    .iter()
+                    .flat_map(|&i| f[i as usize * c..(i as usize + 1) * c].iter().copied())
+                    .collect(),
+                c,
+            )
+        });
+        let features = ordered_features.as_ref().map(|(f, c)| (&f[..], *c));
 
         let (w, h) = (camera.width as usize, camera.height as usize);
         let ch = features.map_or(0, |(_, c)| c);
@@ -169,6 +186,7 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
             rendered,
             CpuSaved {
                 splats,
+                scene_ids,
                 visible,
                 bins,
                 final_trans,
@@ -203,6 +221,16 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         }
         let cam = Cam::<T>::new(camera);
         let bins = &saved.bins;
+        let ordered_features: Option<(Vec<T>, usize)> = features.map(|(f, c)| {
+            let ids = &saved.scene_ids;
+            (
+                ids.iter()
+                    .flat_map(|&i| f[i as usize * c..(i as usize + 1) * c].iter().copied())
+                    .collect(),
+                c,
+            )
+        });
+        let ordered = ordered_features.as_ref().map(|(f, c)| (&f[..], *c));
         let ts = TILE_SIZE as usize;
         let stride = PAIR_GRAD_FIXED + ch;
         let mut pair_grads = vec![T::zero(); bins.ids.len() * stride];
@@ -259,7 +287,7 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
                     r,
                     bins.tile(t),
                     &saved.splats,
-                    features,
+                    ordered,
                     &gin,
                     &mut sc,
                     &mut out[lo..hi],
@@ -273,6 +301,7 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         let mut feat_grads = vec![T::zero(); n * ch];
         for (pair, &id) in bins.ids.iter().enumerate() {
             let rec = &pair_grads[pair * stride..(pair + 1) * stride];
+            let id = saved.scene_ids[id as usize];
             let d = &mut g2[id as usize];
             d.mean[0] = d.mean[0] + rec[0];
             d.mean[1] = d.mean[1] + rec[1];
@@ -300,12 +329,13 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
             mean2d_norm: g2.iter().map(|d| d.mean[0].hypot(d.mean[1])).collect(),
             mean2d: g2.iter().map(|d| d.mean).collect(),
             visible: saved.visible.clone(),
-            radius: saved
-                .splats
-                .iter()
-                .zip(&saved.visible)
-                .map(|(s, &v)| if v { lit(s.radius as f64) } else { T::zero() })
-                .collect(),
+            radius: {
+                let mut r = vec![T::zero(); n];
+                for (s, &i) in saved.splats.iter().zip(&saved.scene_ids) {
+                    r[i as usize] = lit(s.radius as f64);
+                }
+                r
+            },
             features: features.map(|_| feat_grads),
         };
         let p = &mut out.params;

@@ -7,6 +7,7 @@ use crate::splat::Gaussians;
 pub mod bin;
 pub mod composite;
 pub mod cpu;
+pub mod fastmath;
 pub mod project;
 pub mod scene;
 pub mod sh;
@@ -24,9 +25,22 @@ pub trait Real:
     + std::iter::Sum
     + 'static
 {
+    /// exp used for Gaussian falloff: std in f64 (the finite-difference reference); in f32 a
+    /// branch-free polynomial (within 2 ulp for the falloff range) that vectorises.
+    fn exp_fast(self) -> Self;
 }
-impl Real for f32 {}
-impl Real for f64 {}
+impl Real for f32 {
+    #[inline(always)]
+    fn exp_fast(self) -> f32 {
+        fastmath::exp_f32(self)
+    }
+}
+impl Real for f64 {
+    #[inline(always)]
+    fn exp_fast(self) -> f64 {
+        self.exp()
+    }
+}
 
 /// An f64 literal in the working float type.
 #[inline(always)]
