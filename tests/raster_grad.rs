@@ -2,7 +2,7 @@
 //!
 //! Tolerance: |analytic - fd| <= 1e-6 * max(1, |analytic|, |fd|) per raw parameter.
 //! With h = 1e-6 in f64 the truncation error is ~h^2 * third derivative (~1e-10) and the
-//! rounding error ~1e-16 * |loss| / h (~1e-9), so 1e-6 leaves room only for real bugs.
+//! rounding error ~1e-16 * |loss| / h (~1e-9), so 1e-6 leaves room only for real bugs (observed worst: 4e-8).
 //! The forward is piecewise smooth: alpha < 1/255 skips, the 0.99 cap, the transmittance
 //! stop, the integer screen radius and the J clamp switch at thresholds. A step straddling one
 //! gives a jump, so the test scenes are seeded and checked to sit away from all of them: a
