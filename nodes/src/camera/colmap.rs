@@ -111,6 +111,14 @@ pub struct ColmapImage {
     pub name: String,
 }
 
+/// A point record of `points3D.bin` / `points3D.txt` (its track is skipped).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ColmapPoint {
+    pub id: u64,
+    pub xyz: [f32; 3],
+    pub rgb: [u8; 3],
+}
+
 /// Where a model's files and its images are.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Layout {
@@ -159,10 +167,10 @@ impl Layout {
             return Ok(None);
         }
         let mut pts = if self.binary { colmap_bin::read_points(&p)? } else { colmap_txt::read_points(&p)? };
-        pts.sort_by_key(|(id, _, _)| *id);
+        pts.sort_by_key(|p| p.id);
         Ok(Some(Points3D {
-            xyz: pts.iter().map(|p| p.1).collect(),
-            rgb: pts.iter().map(|p| p.2.map(|c| c as f32 / 255.0)).collect(),
+            xyz: pts.iter().map(|p| p.xyz).collect(),
+            rgb: pts.iter().map(|p| p.rgb.map(|c| c as f32 / 255.0)).collect(),
         }))
     }
 }
@@ -174,7 +182,11 @@ pub fn load_points(layout: &Layout) -> Result<Option<Points3D>> {
 pub fn load(layout: &Layout, opts: &DatasetOptions) -> Result<Dataset> {
     let cameras_file = layout.file("cameras");
     let images_file = layout.file("images");
-    let cameras: BTreeMap<i64, ColmapCamera> = layout.read_cameras()?.into_iter().map(|c| (c.id, c)).collect();
+    let mut cameras = BTreeMap::new();
+    for cam in layout.read_cameras()? {
+        let id = cam.id;
+        ensure!(cameras.insert(id, cam).is_none(), "{}: camera {id} appears twice", cameras_file.display());
+    }
     let mut images = layout.read_images()?;
     ensure!(!images.is_empty(), "{} has no images", images_file.display());
     images.sort_by(|a, b| a.name.cmp(&b.name));

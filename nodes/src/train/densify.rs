@@ -75,13 +75,20 @@ impl DensifyStats {
         DensifyStats { grad_sum: vec![0.0; n], count: vec![0; n], max_radius: vec![0.0; n] }
     }
 
-    /// Adds one view's gradients. `mean2d_norm` is in pixels; INRIA measures it in
-    /// NDC, which multiplies by half the image size: we use (w + h) / 4, exact for square images.
+    /// Adds one view's gradients. INRIA measures the positional gradient in NDC,
+    /// which scales pixel x by W/2 and y by H/2; without the vector we use (W + H) / 4.
     pub fn add(&mut self, grads: &GaussianGrads<f32>, width: u32, height: u32) {
-        let ndc = (width + height) as f64 / 4.0;
+        let (sx, sy) = (width as f64 / 2.0, height as f64 / 2.0);
+        let have_vec = grads.mean2d.len() == self.count.len();
         for i in 0..self.count.len() {
             if grads.visible[i] {
-                self.grad_sum[i] += grads.mean2d_norm[i] as f64 * ndc;
+                let g = if have_vec {
+                    let [gx, gy] = grads.mean2d[i];
+                    ((gx as f64 * sx).powi(2) + (gy as f64 * sy).powi(2)).sqrt()
+                } else {
+                    grads.mean2d_norm[i] as f64 * (sx + sy) / 2.0
+                };
+                self.grad_sum[i] += g;
                 self.count[i] += 1;
                 self.max_radius[i] = self.max_radius[i].max(grads.radius[i]);
             }
