@@ -2,6 +2,8 @@
 //! The pixel state of a tile lives in small reused buffers; Gaussians are the outer
 //! loop so each one's constants stay in registers while its pixel box is swept.
 
+#![allow(clippy::needless_range_loop)]
+
 use super::consts::{ALPHA_CAP, ALPHA_MIN, TILE_SIZE, TRANSMITTANCE_MIN};
 use super::project::Splat2d;
 use super::{Real, lit};

@@ -76,10 +76,7 @@ fn tile_rect(camera: &Camera, tx: u32, ty: u32) -> TileRect {
 }
 
 /// Splits `v` into consecutive chunks of the given lengths.
-fn split_lengths<'a, U>(
-    mut v: &'a mut [U],
-    lengths: impl Iterator<Item = usize>,
-) -> Vec<&'a mut [U]> {
+fn split_lengths<U>(mut v: &mut [U], lengths: impl Iterator<Item = usize>) -> Vec<&mut [U]> {
     let mut out = Vec::new();
     for n in lengths {
         let (head, tail) = v.split_at_mut(n);

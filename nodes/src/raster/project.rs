@@ -1,5 +1,8 @@
 //! Per-Gaussian projection (EWA splatting, 3DGS/gsplat conventions) and its exact backward.
 
+// Index loops read like the matrix algebra they implement; `!(x > y)` forms also reject NaN.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
 use super::sh;
 use super::{Real, consts, lit};
 use crate::camera::Camera;
