@@ -670,3 +670,21 @@ fn graph_converts_between_formats_with_load_and_save_splat() {
     assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stderr).contains("not supported"));
 }
+
+#[test]
+fn empty_scene_is_refused_as_splat_and_leaves_no_file() {
+    // An empty .splat is read back as an error, so writing one would produce a
+    // file iceg itself rejects; .ply and .spz hold zero Gaussians fine.
+    let g = random_gaussians(0, 0, 1);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("empty.splat");
+    let err = format!("{:#}", splat::write(&path, &g, SplatFormat::Splat).unwrap_err());
+    assert!(err.contains("zero Gaussians") && err.contains("empty.splat"), "{err}");
+    assert!(!path.exists(), "a refused write left {}", path.display());
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "temp file left behind");
+    for (name, format) in [("empty.ply", SplatFormat::Ply), ("empty.spz", SplatFormat::Spz)] {
+        splat::write(&dir.path().join(name), &g, format).unwrap();
+        let (back, f) = splat::read(&dir.path().join(name)).unwrap();
+        assert_eq!((f, back.len()), (format, 0), "{name}");
+    }
+}

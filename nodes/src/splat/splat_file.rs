@@ -7,7 +7,12 @@
 //! bytes' values exactly (rotation (b - 128) / 128, un-normalised) and writing
 //! maps them back to the same bytes, so a `.splat` read and written again
 //! (through any lossless format, e.g. `.ply`) is byte-identical, except for
-//! scales with no f32 log-scale whose exp rounds to them (rare; off by an ulp).
+//! scales with no f32 log-scale whose exp rounds to them: for typical scales
+//! (0.001 to 0.3) about two in three, since f32 log-scales are coarser than
+//! f32 scales there (those come back within an ulp or two, e.g. 0.1). A
+//! `.splat` iceg wrote (scales from log-scales) comes back byte-identical.
+//! A `.splat` of zero Gaussians is refused: the empty file it would be reads
+//! as broken (as a truncated download would).
 //! Writers such as antimatter15's convert.py sort by size and opacity; iceg
 //! keeps the Gaussians' order.
 
@@ -69,6 +74,7 @@ pub fn encode_rotation(q: [f32; 4]) -> [u8; 4] {
 
 pub fn write(w: &mut dyn Write, g: &Gaussians) -> Result<()> {
     g.check_shapes()?;
+    ensure!(!g.is_empty(), "a .splat cannot hold zero Gaussians (the empty file would read as broken); write .ply");
     let k = sh_coeffs(g.sh_degree);
     let mut out = Vec::with_capacity(g.len() * BYTES_PER_SPLAT);
     for i in 0..g.len() {
