@@ -688,3 +688,15 @@ fn empty_scene_is_refused_as_splat_and_leaves_no_file() {
         assert_eq!((f, back.len()), (format, 0), "{name}");
     }
 }
+
+#[cfg(unix)]
+#[test]
+fn devices_and_pipes_are_refused_before_reading() {
+    // /dev/zero would be read until memory runs out; /dev/null stands in for
+    // any non-regular file (reading it is harmless, so the test cannot hang).
+    let err = format!("{:#}", splat::read(Path::new("/dev/null")).unwrap_err());
+    assert!(err.contains("/dev/null") && err.contains("not a regular file"), "{err}");
+    let out = iceg(&["info".as_ref(), "/dev/null".as_ref()]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not a regular file"));
+}

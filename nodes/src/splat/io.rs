@@ -16,6 +16,9 @@ pub const MAX_LOG_SCALE: f32 = 20.0;
 
 /// Read a splat file, detecting its format from its contents.
 pub fn read(path: &Path) -> Result<(Gaussians, SplatFormat)> {
+    let meta = std::fs::metadata(path).with_context(|| format!("cannot read splat file {}", path.display()))?;
+    // A device or pipe (/dev/zero, a fifo) has no size to check against and may never end.
+    ensure!(meta.is_file(), "cannot read splat file {}: not a regular file", path.display());
     let bytes = std::fs::read(path).with_context(|| format!("cannot read splat file {}", path.display()))?;
     read_bytes(&bytes, path)
 }
