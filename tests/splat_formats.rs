@@ -670,3 +670,33 @@ fn graph_converts_between_formats_with_load_and_save_splat() {
     assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stderr).contains("not supported"));
 }
+
+#[test]
+fn empty_scene_is_refused_as_splat_and_leaves_no_file() {
+    // An empty .splat is read back as an error, so writing one would produce a
+    // file iceg itself rejects; .ply and .spz hold zero Gaussians fine.
+    let g = random_gaussians(0, 0, 1);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("empty.splat");
+    let err = format!("{:#}", splat::write(&path, &g, SplatFormat::Splat).unwrap_err());
+    assert!(err.contains("zero Gaussians") && err.contains("empty.splat"), "{err}");
+    assert!(!path.exists(), "a refused write left {}", path.display());
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "temp file left behind");
+    for (name, format) in [("empty.ply", SplatFormat::Ply), ("empty.spz", SplatFormat::Spz)] {
+        splat::write(&dir.path().join(name), &g, format).unwrap();
+        let (back, f) = splat::read(&dir.path().join(name)).unwrap();
+        assert_eq!((f, back.len()), (format, 0), "{name}");
+    }
+}
+
+#[cfg(unix)]
+#[test]
+fn devices_and_pipes_are_refused_before_reading() {
+    // /dev/zero would be read until memory runs out; /dev/null stands in for
+    // any non-regular file (reading it is harmless, so the test cannot hang).
+    let err = format!("{:#}", splat::read(Path::new("/dev/null")).unwrap_err());
+    assert!(err.contains("/dev/null") && err.contains("not a regular file"), "{err}");
+    let out = iceg(&["info".as_ref(), "/dev/null".as_ref()]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not a regular file"));
+}
