@@ -254,9 +254,11 @@ impl Cache {
         let mut report = GcReport::default();
         let mut kept: HashSet<String> = HashSet::new();
         let mut kept_bytes = 0u64;
+        // Least recently used go first: walking newest first, once an entry
+        // does not fit, it and every older one go, but for those that only
+        // share kept objects (or have none), which cost nothing.
+        let mut full = false;
         for info in self.list_entries()? {
-            // Newest first: an entry stays if the objects it adds still fit
-            // (one sharing kept objects, or with none, costs nothing).
             let new: Vec<&ObjectRef> = info
                 .entry
                 .outputs
@@ -264,7 +266,8 @@ impl Cache {
                 .filter(|o| !kept.contains(&o.hash))
                 .collect();
             let extra: u64 = new.iter().map(|o| o.size).sum();
-            if kept_bytes + extra <= max_bytes {
+            full |= kept_bytes + extra > max_bytes;
+            if !full || extra == 0 {
                 kept_bytes += extra;
                 kept.extend(new.into_iter().map(|o| o.hash.clone()));
             } else {
