@@ -143,13 +143,17 @@ pub fn run(args: WatchArgs) -> i32 {
             return 1;
         }
     };
-    // Stdin closing (or Ctrl-D) stops watching, as does SIGINT.
-    std::thread::spawn(move || {
-        let mut sink = [0u8; 256];
-        let mut stdin = std::io::stdin();
-        while matches!(stdin.read(&mut sink), Ok(n) if n > 0) {}
-        let _ = tx.send(Wake::Quit);
-    });
+    // Stdin closing (Ctrl-D, or a parent closing the pipe) stops watching, as
+    // does SIGINT. Stdin from /dev/null or a file (a background job, a
+    // service) is at its end from the start, so it must not stop anything.
+    if stdin_can_close() {
+        std::thread::spawn(move || {
+            let mut sink = [0u8; 256];
+            let mut stdin = std::io::stdin();
+            while matches!(stdin.read(&mut sink), Ok(n) if n > 0) {}
+            let _ = tx.send(Wake::Quit);
+        });
+    }
 
     let opts_base = RunOptions {
         jobs: args.jobs.map(|j| j as usize).unwrap_or_else(default_jobs),
@@ -211,6 +215,29 @@ pub fn run(args: WatchArgs) -> i32 {
             }
         }
     }
+}
+
+/// Whether stdin is something that ends on purpose: a terminal or a pipe.
+fn stdin_can_close() -> bool {
+    use std::io::IsTerminal;
+    std::io::stdin().is_terminal() || stdin_is_pipe()
+}
+
+#[cfg(unix)]
+fn stdin_is_pipe() -> bool {
+    use std::os::fd::AsFd;
+    use std::os::unix::fs::FileTypeExt;
+    let Ok(fd) = std::io::stdin().as_fd().try_clone_to_owned() else {
+        return false;
+    };
+    std::fs::File::from(fd)
+        .metadata()
+        .is_ok_and(|m| m.file_type().is_fifo() || m.file_type().is_socket())
+}
+
+#[cfg(not(unix))]
+fn stdin_is_pipe() -> bool {
+    true
 }
 
 fn run_once(args: &WatchArgs, graph: &FlatGraph, opts: &RunOptions, run: u64) {
