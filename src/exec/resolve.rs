@@ -1,7 +1,8 @@
 //! Deciding, for one node whose inputs are resolved, its cache key and
 //! whether a usable entry exists. Shared by `run` and `plan`.
 
-use std::collections::{BTreeMap, HashSet};
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::path::{Component, Path, PathBuf};
 
 use crate::graph::model::{FlatGraph, NodeInstance};
 
@@ -65,15 +66,24 @@ impl<'a> Resolver<'a> {
                     .hasher
                     .hash_path(p)
                     .unwrap_or_else(|| MISSING_FILE.to_string());
-                (p.to_string_lossy().into_owned(), hash)
+                (stable_path(p), hash)
             })
             .collect();
+        // Paths reach the node relative to the current directory; the key
+        // must not change with it, so it sees them absolute.
+        let spelled: HashMap<String, String> = node
+            .input_files
+            .iter()
+            .chain(&node.output_files)
+            .map(|p| (p.to_string_lossy().into_owned(), stable_path(p)))
+            .collect();
+        let params = with_stable_paths(&node.params.canonical, &spelled);
         let kind = node.kind.name();
         let version = node.kind.version();
         let key = node_key(&KeyInputs {
             kind,
             version,
-            params: &node.params.canonical,
+            params: &params,
             inputs: &inputs,
             files: &files,
         });
@@ -81,7 +91,7 @@ impl<'a> Resolver<'a> {
             kind: kind.to_string(),
             version,
             key,
-            params: node.params.canonical.clone(),
+            params,
             inputs,
             files,
         }
@@ -113,7 +123,7 @@ impl<'a> Resolver<'a> {
             }
         }
         for path in &node.output_files {
-            let name = path.to_string_lossy().into_owned();
+            let name = stable_path(path);
             match self.hasher.hash_path(path) {
                 None => return Lookup::Miss(vec![Reason::OutputFileMissing { path: name }]),
                 Some(h) if entry.output_files.get(&name) != Some(&h) => {
@@ -139,4 +149,48 @@ pub fn input_hashes(
             Some((l.port.clone(), hash))
         })
         .collect()
+}
+
+/// `path` made absolute against the current directory, with `.` and `..`
+/// removed lexically: the same file gets the same text from any directory.
+pub fn stable_path(path: &Path) -> String {
+    let abs = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
+    let mut out = PathBuf::new();
+    for c in abs.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => {
+                out.pop();
+            }
+            other => out.push(other),
+        }
+    }
+    out.to_string_lossy().into_owned()
+}
+
+/// `params` with every string that spells one of the node's file paths
+/// replaced by its stable form.
+fn with_stable_paths(
+    params: &serde_json::Value,
+    spelled: &HashMap<String, String>,
+) -> serde_json::Value {
+    use serde_json::Value as J;
+    match params {
+        J::String(s) => match spelled.get(s) {
+            Some(stable) => J::String(stable.clone()),
+            None => params.clone(),
+        },
+        J::Array(items) => J::Array(
+            items
+                .iter()
+                .map(|v| with_stable_paths(v, spelled))
+                .collect(),
+        ),
+        J::Object(map) => J::Object(
+            map.iter()
+                .map(|(k, v)| (k.clone(), with_stable_paths(v, spelled)))
+                .collect(),
+        ),
+        other => other.clone(),
+    }
 }

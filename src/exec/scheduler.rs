@@ -276,7 +276,7 @@ impl Shared<'_> {
             let hash = self.resolver.hasher.hash_path(path).with_context(|| {
                 format!("the node did not write its output file {}", path.display())
             })?;
-            output_files.insert(path.to_string_lossy().into_owned(), hash);
+            output_files.insert(super::resolve::stable_path(path), hash);
         }
         let entry = Entry {
             kind: node.kind.name().to_string(),
