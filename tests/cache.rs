@@ -180,6 +180,96 @@ fn cache_ls_gc_clean() {
 }
 
 #[test]
+fn running_from_another_directory_reuses_the_cache() {
+    let p = project("width: 4");
+    p.run_json("g.ron", &[]).ok();
+    std::fs::create_dir_all(p.path("elsewhere")).unwrap();
+    let again = RunResult::from(
+        iceg()
+            .current_dir(p.path("elsewhere"))
+            .args(["run", "../g.ron", "--json"])
+            .output()
+            .unwrap(),
+    )
+    .ok();
+    assert!(
+        again.nodes("ran").is_empty(),
+        "the paths' spelling changed, not the files: {:?}",
+        again.events
+    );
+    let absolute = p.path("g.ron");
+    let third = RunResult::from(
+        iceg()
+            .args(["run", absolute.to_str().unwrap(), "--json"])
+            .output()
+            .unwrap(),
+    )
+    .ok();
+    assert!(third.nodes("ran").is_empty(), "{:?}", third.events);
+}
+
+#[test]
+fn gc_drops_least_recently_used_first() {
+    // An old small entry and a new big one; a budget below the big one:
+    // LRU drops the old one first and then, still over, the new one too.
+    let p = Project::new();
+    p.png("tiny.png", 2, 1);
+    p.png("big.png", 64, 2);
+    p.write(
+        "old.ron",
+        r#"( nodes: { "tiny": (kind: "load_image", params: (path: "tiny.png")) } )"#,
+    );
+    p.write(
+        "new.ron",
+        r#"( nodes: { "big": (kind: "load_image", params: (path: "big.png")) } )"#,
+    );
+    p.run_json("old.ron", &["--cache", "c"]).ok();
+    std::thread::sleep(std::time::Duration::from_millis(50));
+    p.run_json("new.ron", &["--cache", "c"]).ok();
+    let sizes: Vec<(String, u64)> =
+        String::from_utf8(p.iceg(&["cache", "ls", "--cache", "c", "--json"]).stdout)
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let v: serde_json::Value = serde_json::from_str(l).unwrap();
+                (
+                    v["node"].as_str().unwrap().to_string(),
+                    v["size"].as_u64().unwrap(),
+                )
+            })
+            .collect();
+    assert_eq!(
+        sizes.iter().map(|s| s.0.as_str()).collect::<Vec<_>>(),
+        ["big", "tiny"]
+    );
+    let (big, tiny) = (sizes[0].1, sizes[1].1);
+    assert!(tiny < big);
+    let budget = (big - 1).to_string();
+    let gc = p.iceg(&["cache", "gc", "--max-size", &budget, "--cache", "c"]);
+    assert_eq!(gc.status.code(), Some(0));
+    assert_eq!(
+        p.run_json("old.ron", &["--cache", "c"]).ok().nodes("ran"),
+        ["tiny"]
+    );
+    // Now "tiny" is the newest: a budget that fits it alone keeps it and drops "big".
+    let gc = p.iceg(&[
+        "cache",
+        "gc",
+        "--max-size",
+        &tiny.to_string(),
+        "--cache",
+        "c",
+    ]);
+    assert_eq!(gc.status.code(), Some(0));
+    assert!(
+        p.run_json("old.ron", &["--cache", "c"])
+            .ok()
+            .nodes("ran")
+            .is_empty()
+    );
+}
+
+#[test]
 fn explicit_cache_folder_is_used() {
     let p = project("width: 4");
     p.run_json("g.ron", &["--cache", "elsewhere"]).ok();
