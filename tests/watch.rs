@@ -16,11 +16,15 @@ struct Watcher {
 
 impl Watcher {
     fn start(p: &Project, extra: &[&str]) -> Watcher {
+        Watcher::start_with_stdin(p, extra, Stdio::piped())
+    }
+
+    fn start_with_stdin(p: &Project, extra: &[&str], stdin: Stdio) -> Watcher {
         let mut child = iceg()
             .current_dir(p.dir.path())
             .args(["watch", "g.ron", "--json", "--debounce-ms", "100"])
             .args(extra)
-            .stdin(Stdio::piped())
+            .stdin(stdin)
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
@@ -129,6 +133,24 @@ fn watch_ignores_its_own_outputs_and_stops_when_stdin_closes() {
         "no re-run without a relevant change"
     );
     drop(w.child.stdin.take());
+    assert_eq!(w.wait_exit(), 0);
+}
+
+#[test]
+fn watch_keeps_watching_with_stdin_from_dev_null() {
+    // A background job or a service has stdin at its end from the start.
+    let p = Project::new();
+    p.png("in.png", 8, 1);
+    p.write("g.ron", &two_branch_graph("width: 4"));
+    let mut w = Watcher::start_with_stdin(&p, &["--max-runs", "2"], Stdio::null());
+    assert_eq!(ran(&w.next_run()), ALL_SIX);
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(
+        w.child.try_wait().unwrap().is_none(),
+        "iceg watch quit on its own after the first run"
+    );
+    p.png("in.png", 8, 9);
+    assert!(ran(&w.next_run()).contains(&"photo".to_string()));
     assert_eq!(w.wait_exit(), 0);
 }
 
