@@ -259,3 +259,33 @@ fn subgraph_nodes_run_and_cache_under_their_ids() {
         ["out", "styled/recolor"]
     );
 }
+
+#[cfg(unix)]
+#[test]
+fn a_closed_stdout_pipe_ends_quietly_not_in_a_panic() {
+    use std::os::unix::process::ExitStatusExt;
+    let p = Project::new();
+    p.png("in.png", 8, 3);
+    p.write("g.ron", &two_branch_graph("width: 4"));
+    p.run_json("g.ron", &[]).ok();
+    for args in [
+        &["nodes"][..],
+        &["graph", "g.ron", "--dot"],
+        &["plan", "g.ron"],
+        &["cache", "ls", "g.ron"],
+    ] {
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        let out = iceg()
+            .current_dir(p.dir.path())
+            .args(args)
+            .stdout(writer)
+            .stderr(std::process::Stdio::piped())
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!stderr.contains("panicked"), "iceg {args:?}: {stderr}");
+        // SIGPIPE is 13 on Linux and macOS.
+        assert_eq!(out.status.signal(), Some(13), "iceg {args:?}: {:?}", out.status);
+    }
+}
