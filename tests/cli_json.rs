@@ -286,6 +286,11 @@ fn a_closed_stdout_pipe_ends_quietly_not_in_a_panic() {
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(!stderr.contains("panicked"), "iceg {args:?}: {stderr}");
         // SIGPIPE is 13 on Linux and macOS.
-        assert_eq!(out.status.signal(), Some(13), "iceg {args:?}: {:?}", out.status);
+        assert_eq!(
+            out.status.signal(),
+            Some(13),
+            "iceg {args:?}: {:?}",
+            out.status
+        );
     }
 }
