@@ -155,6 +155,15 @@ fn watch_keeps_watching_with_stdin_from_dev_null() {
 }
 
 #[test]
+fn watch_with_a_malformed_set_exits_2_at_once() {
+    let p = Project::new();
+    p.png("in.png", 8, 1);
+    p.write("g.ron", &two_branch_graph("width: 4"));
+    let w = Watcher::start_with_stdin(&p, &["--set", "color"], Stdio::null());
+    assert_eq!(w.wait_exit(), 2);
+}
+
+#[test]
 fn watch_reruns_when_a_subgraph_file_changes() {
     let p = Project::new();
     p.png("in.png", 8, 1);

@@ -106,6 +106,11 @@ fn absolute(p: &Path) -> PathBuf {
 }
 
 pub fn run(args: WatchArgs) -> i32 {
+    // A malformed --set cannot be fixed by editing a file: a usage error now.
+    if let Err(e) = args.source.overrides() {
+        eprintln!("error: {e}");
+        return 2;
+    }
     let (tx, rx) = mpsc::channel::<Wake>();
     let fs_tx = tx.clone();
     let debouncer = new_debouncer(
