@@ -294,3 +294,40 @@ fn a_closed_stdout_pipe_ends_quietly_not_in_a_panic() {
         );
     }
 }
+
+#[test]
+fn a_graph_that_would_overwrite_its_input_or_write_a_file_twice_exits_2() {
+    let p = Project::new();
+    p.png("in.png", 8, 3);
+    let before = p.read("in.png");
+    p.write(
+        "over.ron",
+        r#"( nodes: {
+  "a": (kind: "load_image", params: (path: "in.png")),
+  "r": (kind: "resize", inputs: { "image": "a.image" }, params: (width: 4)),
+  "s": (kind: "save_image", inputs: { "image": "r.image" }, params: (path: "./in.png")),
+} )"#,
+    );
+    let r = p.run_json("over.ron", &[]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(
+        r.stderr.contains("in.png") && r.stderr.contains("an input of a"),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(p.read("in.png"), before, "the input file was modified");
+    assert!(!p.path(".iceg").exists(), "nothing may run");
+
+    p.write(
+        "twice.ron",
+        r#"( nodes: {
+  "a": (kind: "load_image", params: (path: "in.png")),
+  "s1": (kind: "save_image", inputs: { "image": "a.image" }, params: (path: "out/x.png")),
+  "s2": (kind: "save_image", inputs: { "image": "a.image" }, params: (path: "out/../out/x.png")),
+} )"#,
+    );
+    let r = p.run_json("twice.ron", &[]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(r.stderr.contains("s1, s2"), "{}", r.stderr);
+    assert!(!p.path("out/x.png").exists());
+}
