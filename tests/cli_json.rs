@@ -311,7 +311,7 @@ fn a_graph_that_would_overwrite_its_input_or_write_a_file_twice_exits_2() {
     let r = p.run_json("over.ron", &[]);
     assert_eq!(r.code, 2, "{}", r.stderr);
     assert!(
-        r.stderr.contains("in.png") && r.stderr.contains("an input of a"),
+        r.stderr.contains("in.png") && r.stderr.contains("is the input of `a`"),
         "{}",
         r.stderr
     );
@@ -328,6 +328,6 @@ fn a_graph_that_would_overwrite_its_input_or_write_a_file_twice_exits_2() {
     );
     let r = p.run_json("twice.ron", &[]);
     assert_eq!(r.code, 2, "{}", r.stderr);
-    assert!(r.stderr.contains("s1, s2"), "{}", r.stderr);
+    assert!(r.stderr.contains("output path of `s2` is also written by `s1`"), "{}", r.stderr);
     assert!(!p.path("out/x.png").exists());
 }

@@ -684,3 +684,20 @@ fn non_utf8_graph_file_is_a_clear_error() {
     );
     assert!(out.stderr.contains(&expected), "{}", out.stderr);
 }
+
+#[test]
+fn output_path_that_would_overwrite_an_input_or_the_graph() {
+    let g = err("overwrites_input");
+    let out = assert_invalid(
+        &g,
+        &[],
+        &format!("{g}:5:86"),
+        "output path of `save` would overwrite what the graph reads",
+    );
+    assert!(out.stderr.contains("is the input of `photo`"), "{}", out.stderr);
+    assert!(
+        out.stderr.contains(&format!("[{g}:6:86]")) && out.stderr.contains("is the graph file"),
+        "{}",
+        out.stderr
+    );
+}

@@ -74,16 +74,6 @@ impl GraphSource {
     }
 }
 
-/// Refuse a graph that would overwrite its own inputs or write one file twice
-/// (exit code 2, nothing run).
-pub fn check_outputs(graph: &FlatGraph) -> Result<(), i32> {
-    let conflicts = crate::exec::output_conflicts(graph);
-    for c in &conflicts {
-        eprintln!("error: {c}");
-    }
-    if conflicts.is_empty() { Ok(()) } else { Err(2) }
-}
-
 /// `.iceg/` in the folder of the graph file.
 pub fn default_cache_dir(graph: &Path) -> PathBuf {
     graph
@@ -155,9 +145,6 @@ pub fn run(args: RunArgs) -> i32 {
         Ok(g) => g,
         Err(code) => return code,
     };
-    if let Err(code) = check_outputs(&graph) {
-        return code;
-    }
     let force = match parse_force(&args.force, &graph) {
         Ok(f) => f,
         Err(code) => return code,

@@ -170,10 +170,7 @@ pub fn run(args: WatchArgs) -> i32 {
     let mut runs = 0u64;
     loop {
         runs += 1;
-        let loaded = args
-            .source
-            .load()
-            .and_then(|g| super::run::check_outputs(&g).map(|()| g));
+        let loaded = args.source.load();
         match &loaded {
             Ok(graph) => interest = Interest::of(graph),
             // Keep watching what we knew, plus the graph file itself.

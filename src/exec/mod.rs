@@ -6,7 +6,6 @@
 //! - [`scheduler`]: the parallel run with early cutoff and lazy loading.
 
 pub mod cache;
-pub mod clobber;
 pub mod events;
 pub mod filehash;
 pub mod key;
@@ -18,7 +17,6 @@ pub mod scheduler;
 pub mod topo;
 
 pub use cache::{Cache, LockMode};
-pub use clobber::output_conflicts;
 pub use events::{ExecEvent, NodeEvent, Status, Summary};
 pub use plan::{PlanItem, PlanState, plan};
 pub use resolve::Force;

@@ -16,6 +16,7 @@ use petgraph::graph::{DiGraph, NodeIndex};
 use super::doc::{self, GraphDoc, INPUTS_NODE, LinkRef};
 use super::error::{Diagnostic, GraphError};
 use super::model::{FlatGraph, InputLink, NodeInstance};
+use super::overwrite::{self, PathSite};
 use super::schema::{self, ParamsInfo, PathRole};
 use super::source::SourceFile;
 use super::{params, ron};
@@ -92,6 +93,8 @@ pub struct Loader {
     including: Vec<PathBuf>,
     scopes: Vec<Scope>,
     drafts: Vec<Draft>,
+    /// Every resolved path param, to check that no output overwrites an input.
+    path_sites: Vec<PathSite>,
 }
 
 impl Loader {
@@ -105,6 +108,7 @@ impl Loader {
             including: Vec::new(),
             scopes: Vec::new(),
             drafts: Vec::new(),
+            path_sites: Vec::new(),
         }
     }
 
@@ -143,6 +147,8 @@ impl Loader {
         self.link_all();
         self.check_cycles();
         let nodes = self.parse_all_params();
+        let overwrites = overwrite::check(&self.path_sites, &self.files);
+        self.diags.extend(overwrites);
         if !self.diags.is_empty() {
             // Read like a compiler: by file (in the order read), then by position.
             let order: HashMap<&PathBuf, usize> =
@@ -843,7 +849,7 @@ impl Loader {
                 }
             }
             let (input_files, output_files) =
-                self.resolve_paths(&mut params, &d.info.params, &d.origins, &loaded.dir, file);
+                self.resolve_paths(&mut params, &d.info.params, &d.origins, &loaded.dir, file, &d.id);
             if self.diags.len() > before {
                 continue;
             }
@@ -883,6 +889,7 @@ impl Loader {
         origins: &HashMap<Span, PathBuf>,
         dir: &Path,
         file: &Arc<SourceFile>,
+        node_id: &str,
     ) -> (Vec<PathBuf>, Vec<PathBuf>) {
         let (mut inputs, mut outputs) = (Vec::new(), Vec::new());
         let ValueKind::Map(entries) = &mut params.kind else {
@@ -922,6 +929,13 @@ impl Loader {
                         continue;
                     }
                 }
+                self.path_sites.push(PathSite {
+                    path: resolved.clone(),
+                    role,
+                    node: node_id.to_string(),
+                    file: file.clone(),
+                    span,
+                });
                 match role {
                     PathRole::Input => inputs.push(resolved),
                     PathRole::Output => outputs.push(resolved),

@@ -6,6 +6,7 @@ mod doc;
 mod error;
 mod load;
 pub mod model;
+mod overwrite;
 mod params;
 pub mod ron;
 mod schema;
