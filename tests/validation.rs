@@ -593,6 +593,10 @@ fn ten_thousand_nodes_validate_quickly() {
         "{}",
         e.diagnostics()[0].message
     );
+    assert!(e.diagnostics()[0].message.contains("n9999 -> n0"));
+    // Every node is named in the message; the snippet labels stay a screenful.
+    let labels = e.render().matches("on the cycle").count();
+    assert!((1..=16).contains(&labels), "{labels} labels");
 }
 
 #[test]

@@ -802,7 +802,10 @@ impl Loader {
                 "this node depends on itself",
                 msg,
             );
-            for &i in &cycle[1..] {
+            // The message names every node; labels beyond a screenful only slow
+            // miette's drawing down (a 10,000-node cycle took seconds).
+            const MAX_CYCLE_LABELS: usize = 16;
+            for &i in cycle[1..].iter().take(MAX_CYCLE_LABELS) {
                 let other = &self.drafts[i];
                 if other.scope == head.scope {
                     d = d.with_label(loaded.doc.nodes[other.node].id_span, "on the cycle");
