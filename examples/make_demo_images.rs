@@ -1,11 +1,13 @@
-//! Regenerates the small images the demo graph ships with (examples/data/).
-//! Deterministic: the same bytes every run. `cargo run --example make_demo_images`
+//! Regenerates the small images and the small splat the example graphs ship
+//! with (examples/data/). Deterministic: the same bytes every run.
+//! `cargo run --example make_demo_images`
 
 use std::path::Path;
 
 use iceg_nodes::artifact::Image;
 use iceg_nodes::imaging::hsv::hsv_to_rgb;
 use iceg_nodes::imaging::io::write_image;
+use iceg_nodes::splat::{Gaussians, SH_C0, SplatFormat};
 
 /// A "photo": a shaded grey floor, a warm box and a ball with a soft highlight.
 fn photo(width: u32, height: u32) -> Image {
@@ -46,10 +48,46 @@ fn palette(width: u32, height: u32) -> Image {
     img
 }
 
+/// A tiny splat scene: a grey floor disc, an orange box and a blue ball of
+/// Gaussians (y down, as COLMAP-trained scenes are), SH degree 0.
+fn blobs() -> Gaussians {
+    let mut g = Gaussians::default();
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut rand = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f32 / (1u64 << 53) as f32
+    };
+    let push = |p: [f32; 3], size: f32, rgb: [f32; 3], g: &mut Gaussians| {
+        g.means.push(p);
+        g.log_scales.push([size.ln(); 3]);
+        g.rotations.push([1.0, 0.0, 0.0, 0.0]);
+        g.opacity_logits.push(3.0);
+        g.sh.extend(rgb.map(|c| (c - 0.5) / SH_C0 as f32));
+    };
+    for _ in 0..300 {
+        let (r, a) = (1.6 * rand().sqrt(), std::f32::consts::TAU * rand());
+        let shade = 0.45 + 0.1 * rand();
+        push([r * a.cos(), 0.5, r * a.sin()], 0.09, [shade, shade, shade + 0.03], &mut g);
+    }
+    for _ in 0..250 {
+        let p = [-0.9 + 0.6 * rand(), 0.5 - 0.7 * rand(), -0.3 + 0.6 * rand()];
+        push(p, 0.06, hsv_to_rgb([0.08, 0.7, 0.7 + 0.2 * rand()]), &mut g);
+    }
+    for _ in 0..250 {
+        let (u, v) = (std::f32::consts::TAU * rand(), (2.0 * rand() - 1.0).acos());
+        let p = [0.6 + 0.4 * v.sin() * u.cos(), 0.1 + 0.4 * v.cos(), 0.4 * v.sin() * u.sin()];
+        push(p, 0.05, hsv_to_rgb([0.6, 0.6, 0.6 + 0.3 * rand()]), &mut g);
+    }
+    g
+}
+
 fn main() -> anyhow::Result<()> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/data");
     write_image(&photo(320, 240), &dir.join("photo.png"), false)?;
     write_image(&palette(64, 64), &dir.join("palette.png"), false)?;
+    iceg_nodes::splat::write(&dir.join("blobs.splat"), &blobs(), SplatFormat::Splat)?;
     println!("wrote {}", dir.display());
     Ok(())
 }

@@ -11,6 +11,7 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::resize::Resize>::shared(),
         Kind::<kinds::hsv_recolor::HsvRecolor>::shared(),
         Kind::<kinds::save_image::SaveImage>::shared(),
+        Kind::<kinds::save_images::SaveImages>::shared(),
         Kind::<kinds::load_views::LoadViews>::shared(),
         Kind::<kinds::orbit_views::OrbitViews>::shared(),
         Kind::<kinds::sample_views::SampleViews>::shared(),

@@ -9,5 +9,6 @@ pub mod load_splat;
 pub mod resize;
 pub mod sample_views;
 pub mod save_image;
+pub mod save_images;
 pub mod save_splat;
 pub mod train;

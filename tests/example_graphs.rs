@@ -1,0 +1,57 @@
+//! The graphs shipped in graphs/ stay valid and runnable: each runs in a copy
+//! of the repo layout, writes its outputs, and re-runs nothing the second time.
+
+use std::path::Path;
+use std::process::Command;
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        if entry.file_type().unwrap().is_file() {
+            std::fs::copy(entry.path(), to.join(entry.file_name())).unwrap();
+        }
+    }
+}
+
+fn run_json(dir: &Path, graph: &str) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_iceg"))
+        .current_dir(dir)
+        .args(["run", graph, "--json"])
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn shipped_graphs_run_and_rerun_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    copy_dir(&Path::new(ROOT).join("graphs"), &tmp.path().join("graphs"));
+    copy_dir(&Path::new(ROOT).join("examples/data"), &tmp.path().join("examples/data"));
+    let mut ran_graphs = 0;
+    for entry in std::fs::read_dir(tmp.path().join("graphs")).unwrap() {
+        let path = entry.unwrap().path();
+        let text = std::fs::read_to_string(&path).unwrap();
+        if path.extension().is_none_or(|e| e != "ron") || text.contains("\n  inputs:") {
+            continue; // subgraphs run only inside other graphs
+        }
+        let graph = format!("graphs/{}", path.file_name().unwrap().to_str().unwrap());
+        let (code, stdout, stderr) = run_json(tmp.path(), &graph);
+        assert_eq!(code, 0, "{graph}: {stderr}");
+        assert!(stdout.contains("\"failed\":0"), "{graph}: {stdout}");
+        let (code, stdout, _) = run_json(tmp.path(), &graph);
+        assert_eq!(code, 0);
+        assert!(stdout.lines().last().unwrap().contains("\"ran\":0"), "{graph} second run: {stdout}");
+        ran_graphs += 1;
+    }
+    assert!(ran_graphs >= 2, "expected demo.ron and render_splat.ron, ran {ran_graphs}");
+    for f in ["out/demo/tinted.png", "out/demo/styled.png", "out/render_splat/orbit_000.png"] {
+        assert!(tmp.path().join(f).is_file(), "{f} missing");
+    }
+}
