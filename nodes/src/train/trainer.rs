@@ -118,6 +118,13 @@ fn settings(cfg: &TrainConfig, g: &Gaussians<f32>, step: u64) -> RenderSettings 
     RenderSettings { background: cfg.background, active_sh_degree: active }
 }
 
+/// The last step with density control: the final 10% of the run (at least one
+/// interval) is left to settle, so the result is never caught right after a split
+/// or an opacity reset (INRIA's 7k/30k schedules end the same way).
+pub fn density_stop(d: &DensifyConfig, iters: u64) -> u64 {
+    d.until_step.min(iters.saturating_sub((iters / 10).max(d.interval)))
+}
+
 /// Trains `gaussians` in place. Deterministic for a given seed (with a deterministic rasteriser).
 pub fn train<R: Rasterizer<f32>>(
     raster: &R,
@@ -167,7 +174,9 @@ pub fn train<R: Rasterizer<f32>>(
             stats.add(&grads, view.camera.width, view.camera.height);
         }
         adam.step(gaussians, &grads.params);
-        if let Some(d) = &cfg.densify {
+        if let Some(d) = &cfg.densify
+            && s <= density_stop(d, cfg.iters)
+        {
             if d.densifies_at(s) {
                 let prune_large = s > d.opacity_reset_interval;
                 let r =
@@ -404,6 +413,29 @@ pub(crate) mod tests {
             .unwrap();
         assert_eq!(g2, g3);
         assert_ne!(g2, g4);
+    }
+
+    #[test]
+    fn the_run_never_ends_on_an_opacity_reset() {
+        let truth = random_scene(4, 1);
+        let cam = camera_looking_at_origin(0.0, 16);
+        let (r, _) = BlobRaster.forward(&truth, &cam, &RenderSettings::default(), None);
+        let target = Image { width: 16, height: 16, channels: 3, data: r.color };
+        let views = [TrainView { camera: &cam, target: &target, mask: None }];
+        let mut cfg = TrainConfig::new(300, 0, 1.0);
+        cfg.adam.frozen = vec![Group::Opacity];
+        cfg.densify =
+            Some(DensifyConfig { from_step: 10, interval: 10, opacity_reset_interval: 150, ..Default::default() });
+        assert_eq!(density_stop(cfg.densify.as_ref().unwrap(), 300), 270);
+        let mut g = truth.clone();
+        train(&BlobRaster, &mut g, &views, &GsLoss::default(), &cfg, &NoProgress).unwrap();
+        // Reset at 150 (capped at logit(0.01)), none at 300.
+        let cap = (0.01f32 / 0.99).ln();
+        assert!(g.opacity_logits.iter().all(|&o| o <= cap + 1e-6), "{:?}", g.opacity_logits);
+        let mut g = truth.clone();
+        cfg.densify.as_mut().unwrap().opacity_reset_interval = 300;
+        train(&BlobRaster, &mut g, &views, &GsLoss::default(), &cfg, &NoProgress).unwrap();
+        assert_eq!(g.opacity_logits, truth.opacity_logits);
     }
 
     #[test]
