@@ -73,7 +73,13 @@ pub fn main() -> i32 {
 /// Print an error chain the way every subcommand does.
 pub fn report(err: &anyhow::Error) {
     eprintln!("error: {err}");
+    let mut previous = err.to_string();
     for cause in err.chain().skip(1) {
-        eprintln!("  caused by: {cause}");
+        let text = cause.to_string();
+        // Some libraries' errors already include their source's text.
+        if !previous.contains(&text) {
+            eprintln!("  caused by: {text}");
+        }
+        previous = text;
     }
 }

@@ -166,7 +166,7 @@ pub fn run(args: RunArgs) -> i32 {
         }
         Err(e) => {
             if reporter.is_json() {
-                json_line(&serde_json::json!({"event": "error", "error": format!("{e:#}")}));
+                json_line(&serde_json::json!({"event": "error", "error": crate::exec::error_chain(&e)}));
             }
             super::report(&e);
             1

@@ -260,7 +260,7 @@ fn run_once(args: &WatchArgs, graph: &FlatGraph, opts: &RunOptions, run: u64) {
         Ok(summary) => eprintln!("[run {run}] {}", summary_line(&summary)),
         Err(e) => {
             if args.json {
-                json_line(&json!({"event": "error", "run": run, "error": format!("{e:#}")}));
+                json_line(&json!({"event": "error", "run": run, "error": crate::exec::error_chain(&e)}));
             }
             super::report(&e);
         }

@@ -207,7 +207,7 @@ pub fn execute(
                         node,
                         Status::Failed,
                         seconds,
-                        Some(format!("{e:#}")),
+                        Some(super::events::error_chain(&e)),
                         reasons,
                     );
                     // Without keep_going nothing new starts; running nodes finish.
@@ -357,7 +357,7 @@ impl Shared<'_> {
                 let id = &self.graph.nodes[from].id;
                 let _ = self.tx.send(ExecEvent::Log {
                     index: from,
-                    message: format!("{e:#}; running {id} again"),
+                    message: format!("{}; running {id} again", super::events::error_chain(&e)),
                 });
                 self.recompute(from)?;
                 self.loaded
