@@ -2,7 +2,7 @@ use clap::Args;
 use serde_json::json;
 
 use super::progress::json_line;
-use super::run::{GraphSource, parse_force};
+use super::run::GraphSource;
 use crate::exec::{PlanState, plan};
 
 #[derive(Args, Debug)]
@@ -18,16 +18,8 @@ pub struct PlanArgs {
 }
 
 pub fn run(args: PlanArgs) -> i32 {
-    let graph = match args.source.load() {
-        Ok(g) => g,
-        Err(code) => return code,
-    };
-    let force = match parse_force(&args.force, &graph) {
-        Ok(f) => f,
-        Err(code) => return code,
-    };
-    let cache = match args.source.open_cache() {
-        Ok(c) => c,
+    let (graph, force, cache) = match args.source.prepare(&args.force) {
+        Ok(prepared) => prepared,
         Err(code) => return code,
     };
     let items = match plan(&graph, &cache, force) {

@@ -65,6 +65,14 @@ impl GraphSource {
             .unwrap_or_else(|| default_cache_dir(&self.graph))
     }
 
+    /// Load the graph, parse `--force` against it and open the cache: what `run` and `plan` share.
+    pub fn prepare(&self, force: &[String]) -> Result<(FlatGraph, Force, Cache), i32> {
+        let graph = self.load()?;
+        let force = parse_force(force, &graph)?;
+        let cache = self.open_cache()?;
+        Ok((graph, force, cache))
+    }
+
     pub fn open_cache(&self) -> Result<Cache, i32> {
         let dir = self.cache_dir();
         Cache::open(&dir, LockMode::Shared).map_err(|e| {
@@ -141,16 +149,8 @@ pub fn exit_code(summary: &Summary) -> i32 {
 }
 
 pub fn run(args: RunArgs) -> i32 {
-    let graph = match args.source.load() {
-        Ok(g) => g,
-        Err(code) => return code,
-    };
-    let force = match parse_force(&args.force, &graph) {
-        Ok(f) => f,
-        Err(code) => return code,
-    };
-    let cache = match args.source.open_cache() {
-        Ok(c) => c,
+    let (graph, force, cache) = match args.source.prepare(&args.force) {
+        Ok(prepared) => prepared,
         Err(code) => return code,
     };
     let opts = RunOptions {
