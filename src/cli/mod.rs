@@ -72,14 +72,9 @@ pub fn main() -> i32 {
 
 /// Print an error chain the way every subcommand does.
 pub fn report(err: &anyhow::Error) {
-    eprintln!("error: {err}");
-    let mut previous = err.to_string();
-    for cause in err.chain().skip(1) {
-        let text = cause.to_string();
-        // Some libraries' errors already include their source's text.
-        if !previous.contains(&text) {
-            eprintln!("  caused by: {text}");
-        }
-        previous = text;
+    let causes = crate::exec::distinct_causes(err);
+    eprintln!("error: {}", causes[0]);
+    for cause in &causes[1..] {
+        eprintln!("  caused by: {cause}");
     }
 }

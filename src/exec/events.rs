@@ -97,24 +97,25 @@ impl Progress for NodeProgress {
     }
 }
 
-/// An error and its causes on one line, `a: b: c`, leaving out a cause whose
-/// text its parent already shows (the `image` crate's errors repeat their
-/// source in their own message).
-pub fn error_chain(e: &anyhow::Error) -> String {
-    let mut out = String::new();
+/// An error's message and its causes, leaving out a cause whose text its
+/// parent already shows (the `image` crate's errors repeat their source in
+/// their own message).
+pub fn distinct_causes(e: &anyhow::Error) -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
     let mut previous = String::new();
     for cause in e.chain() {
         let text = cause.to_string();
-        if !previous.is_empty() && previous.contains(&text) {
-            continue;
+        if previous.is_empty() || !previous.contains(&text) {
+            out.push(text.clone());
         }
-        if !out.is_empty() {
-            out.push_str(": ");
-        }
-        out.push_str(&text);
         previous = text;
     }
     out
+}
+
+/// An error and its causes on one line, `a: b: c` (see [`distinct_causes`]).
+pub fn error_chain(e: &anyhow::Error) -> String {
+    distinct_causes(e).join(": ")
 }
 
 #[cfg(test)]

@@ -17,7 +17,7 @@ pub mod scheduler;
 pub mod topo;
 
 pub use cache::{Cache, LockMode};
-pub use events::{ExecEvent, NodeEvent, Status, Summary, error_chain};
+pub use events::{ExecEvent, NodeEvent, Status, Summary, distinct_causes, error_chain};
 pub use plan::{PlanItem, PlanState, plan};
 pub use resolve::Force;
 pub use scheduler::{RunOptions, default_jobs, execute};
