@@ -134,3 +134,28 @@ fn bad_arguments_and_files_fail_with_clear_errors() {
         "nothing is written when the splat is unreadable"
     );
 }
+
+#[test]
+fn never_renders_over_the_dataset_images() {
+    let dir = tempfile::tempdir().unwrap();
+    write_dataset(dir.path());
+    write_splat(&dir.path().join("scene.ply"));
+    let before = std::fs::read(dir.path().join("frames/a_front.png")).unwrap();
+    // The frames are named after their images, so --out frames/ would replace them.
+    for out in [dir.path().join("frames"), dir.path().join("x/../frames")] {
+        let run = iceg()
+            .arg("render")
+            .arg(dir.path().join("scene.ply"))
+            .arg("--cameras")
+            .arg(dir.path())
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(!run.status.success());
+        assert!(err.contains("would overwrite the input file") && err.contains("a_front.png"), "{err}");
+    }
+    assert_eq!(std::fs::read(dir.path().join("frames/a_front.png")).unwrap(), before);
+    assert!(!dir.path().join("frames/b_back.npy").exists());
+}

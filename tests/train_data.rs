@@ -84,3 +84,63 @@ fn cli_reports_bad_input_clearly() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("--background"));
     assert!(!std::path::Path::new("x.ply").exists());
 }
+
+/// Two 16x16 views of a half-transparent disc with a 50-point start cloud.
+fn write_rgba_dataset(dir: &std::path::Path) {
+    let frames: Vec<serde_json::Value> = [("a", 3.0), ("b", -3.0)]
+        .iter()
+        .map(|(name, z)| {
+            let s: f64 = if *z > 0.0 { 1.0 } else { -1.0 };
+            serde_json::json!({
+                "file_path": format!("./{name}"),
+                "transform_matrix": [[s, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, s, z], [0.0, 0.0, 0.0, 1.0]],
+            })
+        })
+        .collect();
+    let doc = serde_json::json!({ "camera_angle_x": 0.9, "ply_file_path": "points.ply", "frames": frames });
+    std::fs::write(dir.join("transforms.json"), doc.to_string()).unwrap();
+    for name in ["a", "b"] {
+        let img = image::RgbaImage::from_fn(16, 16, |x, y| {
+            let inside = (x as i32 - 8).pow(2) + (y as i32 - 8).pow(2) < 30;
+            image::Rgba(if inside { [200, 40, 40, 255] } else { [0, 0, 0, 0] })
+        });
+        img.save(dir.join(format!("{name}.png"))).unwrap();
+    }
+    let mut ply = String::from(
+        "ply\nformat ascii 1.0\nelement vertex 50\nproperty float x\nproperty float y\nproperty float z\n\
+         property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+    );
+    for i in 0..50 {
+        let t = i as f32 * 0.7;
+        ply.push_str(&format!("{} {} {} 128 128 128\n", 0.4 * t.sin(), 0.4 * t.cos(), 0.02 * i as f32 - 0.5));
+    }
+    std::fs::write(dir.join("points.ply"), ply).unwrap();
+}
+
+#[test]
+fn cli_trains_over_random_backgrounds_and_never_overwrites_the_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    write_rgba_dataset(dir.path());
+    let ds = dir.path().to_str().unwrap();
+    let points = dir.path().join("points.ply");
+    let before = std::fs::read(&points).unwrap();
+    let o = iceg().args(["train", ds, "--out", points.to_str().unwrap(), "--iters", "3"]).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("would overwrite the input file") && err.contains("points.ply"), "{err}");
+    assert_eq!(std::fs::read(&points).unwrap(), before);
+
+    let out = dir.path().join("out.ply");
+    let o = iceg()
+        .args(["train", ds, "--out", out.to_str().unwrap(), "--iters", "20", "--no-holdout", "--json"])
+        .args(["--random-background", "--sh-degree", "0"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "stderr: {}", String::from_utf8_lossy(&o.stderr));
+    let metrics: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!((metrics["steps"].as_u64(), metrics["train_views"].as_u64()), (Some(20), Some(2)));
+    assert!(metrics["train_psnr"].as_f64().unwrap() > 5.0, "{metrics}");
+    let o = iceg().args(["train", ds, "--out", out.to_str().unwrap(), "--ssim-weight", "1.5"]).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--ssim-weight"));
+}

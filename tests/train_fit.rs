@@ -60,7 +60,7 @@ fn render_targets(g: &Gaussians<f32>, cams: &[Camera], bg: [f64; 3]) -> Vec<Imag
 }
 
 fn views<'a>(cams: &'a [Camera], targets: &'a [Image]) -> Vec<TrainView<'a>> {
-    cams.iter().zip(targets).map(|(c, t)| TrainView { camera: c, target: t, mask: None }).collect()
+    cams.iter().zip(targets).map(|(c, t)| TrainView { camera: c, target: t, mask: None, alpha: None }).collect()
 }
 
 fn mean(v: &[f64]) -> f64 {

@@ -70,6 +70,23 @@ pub fn main() -> i32 {
     }
 }
 
+/// Refuse, before anything is written, outputs that would replace one of `inputs`
+/// (users' files are never modified). `flag` names the option the outputs come from.
+pub fn refuse_overwrite<'a>(
+    flag: &str,
+    outputs: impl IntoIterator<Item = &'a std::path::Path>,
+    inputs: &[std::path::PathBuf],
+) -> anyhow::Result<()> {
+    use crate::graph::normalise;
+    let inputs: std::collections::HashMap<_, _> = inputs.iter().map(|p| (normalise(p), p)).collect();
+    for out in outputs {
+        if let Some(input) = inputs.get(&normalise(out)) {
+            anyhow::bail!("{flag}: writing {} would overwrite the input file {}", out.display(), input.display());
+        }
+    }
+    Ok(())
+}
+
 /// Print an error chain the way every subcommand does.
 pub fn report(err: &anyhow::Error) {
     let causes = crate::exec::distinct_causes(err);

@@ -8,7 +8,8 @@ use anyhow::{Context, Result, ensure};
 use clap::Args;
 use iceg_nodes::artifact::Image;
 use iceg_nodes::atomic_file::write_atomic;
-use iceg_nodes::camera::{DatasetOptions, load_dataset};
+use iceg_nodes::camera::DatasetOptions;
+use iceg_nodes::camera::dataset::open_dataset;
 use iceg_nodes::imaging::io::write_image;
 use iceg_nodes::kinds::render_views::render_view;
 use iceg_nodes::raster::RenderSettings;
@@ -92,22 +93,29 @@ fn render(args: &RenderArgs) -> Result<usize> {
         load_images: false,
         ..Default::default()
     };
-    let views = load_dataset(&args.cameras, &opts)
+    let dataset = open_dataset(&args.cameras, &opts)
         .with_context(|| format!("cannot load cameras from {}", args.cameras.display()))?;
+    let views = dataset.views;
     ensure!(
         !views.is_empty(),
         "{} has no cameras",
         args.cameras.display()
     );
+    let stems: Vec<String> = views.iter().enumerate().map(|(k, v)| file_stem(&v.name, k)).collect();
+    let exts: &[&str] = if args.npy { &["png", "npy"] } else { &["png"] };
+    let outputs: Vec<PathBuf> =
+        stems.iter().flat_map(|s| exts.iter().map(move |e| args.out.join(format!("{s}.{e}")))).collect();
+    let mut inputs = dataset.files;
+    inputs.push(args.splat.clone());
+    super::refuse_overwrite("--out", outputs.iter().map(PathBuf::as_path), &inputs)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create folder {}", args.out.display()))?;
     let settings = RenderSettings {
         background: args.background.map(f64::from),
         active_sh_degree: args.sh_degree,
     };
-    for (k, view) in views.iter().enumerate() {
+    for (view, stem) in views.iter().zip(&stems) {
         let img = render_view(&g, view, &settings)?;
-        let stem = file_stem(&view.name, k);
         write_image(&img, &args.out.join(format!("{stem}.png")), false)?;
         if args.npy {
             write_npy(&img, &args.out.join(format!("{stem}.npy")))?;

@@ -7,6 +7,7 @@ mod error;
 mod load;
 pub mod model;
 mod overwrite;
+pub use overwrite::normalise;
 mod params;
 pub mod ron;
 mod schema;

@@ -23,7 +23,7 @@ pub struct PathSite {
 
 /// Absolute, with `.` and `..` folded and symlinks of the longest existing
 /// ancestor resolved, so two spellings of one file compare equal.
-fn normalise(path: &Path) -> PathBuf {
+pub fn normalise(path: &Path) -> PathBuf {
     let absolute = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
     let mut folded = PathBuf::new();
     for c in absolute.components() {

@@ -231,6 +231,9 @@ pub fn load(layout: &Layout, opts: &DatasetOptions) -> Result<Dataset> {
             cameras_file.display()
         ));
     }
+    let mut files: Vec<PathBuf> =
+        ["cameras", "images", "points3D"].map(|f| layout.file(f)).into_iter().filter(|p| p.is_file()).collect();
+    files.extend(jobs.iter().map(|(_, job, _)| job.path.clone()));
     let loaded: Vec<Result<View>> = jobs
         .into_par_iter()
         .map(|(name, job, camera)| {
@@ -245,7 +248,7 @@ pub fn load(layout: &Layout, opts: &DatasetOptions) -> Result<Dataset> {
         v.name = n;
     }
     let points = layout.read_points()?;
-    Ok(Dataset { format: DatasetFormat::Colmap, views, points, warnings })
+    Ok(Dataset { format: DatasetFormat::Colmap, views, points, warnings, files })
 }
 
 /// Shared record checks for both file forms.

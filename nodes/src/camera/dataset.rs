@@ -22,11 +22,20 @@ pub struct DatasetOptions {
     pub load_images: bool,
     /// Leave out views whose image file is missing (with a warning) instead of failing.
     pub skip_missing: bool,
+    /// Images with an alpha channel stay RGBA (straight alpha) instead of being composited,
+    /// so training can re-composite them (random backgrounds). Opaque images stay RGB.
+    pub keep_alpha: bool,
 }
 
 impl Default for DatasetOptions {
     fn default() -> Self {
-        DatasetOptions { downscale: 1, background: [1.0, 1.0, 1.0], load_images: true, skip_missing: false }
+        DatasetOptions {
+            downscale: 1,
+            background: [1.0, 1.0, 1.0],
+            load_images: true,
+            skip_missing: false,
+            keep_alpha: false,
+        }
     }
 }
 
@@ -68,6 +77,9 @@ pub struct Dataset {
     pub views: Vec<View>,
     pub points: Option<Points3D>,
     pub warnings: Vec<String>,
+    /// Every file the dataset is read from (camera files, images, masks, point
+    /// clouds), so writers can refuse to overwrite any of them.
+    pub files: Vec<PathBuf>,
 }
 
 /// Open `path`: a transforms.json file, a folder containing transforms.json, or a COLMAP
@@ -147,7 +159,11 @@ pub(crate) fn load_view_image(job: &ImageJob, opts: &DatasetOptions) -> Result<(
         };
         return Ok((size, None));
     }
-    let rgb = super::view_image::read_rgb(&job.path, opts.background)?;
+    let rgb = if opts.keep_alpha {
+        super::view_image::read_straight_rgba(&job.path, opts.background)?
+    } else {
+        super::view_image::read_rgb(&job.path, opts.background)?
+    };
     if let Some((w, h)) = job.expected_size {
         ensure!(
             (rgb.width, rgb.height) == (w, h),

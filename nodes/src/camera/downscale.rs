@@ -50,9 +50,35 @@ pub fn downscale_image(img: &Image, factor: u32) -> Result<Image> {
         1 => box_average::<1>(img, factor as usize, &mut out),
         2 => box_average::<2>(img, factor as usize, &mut out),
         3 => box_average::<3>(img, factor as usize, &mut out),
-        _ => box_average::<4>(img, factor as usize, &mut out),
+        _ => {
+            // Straight alpha is averaged premultiplied, so the colour of transparent
+            // pixels never bleeds into the edge; compositing the result later equals
+            // downscaling the composited image.
+            let pre = premultiplied(img);
+            box_average::<4>(&pre, factor as usize, &mut out);
+            unpremultiply(&mut out);
+        }
     }
     Ok(out)
+}
+
+fn premultiplied(img: &Image) -> Image {
+    let mut pre = img.clone();
+    pre.data.par_chunks_mut(4).for_each(|p| {
+        for k in 0..3 {
+            p[k] *= p[3];
+        }
+    });
+    pre
+}
+
+fn unpremultiply(img: &mut Image) {
+    img.data.par_chunks_mut(4).for_each(|p| {
+        let inv = if p[3] > 0.0 { 1.0 / p[3] } else { 0.0 };
+        for k in 0..3 {
+            p[k] = (p[k] * inv).min(1.0);
+        }
+    });
 }
 
 fn box_average<const C: usize>(img: &Image, f: usize, out: &mut Image) {
@@ -105,5 +131,26 @@ mod tests {
         // Blocks {0,1,5,6} and {2,3,7,8}.
         assert_eq!(out.data, vec![3.0, 5.0]);
         assert!(downscale_image(&img, 4).is_err());
+    }
+
+    #[test]
+    fn straight_alpha_downscales_like_the_composited_image() {
+        // A red opaque pixel beside transparent ones whose colour must not bleed in.
+        let mut img = Image::new(4, 2, 4);
+        for (i, p) in img.data.chunks_exact_mut(4).enumerate() {
+            p.copy_from_slice(&if i % 4 == 0 { [1.0, 0.0, 0.0, 1.0] } else { [0.0, 1.0, 0.3, (i % 3) as f32 * 0.0] });
+        }
+        img.data[4..8].copy_from_slice(&[0.2, 0.6, 1.0, 0.5]);
+        let bg = [0.1, 0.7, 0.9];
+        let small = downscale_image(&img, 2).unwrap();
+        assert_eq!(small.channels, 4);
+        let via_alpha = to_rgb(small, bg);
+        let via_rgb = downscale_image(&to_rgb(img, bg), 2).unwrap();
+        for (a, b) in via_alpha.data.iter().zip(&via_rgb.data) {
+            assert!((a - b).abs() < 1e-6, "{:?} vs {:?}", via_alpha.data, via_rgb.data);
+        }
+        // A fully transparent block keeps zero coverage and no colour.
+        let clear = Image::new(2, 2, 4);
+        assert_eq!(downscale_image(&clear, 2).unwrap().data, vec![0.0; 4]);
     }
 }

@@ -74,6 +74,11 @@ pub fn load(json_path: &Path, opts: &DatasetOptions) -> Result<Dataset> {
         serde_json::from_str(&text).with_context(|| format!("{} is not valid JSON", json_path.display()))?;
     let (frames, mut warnings) = parse(&root, json_path, opts).with_context(|| json_path.display().to_string())?;
 
+    let mut files = vec![json_path.to_path_buf()];
+    for f in &frames {
+        files.push(f.image.path.clone());
+        files.extend(f.mask.clone());
+    }
     let loaded: Vec<Result<View>> = frames
         .par_iter()
         .map(|f| {
@@ -97,7 +102,8 @@ pub fn load(json_path: &Path, opts: &DatasetOptions) -> Result<Dataset> {
     }
     warnings.sort();
     let points = read_ply_points(&root, json_path)?;
-    Ok(Dataset { format: DatasetFormat::TransformsJson, views, points, warnings })
+    files.extend(ply_points_path(&root, json_path));
+    Ok(Dataset { format: DatasetFormat::TransformsJson, views, points, warnings, files })
 }
 
 /// The points named by `ply_file_path`, without reading any image.
@@ -106,6 +112,12 @@ pub fn load_points(json_path: &Path) -> Result<Option<Points3D>> {
     let root: Value =
         serde_json::from_str(&text).with_context(|| format!("{} is not valid JSON", json_path.display()))?;
     read_ply_points(&root, json_path)
+}
+
+/// Where `ply_file_path` points (None when absent or not a string).
+fn ply_points_path(root: &Value, json_path: &Path) -> Option<PathBuf> {
+    let rel = root.get("ply_file_path")?.as_str()?;
+    Some(json_path.parent().unwrap_or(Path::new(".")).join(rel))
 }
 
 fn read_ply_points(root: &Value, json_path: &Path) -> Result<Option<Points3D>> {

@@ -38,6 +38,20 @@ pub fn read_rgb(path: &Path, background: [f32; 3]) -> Result<Image> {
     })
 }
 
+/// Decode `path` keeping transparency: RGBA (straight alpha) when the file has an alpha
+/// channel, else composited RGB as [`read_rgb`] gives. Grey with alpha becomes RGBA.
+pub fn read_straight_rgba(path: &Path, background: [f32; 3]) -> Result<Image> {
+    let img = crate::imaging::io::read_image(path)?;
+    Ok(match img.channels {
+        4 => img,
+        2 => {
+            let data = img.data.chunks_exact(2).flat_map(|p| [p[0], p[0], p[0], p[1]]).collect();
+            Image { width: img.width, height: img.height, channels: 4, data }
+        }
+        _ => to_rgb(img, background),
+    })
+}
+
 fn composite<T: Copy + Sync, const C: usize>(
     width: u32,
     height: u32,

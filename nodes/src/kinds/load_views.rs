@@ -30,6 +30,9 @@ pub struct LoadViewsParams {
     /// Leave out views whose image file is missing (logged) instead of failing.
     #[serde(default)]
     pub skip_missing: bool,
+    /// Keep transparent images as RGBA (for `train` with `random_background`).
+    #[serde(default)]
+    pub keep_alpha: bool,
 }
 
 fn one() -> u32 {
@@ -51,6 +54,7 @@ impl LoadViewsParams {
             background: self.background.0,
             load_images: self.load_images,
             skip_missing: self.skip_missing,
+            keep_alpha: self.keep_alpha,
         }
     }
 }
@@ -123,6 +127,7 @@ mod tests {
             background: Color([0.0, 0.0, 1.0]),
             load_images: true,
             skip_missing: false,
+            keep_alpha: false,
         };
         let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
         let out = LoadViews::run(&p, &Inputs::default(), &ctx).unwrap();

@@ -53,6 +53,13 @@ pub struct TrainParams {
     #[schemars(range(min = 0, max = 3))]
     #[serde(default = "default_sh_degree")]
     pub sh_degree: u32,
+    /// Each step, put RGBA views (load_views with keep_alpha) over a random background.
+    #[serde(default)]
+    pub random_background: bool,
+    /// Steps over which the position learning rate decays 100-fold (INRIA: 30,000).
+    #[serde(default = "default_decay_steps")]
+    #[schemars(range(min = 1))]
+    pub means_lr_decay_steps: u64,
 }
 
 fn default_iters() -> u64 {
@@ -76,6 +83,9 @@ fn default_random_points() -> usize {
 fn default_half_size() -> f64 {
     1.3
 }
+fn default_decay_steps() -> u64 {
+    30_000
+}
 fn default_sh_degree() -> u32 {
     3
 }
@@ -95,6 +105,10 @@ impl TrainParams {
             random_points: self.random_points,
             random_half_size: self.random_half_size,
             sh_degree: self.sh_degree,
+            random_background: self.random_background,
+            means_lr_decay_steps: self.means_lr_decay_steps,
+            opacity_reg: 0.0,
+            opacity_reset_interval: crate::train::densify::DensifyConfig::default().opacity_reset_interval,
         }
     }
 }
@@ -119,7 +133,7 @@ pub fn run_with<R: Rasterizer<f32>>(raster: &R, p: &TrainParams, inputs: &Inputs
 impl Node for Train {
     type Params = TrainParams;
     const NAME: &'static str = "train";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const DOC: &'static str = "Optimise a splat so its renders match the views' images (masks weight pixels), \
 with L_GS = (1 - lambda) L1 + lambda (1 - SSIM) and Adam at INRIA's learning rates. With a `splat` input \
 it fine-tunes (freeze_geometry keeps the shape and trains colour only); without one it trains from a \

@@ -36,6 +36,16 @@ pub struct SessionOptions {
     pub random_half_size: f64,
     /// SH degree of Gaussians made from scratch.
     pub sh_degree: u32,
+    /// Train views with RGBA images over a random background each step (see
+    /// [`TrainConfig::random_background`]); held-out views are measured over `background`.
+    pub random_background: bool,
+    /// Steps over which the position learning rate decays 100-fold (INRIA: 30,000,
+    /// whatever the run's length; decaying over a 7k run measured 0.6 dB worse on lego).
+    pub means_lr_decay_steps: u64,
+    /// See [`TrainConfig::opacity_reg`].
+    pub opacity_reg: f64,
+    /// Opacity reset interval of density control (INRIA: 3000); 0 never resets.
+    pub opacity_reset_interval: u64,
 }
 
 impl Default for SessionOptions {
@@ -53,6 +63,10 @@ impl Default for SessionOptions {
             random_points: 20_000,
             random_half_size: 1.3,
             sh_degree: 3,
+            random_background: false,
+            means_lr_decay_steps: 30_000,
+            opacity_reg: 0.0,
+            opacity_reset_interval: DensifyConfig::default().opacity_reset_interval,
         }
     }
 }
@@ -93,6 +107,17 @@ impl SessionResult {
     }
 }
 
+/// The coverage of a view's RGBA image as a one-channel image (None for RGB).
+pub fn alpha_of(view: &View) -> Option<Image> {
+    let img = view.image.as_ref()?;
+    (img.channels == 4).then(|| Image {
+        width: img.width,
+        height: img.height,
+        channels: 1,
+        data: img.data.chunks_exact(4).map(|p| p[3]).collect(),
+    })
+}
+
 /// The target of a view as RGB: RGBA is composited over `bg`.
 pub fn rgb_target(view: &View, bg: [f32; 3]) -> Result<Image> {
     let img = view.image.as_ref().with_context(|| format!("view '{}' has no image to train on", view.name))?;
@@ -118,13 +143,19 @@ pub fn run<R: Rasterizer<f32>>(
     ensure!(opts.lr_scale > 0.0 && opts.lr_scale.is_finite(), "lr_scale {} must be positive", opts.lr_scale);
     ensure!(!(opts.densify && opts.freeze_geometry), "densify and freeze_geometry exclude each other");
     let targets: Vec<Image> = views.iter().map(|v| rgb_target(v, opts.background)).collect::<Result<_>>()?;
+    let alphas: Vec<Option<Image>> =
+        views.iter().map(|v| if opts.random_background { alpha_of(v) } else { None }).collect();
     let (train_idx, test_idx) = if opts.holdout && views.len() > 1 {
         trainer::holdout_split(views.len())
     } else {
         ((0..views.len()).collect(), Vec::new())
     };
-    let as_view =
-        |i: &usize| TrainView { camera: &views[*i].camera, target: &targets[*i], mask: views[*i].mask.as_ref() };
+    let as_view = |i: &usize| TrainView {
+        camera: &views[*i].camera,
+        target: &targets[*i],
+        mask: views[*i].mask.as_ref(),
+        alpha: alphas[*i].as_ref(),
+    };
     let train_views: Vec<TrainView> = train_idx.iter().map(as_view).collect();
     let test_views: Vec<TrainView> = test_idx.iter().map(as_view).collect();
 
@@ -141,7 +172,10 @@ pub fn run<R: Rasterizer<f32>>(
     };
     let mut cfg = TrainConfig::new(opts.iters, opts.seed, extent);
     cfg.adam.lr = cfg.adam.lr.scaled(opts.lr_scale);
+    cfg.adam.lr.means_decay_steps = opts.means_lr_decay_steps.max(1);
     cfg.background = opts.background.map(|v| v as f64);
+    cfg.random_background = opts.random_background;
+    cfg.opacity_reg = opts.opacity_reg;
     if fine_tune {
         cfg.sh_degree_interval = 0;
     }
@@ -149,7 +183,11 @@ pub fn run<R: Rasterizer<f32>>(
         cfg.adam.frozen = vec![Group::Means, Group::Scales, Group::Rotations, Group::Opacity];
     }
     if opts.densify {
-        cfg.densify = Some(DensifyConfig { max_gaussians: opts.max_gaussians, ..Default::default() });
+        cfg.densify = Some(DensifyConfig {
+            max_gaussians: opts.max_gaussians,
+            opacity_reset_interval: opts.opacity_reset_interval,
+            ..Default::default()
+        });
     }
     let loss = GsLoss { lambda: opts.lambda };
     let summary = trainer::train(raster, &mut g, &train_views, &loss, &cfg, progress)?;

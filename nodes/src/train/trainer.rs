@@ -2,7 +2,7 @@
 //! existing splat on (edited) views, or training from scratch with density control.
 
 use anyhow::{Result, bail, ensure};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand::seq::SliceRandom;
 
 use crate::artifact::Image;
@@ -20,6 +20,9 @@ pub struct TrainView<'a> {
     pub camera: &'a Camera,
     pub target: &'a Image,
     pub mask: Option<&'a Image>,
+    /// Coverage of the target (1 channel, 0..1), for views whose images were
+    /// transparent: lets `random_background` re-composite the target each step.
+    pub alpha: Option<&'a Image>,
 }
 
 #[derive(Clone, Debug)]
@@ -36,6 +39,13 @@ pub struct TrainConfig {
     pub sh_degree_interval: u64,
     /// Scene extent (camera radius) for learning rates and densification thresholds.
     pub extent: f64,
+    /// Each step, views with an `alpha` are composited onto a fresh uniform random
+    /// background and rendered over the same one, so nothing in the scene can stand
+    /// in for the background (no floaters painted in its colour, no see-through surfaces).
+    pub random_background: bool,
+    /// Weight of an L1 penalty on the mean opacity (3DGS-MCMC's regulariser): Gaussians
+    /// the data hardly supports fade out and are pruned. 0 turns it off.
+    pub opacity_reg: f64,
 }
 
 impl TrainConfig {
@@ -49,6 +59,8 @@ impl TrainConfig {
             densify: None,
             sh_degree_interval: 1000,
             extent,
+            random_background: false,
+            opacity_reg: 0.0,
         }
     }
 }
@@ -97,6 +109,15 @@ fn check_views(views: &[TrainView]) -> Result<()> {
             v.target.height
         );
         ensure!(v.target.channels >= 3, "view {i}: target image has {} channels, needs RGB", v.target.channels);
+        if let Some(a) = v.alpha {
+            ensure!(
+                (a.width, a.height, a.channels) == (w, h, 1),
+                "view {i}: alpha is {}x{}x{} but its camera is {w}x{h} (one channel)",
+                a.width,
+                a.height,
+                a.channels
+            );
+        }
         if let Some(m) = v.mask {
             ensure!(
                 (m.width, m.height) == (w, h),
@@ -138,6 +159,9 @@ pub fn train<R: Rasterizer<f32>>(
     gaussians.check_shapes()?;
     ensure!(cfg.extent > 0.0 && cfg.extent.is_finite(), "scene extent {} must be positive", cfg.extent);
     let mut rng = rand_pcg::Pcg64::seed_from_u64(cfg.seed);
+    // Its own stream, so turning random backgrounds on leaves the view order alone.
+    let mut background_rng = rand_pcg::Pcg64::seed_from_u64(cfg.seed ^ 0xb6c0_u64);
+    let mut recomposited = Image { width: 0, height: 0, channels: 3, data: Vec::new() };
     let mut adam = Adam::new(cfg.adam.clone(), gaussians);
     let mut stats = DensifyStats::new(gaussians.len());
     let mut totals = DensifyReport::default();
@@ -153,20 +177,32 @@ pub fn train<R: Rasterizer<f32>>(
             order.shuffle(&mut rng);
         }
         let view = views[order.pop().expect("refilled above")];
-        let rs = settings(cfg, gaussians, step);
+        let mut rs = settings(cfg, gaussians, step);
+        let target = match view.alpha {
+            Some(alpha) if cfg.random_background => {
+                let bg: [f64; 3] = std::array::from_fn(|_| background_rng.random());
+                recomposite(view.target, alpha, cfg.background, bg, &mut recomposited);
+                rs.background = bg;
+                &recomposited
+            }
+            _ => view.target,
+        };
         let (rendered, saved) = raster.forward(gaussians, view.camera, &rs, None);
-        let (value, grad) = loss.eval(&rendered.color, view.target, view.mask)?;
+        let (value, grad) = loss.eval(&rendered.color, target, view.mask)?;
         if !value.is_finite() {
             bail!("training diverged at step {}: loss is {value}", step + 1);
         }
-        let view_psnr = psnr(&rendered.color, view.target)?;
+        let view_psnr = psnr(&rendered.color, target)?;
         if recent_psnr.len() == views.len() {
             recent_psnr.pop_front();
         }
         recent_psnr.push_back(view_psnr);
         ema = if step == 0 { value } else { 0.4 * value + 0.6 * ema };
         let out = OutputGrads { color: &grad, alpha: None, features: None };
-        let grads = raster.backward(gaussians, view.camera, &rs, None, &saved, &out);
+        let mut grads = raster.backward(gaussians, view.camera, &rs, None, &saved, &out);
+        if cfg.opacity_reg > 0.0 {
+            add_opacity_penalty(&mut grads.params.opacity_logits, &gaussians.opacity_logits, cfg.opacity_reg);
+        }
         let s = step + 1;
         if let Some(d) = &cfg.densify
             && s < d.until_step
@@ -200,6 +236,29 @@ pub fn train<R: Rasterizer<f32>>(
         split: totals.split,
         pruned: totals.pruned,
     })
+}
+
+/// Adds the gradient of `weight * mean(sigmoid(logit))` to `grad`.
+fn add_opacity_penalty(grad: &mut [f32], logits: &[f32], weight: f64) {
+    let k = (weight / logits.len().max(1) as f64) as f32;
+    for (g, &l) in grad.iter_mut().zip(logits) {
+        let s = 1.0 / (1.0 + (-l).exp());
+        *g += k * s * (1.0 - s);
+    }
+}
+
+/// `target` (composited over `old`) moved onto `new`: where coverage is `alpha`, the
+/// background shows through by 1 - alpha. Writes into `out`, reusing its buffer.
+fn recomposite(target: &Image, alpha: &Image, old: [f64; 3], new: [f64; 3], out: &mut Image) {
+    let shift = [0, 1, 2].map(|c| (new[c] - old[c]) as f32);
+    out.width = target.width;
+    out.height = target.height;
+    out.channels = 3;
+    out.data.clear();
+    let ch = target.channels as usize;
+    out.data.extend(
+        target.data.chunks_exact(ch).zip(&alpha.data).flat_map(|(p, &a)| [0, 1, 2].map(|c| p[c] + (1.0 - a) * shift[c])),
+    );
 }
 
 /// PSNR of each view rendered with all SH bands.
@@ -384,7 +443,7 @@ pub(crate) mod tests {
             })
             .collect();
         let views: Vec<TrainView> =
-            cams.iter().zip(&targets).map(|(c, t)| TrainView { camera: c, target: t, mask: None }).collect();
+            cams.iter().zip(&targets).map(|(c, t)| TrainView { camera: c, target: t, mask: None, alpha: None }).collect();
         let mut g = truth.clone();
         let mut rng = rand_pcg::Pcg64::seed_from_u64(2);
         g.sh.iter_mut().for_each(|v| *v = rng.random::<f32>() * 2.0 - 1.0);
@@ -421,7 +480,7 @@ pub(crate) mod tests {
         let cam = camera_looking_at_origin(0.0, 16);
         let (r, _) = BlobRaster.forward(&truth, &cam, &RenderSettings::default(), None);
         let target = Image { width: 16, height: 16, channels: 3, data: r.color };
-        let views = [TrainView { camera: &cam, target: &target, mask: None }];
+        let views = [TrainView { camera: &cam, target: &target, mask: None, alpha: None }];
         let mut cfg = TrainConfig::new(300, 0, 1.0);
         cfg.adam.frozen = vec![Group::Opacity];
         cfg.densify =
@@ -439,11 +498,89 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn recomposite_moves_uncovered_pixels_to_the_new_background() {
+        let target = Image { width: 2, height: 1, channels: 3, data: vec![0.5, 0.5, 0.5, 1.0, 1.0, 1.0] };
+        let alpha = Image { width: 2, height: 1, channels: 1, data: vec![1.0, 0.25] };
+        let mut out = Image::new(0, 0, 3);
+        recomposite(&target, &alpha, [1.0; 3], [0.0, 0.5, 1.0], &mut out);
+        // Covered: unchanged. A quarter covered white-on-white: 0.25 * 1 + 0.75 * bg.
+        assert_eq!(out.data, vec![0.5, 0.5, 0.5, 0.25, 0.625, 1.0]);
+    }
+
+    #[test]
+    fn random_background_renders_over_a_new_colour_each_step() {
+        // A fully transparent target and an invisible Gaussian: the loss
+        // must be zero every step whatever colour is drawn, which only holds if the
+        // render and the target share the drawn background.
+        let cam = camera_looking_at_origin(0.0, 8);
+        let target = Image { width: 8, height: 8, channels: 3, data: vec![1.0; 8 * 8 * 3] };
+        let alpha = Image::new(8, 8, 1);
+        let views = [TrainView { camera: &cam, target: &target, mask: None, alpha: Some(&alpha) }];
+        let mut g = random_scene(1, 3);
+        g.opacity_logits[0] = -40.0;
+        let mut cfg = TrainConfig::new(5, 0, 1.0);
+        cfg.background = [1.0; 3];
+        cfg.random_background = true;
+        let s = train(&BlobRaster, &mut g, &views, &GsLoss::default(), &cfg, &NoProgress).unwrap();
+        assert!(s.loss_ema < 1e-6, "{}", s.loss_ema);
+        // With an opaque target the drawn colours show up as loss.
+        let opaque = Image { width: 8, height: 8, channels: 1, data: vec![1.0; 64] };
+        let views = [TrainView { camera: &cam, target: &target, mask: None, alpha: Some(&opaque) }];
+        let s = train(&BlobRaster, &mut g, &views, &GsLoss::default(), &cfg, &NoProgress).unwrap();
+        assert!(s.loss_ema > 0.01, "{}", s.loss_ema);
+        let bad = Image::new(8, 8, 3);
+        let views = [TrainView { camera: &cam, target: &target, mask: None, alpha: Some(&bad) }];
+        let err = train(&BlobRaster, &mut g, &views, &GsLoss::default(), &cfg, &NoProgress).unwrap_err();
+        assert!(err.to_string().contains("alpha"), "{err}");
+    }
+
+    #[test]
+    fn opacity_penalty_is_the_gradient_of_the_weighted_mean_opacity() {
+        let logits = [-3.0f32, 0.0, 0.7, 4.0];
+        let weight = 0.01;
+        let penalty = |l: &[f64]| weight * l.iter().map(|&x| 1.0 / (1.0 + (-x).exp())).sum::<f64>() / l.len() as f64;
+        let mut grad = [0.0f32; 4];
+        add_opacity_penalty(&mut grad, &logits, weight);
+        for i in 0..4 {
+            let h = 1e-4;
+            let mut up: Vec<f64> = logits.iter().map(|&v| v as f64).collect();
+            let mut down = up.clone();
+            up[i] += h;
+            down[i] -= h;
+            let fd = (penalty(&up) - penalty(&down)) / (2.0 * h);
+            assert!((grad[i] as f64 - fd).abs() < 1e-5 * fd, "logit {i}: {} vs {fd}", grad[i]);
+        }
+    }
+
+    #[test]
+    fn opacity_penalty_fades_gaussians_the_views_do_not_need() {
+        // Two coincident Gaussians explain the target; the penalty trades the pair for less opacity.
+        let truth = random_scene(2, 5);
+        let cam = camera_looking_at_origin(0.0, 16);
+        let (r, _) = BlobRaster.forward(&truth, &cam, &RenderSettings::default(), None);
+        let target = Image { width: 16, height: 16, channels: 3, data: r.color };
+        let views = [TrainView { camera: &cam, target: &target, mask: None, alpha: None }];
+        let mut far = truth.clone();
+        far.means[1] = [0.0, 0.0, -40.0]; // behind the camera
+        far.opacity_logits[1] = 0.0;
+        let mut cfg = TrainConfig::new(200, 0, 1.0);
+        cfg.adam.frozen = vec![Group::Means, Group::Scales, Group::Rotations, Group::ShDc, Group::ShRest];
+        let mut plain = far.clone();
+        train(&BlobRaster, &mut plain, &views, &GsLoss::default(), &cfg, &NoProgress).unwrap();
+        cfg.opacity_reg = 0.01;
+        let mut reg = far.clone();
+        train(&BlobRaster, &mut reg, &views, &GsLoss::default(), &cfg, &NoProgress).unwrap();
+        // The Gaussian out of sight gets no data gradient: only the penalty moves it.
+        assert_eq!(plain.opacity_logits[1], 0.0);
+        assert!(reg.opacity_logits[1] < -3.0, "{:?}", reg.opacity_logits);
+    }
+
+    #[test]
     fn bad_views_are_errors() {
         let cam = camera_looking_at_origin(0.0, 8);
         let target = Image::new(8, 7, 3);
         let mut g = random_scene(2, 1);
-        let views = [TrainView { camera: &cam, target: &target, mask: None }];
+        let views = [TrainView { camera: &cam, target: &target, mask: None, alpha: None }];
         let err = train(&BlobRaster, &mut g, &views, &GsLoss::default(), &TrainConfig::new(1, 0, 1.0), &NoProgress)
             .unwrap_err();
         assert!(err.to_string().contains("view 0"), "{err}");
