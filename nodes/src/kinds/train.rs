@@ -60,6 +60,11 @@ pub struct TrainParams {
     #[serde(default = "default_decay_steps")]
     #[schemars(range(min = 1))]
     pub means_lr_decay_steps: u64,
+    /// Weight of a penalty on the mean opacity that fades unsupported Gaussians (floaters)
+    /// when training from scratch; 0 for fine-tuning, where every Gaussian is wanted.
+    #[serde(default)]
+    #[schemars(range(min = 0.0))]
+    pub opacity_reg: f64,
 }
 
 fn default_iters() -> u64 {
@@ -107,7 +112,7 @@ impl TrainParams {
             sh_degree: self.sh_degree,
             random_background: self.random_background,
             means_lr_decay_steps: self.means_lr_decay_steps,
-            opacity_reg: 0.0,
+            opacity_reg: self.opacity_reg,
             opacity_reset_interval: crate::train::densify::DensifyConfig::default().opacity_reset_interval,
         }
     }
