@@ -78,6 +78,8 @@ fn main() -> anyhow::Result<()> {
         max_gaussians,
         random_points: 20_000,
         sh_degree: 3,
+        // As `iceg train` defaults: the penalty that clears floaters (docs/benchmarks.md).
+        opacity_reg: 0.01,
         ..Default::default()
     };
     let t = Instant::now();

@@ -145,6 +145,44 @@ fn rgba_is_composited_on_the_background_exactly() {
 }
 
 #[test]
+fn keep_alpha_keeps_rgba_that_composites_like_the_default_path_and_lists_the_files() {
+    let dir = tempfile::tempdir().unwrap();
+    // 4x2 with one opaque, one half and six clear pixels whose colour must not leak when downscaled.
+    let mut img = Image::new(4, 2, 4);
+    for (i, p) in img.data.chunks_exact_mut(4).enumerate() {
+        p.copy_from_slice(&[0.0, 1.0, 1.0, 0.0]);
+        if i == 0 {
+            p.copy_from_slice(&[1.0, 0.0, 0.0, 1.0]);
+        }
+        if i == 5 {
+            p.copy_from_slice(&[0.2, 0.4, 0.6, 0.6]);
+        }
+    }
+    write_png(&dir.path().join("f.png"), &img);
+    write_json(
+        dir.path(),
+        "transforms.json",
+        &format!(r#"{{"camera_angle_x": 1.0, "frames": [{{"file_path": "f", "transform_matrix": {GL_AT_Z4}}}]}}"#),
+    );
+    let bg = [0.1, 0.5, 0.9];
+    for downscale in [1, 2] {
+        let plain = DatasetOptions { background: bg, downscale, ..opts() };
+        let rgb = load_dataset(dir.path(), &plain).unwrap();
+        let rgba = open_dataset(dir.path(), &DatasetOptions { keep_alpha: true, ..plain }).unwrap();
+        let kept = rgba.views[0].image.clone().unwrap();
+        assert_eq!(kept.channels, 4);
+        let composited = iceg_nodes::camera::downscale::to_rgb(kept, bg);
+        let want = rgb[0].image.as_ref().unwrap();
+        for (a, b) in composited.data.iter().zip(&want.data) {
+            assert!((a - b).abs() < 2e-6, "downscale {downscale}: {:?} vs {:?}", composited.data, want.data);
+        }
+        let mut files = rgba.files.clone();
+        files.sort();
+        assert_eq!(files, vec![dir.path().join("f.png"), dir.path().join("transforms.json")]);
+    }
+}
+
+#[test]
 fn opengl_pose_becomes_opencv() {
     let dir = tempfile::tempdir().unwrap();
     write_png(&dir.path().join("f.png"), &gradient(40, 30));
