@@ -137,9 +137,20 @@ fn cli_trains_over_random_backgrounds_and_never_overwrites_the_dataset() {
         .output()
         .unwrap();
     assert!(o.status.success(), "stderr: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("no effect"));
     let metrics: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!((metrics["steps"].as_u64(), metrics["train_views"].as_u64()), (Some(20), Some(2)));
     assert!(metrics["train_psnr"].as_f64().unwrap() > 5.0, "{metrics}");
+    // Opaque images: random backgrounds cannot apply, and the user is told.
+    for name in ["a", "b"] {
+        image::RgbImage::new(16, 16).save(dir.path().join(format!("{name}.png"))).unwrap();
+    }
+    let o = iceg()
+        .args(["train", ds, "--out", out.to_str().unwrap(), "--iters", "2", "--random-background"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "stderr: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--random-background has no effect"));
     let o = iceg().args(["train", ds, "--out", out.to_str().unwrap(), "--ssim-weight", "1.5"]).output().unwrap();
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--ssim-weight"));

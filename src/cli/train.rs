@@ -155,6 +155,9 @@ fn train(args: &TrainArgs) -> Result<()> {
     let ds = open_dataset(&args.dataset, &opts)
         .with_context(|| format!("cannot load dataset {}", args.dataset.display()))?;
     super::refuse_overwrite("--out", [args.out.as_path()], &ds.files)?;
+    if args.random_background && !ds.views.iter().any(|v| v.image.as_ref().is_some_and(|i| i.channels == 4)) {
+        eprintln!("warning: --random-background has no effect: the dataset's images have no transparency");
+    }
     for w in &ds.warnings {
         eprintln!("warning: {w}");
     }

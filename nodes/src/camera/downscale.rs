@@ -138,7 +138,7 @@ mod tests {
         // A red opaque pixel beside transparent ones whose colour must not bleed in.
         let mut img = Image::new(4, 2, 4);
         for (i, p) in img.data.chunks_exact_mut(4).enumerate() {
-            p.copy_from_slice(&if i % 4 == 0 { [1.0, 0.0, 0.0, 1.0] } else { [0.0, 1.0, 0.3, (i % 3) as f32 * 0.0] });
+            p.copy_from_slice(&if i % 4 == 0 { [1.0, 0.0, 0.0, 1.0] } else { [0.0, 1.0, 0.3, 0.0] });
         }
         img.data[4..8].copy_from_slice(&[0.2, 0.6, 1.0, 0.5]);
         let bg = [0.1, 0.7, 0.9];
