@@ -48,7 +48,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub random_background: bool,
     /// Steps over which the position learning rate decays 100-fold (INRIA's schedule).
-    #[arg(long, default_value_t = 30_000)]
+    #[arg(long, default_value_t = iceg_nodes::train::adam::INRIA_MEANS_DECAY_STEPS)]
     pub means_lr_decay_steps: u64,
     /// Weight of a penalty on the mean opacity, which fades out what the views hardly
     /// support (floaters): on lego, 0.01 gave 28.54 dB held out against 27.84 dB without.

@@ -89,7 +89,7 @@ fn default_half_size() -> f64 {
     1.3
 }
 fn default_decay_steps() -> u64 {
-    30_000
+    crate::train::adam::INRIA_MEANS_DECAY_STEPS
 }
 fn default_sh_degree() -> u32 {
     3

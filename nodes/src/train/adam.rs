@@ -39,13 +39,16 @@ pub struct LearningRates {
     pub sh_rest: f64,
 }
 
+/// INRIA's position learning-rate schedule length (steps to the final rate).
+pub const INRIA_MEANS_DECAY_STEPS: u64 = 30_000;
+
 impl LearningRates {
     /// INRIA 3DGS defaults for a scene of the given extent (camera radius).
     pub fn inria(extent: f64) -> Self {
         LearningRates {
             means: 1.6e-4 * extent,
             means_final: 1.6e-6 * extent,
-            means_decay_steps: 30_000,
+            means_decay_steps: INRIA_MEANS_DECAY_STEPS,
             scales: 5e-3,
             rotations: 1e-3,
             opacity: 0.05,

@@ -64,7 +64,7 @@ impl Default for SessionOptions {
             random_half_size: 1.3,
             sh_degree: 3,
             random_background: false,
-            means_lr_decay_steps: 30_000,
+            means_lr_decay_steps: crate::train::adam::INRIA_MEANS_DECAY_STEPS,
             opacity_reg: 0.0,
             opacity_reset_interval: DensifyConfig::default().opacity_reset_interval,
         }
