@@ -13,9 +13,7 @@ use iceg::exec::{Cache, LockMode, RunOptions, execute};
 /// One photo, branches of resize -> hsv_recolor -> save_image, and one
 /// thumbnail: `2 + 3 * branches` nodes.
 fn branchy_graph(branches: usize) -> String {
-    let mut s = String::from(
-        "(\n  nodes: {\n    \"photo\": (kind: \"load_image\", params: (path: \"in.png\")),\n",
-    );
+    let mut s = String::from("(\n  nodes: {\n    \"photo\": (kind: \"load_image\", params: (path: \"in.png\")),\n");
     for i in 0..branches {
         let _ = write!(
             s,
@@ -32,15 +30,9 @@ fn branchy_graph(branches: usize) -> String {
 
 /// One photo, then chains of 100 alternating resize / hsv_recolor nodes.
 fn big_graph(nodes: usize) -> String {
-    let mut s = String::from(
-        "(\n  nodes: {\n    \"photo\": (kind: \"load_image\", params: (path: \"in.png\")),\n",
-    );
+    let mut s = String::from("(\n  nodes: {\n    \"photo\": (kind: \"load_image\", params: (path: \"in.png\")),\n");
     for i in 1..nodes {
-        let from = if i % 100 == 1 {
-            "photo".to_string()
-        } else {
-            format!("n{}", i - 1)
-        };
+        let from = if i % 100 == 1 { "photo".to_string() } else { format!("n{}", i - 1) };
         if i % 2 == 0 {
             let _ = writeln!(
                 s,
@@ -93,15 +85,12 @@ fn null_rerun(c: &mut Criterion) {
     // Old enough files get their hashes memoised, as in real use.
     age_files(dir.path());
     run_once(&graph, &cache_dir);
-    c.bench_function(
-        "null re-run, 200 nodes (load graph + resolve all hits)",
-        |b| {
-            b.iter(|| {
-                let s = run_once(&graph, &cache_dir);
-                assert_eq!(s.cached, 200);
-            })
-        },
-    );
+    c.bench_function("null re-run, 200 nodes (load graph + resolve all hits)", |b| {
+        b.iter(|| {
+            let s = run_once(&graph, &cache_dir);
+            assert_eq!(s.cached, 200);
+        })
+    });
 }
 
 fn validate_big(c: &mut Criterion) {

@@ -54,15 +54,8 @@ fn evaluated(saved: &CpuSaved<f32>, width: u32, height: u32) -> u64 {
 fn cpu_ms() -> f64 {
     let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
     let after = stat.rsplit_once(')').map_or("", |(_, r)| r);
-    let f: Vec<f64> = after
-        .split_whitespace()
-        .map(|v| v.parse().unwrap_or(0.0))
-        .collect();
-    if f.len() < 13 {
-        f64::NAN
-    } else {
-        (f[11] + f[12]) * 10.0
-    }
+    let f: Vec<f64> = after.split_whitespace().map(|v| v.parse().unwrap_or(0.0)).collect();
+    if f.len() < 13 { f64::NAN } else { (f[11] + f[12]) * 10.0 }
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -73,57 +66,33 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let value = |flag: &str| {
-        args.iter()
-            .position(|a| a == flag)
-            .and_then(|i| args.get(i + 1))
-            .map(|s| s.parse::<usize>().expect("a number"))
+        args.iter().position(|a| a == flag).and_then(|i| args.get(i + 1)).map(|s| s.parse::<usize>().expect("a number"))
     };
     let quick = args.iter().any(|a| a == "--quick");
     let reps = value("--reps").unwrap_or(if quick { 1 } else { 3 });
     if let Some(t) = value("--threads") {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build_global()
-            .unwrap();
+        rayon::ThreadPoolBuilder::new().num_threads(t).build_global().unwrap();
     }
     let sizes: &[u32] = if quick { &[256] } else { &[256, 800] };
-    let counts: &[usize] = if quick {
-        &[10_000, 100_000]
-    } else {
-        &[10_000, 100_000, 1_000_000]
-    };
-    println!(
-        "threads {}, overdraw {OVERDRAW}, SH degree 3, median of {reps}",
-        rayon::current_num_threads()
-    );
+    let counts: &[usize] = if quick { &[10_000, 100_000] } else { &[10_000, 100_000, 1_000_000] };
+    println!("threads {}, overdraw {OVERDRAW}, SH degree 3, median of {reps}", rayon::current_num_threads());
     println!(
         "| image | Gaussians | fwd wall ms | fwd+bwd wall ms | fwd CPU ms | fwd+bwd CPU ms | pairs | walked M | evaluated M | fwd Meval/CPU-s (walked) | (evaluated) |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
-    let settings = RenderSettings {
-        background: [0.0; 3],
-        active_sh_degree: None,
-    };
+    let settings = RenderSettings { background: [0.0; 3], active_sh_degree: None };
     for &size in sizes {
         let cam = camera(size, size, size as f64 * 0.9);
         for &n in counts {
-            let g = random_gaussians(&cam, &SceneSpec::covering(&cam, n, OVERDRAW, 3), 1)
-                .map(|v| v as f32);
-            let v_color: Vec<f32> = (0..(size * size * 3) as usize)
-                .map(|i| ((i % 7) as f32 - 3.0) * 1e-3)
-                .collect();
-            let (mut fwd, mut both, mut fwd_cpu, mut both_cpu) =
-                (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            let g = random_gaussians(&cam, &SceneSpec::covering(&cam, n, OVERDRAW, 3), 1).map(|v| v as f32);
+            let v_color: Vec<f32> = (0..(size * size * 3) as usize).map(|i| ((i % 7) as f32 - 3.0) * 1e-3).collect();
+            let (mut fwd, mut both, mut fwd_cpu, mut both_cpu) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
             let mut stats = None;
             for _ in 0..reps {
                 let (t0, c0) = (Instant::now(), cpu_ms());
                 let (img, saved) = CpuRasterizer.forward(&g, &cam, &settings, None);
                 let (t1, c1) = (Instant::now(), cpu_ms());
-                let grads = OutputGrads {
-                    color: &v_color,
-                    alpha: None,
-                    features: None,
-                };
+                let grads = OutputGrads { color: &v_color, alpha: None, features: None };
                 let out = CpuRasterizer.backward(&g, &cam, &settings, None, &saved, &grads);
                 let (t2, c2) = (Instant::now(), cpu_ms());
                 fwd_cpu.push(c1 - c0);

@@ -6,15 +6,8 @@
 use std::time::Instant;
 
 fn main() {
-    let sizes: Vec<usize> = std::env::args()
-        .skip(1)
-        .map(|a| a.parse().expect("node count"))
-        .collect();
-    let sizes = if sizes.is_empty() {
-        vec![1_000, 10_000]
-    } else {
-        sizes
-    };
+    let sizes: Vec<usize> = std::env::args().skip(1).map(|a| a.parse().expect("node count")).collect();
+    let sizes = if sizes.is_empty() { vec![1_000, 10_000] } else { sizes };
     let dir = tempfile::tempdir().expect("temp dir");
     for n in sizes {
         let path = dir.path().join(format!("chain{n}.ron"));
@@ -33,15 +26,10 @@ fn main() {
         let mut best = f64::INFINITY;
         for _ in 0..runs {
             let start = Instant::now();
-            let g = iceg::graph::load(&path, &[])
-                .unwrap_or_else(|e| panic!("{}", e.render_with(false)));
+            let g = iceg::graph::load(&path, &[]).unwrap_or_else(|e| panic!("{}", e.render_with(false)));
             best = best.min(start.elapsed().as_secs_f64());
             assert_eq!(g.nodes.len(), n);
         }
-        println!(
-            "{n:>7} nodes ({:>5} KiB): best of {runs} {:.1} ms",
-            text.len() / 1024,
-            best * 1e3
-        );
+        println!("{n:>7} nodes ({:>5} KiB): best of {runs} {:.1} ms", text.len() / 1024, best * 1e3);
     }
 }

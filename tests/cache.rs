@@ -21,10 +21,7 @@ fn second_run_executes_nothing() {
     assert!(second.nodes("ran").is_empty());
     assert_eq!(second.nodes("cached"), ALL_SIX);
     assert_eq!(p.read("out/tinted.png"), out);
-    assert!(
-        p.path(".iceg/objects").is_dir(),
-        "default cache is .iceg beside the graph"
-    );
+    assert!(p.path(".iceg/objects").is_dir(), "default cache is .iceg beside the graph");
 }
 
 #[test]
@@ -45,11 +42,7 @@ fn set_reruns_exactly_the_nodes_downstream() {
     assert_eq!(r.nodes("cached"), ["photo", "small", "thumb", "thumb_out"]);
     // Back to the default: everything is still cached (old entries are kept).
     let back = p.run_json("g.ron", &[]).ok();
-    assert_eq!(
-        back.nodes("ran"),
-        ["out"],
-        "only the output file differs from the cached entry"
-    );
+    assert_eq!(back.nodes("ran"), ["out"], "only the output file differs from the cached entry");
 }
 
 #[test]
@@ -60,10 +53,7 @@ fn early_cutoff_keeps_dependents_cached_when_bytes_are_equal() {
     p.write("g.ron", &two_branch_graph("width: 4, height: 4"));
     let r = p.run_json("g.ron", &[]).ok();
     assert_eq!(r.nodes("ran"), ["small"]);
-    assert_eq!(
-        r.nodes("cached"),
-        ["out", "photo", "thumb", "thumb_out", "tinted"]
-    );
+    assert_eq!(r.nodes("cached"), ["out", "photo", "thumb", "thumb_out", "tinted"]);
 }
 
 #[test]
@@ -103,11 +93,7 @@ fn force_reruns_a_node_and_all() {
     assert_eq!(r.nodes("ran"), ALL_SIX);
     let bad = p.run_json("g.ron", &["--force", "smal"]);
     assert_eq!(bad.code, 2);
-    assert!(
-        bad.stderr.contains("did you mean `small`"),
-        "{}",
-        bad.stderr
-    );
+    assert!(bad.stderr.contains("did you mean `small`"), "{}", bad.stderr);
 }
 
 #[test]
@@ -119,27 +105,14 @@ fn plan_says_why_each_node_will_run() {
     std::fs::remove_file(p.path("out/thumb.png")).unwrap();
     let out = p.iceg(&["plan", "g.ron", "--json", "--set", "color=#00ff00"]);
     assert_eq!(out.status.code(), Some(0));
-    let items: Vec<serde_json::Value> = String::from_utf8(out.stdout)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let items: Vec<serde_json::Value> =
+        String::from_utf8(out.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     let item = |id: &str| items.iter().find(|i| i["node"] == id).unwrap().clone();
     assert_eq!(item("photo")["state"], "cached");
     assert_eq!(item("tinted")["state"], "will_run");
-    assert_eq!(
-        item("tinted")["reasons"][0],
-        r##"param color: "#3060ff" -> "#00ff00""##
-    );
+    assert_eq!(item("tinted")["reasons"][0], r##"param color: "#3060ff" -> "#00ff00""##);
     assert_eq!(item("out")["reasons"][0], "upstream will run: tinted");
-    assert!(
-        item("thumb_out")["reasons"][0]
-            .as_str()
-            .unwrap()
-            .contains("is missing"),
-        "{:?}",
-        item("thumb_out")
-    );
+    assert!(item("thumb_out")["reasons"][0].as_str().unwrap().contains("is missing"), "{:?}", item("thumb_out"));
     // Plan changes nothing: the run afterwards still has the same work.
     let r = p.run_json("g.ron", &[]).ok();
     assert_eq!(r.nodes("ran"), ["thumb_out"]);
@@ -154,29 +127,14 @@ fn cache_ls_gc_clean() {
     assert!(text.contains("6 entries"), "{text}");
     std::fs::write(p.path(".iceg/tmp/stale-from-a-crash"), b"x").unwrap();
     let gc = p.iceg(&["cache", "gc", "--max-size", "0", "--cache", ".iceg"]);
-    assert_eq!(
-        gc.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&gc.stderr)
-    );
+    assert_eq!(gc.status.code(), Some(0), "{}", String::from_utf8_lossy(&gc.stderr));
     assert!(!p.path(".iceg/tmp/stale-from-a-crash").exists());
     let r = p.run_json("g.ron", &[]).ok();
-    assert_eq!(
-        r.nodes("ran").len(),
-        4,
-        "gc to 0 bytes dropped every entry with objects: {:?}",
-        r.nodes("ran")
-    );
+    assert_eq!(r.nodes("ran").len(), 4, "gc to 0 bytes dropped every entry with objects: {:?}", r.nodes("ran"));
     let clean = p.iceg(&["cache", "clean", "g.ron"]);
     assert_eq!(clean.status.code(), Some(0));
     assert_eq!(p.run_json("g.ron", &[]).ok().nodes("ran"), ALL_SIX);
-    assert_eq!(
-        p.iceg(&["cache", "gc", "--max-size", "2X", "g.ron"])
-            .status
-            .code(),
-        Some(2)
-    );
+    assert_eq!(p.iceg(&["cache", "gc", "--max-size", "2X", "g.ron"]).status.code(), Some(2));
 }
 
 #[test]
@@ -184,27 +142,12 @@ fn running_from_another_directory_reuses_the_cache() {
     let p = project("width: 4");
     p.run_json("g.ron", &[]).ok();
     std::fs::create_dir_all(p.path("elsewhere")).unwrap();
-    let again = RunResult::from(
-        iceg()
-            .current_dir(p.path("elsewhere"))
-            .args(["run", "../g.ron", "--json"])
-            .output()
-            .unwrap(),
-    )
-    .ok();
-    assert!(
-        again.nodes("ran").is_empty(),
-        "the paths' spelling changed, not the files: {:?}",
-        again.events
-    );
+    let again =
+        RunResult::from(iceg().current_dir(p.path("elsewhere")).args(["run", "../g.ron", "--json"]).output().unwrap())
+            .ok();
+    assert!(again.nodes("ran").is_empty(), "the paths' spelling changed, not the files: {:?}", again.events);
     let absolute = p.path("g.ron");
-    let third = RunResult::from(
-        iceg()
-            .args(["run", absolute.to_str().unwrap(), "--json"])
-            .output()
-            .unwrap(),
-    )
-    .ok();
+    let third = RunResult::from(iceg().args(["run", absolute.to_str().unwrap(), "--json"]).output().unwrap()).ok();
     assert!(third.nodes("ran").is_empty(), "{:?}", third.events);
 }
 
@@ -215,58 +158,30 @@ fn gc_drops_least_recently_used_first() {
     let p = Project::new();
     p.png("tiny.png", 2, 1);
     p.png("big.png", 64, 2);
-    p.write(
-        "old.ron",
-        r#"( nodes: { "tiny": (kind: "load_image", params: (path: "tiny.png")) } )"#,
-    );
-    p.write(
-        "new.ron",
-        r#"( nodes: { "big": (kind: "load_image", params: (path: "big.png")) } )"#,
-    );
+    p.write("old.ron", r#"( nodes: { "tiny": (kind: "load_image", params: (path: "tiny.png")) } )"#);
+    p.write("new.ron", r#"( nodes: { "big": (kind: "load_image", params: (path: "big.png")) } )"#);
     p.run_json("old.ron", &["--cache", "c"]).ok();
     std::thread::sleep(std::time::Duration::from_millis(50));
     p.run_json("new.ron", &["--cache", "c"]).ok();
-    let sizes: Vec<(String, u64)> =
-        String::from_utf8(p.iceg(&["cache", "ls", "--cache", "c", "--json"]).stdout)
-            .unwrap()
-            .lines()
-            .map(|l| {
-                let v: serde_json::Value = serde_json::from_str(l).unwrap();
-                (
-                    v["node"].as_str().unwrap().to_string(),
-                    v["size"].as_u64().unwrap(),
-                )
-            })
-            .collect();
-    assert_eq!(
-        sizes.iter().map(|s| s.0.as_str()).collect::<Vec<_>>(),
-        ["big", "tiny"]
-    );
+    let sizes: Vec<(String, u64)> = String::from_utf8(p.iceg(&["cache", "ls", "--cache", "c", "--json"]).stdout)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            (v["node"].as_str().unwrap().to_string(), v["size"].as_u64().unwrap())
+        })
+        .collect();
+    assert_eq!(sizes.iter().map(|s| s.0.as_str()).collect::<Vec<_>>(), ["big", "tiny"]);
     let (big, tiny) = (sizes[0].1, sizes[1].1);
     assert!(tiny < big);
     let budget = (big - 1).to_string();
     let gc = p.iceg(&["cache", "gc", "--max-size", &budget, "--cache", "c"]);
     assert_eq!(gc.status.code(), Some(0));
-    assert_eq!(
-        p.run_json("old.ron", &["--cache", "c"]).ok().nodes("ran"),
-        ["tiny"]
-    );
+    assert_eq!(p.run_json("old.ron", &["--cache", "c"]).ok().nodes("ran"), ["tiny"]);
     // Now "tiny" is the newest: a budget that fits it alone keeps it and drops "big".
-    let gc = p.iceg(&[
-        "cache",
-        "gc",
-        "--max-size",
-        &tiny.to_string(),
-        "--cache",
-        "c",
-    ]);
+    let gc = p.iceg(&["cache", "gc", "--max-size", &tiny.to_string(), "--cache", "c"]);
     assert_eq!(gc.status.code(), Some(0));
-    assert!(
-        p.run_json("old.ron", &["--cache", "c"])
-            .ok()
-            .nodes("ran")
-            .is_empty()
-    );
+    assert!(p.run_json("old.ron", &["--cache", "c"]).ok().nodes("ran").is_empty());
 }
 
 #[test]
@@ -275,10 +190,5 @@ fn explicit_cache_folder_is_used() {
     p.run_json("g.ron", &["--cache", "elsewhere"]).ok();
     assert!(p.path("elsewhere/entries").is_dir());
     assert!(!p.path(".iceg").exists());
-    assert!(
-        p.run_json("g.ron", &["--cache", "elsewhere"])
-            .ok()
-            .nodes("ran")
-            .is_empty()
-    );
+    assert!(p.run_json("g.ron", &["--cache", "elsewhere"]).ok().nodes("ran").is_empty());
 }

@@ -31,27 +31,17 @@ fn json_stream_has_one_object_per_node_and_a_summary() {
     assert_eq!(r.events.len(), 7, "{:?}", r.events);
     for e in &r.events[..6] {
         assert_eq!(e["event"], "node");
-        assert!(
-            e["node"].is_string() && e["kind"].is_string() && e["seconds"].is_f64(),
-            "{e}"
-        );
+        assert!(e["node"].is_string() && e["kind"].is_string() && e["seconds"].is_f64(), "{e}");
         assert_eq!(e["status"], "ran");
         assert!(e.get("error").is_none());
     }
     assert_eq!(r.node("small")["kind"], "resize");
     // A node's event comes after those of the nodes feeding it.
     let pos = |id: &str| r.events.iter().position(|e| e["node"] == id).unwrap();
-    assert!(
-        pos("photo") < pos("small") && pos("small") < pos("tinted") && pos("tinted") < pos("out")
-    );
+    assert!(pos("photo") < pos("small") && pos("small") < pos("tinted") && pos("tinted") < pos("out"));
     let s = &r.events[6];
     assert_eq!(
-        (
-            s["event"].as_str(),
-            s["ran"].as_u64(),
-            s["cached"].as_u64(),
-            s["failed"].as_u64()
-        ),
+        (s["event"].as_str(), s["ran"].as_u64(), s["cached"].as_u64(), s["failed"].as_u64()),
         (Some("summary"), Some(6), Some(0), Some(0))
     );
     assert!(s["seconds"].as_f64().unwrap() >= 0.0);
@@ -66,24 +56,14 @@ fn failing_node_exits_1_with_its_error_and_keeps_what_succeeded() {
     let err = r.node("bad")["error"].as_str().unwrap();
     assert!(err.contains("bad.png"), "error names the file: {err}");
     assert_eq!(r.nodes("ran"), ["good", "good_half", "good_out"]);
-    assert_eq!(
-        (
-            r.summary()["failed"].as_u64(),
-            r.summary()["skipped"].as_u64()
-        ),
-        (Some(1), Some(1))
-    );
+    assert_eq!((r.summary()["failed"].as_u64(), r.summary()["skipped"].as_u64()), (Some(1), Some(1)));
     assert!(p.path("out/good.png").exists() && !p.path("out/bad.png").exists());
 
     // Without --keep-going: still exit 1, and whatever had succeeded is cached.
     let r2 = p.run_json("g.ron", &[]);
     assert_eq!(r2.code, 1);
     assert_eq!(r2.nodes("failed"), ["bad"]);
-    assert!(
-        r2.nodes("ran").is_empty(),
-        "the good branch was cached: {:?}",
-        r2.events
-    );
+    assert!(r2.nodes("ran").is_empty(), "the good branch was cached: {:?}", r2.events);
 
     p.png("bad.png", 8, 2);
     let fixed = p.run_json("g.ron", &[]).ok();
@@ -98,14 +78,8 @@ fn human_output_goes_to_stderr_and_names_the_failure() {
     assert_eq!(out.status.code(), Some(1));
     assert!(out.stdout.is_empty());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("failed bad (load_image)") && err.contains("bad.png"),
-        "{err}"
-    );
-    assert!(
-        err.contains("3 ran, 0 cached, 1 failed, 1 not run"),
-        "{err}"
-    );
+    assert!(err.contains("failed bad (load_image)") && err.contains("bad.png"), "{err}");
+    assert!(err.contains("3 ran, 0 cached, 1 failed, 1 not run"), "{err}");
 }
 
 #[test]
@@ -118,10 +92,7 @@ fn invalid_graph_or_usage_exits_2_and_runs_nothing() {
     assert!(r.stderr.contains("g.ron"), "{}", r.stderr);
     assert!(!p.path(".iceg").exists());
     assert_eq!(p.iceg(&["run", "missing.ron"]).status.code(), Some(2));
-    assert_eq!(
-        p.iceg(&["run", "g.ron", "--jobs", "0"]).status.code(),
-        Some(2)
-    );
+    assert_eq!(p.iceg(&["run", "g.ron", "--jobs", "0"]).status.code(), Some(2));
     assert_eq!(p.iceg(&["run"]).status.code(), Some(2));
 }
 
@@ -131,48 +102,23 @@ fn nodes_json_lists_kinds_with_ports_and_params() {
     let out = p.iceg(&["nodes", "--json"]);
     assert_eq!(out.status.code(), Some(0));
     let kinds: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let names: Vec<&str> = kinds
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|k| k["name"].as_str().unwrap())
-        .collect();
+    let names: Vec<&str> = kinds.as_array().unwrap().iter().map(|k| k["name"].as_str().unwrap()).collect();
     for k in ["hsv_recolor", "load_image", "resize", "save_image"] {
         assert!(names.contains(&k), "{names:?}");
     }
-    let resize = kinds
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|k| k["name"] == "resize")
-        .unwrap();
+    let resize = kinds.as_array().unwrap().iter().find(|k| k["name"] == "resize").unwrap();
     assert_eq!(resize["inputs"][0]["name"], "image");
     assert_eq!(resize["inputs"][0]["type"], "Image");
     assert_eq!(resize["inputs"][0]["required"], true);
     assert_eq!(resize["outputs"][0]["type"], "Image");
-    let width = resize["params"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == "width")
-        .unwrap();
+    let width = resize["params"].as_array().unwrap().iter().find(|p| p["name"] == "width").unwrap();
     assert_eq!(width["range"]["minimum"], 1);
     assert_eq!(width["range"]["maximum"], 16384);
     assert!(width["doc"].as_str().unwrap().contains("width"));
-    let filter = resize["params"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == "filter")
-        .unwrap();
+    let filter = resize["params"].as_array().unwrap().iter().find(|p| p["name"] == "filter").unwrap();
     assert_eq!(filter["default"], "triangle");
     assert!(filter["type"].as_str().unwrap().contains("lanczos3"));
-    let load = kinds
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|k| k["name"] == "load_image")
-        .unwrap();
+    let load = kinds.as_array().unwrap().iter().find(|k| k["name"] == "load_image").unwrap();
     assert_eq!(load["params"][0]["type"], "input path");
     assert_eq!(load["params"][0]["required"], true);
 
@@ -194,12 +140,7 @@ fn dot_colours_nodes_by_cache_state() {
     assert_eq!(out.status.code(), Some(0));
     let dot = String::from_utf8(out.stdout).unwrap();
     assert!(dot.starts_with("digraph iceg {"));
-    let line = |id: &str| {
-        dot.lines()
-            .find(|l| l.trim_start().starts_with(&format!("\"{id}\" [")))
-            .unwrap()
-            .to_string()
-    };
+    let line = |id: &str| dot.lines().find(|l| l.trim_start().starts_with(&format!("\"{id}\" ["))).unwrap().to_string();
     assert!(line("photo").contains("(cached)") && line("photo").contains("#b8e0b0"));
     assert!(line("tinted").contains("(will run)") && line("tinted").contains("#f5c38a"));
     assert!(dot.contains("\"small\" -> \"tinted\""));
@@ -240,24 +181,10 @@ fn subgraph_nodes_run_and_cache_under_their_ids() {
     assert_eq!(forced.nodes("ran"), ["styled/recolor"]);
     // Editing the subgraph file re-runs its node and what follows.
     let sub = std::fs::read_to_string(p.path("parts/recolor_from.ron")).unwrap();
-    p.write(
-        "parts/recolor_from.ron",
-        &sub.replace("\"strength\": 1.0", "\"strength\": 1.0, \"unused\": 1"),
-    );
-    assert!(
-        p.run_json("g.ron", &[]).ok().nodes("ran").is_empty(),
-        "an unused param changes nothing"
-    );
-    p.write(
-        "g.ron",
-        &std::fs::read_to_string(p.path("g.ron"))
-            .unwrap()
-            .replace("strength: 0.5", "strength: 0.25"),
-    );
-    assert_eq!(
-        p.run_json("g.ron", &[]).ok().nodes("ran"),
-        ["out", "styled/recolor"]
-    );
+    p.write("parts/recolor_from.ron", &sub.replace("\"strength\": 1.0", "\"strength\": 1.0, \"unused\": 1"));
+    assert!(p.run_json("g.ron", &[]).ok().nodes("ran").is_empty(), "an unused param changes nothing");
+    p.write("g.ron", &std::fs::read_to_string(p.path("g.ron")).unwrap().replace("strength: 0.5", "strength: 0.25"));
+    assert_eq!(p.run_json("g.ron", &[]).ok().nodes("ran"), ["out", "styled/recolor"]);
 }
 
 #[cfg(unix)]
@@ -268,12 +195,7 @@ fn a_closed_stdout_pipe_ends_quietly_not_in_a_panic() {
     p.png("in.png", 8, 3);
     p.write("g.ron", &two_branch_graph("width: 4"));
     p.run_json("g.ron", &[]).ok();
-    for args in [
-        &["nodes"][..],
-        &["graph", "g.ron", "--dot"],
-        &["plan", "g.ron"],
-        &["cache", "ls", "g.ron"],
-    ] {
+    for args in [&["nodes"][..], &["graph", "g.ron", "--dot"], &["plan", "g.ron"], &["cache", "ls", "g.ron"]] {
         let (reader, writer) = std::io::pipe().unwrap();
         drop(reader);
         let out = iceg()
@@ -286,12 +208,7 @@ fn a_closed_stdout_pipe_ends_quietly_not_in_a_panic() {
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(!stderr.contains("panicked"), "iceg {args:?}: {stderr}");
         // SIGPIPE is 13 on Linux and macOS.
-        assert_eq!(
-            out.status.signal(),
-            Some(13),
-            "iceg {args:?}: {:?}",
-            out.status
-        );
+        assert_eq!(out.status.signal(), Some(13), "iceg {args:?}: {:?}", out.status);
     }
 }
 
@@ -310,11 +227,7 @@ fn a_graph_that_would_overwrite_its_input_or_write_a_file_twice_exits_2() {
     );
     let r = p.run_json("over.ron", &[]);
     assert_eq!(r.code, 2, "{}", r.stderr);
-    assert!(
-        r.stderr.contains("in.png") && r.stderr.contains("is the input of `a`"),
-        "{}",
-        r.stderr
-    );
+    assert!(r.stderr.contains("in.png") && r.stderr.contains("is the input of `a`"), "{}", r.stderr);
     assert_eq!(p.read("in.png"), before, "the input file was modified");
     assert!(!p.path(".iceg").exists(), "nothing may run");
 

@@ -33,10 +33,7 @@ fn outputs(p: &Project) -> Vec<Vec<u8>> {
 
 /// A few-bit pseudo-random jitter so kills do not always land on the same instruction.
 fn jitter_ms(i: u64) -> u64 {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .subsec_nanos() as u64;
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos() as u64;
     (nanos ^ (i * 0x9e37_79b9)) % 7
 }
 
@@ -50,10 +47,7 @@ fn kill_9_at_any_moment_leaves_a_usable_cache() {
 
     let p = busy_project();
     let mut killed_mid_run = 0;
-    for (i, frac) in [0.02, 0.1, 0.25, 0.4, 0.55, 0.7, 0.85, 1.0]
-        .into_iter()
-        .enumerate()
-    {
+    for (i, frac) in [0.02, 0.1, 0.25, 0.4, 0.55, 0.7, 0.85, 1.0].into_iter().enumerate() {
         // Every other run is forced, so it does the full work again (and
         // rewrites existing entries) and the later kills still land mid-run.
         let force: &[&str] = if i % 2 == 1 { &["--force", "all"] } else { &[] };
@@ -72,33 +66,17 @@ fn kill_9_at_any_moment_leaves_a_usable_cache() {
         child.kill().unwrap(); // SIGKILL on Unix
         child.wait().unwrap();
     }
-    assert!(
-        killed_mid_run >= 3,
-        "only {killed_mid_run} kills landed during a run; the test proves little"
-    );
+    assert!(killed_mid_run >= 3, "only {killed_mid_run} kills landed during a run; the test proves little");
 
     let after = p.run_json("g.ron", &[]).ok();
     assert_eq!(after.summary()["failed"], 0);
-    assert_eq!(
-        outputs(&p),
-        expected,
-        "outputs after crashes equal a clean run's bytes"
-    );
+    assert_eq!(outputs(&p), expected, "outputs after crashes equal a clean run's bytes");
     let again = p.run_json("g.ron", &[]).ok();
     assert_eq!(again.summary()["ran"], 0, "{:?}", again.events);
     // The cache stays manageable: ls and gc work and leave it valid.
     assert_eq!(p.iceg(&["cache", "ls", "g.ron"]).status.code(), Some(0));
-    assert_eq!(
-        p.iceg(&["cache", "gc", "g.ron", "--max-size", "1G"])
-            .status
-            .code(),
-        Some(0)
-    );
-    assert_eq!(
-        std::fs::read_dir(p.path(".iceg/tmp")).unwrap().count(),
-        0,
-        "gc removed crash leftovers"
-    );
+    assert_eq!(p.iceg(&["cache", "gc", "g.ron", "--max-size", "1G"]).status.code(), Some(0));
+    assert_eq!(std::fs::read_dir(p.path(".iceg/tmp")).unwrap().count(), 0, "gc removed crash leftovers");
     assert_eq!(p.run_json("g.ron", &[]).ok().summary()["ran"], 0);
 }
 
@@ -122,11 +100,7 @@ fn two_concurrent_runs_on_one_cache_both_succeed() {
     for child in [a, b] {
         let r = RunResult::from(child.wait_with_output().unwrap()).ok();
         let s = r.summary();
-        assert_eq!(
-            s["ran"].as_u64().unwrap() + s["cached"].as_u64().unwrap(),
-            13,
-            "{s}"
-        );
+        assert_eq!(s["ran"].as_u64().unwrap() + s["cached"].as_u64().unwrap(), 13, "{s}");
     }
     assert_eq!(outputs(&p), expected);
     assert_eq!(p.run_json("g.ron", &[]).ok().summary()["ran"], 0);

@@ -17,11 +17,8 @@ fn copy_dir(from: &Path, to: &Path) {
 }
 
 fn run_json(dir: &Path, graph: &str) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_iceg"))
-        .current_dir(dir)
-        .args(["run", graph, "--json"])
-        .output()
-        .unwrap();
+    let out =
+        Command::new(env!("CARGO_BIN_EXE_iceg")).current_dir(dir).args(["run", graph, "--json"]).output().unwrap();
     (
         out.status.code().unwrap(),
         String::from_utf8_lossy(&out.stdout).into_owned(),

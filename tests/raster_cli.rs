@@ -28,17 +28,14 @@ fn write_dataset(dir: &Path) {
     // The loader wants the image files to exist (their pixels are not used).
     std::fs::create_dir_all(dir.join("frames")).unwrap();
     for name in ["a_front", "b_back"] {
-        image::RgbImage::new(40, 30)
-            .save(dir.join(format!("frames/{name}.png")))
-            .unwrap();
+        image::RgbImage::new(40, 30).save(dir.join(format!("frames/{name}.png"))).unwrap();
     }
 }
 
 fn write_splat(path: &Path) {
     // Gaussians around the origin: generated in front of an identity camera, then moved back.
     let cam = camera(40, 30, 40.0);
-    let mut g =
-        random_gaussians(&cam, &SceneSpec::covering(&cam, 200, 10.0, 1), 9).map(|v| v as f32);
+    let mut g = random_gaussians(&cam, &SceneSpec::covering(&cam, 200, 10.0, 1), 9).map(|v| v as f32);
     for m in &mut g.means {
         m[2] -= 4.0;
     }
@@ -61,42 +58,25 @@ fn renders_png_and_npy_per_frame() {
         .args(["--npy", "--background", "0,0.5,1"])
         .output()
         .unwrap();
-    assert!(
-        status.status.success(),
-        "{}",
-        String::from_utf8_lossy(&status.stderr)
-    );
+    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
     for stem in ["a_front", "b_back"] {
-        let png = image::open(out.join(format!("{stem}.png")))
-            .unwrap()
-            .into_rgb8();
+        let png = image::open(out.join(format!("{stem}.png"))).unwrap().into_rgb8();
         assert_eq!(png.dimensions(), (40, 30));
         let npy = std::fs::read(out.join(format!("{stem}.npy"))).unwrap();
         assert_eq!(&npy[..8], b"\x93NUMPY\x01\x00");
         let header_len = u16::from_le_bytes([npy[8], npy[9]]) as usize;
         let header = std::str::from_utf8(&npy[10..10 + header_len]).unwrap();
-        assert!(
-            header.contains("'descr': '<f4'") && header.contains("'shape': (30, 40, 3)"),
-            "{header}"
-        );
+        assert!(header.contains("'descr': '<f4'") && header.contains("'shape': (30, 40, 3)"), "{header}");
         assert_eq!((10 + header_len) % 64, 0);
-        let data: Vec<f32> = npy[10 + header_len..]
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
-            .collect();
+        let data: Vec<f32> =
+            npy[10 + header_len..].chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
         assert_eq!(data.len(), 30 * 40 * 3);
         // Some pixels show Gaussians, the corner pixel is far from most: the PNG matches the floats.
-        assert!(
-            data.chunks(3).any(|p| p != [0.0, 0.5, 1.0]),
-            "{stem}: nothing rendered"
-        );
+        assert!(data.chunks(3).any(|p| p != [0.0, 0.5, 1.0]), "{stem}: nothing rendered");
         for (i, px) in png.pixels().enumerate() {
             for c in 0..3 {
                 let want = (data[i * 3 + c].clamp(0.0, 1.0) * 255.0).round() as i32;
-                assert!(
-                    (px.0[c] as i32 - want).abs() <= 1,
-                    "{stem}: pixel {i} channel {c}"
-                );
+                assert!((px.0[c] as i32 - want).abs() <= 1, "{stem}: pixel {i} channel {c}");
             }
         }
     }
@@ -121,18 +101,11 @@ fn bad_arguments_and_files_fail_with_clear_errors() {
     let bad = run(&dir.path().join("scene.ply"), "1,2");
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("R,G,B"));
-    std::fs::write(
-        dir.path().join("junk.ply"),
-        b"ply\nformat ascii 1.0\nend_header\n",
-    )
-    .unwrap();
+    std::fs::write(dir.path().join("junk.ply"), b"ply\nformat ascii 1.0\nend_header\n").unwrap();
     let bad = run(&dir.path().join("junk.ply"), "0,0,0");
     assert_eq!(bad.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("junk.ply"));
-    assert!(
-        !dir.path().join("out").exists(),
-        "nothing is written when the splat is unreadable"
-    );
+    assert!(!dir.path().join("out").exists(), "nothing is written when the splat is unreadable");
 }
 
 #[test]

@@ -89,19 +89,13 @@ fn check(
         alpha: (0..img.alpha.len()).map(|_| mix.next()).collect(),
         features: (0..img.alpha.len() * ch).map(|_| mix.next()).collect(),
     };
-    let out_grads = OutputGrads {
-        color: &loss.color,
-        alpha: Some(&loss.alpha),
-        features: features.map(|_| &loss.features[..]),
-    };
+    let out_grads =
+        OutputGrads { color: &loss.color, alpha: Some(&loss.alpha), features: features.map(|_| &loss.features[..]) };
     let grads = rast.backward(g, cam, settings, features, &saved, &out_grads);
     let analytic = flat_grads(&grads.params);
     let h = 1e-6;
     let mut probe = g.clone();
-    let labels: Vec<(&str, usize)> = params_mut(&mut probe)
-        .into_iter()
-        .map(|(w, i, _)| (w, i))
-        .collect();
+    let labels: Vec<(&str, usize)> = params_mut(&mut probe).into_iter().map(|(w, i, _)| (w, i)).collect();
     let mut worst = 0.0f64;
     let mut nonzero = 0;
     for (k, &(what, idx)) in labels.iter().enumerate() {
@@ -113,10 +107,7 @@ fn check(
         let fd = (eval(h) - eval(-h)) / (2.0 * h);
         let an = analytic[k];
         let err = (an - fd).abs() / an.abs().max(fd.abs()).max(1.0);
-        assert!(
-            err <= 1e-6,
-            "{name}: {what} of Gaussian {idx} (param {k}): analytic {an} vs fd {fd}"
-        );
+        assert!(err <= 1e-6, "{name}: {what} of Gaussian {idx} (param {k}): analytic {an} vs fd {fd}");
         worst = worst.max(err);
         if an.abs() > 1e-6 {
             nonzero += 1;
@@ -124,14 +115,9 @@ fn check(
     }
     // Nearly every parameter that can matter must, or the comparison checks nothing.
     let visible = saved.visible.iter().filter(|&&v| v).count();
-    let active = settings
-        .active_sh_degree
-        .map_or(g.sh_degree, |d| d.min(g.sh_degree));
+    let active = settings.active_sh_degree.map_or(g.sh_degree, |d| d.min(g.sh_degree));
     let expected = visible * (11 + 3 * iceg_nodes::splat::sh_coeffs(active));
-    assert!(
-        nonzero * 10 >= expected * 9,
-        "{name}: only {nonzero} of {expected} gradients are non-zero"
-    );
+    assert!(nonzero * 10 >= expected * 9, "{name}: only {nonzero} of {expected} gradients are non-zero");
     // Feature gradients (linear in the features).
     if let (Some((f, c)), Some(fg)) = (features, grads.features.as_ref()) {
         for k in 0..f.len() {
@@ -141,17 +127,10 @@ fn check(
             f2[k] -= 2.0 * h;
             let lm = loss.eval(&rast.forward(g, cam, settings, Some((&f2, c))).0);
             let fd = (lp - lm) / (2.0 * h);
-            assert!(
-                (fd - fg[k]).abs() <= 1e-6 * fd.abs().max(1.0),
-                "{name}: feature {k}: {} vs fd {fd}",
-                fg[k]
-            );
+            assert!((fd - fg[k]).abs() <= 1e-6 * fd.abs().max(1.0), "{name}: feature {k}: {} vs fd {fd}", fg[k]);
         }
     }
-    eprintln!(
-        "{name}: {} params, {nonzero} non-zero, worst relative error {worst:.2e}",
-        labels.len()
-    );
+    eprintln!("{name}: {} params, {nonzero} non-zero, worst relative error {worst:.2e}", labels.len());
 }
 
 fn small_spec(count: usize, sh_degree: u32) -> SceneSpec {
@@ -168,10 +147,7 @@ fn small_spec(count: usize, sh_degree: u32) -> SceneSpec {
 }
 
 fn settings(background: [f64; 3], active_sh_degree: Option<u32>) -> RenderSettings {
-    RenderSettings {
-        background,
-        active_sh_degree,
-    }
+    RenderSettings { background, active_sh_degree }
 }
 
 #[test]
@@ -179,14 +155,7 @@ fn gradients_match_finite_differences_for_sh_degrees_0_to_3() {
     let cam = camera(32, 24, 30.0);
     for (degree, seed) in [(0u32, 1u64), (1, 2), (2, 3), (3, 4)] {
         let g = random_gaussians(&cam, &small_spec(6, degree), seed);
-        check(
-            &format!("sh{degree} seed{seed}"),
-            &g,
-            &cam,
-            &settings([0.2, 0.5, 0.9], None),
-            None,
-            seed,
-        );
+        check(&format!("sh{degree} seed{seed}"), &g, &cam, &settings([0.2, 0.5, 0.9], None), None, seed);
     }
 }
 
@@ -196,14 +165,7 @@ fn gradients_match_with_features_and_limited_sh_degree() {
     let g = random_gaussians(&cam, &small_spec(5, 3), 11);
     let mut mix = Mix(99);
     let feats: Vec<f64> = (0..g.len() * 2).map(|_| mix.next()).collect();
-    check(
-        "features sh3->1",
-        &g,
-        &cam,
-        &settings([1.0, 0.0, 0.3], Some(1)),
-        Some((&feats, 2)),
-        12,
-    );
+    check("features sh3->1", &g, &cam, &settings([1.0, 0.0, 0.3], Some(1)), Some((&feats, 2)), 12);
 }
 
 #[test]
@@ -220,17 +182,10 @@ fn gradients_match_for_hard_cases() {
     // Nearly degenerate: very flat.
     g.log_scales[3] = [0.3f64.ln(), 1e-4f64.ln(), 0.2f64.ln()];
     // Overlapping pair at nearly the same place.
-    g.means[5] = [
-        g.means[4][0] + 0.02,
-        g.means[4][1] - 0.01,
-        g.means[4][2] + 0.3,
-    ];
+    g.means[5] = [g.means[4][0] + 0.02, g.means[4][1] - 0.01, g.means[4][2] + 0.3];
     let s = settings([0.1, 0.2, 0.3], None);
     let (_, saved) = CpuRasterizer.forward(&g, &cam, &s, None);
-    assert!(
-        !saved.visible[2],
-        "Gaussian behind the camera was projected"
-    );
+    assert!(!saved.visible[2], "Gaussian behind the camera was projected");
     assert!(saved.visible[0] && saved.visible[1] && saved.visible[3]);
     check("hard cases", &g, &cam, &s, None, 22);
 }
@@ -246,10 +201,7 @@ fn opaque_stack_exercises_the_alpha_cap_and_transmittance_stop() {
     let s = RenderSettings::default();
     let (img, saved) = CpuRasterizer.forward(&g, &cam, &s, None);
     // Precondition: some pixel is saturated (stop reached), otherwise this case is vacuous.
-    assert!(
-        img.alpha.iter().any(|&a| a > 1.0 - 1e-3),
-        "no pixel reached the transmittance stop"
-    );
+    assert!(img.alpha.iter().any(|&a| a > 1.0 - 1e-3), "no pixel reached the transmittance stop");
     assert!(saved.visible.iter().all(|&v| v));
     check("opaque stack", &g, &cam, &s, None, 32);
 }
@@ -264,55 +216,18 @@ fn backward_is_deterministic_and_f32_agrees_with_f64() {
     let rast = CpuRasterizer;
     let (i64_, s64) = rast.forward(&g64, &cam, &s, None);
     let (i32_, s32) = rast.forward(&g32, &cam, &s, None);
-    let max_diff = i64_
-        .color
-        .iter()
-        .zip(&i32_.color)
-        .map(|(a, b)| (a - *b as f64).abs())
-        .fold(0.0, f64::max);
+    let max_diff = i64_.color.iter().zip(&i32_.color).map(|(a, b)| (a - *b as f64).abs()).fold(0.0, f64::max);
     assert!(max_diff < 1e-3, "f32 and f64 renders differ by {max_diff}");
-    let v64: Vec<f64> = (0..i64_.color.len())
-        .map(|i| ((i * 7919) % 13) as f64 / 13.0 - 0.5)
-        .collect();
+    let v64: Vec<f64> = (0..i64_.color.len()).map(|i| ((i * 7919) % 13) as f64 / 13.0 - 0.5).collect();
     let v32: Vec<f32> = v64.iter().map(|&v| v as f32).collect();
-    let b64 = rast.backward(
-        &g64,
-        &cam,
-        &s,
-        None,
-        &s64,
-        &OutputGrads {
-            color: &v64,
-            alpha: None,
-            features: None,
-        },
-    );
-    let run32 = || {
-        rast.backward(
-            &g32,
-            &cam,
-            &s,
-            None,
-            &s32,
-            &OutputGrads {
-                color: &v32,
-                alpha: None,
-                features: None,
-            },
-        )
-    };
+    let b64 = rast.backward(&g64, &cam, &s, None, &s64, &OutputGrads { color: &v64, alpha: None, features: None });
+    let run32 = || rast.backward(&g32, &cam, &s, None, &s32, &OutputGrads { color: &v32, alpha: None, features: None });
     let b32 = run32();
     let again = run32();
     let to64 = |b: &iceg_nodes::raster::GaussianGrads<f32>| flat_grads(&b.params.map(|v| v as f64));
     assert_eq!(to64(&b32), to64(&again), "backward is not deterministic");
     let (a, b) = (flat_grads(&b64.params), to64(&b32));
     let scale = a.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    let diff = a
-        .iter()
-        .zip(&b)
-        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
-    assert!(
-        diff < 1e-3 * scale,
-        "f32 gradients differ from f64 by {diff} (scale {scale})"
-    );
+    let diff = a.iter().zip(&b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+    assert!(diff < 1e-3 * scale, "f32 gradients differ from f64 by {diff} (scale {scale})");
 }

@@ -10,11 +10,7 @@ fn data_dir() -> PathBuf {
     let dir = std::env::var_os("ICEG_SHARED_DATA")
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data")));
-    assert!(
-        dir.is_dir(),
-        "shared data folder {} is missing (set ICEG_SHARED_DATA)",
-        dir.display()
-    );
+    assert!(dir.is_dir(), "shared data folder {} is missing (set ICEG_SHARED_DATA)", dir.display());
     dir
 }
 
@@ -25,9 +21,7 @@ fn real_scene_renders_finite_covering_images_and_f32_matches_f64() {
     let (g, _) = splat::read(&path).unwrap_or_else(|e| panic!("{e:#}"));
     let b = g.bounds().expect("non-empty scene");
     let center = [0, 1, 2].map(|a| (b.min[a] as f64 + b.max[a] as f64) / 2.0);
-    let radius = (0..3)
-        .map(|a| (b.max[a] - b.min[a]) as f64)
-        .fold(0.0, f64::max);
+    let radius = (0..3).map(|a| (b.max[a] - b.min[a]) as f64).fold(0.0, f64::max);
     let spec = OrbitSpec {
         center,
         up: [0.0, -1.0, 0.0],
@@ -40,28 +34,17 @@ fn real_scene_renders_finite_covering_images_and_f32_matches_f64() {
         height: 64,
         fov_x: 1.0,
     };
-    let settings = RenderSettings {
-        background: [0.0; 3],
-        active_sh_degree: None,
-    };
+    let settings = RenderSettings { background: [0.0; 3], active_sh_degree: None };
     let g64 = g.map(f64::from);
     let mut covered_views = 0;
     for cam in orbit_cameras(&spec).unwrap() {
         let (img, saved) = CpuRasterizer.forward(&g, &cam, &settings, None);
-        assert!(
-            img.color.iter().all(|v| v.is_finite())
-                && img.alpha.iter().all(|v| (0.0..=1.0).contains(v))
-        );
+        assert!(img.color.iter().all(|v| v.is_finite()) && img.alpha.iter().all(|v| (0.0..=1.0).contains(v)));
         if img.alpha.iter().filter(|&&a| a > 0.1).count() > img.alpha.len() / 20 {
             covered_views += 1;
         }
         let (ref64, _) = CpuRasterizer.forward(&g64, &cam, &settings, None);
-        let mse = img
-            .color
-            .iter()
-            .zip(&ref64.color)
-            .map(|(a, b)| (*a as f64 - b).powi(2))
-            .sum::<f64>()
+        let mse = img.color.iter().zip(&ref64.color).map(|(a, b)| (*a as f64 - b).powi(2)).sum::<f64>()
             / img.color.len() as f64;
         let psnr = 10.0 * (1.0 / mse.max(1e-20)).log10();
         assert!(psnr > 60.0, "f32 vs f64 render PSNR {psnr:.1} dB");
@@ -72,24 +55,10 @@ fn real_scene_renders_finite_covering_images_and_f32_matches_f64() {
             &settings,
             None,
             &saved,
-            &OutputGrads {
-                color: &v,
-                alpha: None,
-                features: None,
-            },
+            &OutputGrads { color: &v, alpha: None, features: None },
         );
-        assert!(
-            grads
-                .params
-                .means
-                .as_flattened()
-                .iter()
-                .all(|v| v.is_finite())
-        );
+        assert!(grads.params.means.as_flattened().iter().all(|v| v.is_finite()));
         assert!(grads.params.sh.iter().all(|v| v.is_finite()));
     }
-    assert!(
-        covered_views >= 2,
-        "only {covered_views} of 3 orbit views show the scene"
-    );
+    assert!(covered_views >= 2, "only {covered_views} of 3 orbit views show the scene");
 }

@@ -34,27 +34,11 @@ fn fixture(name: &str) -> String {
 /// `iceg check` fails with exit 2, and the report holds `message` at `location`.
 fn assert_invalid(graph: &str, sets: &[&str], location: &str, message: &str) -> Out {
     let out = check(graph, sets);
-    assert_eq!(
-        out.code, 2,
-        "exit code for {graph}; stderr:\n{}",
-        out.stderr
-    );
-    assert!(
-        out.stderr.contains(message),
-        "expected message {message:?} in:\n{}",
-        out.stderr
-    );
-    assert!(
-        out.stderr.contains(&format!("[{location}]")),
-        "expected location {location} in:\n{}",
-        out.stderr
-    );
+    assert_eq!(out.code, 2, "exit code for {graph}; stderr:\n{}", out.stderr);
+    assert!(out.stderr.contains(message), "expected message {message:?} in:\n{}", out.stderr);
+    assert!(out.stderr.contains(&format!("[{location}]")), "expected location {location} in:\n{}", out.stderr);
     assert!(!out.stderr.contains("panicked"), "{}", out.stderr);
-    assert!(
-        !out.stderr.contains('\u{1b}'),
-        "no colour codes when not a terminal:\n{}",
-        out.stderr
-    );
+    assert!(!out.stderr.contains('\u{1b}'), "no colour codes when not a terminal:\n{}", out.stderr);
     out
 }
 
@@ -65,67 +49,38 @@ fn err(name: &str) -> String {
 #[test]
 fn valid_graph_checks_ok() {
     let out = check(&fixture("valid.ron"), &[]);
-    assert_eq!(
-        (out.code, out.stdout.as_str()),
-        (0, "ok: 4 nodes\n"),
-        "{}",
-        out.stderr
-    );
+    assert_eq!((out.code, out.stdout.as_str()), (0, "ok: 4 nodes\n"), "{}", out.stderr);
 }
 
 #[test]
 fn syntax_error() {
     let f = err("syntax");
-    assert_invalid(
-        &f,
-        &[],
-        &format!("{f}:3:34"),
-        "syntax error: expected `,` or `)`: found `p`",
-    );
+    assert_invalid(&f, &[], &format!("{f}:3:34"), "syntax error: expected `,` or `)`: found `p`");
 }
 
 #[test]
 fn unknown_kind_suggests_closest() {
     let f = err("unknown_kind");
     let out = assert_invalid(&f, &[], &format!("{f}:4:21"), "unknown node kind `resise`");
-    assert!(
-        out.stderr.contains("did you mean `resize`?"),
-        "{}",
-        out.stderr
-    );
+    assert!(out.stderr.contains("did you mean `resize`?"), "{}", out.stderr);
 }
 
 #[test]
 fn unknown_param() {
     let f = err("unknown_param");
-    assert_invalid(
-        &f,
-        &[],
-        &format!("{f}:4:76"),
-        "unknown field `widht`, did you mean `width`?",
-    );
+    assert_invalid(&f, &[], &format!("{f}:4:76"), "unknown field `widht`, did you mean `width`?");
 }
 
 #[test]
 fn missing_required_param() {
     let f = err("missing_param");
-    assert_invalid(
-        &f,
-        &[],
-        &format!("{f}:3:43"),
-        "invalid params for `photo` (load_image): missing field `path`",
-    );
+    assert_invalid(&f, &[], &format!("{f}:3:43"), "invalid params for `photo` (load_image): missing field `path`");
 }
 
 #[test]
 fn wrong_param_type() {
     let f = err("wrong_type");
-    assert_invalid(
-        &f,
-        &[],
-        &format!("{f}:4:83"),
-        "expected u32, found string \"abc\"",
-    );
+    assert_invalid(&f, &[], &format!("{f}:4:83"), "expected u32, found string \"abc\"");
 }
 
 #[test]
@@ -142,33 +97,15 @@ fn out_of_range_value() {
 #[test]
 fn link_to_unknown_node() {
     let f = err("unknown_node");
-    let out = assert_invalid(
-        &f,
-        &[],
-        &format!("{f}:4:50"),
-        "link \"phot.image\": there is no node `phot`",
-    );
-    assert!(
-        out.stderr.contains("did you mean `photo`?"),
-        "{}",
-        out.stderr
-    );
+    let out = assert_invalid(&f, &[], &format!("{f}:4:50"), "link \"phot.image\": there is no node `phot`");
+    assert!(out.stderr.contains("did you mean `photo`?"), "{}", out.stderr);
 }
 
 #[test]
 fn link_to_unknown_output_port() {
     let f = err("unknown_output");
-    let out = assert_invalid(
-        &f,
-        &[],
-        &format!("{f}:4:50"),
-        "node `photo` (load_image) has no output `imag`",
-    );
-    assert!(
-        out.stderr.contains("did you mean `photo.image`?"),
-        "{}",
-        out.stderr
-    );
+    let out = assert_invalid(&f, &[], &format!("{f}:4:50"), "node `photo` (load_image) has no output `imag`");
+    assert!(out.stderr.contains("did you mean `photo.image`?"), "{}", out.stderr);
 }
 
 #[test]
@@ -194,39 +131,21 @@ fn type_mismatch_names_both_types() {
 #[test]
 fn missing_required_input() {
     let f = err("missing_input");
-    assert_invalid(
-        &f,
-        &[],
-        &format!("{f}:4:5"),
-        "node `small` (resize) is missing required input `image` (Image)",
-    );
+    assert_invalid(&f, &[], &format!("{f}:4:5"), "node `small` (resize) is missing required input `image` (Image)");
 }
 
 #[test]
 fn unknown_input_port() {
     let f = err("unknown_input_port");
-    let out = assert_invalid(
-        &f,
-        &[],
-        &format!("{f}:4:65"),
-        "node `small` (resize) has no input `imgae`",
-    );
-    assert!(
-        out.stderr.contains("did you mean `image`?"),
-        "{}",
-        out.stderr
-    );
+    let out = assert_invalid(&f, &[], &format!("{f}:4:65"), "node `small` (resize) has no input `imgae`");
+    assert!(out.stderr.contains("did you mean `image`?"), "{}", out.stderr);
 }
 
 #[test]
 fn duplicate_node_id_points_at_the_second_and_labels_the_first() {
     let f = err("duplicate_id");
     let out = assert_invalid(&f, &[], &format!("{f}:5:5"), "duplicate node id `photo`");
-    assert!(
-        out.stderr.contains("first defined here") && out.stderr.contains("defined again here"),
-        "{}",
-        out.stderr
-    );
+    assert!(out.stderr.contains("first defined here") && out.stderr.contains("defined again here"), "{}", out.stderr);
 }
 
 #[test]
@@ -238,49 +157,24 @@ fn cycle_names_every_node_in_order() {
 #[test]
 fn unknown_param_reference() {
     let f = err("unknown_param_ref");
-    let out = assert_invalid(
-        &f,
-        &[],
-        &format!("{f}:5:89"),
-        "unknown graph param `$colour`",
-    );
-    assert!(
-        out.stderr.contains("did you mean `$color`?"),
-        "{}",
-        out.stderr
-    );
+    let out = assert_invalid(&f, &[], &format!("{f}:5:89"), "unknown graph param `$colour`");
+    assert!(out.stderr.contains("did you mean `$color`?"), "{}", out.stderr);
     // The node's params are not parsed again with the unsubstituted text.
-    assert!(
-        !out.stderr.contains("must start with '#'"),
-        "{}",
-        out.stderr
-    );
+    assert!(!out.stderr.contains("must start with '#'"), "{}", out.stderr);
 }
 
 #[test]
 fn unknown_set_key() {
     let out = check(&fixture("valid.ron"), &["colr=#ffffff"]);
     assert_eq!(out.code, 2);
-    assert!(
-        out.stderr
-            .contains("--set colr=#ffffff: the graph has no param `colr`"),
-        "{}",
-        out.stderr
-    );
-    assert!(
-        out.stderr.contains("did you mean `color`?"),
-        "{}",
-        out.stderr
-    );
+    assert!(out.stderr.contains("--set colr=#ffffff: the graph has no param `colr`"), "{}", out.stderr);
+    assert!(out.stderr.contains("did you mean `color`?"), "{}", out.stderr);
 }
 
 #[test]
 fn set_values_keep_the_default_type() {
     // Strings are literal, other types parse as RON and must match the default.
-    assert_eq!(
-        check(&fixture("valid.ron"), &["color=#00ff00", "width=64"]).code,
-        0
-    );
+    assert_eq!(check(&fixture("valid.ron"), &["color=#00ff00", "width=64"]).code, 0);
     let out = assert_invalid(
         &fixture("valid.ron"),
         &["width=abc"],
@@ -296,19 +190,10 @@ fn set_values_keep_the_default_type() {
         &format!("{f}:6:84"),
         "param `width` of `small` (resize) is out of range: 0 must be at least 1",
     );
-    assert_invalid(
-        &f,
-        &["color=blue"],
-        &format!("{f}:7:89"),
-        "colour \"blue\" must start with '#'",
-    );
+    assert_invalid(&f, &["color=blue"], &format!("{f}:7:89"), "colour \"blue\" must start with '#'");
     let bad_syntax = check(&f, &["width=[1,"]);
     assert_eq!(bad_syntax.code, 2);
-    assert!(
-        bad_syntax.stderr.contains("--set width: syntax error"),
-        "{}",
-        bad_syntax.stderr
-    );
+    assert!(bad_syntax.stderr.contains("--set width: syntax error"), "{}", bad_syntax.stderr);
     // Malformed --set is a usage error (exit 2) from clap.
     assert_eq!(check(&f, &["novalue"]).code, 2);
 }
@@ -329,12 +214,7 @@ fn invalid_subgraph_points_into_that_file() {
     let f = err("subgraph_invalid");
     let sub = format!("{FIXTURES}/errors/../sub/broken.ron");
     assert_invalid(&f, &[], &format!("{sub}:5:5"), "duplicate node id `small`");
-    assert_invalid(
-        &f,
-        &[],
-        &format!("{f}:4:20"),
-        "subgraph tests/fixtures/graphs/errors/../sub/broken.ron is invalid",
-    );
+    assert_invalid(&f, &[], &format!("{f}:4:20"), "subgraph tests/fixtures/graphs/errors/../sub/broken.ron is invalid");
 }
 
 #[test]
@@ -353,37 +233,20 @@ fn recursive_inclusion() {
 fn missing_graph_file() {
     let out = check("tests/fixtures/graphs/nope.ron", &[]);
     assert_eq!(out.code, 2);
-    assert!(
-        out.stderr
-            .contains("cannot read graph file tests/fixtures/graphs/nope.ron"),
-        "{}",
-        out.stderr
-    );
+    assert!(out.stderr.contains("cannot read graph file tests/fixtures/graphs/nope.ron"), "{}", out.stderr);
 }
 
 #[test]
 fn deep_nesting_is_a_diagnostic_not_a_stack_overflow() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("deep.ron");
-    let text = format!(
-        "( nodes: {{}}, params: {{ \"x\": {} }} )",
-        "[".repeat(50_000)
-    );
+    let text = format!("( nodes: {{}}, params: {{ \"x\": {} }} )", "[".repeat(50_000));
     std::fs::write(&path, text).unwrap();
     let out = check(path.to_str().unwrap(), &[]);
     assert_eq!(out.code, 2, "{}", out.stderr);
-    assert!(
-        out.stderr.contains("nested more than 128 levels deep"),
-        "{}",
-        out.stderr
-    );
+    assert!(out.stderr.contains("nested more than 128 levels deep"), "{}", out.stderr);
     // `(` and `{` are two levels: the 127th `[` (after 28 other characters) is the 129th.
-    assert!(
-        out.stderr
-            .contains(&format!("{}:1:{}]", path.display(), 28 + 127)),
-        "{}",
-        out.stderr
-    );
+    assert!(out.stderr.contains(&format!("{}:1:{}]", path.display(), 28 + 127)), "{}", out.stderr);
 }
 
 #[test]
@@ -406,11 +269,7 @@ fn several_independent_errors_are_reported_together() {
         (format!("{p}:4:46"), "there is no node `zz`"),
         (format!("{p}:5:83"), "expected f32, found string \"x\""),
     ] {
-        assert!(
-            out.stderr.contains(&format!("[{loc}]")) && out.stderr.contains(msg),
-            "{loc} {msg}:\n{}",
-            out.stderr
-        );
+        assert!(out.stderr.contains(&format!("[{loc}]")) && out.stderr.contains(msg), "{loc} {msg}:\n{}", out.stderr);
     }
     assert!(out.stderr.contains("3 errors"), "{}", out.stderr);
 }
@@ -418,10 +277,7 @@ fn several_independent_errors_are_reported_together() {
 // ---- loader results, through the library ----
 
 fn load(rel: &str, sets: &[(&str, &str)]) -> iceg::graph::FlatGraph {
-    let sets: Vec<(String, String)> = sets
-        .iter()
-        .map(|(k, v)| (k.to_string(), v.to_string()))
-        .collect();
+    let sets: Vec<(String, String)> = sets.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
     let path = Path::new(ROOT).join(FIXTURES).join(rel);
     iceg::graph::load(&path, &sets).unwrap_or_else(|e| panic!("{}", e.render_with(false)))
 }
@@ -434,49 +290,21 @@ fn fixtures_dir() -> PathBuf {
 fn subgraphs_flatten_with_prefixed_ids_rewired_links_and_bound_params() {
     let g = load("with_subgraph.ron", &[]);
     let ids: Vec<&str> = g.nodes.iter().map(|n| n.id.as_str()).collect();
-    assert_eq!(
-        ids,
-        [
-            "photo",
-            "part/mask",
-            "part/tint",
-            "other/mask",
-            "other/tint",
-            "out"
-        ]
-    );
+    assert_eq!(ids, ["photo", "part/mask", "part/tint", "other/mask", "other/tint", "out"]);
     let by_id = |id: &str| g.nodes.iter().position(|n| n.id == id).unwrap();
     let links = |id: &str| {
         let mut l: Vec<(String, String, String)> = g.nodes[by_id(id)]
             .inputs
             .iter()
-            .map(|l| {
-                (
-                    l.port.clone(),
-                    g.nodes[l.from].id.clone(),
-                    l.from_port.clone(),
-                )
-            })
+            .map(|l| (l.port.clone(), g.nodes[l.from].id.clone(), l.from_port.clone()))
             .collect();
         l.sort();
         l
     };
     let s = |a: &str, b: &str, c: &str| (a.to_string(), b.to_string(), c.to_string());
     // `in.image` of `part` is `photo.image`; of `other` it is `part.image` = `part/tint.image`.
-    assert_eq!(
-        links("part/tint"),
-        [
-            s("image", "photo", "image"),
-            s("mask", "part/mask", "image")
-        ]
-    );
-    assert_eq!(
-        links("other/tint"),
-        [
-            s("image", "part/tint", "image"),
-            s("mask", "other/mask", "image")
-        ]
-    );
+    assert_eq!(links("part/tint"), [s("image", "photo", "image"), s("mask", "part/mask", "image")]);
+    assert_eq!(links("other/tint"), [s("image", "part/tint", "image"), s("mask", "other/mask", "image")]);
     assert_eq!(links("out"), [s("image", "other/tint", "image")]);
     // Params bound by the including node, defaults otherwise, `$tint` from the outer graph.
     let canon = |id: &str| g.nodes[by_id(id)].params.canonical.clone();
@@ -485,11 +313,7 @@ fn subgraphs_flatten_with_prefixed_ids_rewired_links_and_bound_params() {
     assert_eq!(canon("other/tint")["color"], "#00ff00");
     assert_eq!(canon("other/tint")["strength"], 1.0);
     // Every file read, root first, each once.
-    let names: Vec<String> = g
-        .files
-        .iter()
-        .map(|f| f.file_name().unwrap().to_string_lossy().into_owned())
-        .collect();
+    let names: Vec<String> = g.files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
     assert_eq!(names, ["with_subgraph.ron", "recolor_part.ron"]);
 }
 
@@ -505,15 +329,9 @@ fn relative_paths_resolve_against_the_file_that_gave_the_value() {
     // The subgraph's own default: its folder.
     assert_eq!(node("part/mask").input_files, [dir.join("sub/mask.png")]);
     // Bound from the root graph's `$mask`: the root's folder.
-    assert_eq!(
-        node("other/mask").input_files,
-        [dir.join("masks/outer.png")]
-    );
+    assert_eq!(node("other/mask").input_files, [dir.join("masks/outer.png")]);
     // The typed params see the resolved path too.
-    assert_eq!(
-        node("other/mask").params.canonical["path"],
-        dir.join("masks/outer.png").to_str().unwrap()
-    );
+    assert_eq!(node("other/mask").params.canonical["path"], dir.join("masks/outer.png").to_str().unwrap());
     // `--set` values resolve against the current directory.
     let g = load("with_subgraph.ron", &[("mask", "elsewhere/m.png")]);
     let other = g.nodes.iter().find(|n| n.id == "other/mask").unwrap();
@@ -548,13 +366,7 @@ fn dollar_escapes_and_bad_references() {
     std::fs::write(&path, text).unwrap();
     let e = iceg::graph::load(&path, &[]).err().expect("invalid");
     let lines: Vec<String> = e.diagnostics().iter().map(|d| d.line()).collect();
-    assert_eq!(
-        lines,
-        [format!(
-            "{}:4:89: \"$ red\" is not a graph param reference",
-            path.display()
-        )]
-    );
+    assert_eq!(lines, [format!("{}:4:89: \"$ red\" is not a graph param reference", path.display())]);
     std::fs::write(&path, text.replace("$ red", "#ff0000")).unwrap();
     let g = iceg::graph::load(&path, &[]).unwrap();
     assert_eq!(g.nodes[0].input_files, [dir.path().join("$weird.png")]);
@@ -565,11 +377,13 @@ fn ten_thousand_nodes_validate_quickly() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("big.ron");
     let n = 10_000;
-    let mut text = String::from(
-        "( params: { \"w\": 8 }, nodes: {\n \"n0\": (kind: \"load_image\", params: (path: \"a.png\")),\n",
-    );
+    let mut text =
+        String::from("( params: { \"w\": 8 }, nodes: {\n \"n0\": (kind: \"load_image\", params: (path: \"a.png\")),\n");
     for i in 1..n {
-        text.push_str(&format!(" \"n{i}\": (kind: \"resize\", inputs: {{ \"image\": \"n{}.image\" }}, params: (width: \"$w\")),\n", i - 1));
+        text.push_str(&format!(
+            " \"n{i}\": (kind: \"resize\", inputs: {{ \"image\": \"n{}.image\" }}, params: (width: \"$w\")),\n",
+            i - 1
+        ));
     }
     text.push_str("} )");
     std::fs::write(&path, &text).unwrap();
@@ -582,17 +396,14 @@ fn ten_thousand_nodes_validate_quickly() {
     assert!(took.as_secs_f64() < 5.0, "loading {n} nodes took {took:?}");
 
     // A 10,000-node cycle is found without deep recursion.
-    let cyclic = text.replace("\"n0\": (kind: \"load_image\", params: (path: \"a.png\"))", &format!("\"n0\": (kind: \"resize\", inputs: {{ \"image\": \"n{}.image\" }}, params: (width: 8))", n - 1));
+    let cyclic = text.replace(
+        "\"n0\": (kind: \"load_image\", params: (path: \"a.png\"))",
+        &format!("\"n0\": (kind: \"resize\", inputs: {{ \"image\": \"n{}.image\" }}, params: (width: 8))", n - 1),
+    );
     std::fs::write(&path, cyclic).unwrap();
     let e = iceg::graph::load(&path, &[]).err().expect("cycle");
     assert_eq!(e.diagnostics().len(), 1);
-    assert!(
-        e.diagnostics()[0]
-            .message
-            .starts_with("cycle: n0 -> n1 -> n2"),
-        "{}",
-        e.diagnostics()[0].message
-    );
+    assert!(e.diagnostics()[0].message.starts_with("cycle: n0 -> n1 -> n2"), "{}", e.diagnostics()[0].message);
     assert!(e.diagnostics()[0].message.contains("n9999 -> n0"));
     // Every node is named in the message; the snippet labels stay a screenful.
     let labels = e.render().matches("on the cycle").count();
@@ -607,11 +418,7 @@ fn columns_count_characters_not_bytes() {
     std::fs::write(&path, "(nodes: { \"café\": (kind: \"ü_nope\") })").unwrap();
     let out = check(path.to_str().unwrap(), &[]);
     assert_eq!(out.code, 2);
-    assert!(
-        out.stderr.contains(&format!("[{}:1:26]", path.display())),
-        "{}",
-        out.stderr
-    );
+    assert!(out.stderr.contains(&format!("[{}:1:26]", path.display())), "{}", out.stderr);
 }
 
 #[test]
@@ -624,9 +431,7 @@ fn mutated_graph_files_never_panic_the_loader() {
     let root = std::fs::read(fixtures.join("with_subgraph.ron")).unwrap();
     let mut state = 0x9e37_79b9_7f4a_7c15u64;
     let mut next = move || {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         (state >> 33) as usize
     };
     let alphabet = b"()[]{}:,.\"$/\\#0123456789-eabinrs_ \n";
@@ -647,10 +452,7 @@ fn mutated_graph_files_never_panic_the_loader() {
         }
         std::fs::write(dir.path().join("with_subgraph.ron"), &r).unwrap();
         std::fs::write(sub_dir.join("recolor_part.ron"), &s).unwrap();
-        match iceg::graph::load(
-            &dir.path().join("with_subgraph.ron"),
-            &[("tint".into(), "#00f".into())],
-        ) {
+        match iceg::graph::load(&dir.path().join("with_subgraph.ron"), &[("tint".into(), "#00f".into())]) {
             Ok(g) => assert!(!g.nodes.is_empty()),
             Err(e) => {
                 assert!(!e.diagnostics().is_empty());
@@ -663,15 +465,9 @@ fn mutated_graph_files_never_panic_the_loader() {
 
 #[test]
 fn errors_list_the_files_read_so_far() {
-    let path = Path::new(ROOT)
-        .join(FIXTURES)
-        .join("errors/subgraph_invalid.ron");
+    let path = Path::new(ROOT).join(FIXTURES).join("errors/subgraph_invalid.ron");
     let e = iceg::graph::load(&path, &[]).err().expect("invalid");
-    let names: Vec<String> = e
-        .files()
-        .iter()
-        .map(|f| f.file_name().unwrap().to_string_lossy().into_owned())
-        .collect();
+    let names: Vec<String> = e.files().iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
     assert_eq!(names, ["subgraph_invalid.ron", "broken.ron"]);
 }
 
@@ -682,26 +478,15 @@ fn non_utf8_graph_file_is_a_clear_error() {
     std::fs::write(&path, b"(nodes: { \"caf\xe9\": (kind: \"resize\") })").unwrap();
     let out = check(path.to_str().unwrap(), &[]);
     assert_eq!(out.code, 2);
-    let expected = format!(
-        "graph file {} is not UTF-8 (bad byte at offset 14)",
-        path.display()
-    );
+    let expected = format!("graph file {} is not UTF-8 (bad byte at offset 14)", path.display());
     assert!(out.stderr.contains(&expected), "{}", out.stderr);
 }
 
 #[test]
 fn output_path_that_would_overwrite_an_input_or_the_graph() {
     let g = err("overwrites_input");
-    let out = assert_invalid(
-        &g,
-        &[],
-        &format!("{g}:5:86"),
-        "output path of `save` would overwrite what the graph reads",
-    );
+    let out =
+        assert_invalid(&g, &[], &format!("{g}:5:86"), "output path of `save` would overwrite what the graph reads");
     assert!(out.stderr.contains("is the input of `photo`"), "{}", out.stderr);
-    assert!(
-        out.stderr.contains(&format!("[{g}:6:86]")) && out.stderr.contains("is the graph file"),
-        "{}",
-        out.stderr
-    );
+    assert!(out.stderr.contains(&format!("[{g}:6:86]")) && out.stderr.contains("is the graph file"), "{}", out.stderr);
 }

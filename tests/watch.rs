@@ -34,8 +34,7 @@ impl Watcher {
         std::thread::spawn(move || {
             for line in BufReader::new(stdout).lines() {
                 let line = line.unwrap();
-                let v = serde_json::from_str(&line)
-                    .unwrap_or_else(|e| panic!("not JSON ({e}): {line}"));
+                let v = serde_json::from_str(&line).unwrap_or_else(|e| panic!("not JSON ({e}): {line}"));
                 if tx.send(v).is_err() {
                     break;
                 }
@@ -119,19 +118,13 @@ fn watch_ignores_its_own_outputs_and_stops_when_stdin_closes() {
     let p = Project::new();
     p.png("in.png", 8, 1);
     // An output beside the graph, so the run writes into a watched folder.
-    p.write(
-        "g.ron",
-        &two_branch_graph("width: 4").replace("out/thumb.png", "thumb.png"),
-    );
+    p.write("g.ron", &two_branch_graph("width: 4").replace("out/thumb.png", "thumb.png"));
     let mut w = Watcher::start(&p, &[]);
     assert_eq!(ran(&w.next_run()), ALL_SIX);
     assert!(p.path("thumb.png").exists());
     // Outputs, the cache and unrelated files change; none of that may trigger a run.
     std::fs::write(p.path("unrelated.txt"), b"x").unwrap();
-    assert!(
-        w.lines.recv_timeout(Duration::from_millis(800)).is_err(),
-        "no re-run without a relevant change"
-    );
+    assert!(w.lines.recv_timeout(Duration::from_millis(800)).is_err(), "no re-run without a relevant change");
     drop(w.child.stdin.take());
     assert_eq!(w.wait_exit(), 0);
 }
@@ -145,10 +138,7 @@ fn watch_keeps_watching_with_stdin_from_dev_null() {
     let mut w = Watcher::start_with_stdin(&p, &["--max-runs", "2"], Stdio::null());
     assert_eq!(ran(&w.next_run()), ALL_SIX);
     std::thread::sleep(Duration::from_millis(300));
-    assert!(
-        w.child.try_wait().unwrap().is_none(),
-        "iceg watch quit on its own after the first run"
-    );
+    assert!(w.child.try_wait().unwrap().is_none(), "iceg watch quit on its own after the first run");
     p.png("in.png", 8, 9);
     assert!(ran(&w.next_run()).contains(&"photo".to_string()));
     assert_eq!(w.wait_exit(), 0);

@@ -26,13 +26,8 @@ pub enum ArtifactType {
 }
 
 impl ArtifactType {
-    pub const ALL: [ArtifactType; 5] = [
-        ArtifactType::Image,
-        ArtifactType::ImageSet,
-        ArtifactType::Json,
-        ArtifactType::Splat,
-        ArtifactType::ViewSet,
-    ];
+    pub const ALL: [ArtifactType; 5] =
+        [ArtifactType::Image, ArtifactType::ImageSet, ArtifactType::Json, ArtifactType::Splat, ArtifactType::ViewSet];
 
     pub fn name(self) -> &'static str {
         match self {

@@ -4,16 +4,16 @@
 
 pub mod artifact;
 pub mod atomic_file;
+pub mod kinds;
 pub mod node;
 pub mod params;
-pub mod value;
 pub mod registry;
-pub mod kinds;
+pub mod value;
 
-pub mod imaging;
-pub mod splat;
 pub mod camera;
+pub mod imaging;
 pub mod raster;
+pub mod splat;
 pub mod train;
 
 pub use artifact::{Artifact, ArtifactType};

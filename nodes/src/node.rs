@@ -182,10 +182,7 @@ impl<N: Node> NodeKind for Kind<N> {
         Ok(ParsedParams { canonical, typed: Box::new(typed) })
     }
     fn run(&self, params: &ParsedParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
-        let typed = params
-            .typed
-            .downcast_ref::<N::Params>()
-            .context("params were parsed by a different kind")?;
+        let typed = params.typed.downcast_ref::<N::Params>().context("params were parsed by a different kind")?;
         N::run(typed, inputs, ctx)
     }
 }

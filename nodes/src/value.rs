@@ -66,10 +66,7 @@ pub struct ParamError {
 
 impl ParamError {
     pub fn new(span: Option<Span>, message: impl Into<String>) -> Self {
-        ParamError {
-            span,
-            message: message.into(),
-        }
+        ParamError { span, message: message.into() }
     }
 
     /// An error about one field of a struct-like value (span of that field's value if present).
@@ -82,10 +79,7 @@ impl ParamError {
                 .or(Some(value.span)),
             _ => Some(value.span),
         };
-        ParamError {
-            span,
-            message: message.into(),
-        }
+        ParamError { span, message: message.into() }
     }
 
     fn or_span(mut self, span: Span) -> Self {
@@ -173,10 +167,7 @@ impl Value {
     /// The value of field `name` of a struct-like value.
     pub fn field(&self, name: &str) -> Option<&Value> {
         match &self.kind {
-            ValueKind::Map(entries) => entries
-                .iter()
-                .find(|(k, _)| k.as_str() == Some(name))
-                .map(|(_, v)| v),
+            ValueKind::Map(entries) => entries.iter().find(|(k, _)| k.as_str() == Some(name)).map(|(_, v)| v),
             _ => None,
         }
     }
@@ -187,9 +178,7 @@ impl Value {
             ValueKind::Unit => J::Null,
             ValueKind::Bool(b) => J::Bool(*b),
             ValueKind::Int(i) => J::from(*i),
-            ValueKind::Float(f) => serde_json::Number::from_f64(*f)
-                .map(J::Number)
-                .unwrap_or(J::Null),
+            ValueKind::Float(f) => serde_json::Number::from_f64(*f).map(J::Number).unwrap_or(J::Null),
             ValueKind::Str(s) => J::String(s.clone()),
             ValueKind::List(items) => J::Array(items.iter().map(Value::to_json).collect()),
             ValueKind::Map(entries) => J::Object(
@@ -225,10 +214,7 @@ pub fn from_value<T: DeserializeOwned>(value: &Value) -> Result<T, ParamError> {
     T::deserialize(value).map_err(|e| e.or_span(value.span))
 }
 
-fn in_span<'de, S: DeserializeSeed<'de>>(
-    seed: S,
-    value: &'de Value,
-) -> Result<S::Value, ParamError> {
+fn in_span<'de, S: DeserializeSeed<'de>>(seed: S, value: &'de Value) -> Result<S::Value, ParamError> {
     seed.deserialize(value).map_err(|e| e.or_span(value.span))
 }
 
@@ -238,10 +224,7 @@ struct SeqAccess<'a> {
 
 impl<'de> de::SeqAccess<'de> for SeqAccess<'de> {
     type Error = ParamError;
-    fn next_element_seed<S: DeserializeSeed<'de>>(
-        &mut self,
-        seed: S,
-    ) -> Result<Option<S::Value>, ParamError> {
+    fn next_element_seed<S: DeserializeSeed<'de>>(&mut self, seed: S) -> Result<Option<S::Value>, ParamError> {
         self.items.next().map(|v| in_span(seed, v)).transpose()
     }
     fn size_hint(&self) -> Option<usize> {
@@ -256,10 +239,7 @@ struct MapAccess<'a> {
 
 impl<'de> de::MapAccess<'de> for MapAccess<'de> {
     type Error = ParamError;
-    fn next_key_seed<K: DeserializeSeed<'de>>(
-        &mut self,
-        seed: K,
-    ) -> Result<Option<K::Value>, ParamError> {
+    fn next_key_seed<K: DeserializeSeed<'de>>(&mut self, seed: K) -> Result<Option<K::Value>, ParamError> {
         match self.entries.next() {
             None => Ok(None),
             Some((k, v)) => {
@@ -268,14 +248,8 @@ impl<'de> de::MapAccess<'de> for MapAccess<'de> {
             }
         }
     }
-    fn next_value_seed<V: DeserializeSeed<'de>>(
-        &mut self,
-        seed: V,
-    ) -> Result<V::Value, ParamError> {
-        let v = self
-            .value
-            .take()
-            .ok_or_else(|| ParamError::new(None, "map value requested before its key"))?;
+    fn next_value_seed<V: DeserializeSeed<'de>>(&mut self, seed: V) -> Result<V::Value, ParamError> {
+        let v = self.value.take().ok_or_else(|| ParamError::new(None, "map value requested before its key"))?;
         in_span(seed, v)
     }
     fn size_hint(&self) -> Option<usize> {
@@ -292,10 +266,7 @@ struct EnumAccess<'a> {
 impl<'de> de::EnumAccess<'de> for EnumAccess<'de> {
     type Error = ParamError;
     type Variant = &'de Value;
-    fn variant_seed<V: DeserializeSeed<'de>>(
-        self,
-        seed: V,
-    ) -> Result<(V::Value, &'de Value), ParamError> {
+    fn variant_seed<V: DeserializeSeed<'de>>(self, seed: V) -> Result<(V::Value, &'de Value), ParamError> {
         Ok((in_span(seed, self.variant)?, self.value))
     }
 }
@@ -307,24 +278,14 @@ impl<'de> de::VariantAccess<'de> for &'de Value {
             ValueKind::Unit => Ok(()),
             _ => Err(ParamError::new(
                 Some(self.span),
-                format!(
-                    "expected no data for a unit variant, found {}",
-                    self.kind.describe()
-                ),
+                format!("expected no data for a unit variant, found {}", self.kind.describe()),
             )),
         }
     }
-    fn newtype_variant_seed<T: DeserializeSeed<'de>>(
-        self,
-        seed: T,
-    ) -> Result<T::Value, ParamError> {
+    fn newtype_variant_seed<T: DeserializeSeed<'de>>(self, seed: T) -> Result<T::Value, ParamError> {
         in_span(seed, self)
     }
-    fn tuple_variant<V: Visitor<'de>>(
-        self,
-        _len: usize,
-        visitor: V,
-    ) -> Result<V::Value, ParamError> {
+    fn tuple_variant<V: Visitor<'de>>(self, _len: usize, visitor: V) -> Result<V::Value, ParamError> {
         de::Deserializer::deserialize_seq(self, visitor)
     }
     fn struct_variant<V: Visitor<'de>>(
@@ -372,13 +333,8 @@ impl<'de> de::Deserializer<'de> for &'de Value {
             ValueKind::Int(i) => visitor.visit_i64(*i),
             ValueKind::Float(f) => visitor.visit_f64(*f),
             ValueKind::Str(s) => visitor.visit_str(s),
-            ValueKind::List(items) => visitor.visit_seq(SeqAccess {
-                items: items.iter(),
-            }),
-            ValueKind::Map(entries) => visitor.visit_map(MapAccess {
-                entries: entries.iter(),
-                value: None,
-            }),
+            ValueKind::List(items) => visitor.visit_seq(SeqAccess { items: items.iter() }),
+            ValueKind::Map(entries) => visitor.visit_map(MapAccess { entries: entries.iter(), value: None }),
         }
     }
 
@@ -427,11 +383,7 @@ impl<'de> de::Deserializer<'de> for &'de Value {
             _ => invalid(self, &visitor),
         }
     }
-    fn deserialize_unit_struct<V: Visitor<'de>>(
-        self,
-        _name: &'static str,
-        visitor: V,
-    ) -> Result<V::Value, ParamError> {
+    fn deserialize_unit_struct<V: Visitor<'de>>(self, _name: &'static str, visitor: V) -> Result<V::Value, ParamError> {
         self.deserialize_unit(visitor)
     }
     fn deserialize_newtype_struct<V: Visitor<'de>>(
@@ -443,18 +395,12 @@ impl<'de> de::Deserializer<'de> for &'de Value {
     }
     fn deserialize_seq<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, ParamError> {
         match &self.kind {
-            ValueKind::List(items) => visitor.visit_seq(SeqAccess {
-                items: items.iter(),
-            }),
+            ValueKind::List(items) => visitor.visit_seq(SeqAccess { items: items.iter() }),
             ValueKind::Unit => visitor.visit_seq(SeqAccess { items: [].iter() }),
             _ => invalid(self, &visitor),
         }
     }
-    fn deserialize_tuple<V: Visitor<'de>>(
-        self,
-        _len: usize,
-        visitor: V,
-    ) -> Result<V::Value, ParamError> {
+    fn deserialize_tuple<V: Visitor<'de>>(self, _len: usize, visitor: V) -> Result<V::Value, ParamError> {
         self.deserialize_seq(visitor)
     }
     fn deserialize_tuple_struct<V: Visitor<'de>>(
@@ -467,15 +413,9 @@ impl<'de> de::Deserializer<'de> for &'de Value {
     }
     fn deserialize_map<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, ParamError> {
         match &self.kind {
-            ValueKind::Map(entries) => visitor.visit_map(MapAccess {
-                entries: entries.iter(),
-                value: None,
-            }),
+            ValueKind::Map(entries) => visitor.visit_map(MapAccess { entries: entries.iter(), value: None }),
             // `()` is an empty struct: `params: ()`.
-            ValueKind::Unit => visitor.visit_map(MapAccess {
-                entries: [].iter(),
-                value: None,
-            }),
+            ValueKind::Unit => visitor.visit_map(MapAccess { entries: [].iter(), value: None }),
             _ => invalid(self, &visitor),
         }
     }
@@ -494,13 +434,12 @@ impl<'de> de::Deserializer<'de> for &'de Value {
         visitor: V,
     ) -> Result<V::Value, ParamError> {
         match &self.kind {
-            ValueKind::Str(s) => visitor
-                .visit_enum(s.as_str().into_deserializer())
-                .map_err(|e: ParamError| e.or_span(self.span)),
-            ValueKind::Map(entries) if entries.len() == 1 => visitor.visit_enum(EnumAccess {
-                variant: &entries[0].0,
-                value: &entries[0].1,
-            }),
+            ValueKind::Str(s) => {
+                visitor.visit_enum(s.as_str().into_deserializer()).map_err(|e: ParamError| e.or_span(self.span))
+            }
+            ValueKind::Map(entries) if entries.len() == 1 => {
+                visitor.visit_enum(EnumAccess { variant: &entries[0].0, value: &entries[0].1 })
+            }
             _ => invalid(self, &visitor),
         }
     }
@@ -567,27 +506,15 @@ mod tests {
             (key("scale", 7), v(ValueKind::Int(2), 8)),
             (
                 key("list", 9),
-                Value::new(
-                    ValueKind::List(vec![v(ValueKind::Int(1), 10), v(ValueKind::Float(0.5), 11)]),
-                    s(9, 12),
-                ),
+                Value::new(ValueKind::List(vec![v(ValueKind::Int(1), 10), v(ValueKind::Float(0.5), 11)]), s(9, 12)),
             ),
         ]);
         let p: P = from_value(&value).unwrap();
         assert_eq!(
             p,
-            P {
-                width: 4,
-                height: Some(5),
-                filter: Filter::Lanczos3,
-                scale: Some(Meters(2.0)),
-                list: vec![1.0, 0.5]
-            }
+            P { width: 4, height: Some(5), filter: Filter::Lanczos3, scale: Some(Meters(2.0)), list: vec![1.0, 0.5] }
         );
-        let minimal = map(vec![
-            (key("width", 1), v(ValueKind::Int(4), 2)),
-            (key("height", 3), v(ValueKind::Unit, 4)),
-        ]);
+        let minimal = map(vec![(key("width", 1), v(ValueKind::Int(4), 2)), (key("height", 3), v(ValueKind::Unit, 4))]);
         let p: P = from_value(&minimal).unwrap();
         assert_eq!((p.height, p.filter, p.scale), (None, Filter::Nearest, None));
     }
@@ -601,30 +528,17 @@ mod tests {
 
         let negative = map(vec![(key("width", 1), v(ValueKind::Int(-3), 30))]);
         let e = from_value::<P>(&negative).unwrap_err();
-        assert_eq!(
-            (e.span, e.message.as_str()),
-            (Some(s(30, 31)), "expected u32, found integer `-3`")
-        );
+        assert_eq!((e.span, e.message.as_str()), (Some(s(30, 31)), "expected u32, found integer `-3`"));
 
-        let unknown = map(vec![
-            (key("width", 1), v(ValueKind::Int(1), 2)),
-            (key("heigth", 40), v(ValueKind::Int(1), 41)),
-        ]);
+        let unknown =
+            map(vec![(key("width", 1), v(ValueKind::Int(1), 2)), (key("heigth", 40), v(ValueKind::Int(1), 41))]);
         let e = from_value::<P>(&unknown).unwrap_err();
         assert_eq!(e.span, Some(s(40, 41)));
-        assert!(
-            e.message
-                .starts_with("unknown field `heigth`, did you mean `height`?"),
-            "{}",
-            e.message
-        );
+        assert!(e.message.starts_with("unknown field `heigth`, did you mean `height`?"), "{}", e.message);
 
         let missing = map(vec![]);
         let e = from_value::<P>(&missing).unwrap_err();
-        assert_eq!(
-            (e.span, e.message.as_str()),
-            (Some(s(0, 100)), "missing field `width`")
-        );
+        assert_eq!((e.span, e.message.as_str()), (Some(s(0, 100)), "missing field `width`"));
 
         let variant = map(vec![
             (key("width", 1), v(ValueKind::Int(1), 2)),
@@ -632,38 +546,18 @@ mod tests {
         ]);
         let e = from_value::<P>(&variant).unwrap_err();
         assert_eq!(e.span, Some(s(50, 51)));
-        assert!(
-            e.message
-                .contains("unknown variant `lanczos`, did you mean `lanczos3`?"),
-            "{}",
-            e.message
-        );
+        assert!(e.message.contains("unknown variant `lanczos`, did you mean `lanczos3`?"), "{}", e.message);
 
-        let list = Value::new(
-            ValueKind::List(vec![v(ValueKind::Int(1), 10), v(ValueKind::Bool(true), 60)]),
-            s(9, 70),
-        );
-        let in_list = map(vec![
-            (key("width", 1), v(ValueKind::Int(1), 2)),
-            (key("list", 9), list),
-        ]);
+        let list = Value::new(ValueKind::List(vec![v(ValueKind::Int(1), 10), v(ValueKind::Bool(true), 60)]), s(9, 70));
+        let in_list = map(vec![(key("width", 1), v(ValueKind::Int(1), 2)), (key("list", 9), list)]);
         let e = from_value::<P>(&in_list).unwrap_err();
-        assert_eq!(
-            (e.span, e.message.as_str()),
-            (Some(s(60, 61)), "expected f32, found boolean `true`")
-        );
+        assert_eq!((e.span, e.message.as_str()), (Some(s(60, 61)), "expected f32, found boolean `true`"));
     }
 
     #[test]
     fn maps_deserialise_with_value_keys() {
-        let m = map(vec![
-            (key("a", 1), v(ValueKind::Int(1), 2)),
-            (key("b", 3), v(ValueKind::Int(2), 4)),
-        ]);
+        let m = map(vec![(key("a", 1), v(ValueKind::Int(1), 2)), (key("b", 3), v(ValueKind::Int(2), 4))]);
         let got: std::collections::BTreeMap<String, i32> = from_value(&m).unwrap();
-        assert_eq!(
-            got.into_iter().collect::<Vec<_>>(),
-            vec![("a".into(), 1), ("b".into(), 2)]
-        );
+        assert_eq!(got.into_iter().collect::<Vec<_>>(), vec![("a".into(), 1), ("b".into(), 2)]);
     }
 }

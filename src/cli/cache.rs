@@ -60,10 +60,7 @@ pub fn run(cmd: CacheCommand) -> i32 {
     };
     let dir = at.dir();
     if !dir.is_dir() {
-        eprintln!(
-            "error: no cache at {} (run a graph first, or give --cache DIR)",
-            dir.display()
-        );
+        eprintln!("error: no cache at {} (run a graph first, or give --cache DIR)", dir.display());
         return 2;
     }
     let cache = match Cache::open(&dir, mode) {
@@ -85,9 +82,7 @@ pub fn run(cmd: CacheCommand) -> i32 {
                 human_size(r.bytes_kept)
             );
         }),
-        CacheCommand::Clean { .. } => cache
-            .clean()
-            .map(|()| println!("cleaned {}", cache.dir().display())),
+        CacheCommand::Clean { .. } => cache.clean().map(|()| println!("cleaned {}", cache.dir().display())),
     };
     match result {
         Ok(()) => 0,
@@ -102,16 +97,9 @@ fn ls(cache: &Cache, json: bool) -> anyhow::Result<()> {
     let entries = cache.list_entries()?;
     let now = SystemTime::now();
     for e in &entries {
-        let age = now
-            .duration_since(e.last_use)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
+        let age = now.duration_since(e.last_use).map(|d| d.as_secs()).unwrap_or(0);
         if json {
-            let last_use = e
-                .last_use
-                .duration_since(SystemTime::UNIX_EPOCH)
-                .map(|d| d.as_secs())
-                .unwrap_or(0);
+            let last_use = e.last_use.duration_since(SystemTime::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
             println!(
                 "{}",
                 json!({"key": e.key, "node": e.entry.node, "kind": e.entry.kind, "size": e.size, "last_use": last_use, "seconds": e.entry.seconds})
@@ -128,11 +116,7 @@ fn ls(cache: &Cache, json: bool) -> anyhow::Result<()> {
         }
     }
     if !json {
-        println!(
-            "{} entries, {} of objects",
-            entries.len(),
-            human_size(cache.objects_size()?)
-        );
+        println!("{} entries, {} of objects", entries.len(), human_size(cache.objects_size()?));
     }
     Ok(())
 }
@@ -149,15 +133,10 @@ pub fn parse_size(s: &str) -> Result<u64, String> {
         "g" | "gb" | "gib" => 1 << 30,
         "t" | "tb" | "tib" => 1 << 40,
         _ => {
-            return Err(format!(
-                "unknown size unit `{unit}` in `{s}` (use K, M, G or T)"
-            ));
+            return Err(format!("unknown size unit `{unit}` in `{s}` (use K, M, G or T)"));
         }
     };
-    let n: f64 = digits
-        .trim()
-        .parse()
-        .map_err(|_| format!("`{s}` is not a size like 2G, 500M or 1024"))?;
+    let n: f64 = digits.trim().parse().map_err(|_| format!("`{s}` is not a size like 2G, 500M or 1024"))?;
     if !(n.is_finite() && n >= 0.0) {
         return Err(format!("`{s}` is not a size"));
     }
@@ -172,11 +151,7 @@ fn human_size(b: u64) -> String {
         v /= 1024.0;
         u += 1;
     }
-    if u == 0 {
-        format!("{b} B")
-    } else {
-        format!("{v:.1} {}", UNITS[u])
-    }
+    if u == 0 { format!("{b} B") } else { format!("{v:.1} {}", UNITS[u]) }
 }
 
 fn human_age(secs: u64) -> String {

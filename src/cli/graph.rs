@@ -59,11 +59,7 @@ pub fn to_dot(graph: &FlatGraph, items: &[PlanItem]) -> String {
         };
         // A literal `\n` in a dot string is a line break.
         let label = format!("{}\\n{} ({tag})", dot_escape(&node.id), node.kind.name());
-        let _ = writeln!(
-            out,
-            "  {} [label=\"{label}\", fillcolor=\"{fill}\"];",
-            quote(&node.id)
-        );
+        let _ = writeln!(out, "  {} [label=\"{label}\", fillcolor=\"{fill}\"];", quote(&node.id));
     }
     for node in &graph.nodes {
         for link in &node.inputs {

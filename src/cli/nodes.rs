@@ -32,11 +32,7 @@ pub fn run(args: NodesArgs) -> i32 {
     }
     let described: Vec<J> = kinds.iter().map(|k| describe(k.as_ref())).collect();
     if args.json {
-        let doc = if args.kind.is_some() {
-            described[0].clone()
-        } else {
-            J::Array(described)
-        };
+        let doc = if args.kind.is_some() { described[0].clone() } else { J::Array(described) };
         println!("{}", serde_json::to_string_pretty(&doc).unwrap_or_default());
     } else {
         for (i, d) in described.iter().enumerate() {
@@ -78,11 +74,10 @@ pub fn describe(kind: &dyn NodeKind) -> J {
             if let Some(d) = prop.get("default") {
                 p["default"] = d.clone();
             }
-            let range: serde_json::Map<String, J> =
-                ["minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum"]
-                    .iter()
-                    .filter_map(|k| prop.get(*k).map(|v| (k.to_string(), v.clone())))
-                    .collect();
+            let range: serde_json::Map<String, J> = ["minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum"]
+                .iter()
+                .filter_map(|k| prop.get(*k).map(|v| (k.to_string(), v.clone())))
+                .collect();
             if !range.is_empty() {
                 p["range"] = J::Object(range);
             }
@@ -105,34 +100,23 @@ fn type_name(s: &J, defs: &J) -> String {
     if let Some(r) = s.get("$ref").and_then(J::as_str) {
         let name = r.rsplit('/').next().unwrap_or(r);
         return match defs.get(name) {
-            Some(def) if def.get("enum").is_some() || def.get("oneOf").is_some() => {
-                type_name(def, defs)
-            }
+            Some(def) if def.get("enum").is_some() || def.get("oneOf").is_some() => type_name(def, defs),
             _ => name.to_string(),
         };
     }
     if let Some(values) = s.get("enum").and_then(J::as_array) {
         return values
             .iter()
-            .map(|v| {
-                v.as_str()
-                    .map(str::to_string)
-                    .unwrap_or_else(|| v.to_string())
-            })
+            .map(|v| v.as_str().map(str::to_string).unwrap_or_else(|| v.to_string()))
             .collect::<Vec<_>>()
             .join("|");
     }
     if let Some(c) = s.get("const") {
-        return c
-            .as_str()
-            .map(str::to_string)
-            .unwrap_or_else(|| c.to_string());
+        return c.as_str().map(str::to_string).unwrap_or_else(|| c.to_string());
     }
     for key in ["anyOf", "oneOf"] {
         if let Some(alts) = s.get(key).and_then(J::as_array) {
-            let nullable = alts
-                .iter()
-                .any(|a| a.get("type").and_then(J::as_str) == Some("null"));
+            let nullable = alts.iter().any(|a| a.get("type").and_then(J::as_str) == Some("null"));
             let names: Vec<String> = alts
                 .iter()
                 .filter(|a| a.get("type").and_then(J::as_str) != Some("null"))
@@ -146,21 +130,12 @@ fn type_name(s: &J, defs: &J) -> String {
         (_, Some(iceg_nodes::params::INPUT_PATH_FORMAT)) => "input path".to_string(),
         (_, Some(iceg_nodes::params::OUTPUT_PATH_FORMAT)) => "output path".to_string(),
         (Some(J::String(t)), _) if t == "array" => {
-            format!(
-                "list of {}",
-                s.get("items")
-                    .map(|i| type_name(i, defs))
-                    .unwrap_or_else(|| "any".into())
-            )
+            format!("list of {}", s.get("items").map(|i| type_name(i, defs)).unwrap_or_else(|| "any".into()))
         }
         (Some(J::String(t)), _) => t.clone(),
         (Some(J::Array(ts)), _) => {
             let nullable = ts.iter().any(|t| t == "null");
-            let names: Vec<&str> = ts
-                .iter()
-                .filter_map(J::as_str)
-                .filter(|t| *t != "null")
-                .collect();
+            let names: Vec<&str> = ts.iter().filter_map(J::as_str).filter(|t| *t != "null").collect();
             format!("{}{}", names.join("|"), if nullable { "?" } else { "" })
         }
         _ => "any".to_string(),
@@ -168,12 +143,8 @@ fn type_name(s: &J, defs: &J) -> String {
 }
 
 fn human(d: &J) -> String {
-    let mut out = format!(
-        "{} (v{})\n  {}\n",
-        d["name"].as_str().unwrap_or(""),
-        d["version"],
-        d["doc"].as_str().unwrap_or("")
-    );
+    let mut out =
+        format!("{} (v{})\n  {}\n", d["name"].as_str().unwrap_or(""), d["version"], d["doc"].as_str().unwrap_or(""));
     for (title, key) in [("inputs", "inputs"), ("outputs", "outputs")] {
         let ports = d[key].as_array().cloned().unwrap_or_default();
         if ports.is_empty() {
@@ -181,11 +152,7 @@ fn human(d: &J) -> String {
         }
         out.push_str(&format!("  {title}:\n"));
         for p in ports {
-            let opt = if p.get("required") == Some(&J::Bool(false)) {
-                ", optional"
-            } else {
-                ""
-            };
+            let opt = if p.get("required") == Some(&J::Bool(false)) { ", optional" } else { "" };
             out.push_str(&format!(
                 "    {}: {}{opt} - {}\n",
                 p["name"].as_str().unwrap_or(""),
@@ -198,25 +165,13 @@ fn human(d: &J) -> String {
     if !params.is_empty() {
         out.push_str("  params:\n");
         for p in params {
-            let mut line = format!(
-                "    {}: {}",
-                p["name"].as_str().unwrap_or(""),
-                p["type"].as_str().unwrap_or("")
-            );
+            let mut line = format!("    {}: {}", p["name"].as_str().unwrap_or(""), p["type"].as_str().unwrap_or(""));
             if p["required"] == J::Bool(true) {
                 line.push_str(" (required)");
             }
             if let Some(r) = p.get("range") {
-                let lo = r
-                    .get("minimum")
-                    .or(r.get("exclusiveMinimum"))
-                    .map(J::to_string)
-                    .unwrap_or_default();
-                let hi = r
-                    .get("maximum")
-                    .or(r.get("exclusiveMaximum"))
-                    .map(J::to_string)
-                    .unwrap_or_default();
+                let lo = r.get("minimum").or(r.get("exclusiveMinimum")).map(J::to_string).unwrap_or_default();
+                let hi = r.get("maximum").or(r.get("exclusiveMaximum")).map(J::to_string).unwrap_or_default();
                 line.push_str(&format!(" [{lo}..{hi}]"));
             }
             if let Some(def) = p.get("default") {

@@ -29,10 +29,7 @@ pub fn run(args: PlanArgs) -> i32 {
             return 1;
         }
     };
-    let will_run = items
-        .iter()
-        .filter(|it| it.state == PlanState::WillRun)
-        .count();
+    let will_run = items.iter().filter(|it| it.state == PlanState::WillRun).count();
     for it in &items {
         let node = &graph.nodes[it.index];
         let reasons: Vec<String> = it.reasons.iter().map(|r| r.to_string()).collect();
@@ -45,23 +42,13 @@ pub fn run(args: PlanArgs) -> i32 {
                 "reasons": reasons,
             }));
         } else {
-            let state = if it.state == PlanState::Cached {
-                "cached"
-            } else {
-                "run"
-            };
-            let why = if reasons.is_empty() {
-                String::new()
-            } else {
-                format!(": {}", reasons.join("; "))
-            };
+            let state = if it.state == PlanState::Cached { "cached" } else { "run" };
+            let why = if reasons.is_empty() { String::new() } else { format!(": {}", reasons.join("; ")) };
             println!("{state:<7}{} ({}){why}", node.id, node.kind.name());
         }
     }
     if args.json {
-        json_line(
-            &json!({"event": "summary", "cached": items.len() - will_run, "will_run": will_run}),
-        );
+        json_line(&json!({"event": "summary", "cached": items.len() - will_run, "will_run": will_run}));
     } else {
         println!("{will_run} of {} nodes will run", items.len());
     }

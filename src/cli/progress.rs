@@ -12,10 +12,7 @@ use crate::exec::{ExecEvent, NodeEvent, Status, Summary};
 
 enum Mode {
     Json,
-    Bars {
-        multi: MultiProgress,
-        bars: HashMap<usize, ProgressBar>,
-    },
+    Bars { multi: MultiProgress, bars: HashMap<usize, ProgressBar> },
     Plain,
 }
 
@@ -39,17 +36,11 @@ impl Reporter {
         let mode = if json {
             Mode::Json
         } else if std::io::stderr().is_terminal() {
-            Mode::Bars {
-                multi: MultiProgress::with_draw_target(ProgressDrawTarget::stderr()),
-                bars: HashMap::new(),
-            }
+            Mode::Bars { multi: MultiProgress::with_draw_target(ProgressDrawTarget::stderr()), bars: HashMap::new() }
         } else {
             Mode::Plain
         };
-        Reporter {
-            mode,
-            running: HashMap::new(),
-        }
+        Reporter { mode, running: HashMap::new() }
     }
 
     pub fn is_json(&self) -> bool {
@@ -59,14 +50,7 @@ impl Reporter {
     pub fn event(&mut self, e: &ExecEvent) {
         match e {
             ExecEvent::Started { index, id, .. } => {
-                self.running.insert(
-                    *index,
-                    Running {
-                        id: id.clone(),
-                        total: 0,
-                        last_progress_line: None,
-                    },
-                );
+                self.running.insert(*index, Running { id: id.clone(), total: 0, last_progress_line: None });
             }
             ExecEvent::Steps { index, total } => {
                 if let Some(r) = self.running.get_mut(index) {
@@ -81,17 +65,9 @@ impl Reporter {
                 let node = self.running.get(index).map(|r| r.id.as_str());
                 json_line(&json!({"event": "log", "node": node, "message": message}))
             }
-            (
-                Mode::Json,
-                ExecEvent::Step {
-                    index,
-                    done,
-                    message,
-                },
-            ) => {
+            (Mode::Json, ExecEvent::Step { index, done, message }) => {
                 if let Some(r) = self.running.get_mut(index)
-                    && r.last_progress_line
-                        .is_none_or(|t| t.elapsed() >= PROGRESS_INTERVAL)
+                    && r.last_progress_line.is_none_or(|t| t.elapsed() >= PROGRESS_INTERVAL)
                 {
                     r.last_progress_line = Some(Instant::now());
                     json_line(&json!({
@@ -106,10 +82,7 @@ impl Reporter {
             (Mode::Json, _) => {}
             (Mode::Bars { multi, bars }, ExecEvent::Started { index, id, .. }) => {
                 let bar = multi.add(ProgressBar::new_spinner());
-                bar.set_style(
-                    ProgressStyle::with_template("{spinner} {prefix} {wide_msg} {elapsed}")
-                        .unwrap(),
-                );
+                bar.set_style(ProgressStyle::with_template("{spinner} {prefix} {wide_msg} {elapsed}").unwrap());
                 bar.set_prefix(id.clone());
                 bar.enable_steady_tick(Duration::from_millis(120));
                 bars.insert(*index, bar);
@@ -122,21 +95,10 @@ impl Reporter {
                     } else {
                         "{spinner} {prefix} [{bar:30}] {pos}/{len} {wide_msg} {elapsed}"
                     };
-                    bar.set_style(
-                        ProgressStyle::with_template(template)
-                            .unwrap()
-                            .progress_chars("=> "),
-                    );
+                    bar.set_style(ProgressStyle::with_template(template).unwrap().progress_chars("=> "));
                 }
             }
-            (
-                Mode::Bars { bars, .. },
-                ExecEvent::Step {
-                    index,
-                    done,
-                    message,
-                },
-            ) => {
+            (Mode::Bars { bars, .. }, ExecEvent::Step { index, done, message }) => {
                 if let Some(bar) = bars.get(index) {
                     bar.set_position(*done);
                     bar.set_message(message.clone());
@@ -214,13 +176,7 @@ pub fn summary_json(s: &Summary) -> serde_json::Value {
 }
 
 fn node_line(n: &NodeEvent) -> String {
-    let head = format!(
-        "{:<7}{} ({}) {:.2}s",
-        n.status.as_str(),
-        n.id,
-        n.kind,
-        n.seconds
-    );
+    let head = format!("{:<7}{} ({}) {:.2}s", n.status.as_str(), n.id, n.kind, n.seconds);
     match (n.status, &n.error) {
         (Status::Failed, Some(e)) => format!("{head}\n  error: {e}"),
         (Status::Ran, _) if !n.reasons.is_empty() => format!("{head}  [{}]", n.reasons.join("; ")),

@@ -38,15 +38,11 @@ pub struct RenderArgs {
 fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     if parts.len() != 3 {
-        return Err(format!(
-            "\"{s}\" is not R,G,B (three comma-separated numbers)"
-        ));
+        return Err(format!("\"{s}\" is not R,G,B (three comma-separated numbers)"));
     }
     let mut rgb = [0.0; 3];
     for (v, p) in rgb.iter_mut().zip(&parts) {
-        *v = p
-            .parse::<f32>()
-            .map_err(|_| format!("\"{p}\" is not a number"))?;
+        *v = p.parse::<f32>().map_err(|_| format!("\"{p}\" is not a number"))?;
         if !(0.0..=1.0).contains(v) {
             return Err(format!("{p} is outside 0..1"));
         }
@@ -69,37 +65,17 @@ pub fn run(args: RenderArgs) -> i32 {
 
 /// A frame name safe as a file name.
 fn file_stem(name: &str, index: usize) -> String {
-    let clean: String = name
-        .chars()
-        .map(|c| {
-            if c == '/' || c == '\\' || c.is_control() {
-                '_'
-            } else {
-                c
-            }
-        })
-        .collect();
-    if clean.is_empty() || clean == "." || clean == ".." {
-        index.to_string()
-    } else {
-        clean
-    }
+    let clean: String = name.chars().map(|c| if c == '/' || c == '\\' || c.is_control() { '_' } else { c }).collect();
+    if clean.is_empty() || clean == "." || clean == ".." { index.to_string() } else { clean }
 }
 
 fn render(args: &RenderArgs) -> Result<usize> {
     let (g, _) = splat::read(&args.splat)?;
-    let opts = DatasetOptions {
-        load_images: false,
-        ..Default::default()
-    };
+    let opts = DatasetOptions { load_images: false, ..Default::default() };
     let dataset = open_dataset(&args.cameras, &opts)
         .with_context(|| format!("cannot load cameras from {}", args.cameras.display()))?;
     let views = dataset.views;
-    ensure!(
-        !views.is_empty(),
-        "{} has no cameras",
-        args.cameras.display()
-    );
+    ensure!(!views.is_empty(), "{} has no cameras", args.cameras.display());
     let stems: Vec<String> = views.iter().enumerate().map(|(k, v)| file_stem(&v.name, k)).collect();
     let exts: &[&str] = if args.npy { &["png", "npy"] } else { &["png"] };
     let outputs: Vec<PathBuf> =
@@ -107,12 +83,8 @@ fn render(args: &RenderArgs) -> Result<usize> {
     let mut inputs = dataset.files;
     inputs.push(args.splat.clone());
     super::refuse_overwrite("--out", outputs.iter().map(PathBuf::as_path), &inputs)?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create folder {}", args.out.display()))?;
-    let settings = RenderSettings {
-        background: args.background.map(f64::from),
-        active_sh_degree: args.sh_degree,
-    };
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create folder {}", args.out.display()))?;
+    let settings = RenderSettings { background: args.background.map(f64::from), active_sh_degree: args.sh_degree };
     for (view, stem) in views.iter().zip(&stems) {
         let img = render_view(&g, view, &settings)?;
         write_image(&img, &args.out.join(format!("{stem}.png")), false)?;
@@ -131,10 +103,7 @@ pub fn write_npy(img: &Image, path: &Path) -> Result<()> {
     );
     // Magic (6) + version (2) + length (2) + dict + newline, padded to a multiple of 64.
     let unpadded = 10 + dict.len() + 1;
-    let header = format!(
-        "{dict}{}\n",
-        " ".repeat(unpadded.next_multiple_of(64) - unpadded)
-    );
+    let header = format!("{dict}{}\n", " ".repeat(unpadded.next_multiple_of(64) - unpadded));
     write_atomic(path, |w: &mut dyn Write| {
         w.write_all(b"\x93NUMPY\x01\x00")?;
         w.write_all(&(header.len() as u16).to_le_bytes())?;

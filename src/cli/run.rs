@@ -41,10 +41,7 @@ pub struct RunArgs {
 
 impl GraphSource {
     pub fn overrides(&self) -> Result<Vec<(String, String)>, String> {
-        self.set
-            .iter()
-            .map(|s| crate::graph::parse_override(s).map_err(|e| format!("--set {s}: {e}")))
-            .collect()
+        self.set.iter().map(|s| crate::graph::parse_override(s).map_err(|e| format!("--set {s}: {e}"))).collect()
     }
 
     /// Load and validate the graph; on failure print diagnostics and give exit code 2.
@@ -60,9 +57,7 @@ impl GraphSource {
     }
 
     pub fn cache_dir(&self) -> PathBuf {
-        self.cache
-            .clone()
-            .unwrap_or_else(|| default_cache_dir(&self.graph))
+        self.cache.clone().unwrap_or_else(|| default_cache_dir(&self.graph))
     }
 
     /// Load the graph, parse `--force` against it and open the cache: what `run` and `plan` share.
@@ -84,11 +79,7 @@ impl GraphSource {
 
 /// `.iceg/` in the folder of the graph file.
 pub fn default_cache_dir(graph: &Path) -> PathBuf {
-    graph
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."))
-        .join(".iceg")
+    graph.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new(".")).join(".iceg")
 }
 
 /// `--force` values as a [`Force`]; an unknown node id is a usage error (exit 2).
@@ -102,16 +93,9 @@ pub fn parse_force(values: &[String], graph: &FlatGraph) -> Result<Force, i32> {
     let mut ids = HashSet::new();
     for v in values {
         let prefix = format!("{v}/");
-        if !graph
-            .nodes
-            .iter()
-            .any(|n| n.id == *v || n.id.starts_with(&prefix))
-        {
-            let best = graph
-                .nodes
-                .iter()
-                .map(|n| (strsim::jaro_winkler(v, &n.id), &n.id))
-                .max_by(|a, b| a.0.total_cmp(&b.0));
+        if !graph.nodes.iter().any(|n| n.id == *v || n.id.starts_with(&prefix)) {
+            let best =
+                graph.nodes.iter().map(|n| (strsim::jaro_winkler(v, &n.id), &n.id)).max_by(|a, b| a.0.total_cmp(&b.0));
             match best {
                 Some((score, id)) if score > 0.7 => {
                     eprintln!("error: --force {v}: no such node; did you mean `{id}`?")
@@ -138,9 +122,7 @@ pub fn execute_reported(
         for event in rx {
             reporter.event(&event);
         }
-        worker
-            .join()
-            .unwrap_or_else(|_| Err(anyhow::anyhow!("the executor panicked")))
+        worker.join().unwrap_or_else(|_| Err(anyhow::anyhow!("the executor panicked")))
     })
 }
 

@@ -77,8 +77,7 @@ impl Interest {
     /// Folders to watch: each file's parent (not recursive; editors replace
     /// files by rename), each input folder (recursive).
     fn watch_roots(&self) -> BTreeSet<(PathBuf, bool)> {
-        let mut roots: BTreeSet<(PathBuf, bool)> =
-            self.folders.iter().map(|d| (d.clone(), true)).collect();
+        let mut roots: BTreeSet<(PathBuf, bool)> = self.folders.iter().map(|d| (d.clone(), true)).collect();
         for f in &self.files {
             if let Some(parent) = f.parent()
                 && !self.folders.iter().any(|d| parent.starts_with(d))
@@ -96,10 +95,7 @@ fn absolute(p: &Path) -> PathBuf {
         return c;
     }
     let abs = std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
-    match (
-        abs.parent().and_then(|d| std::fs::canonicalize(d).ok()),
-        abs.file_name(),
-    ) {
+    match (abs.parent().and_then(|d| std::fs::canonicalize(d).ok()), abs.file_name()) {
         (Some(dir), Some(name)) => dir.join(name),
         _ => abs,
     }
@@ -113,34 +109,21 @@ pub fn run(args: WatchArgs) -> i32 {
     }
     let (tx, rx) = mpsc::channel::<Wake>();
     let fs_tx = tx.clone();
-    let debouncer = new_debouncer(
-        Duration::from_millis(args.debounce_ms),
-        None,
-        move |res: DebounceEventResult| {
-            let wake = match res {
-                Ok(events) => Wake::Changed(
-                    events
-                        .into_iter()
-                        .filter(|e| {
-                            matches!(
-                                e.event.kind,
-                                EventKind::Create(_) | EventKind::Modify(_) | EventKind::Remove(_)
-                            )
-                        })
-                        .flat_map(|e| e.event.paths.clone())
-                        .collect(),
-                ),
-                Err(errors) => Wake::WatchError(
-                    errors
-                        .iter()
-                        .map(|e| e.to_string())
-                        .collect::<Vec<_>>()
-                        .join("; "),
-                ),
-            };
-            let _ = fs_tx.send(wake);
-        },
-    );
+    let debouncer = new_debouncer(Duration::from_millis(args.debounce_ms), None, move |res: DebounceEventResult| {
+        let wake = match res {
+            Ok(events) => Wake::Changed(
+                events
+                    .into_iter()
+                    .filter(|e| {
+                        matches!(e.event.kind, EventKind::Create(_) | EventKind::Modify(_) | EventKind::Remove(_))
+                    })
+                    .flat_map(|e| e.event.paths.clone())
+                    .collect(),
+            ),
+            Err(errors) => Wake::WatchError(errors.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("; ")),
+        };
+        let _ = fs_tx.send(wake);
+    });
     let mut debouncer = match debouncer {
         Ok(d) => d,
         Err(e) => {
@@ -184,11 +167,7 @@ pub fn run(args: WatchArgs) -> i32 {
             let _ = debouncer.unwatch(&old.0);
         }
         for new in roots.difference(&watched) {
-            let mode = if new.1 {
-                RecursiveMode::Recursive
-            } else {
-                RecursiveMode::NonRecursive
-            };
+            let mode = if new.1 { RecursiveMode::Recursive } else { RecursiveMode::NonRecursive };
             if let Err(e) = debouncer.watch(&new.0, mode) {
                 eprintln!("warning: cannot watch {}: {e}", new.0.display());
             }
@@ -197,9 +176,7 @@ pub fn run(args: WatchArgs) -> i32 {
         match loaded {
             Ok(graph) => run_once(&args, &graph, &opts_base, runs),
             // The diagnostics are on stderr already.
-            Err(_) if args.json => {
-                json_line(&json!({"event": "invalid", "run": runs, "graph": args.source.graph}))
-            }
+            Err(_) if args.json => json_line(&json!({"event": "invalid", "run": runs, "graph": args.source.graph})),
             Err(_) => eprintln!("[run {runs}] graph is invalid; waiting for changes"),
         }
         if args.max_runs.is_some_and(|m| runs >= m) {
@@ -235,9 +212,7 @@ fn stdin_is_pipe() -> bool {
     let Ok(fd) = std::io::stdin().as_fd().try_clone_to_owned() else {
         return false;
     };
-    std::fs::File::from(fd)
-        .metadata()
-        .is_ok_and(|m| m.file_type().is_fifo() || m.file_type().is_socket())
+    std::fs::File::from(fd).metadata().is_ok_and(|m| m.file_type().is_fifo() || m.file_type().is_socket())
 }
 
 #[cfg(not(unix))]

@@ -83,8 +83,7 @@ impl Cache {
     pub fn open(dir: &Path, mode: LockMode) -> Result<Cache> {
         for sub in SUBDIRS {
             let p = dir.join(sub);
-            fs::create_dir_all(&p)
-                .with_context(|| format!("cannot create cache folder {}", p.display()))?;
+            fs::create_dir_all(&p).with_context(|| format!("cannot create cache folder {}", p.display()))?;
         }
         let lock_path = dir.join("lock");
         let lock = File::options()
@@ -120,10 +119,7 @@ impl Cache {
 
     fn fanout(&self, sub: &str, name: &str, suffix: &str) -> PathBuf {
         let split = name.len().min(2);
-        self.dir
-            .join(sub)
-            .join(&name[..split])
-            .join(format!("{}{suffix}", &name[split..]))
+        self.dir.join(sub).join(&name[..split]).join(format!("{}{suffix}", &name[split..]))
     }
 
     pub fn object_path(&self, hash: &str) -> PathBuf {
@@ -132,10 +128,7 @@ impl Cache {
 
     pub fn entry_path(&self, key: &str) -> PathBuf {
         let split = key.len().min(2);
-        self.dir
-            .join("entries")
-            .join(&key[..split])
-            .join(format!("{key}.json"))
+        self.dir.join("entries").join(&key[..split]).join(format!("{key}.json"))
     }
 
     /// Write `bytes` to `dest` via a synced temp file and a rename.
@@ -147,10 +140,7 @@ impl Cache {
     pub fn put_object(&self, artifact: &Artifact) -> Result<ObjectRef> {
         let bytes = artifact.to_bytes();
         let hash = blake3::hash(&bytes).to_hex().to_string();
-        let r = ObjectRef {
-            hash,
-            size: bytes.len() as u64,
-        };
+        let r = ObjectRef { hash, size: bytes.len() as u64 };
         if !self.object_ok(&r) {
             self.write_atomic(&self.object_path(&r.hash), &bytes)?;
         }
@@ -160,10 +150,7 @@ impl Cache {
     /// Store an artifact even if an object of that name exists (it was corrupt).
     pub fn replace_object(&self, artifact: &Artifact) -> Result<ObjectRef> {
         let bytes = artifact.to_bytes();
-        let r = ObjectRef {
-            hash: blake3::hash(&bytes).to_hex().to_string(),
-            size: bytes.len() as u64,
-        };
+        let r = ObjectRef { hash: blake3::hash(&bytes).to_hex().to_string(), size: bytes.len() as u64 };
         self.write_atomic(&self.object_path(&r.hash), &bytes)?;
         Ok(r)
     }
@@ -176,16 +163,10 @@ impl Cache {
     /// Read, verify and decode an object. Fails on a missing or corrupt one.
     pub fn load_object(&self, hash: &str) -> Result<Artifact> {
         let path = self.object_path(hash);
-        let bytes = fs::read(&path)
-            .with_context(|| format!("cannot read cache object {}", path.display()))?;
+        let bytes = fs::read(&path).with_context(|| format!("cannot read cache object {}", path.display()))?;
         let actual = blake3::hash(&bytes).to_hex();
-        ensure!(
-            actual.as_str() == hash,
-            "cache object {} is corrupt (content hash {actual})",
-            path.display()
-        );
-        Artifact::decode(&bytes)
-            .with_context(|| format!("cannot decode cache object {}", path.display()))
+        ensure!(actual.as_str() == hash, "cache object {} is corrupt (content hash {actual})", path.display());
+        Artifact::decode(&bytes).with_context(|| format!("cannot decode cache object {}", path.display()))
     }
 
     /// The entry under `key`, or None when absent or unreadable (a miss).
@@ -210,29 +191,15 @@ impl Cache {
     pub fn list_entries(&self) -> Result<Vec<EntryInfo>> {
         let mut out = Vec::new();
         for path in files_under(&self.dir.join("entries"))? {
-            let Some(key) = path
-                .file_stem()
-                .and_then(|s| s.to_str())
-                .map(str::to_string)
-            else {
+            let Some(key) = path.file_stem().and_then(|s| s.to_str()).map(str::to_string) else {
                 continue;
             };
-            let Some(entry) = fs::read(&path)
-                .ok()
-                .and_then(|b| serde_json::from_slice::<Entry>(&b).ok())
-            else {
+            let Some(entry) = fs::read(&path).ok().and_then(|b| serde_json::from_slice::<Entry>(&b).ok()) else {
                 continue;
             };
-            let last_use = fs::metadata(&path)
-                .and_then(|m| m.modified())
-                .unwrap_or(SystemTime::UNIX_EPOCH);
+            let last_use = fs::metadata(&path).and_then(|m| m.modified()).unwrap_or(SystemTime::UNIX_EPOCH);
             let size = entry.outputs.values().map(|o| o.size).sum();
-            out.push(EntryInfo {
-                key,
-                entry,
-                last_use,
-                size,
-            });
+            out.push(EntryInfo { key, entry, last_use, size });
         }
         out.sort_by(|a, b| b.last_use.cmp(&a.last_use).then_with(|| a.key.cmp(&b.key)));
         Ok(out)
@@ -240,11 +207,7 @@ impl Cache {
 
     /// Total bytes of stored objects.
     pub fn objects_size(&self) -> Result<u64> {
-        Ok(files_under(&self.dir.join("objects"))?
-            .iter()
-            .filter_map(|p| fs::metadata(p).ok())
-            .map(|m| m.len())
-            .sum())
+        Ok(files_under(&self.dir.join("objects"))?.iter().filter_map(|p| fs::metadata(p).ok()).map(|m| m.len()).sum())
     }
 
     /// Keep the most recently used entries whose objects fit in `max_bytes`,
@@ -259,12 +222,7 @@ impl Cache {
         // share kept objects (or have none), which cost nothing.
         let mut full = false;
         for info in self.list_entries()? {
-            let new: Vec<&ObjectRef> = info
-                .entry
-                .outputs
-                .values()
-                .filter(|o| !kept.contains(&o.hash))
-                .collect();
+            let new: Vec<&ObjectRef> = info.entry.outputs.values().filter(|o| !kept.contains(&o.hash)).collect();
             let extra: u64 = new.iter().map(|o| o.size).sum();
             full |= kept_bytes + extra > max_bytes;
             if !full || extra == 0 {
@@ -309,18 +267,15 @@ impl Cache {
 /// Write `dest` atomically using a temp file in `tmp_dir` (same file system).
 pub fn write_atomic_in(tmp_dir: &Path, dest: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(parent) = dest.parent() {
-        fs::create_dir_all(parent)
-            .with_context(|| format!("cannot create folder {}", parent.display()))?;
+        fs::create_dir_all(parent).with_context(|| format!("cannot create folder {}", parent.display()))?;
     }
     let mut tmp = tempfile::Builder::new()
         .prefix("w-")
         .tempfile_in(tmp_dir)
         .with_context(|| format!("cannot create a temp file in {}", tmp_dir.display()))?;
-    tmp.write_all(bytes)
-        .with_context(|| format!("cannot write {}", tmp.path().display()))?;
+    tmp.write_all(bytes).with_context(|| format!("cannot write {}", tmp.path().display()))?;
     tmp.as_file().sync_all()?;
-    tmp.persist(dest)
-        .with_context(|| format!("cannot rename into {}", dest.display()))?;
+    tmp.persist(dest).with_context(|| format!("cannot rename into {}", dest.display()))?;
     Ok(())
 }
 
@@ -340,10 +295,7 @@ fn files_under(root: &Path) -> Result<Vec<PathBuf>> {
         if !fan.file_type().is_ok_and(|t| t.is_dir()) {
             continue;
         }
-        for f in fs::read_dir(fan.path())
-            .with_context(|| format!("cannot list {}", fan.path().display()))?
-            .flatten()
-        {
+        for f in fs::read_dir(fan.path()).with_context(|| format!("cannot list {}", fan.path().display()))?.flatten() {
             if f.file_type().is_ok_and(|t| t.is_file()) {
                 out.push(f.path());
             }
@@ -360,11 +312,7 @@ fn clear_dir(dir: &Path) -> Result<usize> {
     };
     for item in items.flatten() {
         let p = item.path();
-        let r = if item.file_type().is_ok_and(|t| t.is_dir()) {
-            fs::remove_dir_all(&p)
-        } else {
-            fs::remove_file(&p)
-        };
+        let r = if item.file_type().is_ok_and(|t| t.is_dir()) { fs::remove_dir_all(&p) } else { fs::remove_file(&p) };
         r.with_context(|| format!("cannot remove {}", p.display()))?;
         n += 1;
     }
@@ -415,13 +363,7 @@ mod tests {
         let mut bytes = fs::read(&path).unwrap();
         *bytes.last_mut().unwrap() ^= 1;
         fs::write(&path, &bytes).unwrap();
-        assert!(
-            cache
-                .load_object(&r.hash)
-                .unwrap_err()
-                .to_string()
-                .contains("corrupt")
-        );
+        assert!(cache.load_object(&r.hash).unwrap_err().to_string().contains("corrupt"));
         fs::remove_file(&path).unwrap();
         assert!(!cache.object_ok(&r));
     }
@@ -445,19 +387,10 @@ mod tests {
         let old = cache.put_object(&image(0.1)).unwrap();
         let new = cache.put_object(&image(0.2)).unwrap();
         let orphan = cache.put_object(&image(0.3)).unwrap();
-        cache
-            .write_entry("aa01", &entry("old", old.clone()))
-            .unwrap();
-        cache
-            .write_entry("bb02", &entry("new", new.clone()))
-            .unwrap();
+        cache.write_entry("aa01", &entry("old", old.clone())).unwrap();
+        cache.write_entry("bb02", &entry("new", new.clone())).unwrap();
         let past = SystemTime::now() - std::time::Duration::from_secs(3600);
-        File::options()
-            .write(true)
-            .open(cache.entry_path("aa01"))
-            .unwrap()
-            .set_modified(past)
-            .unwrap();
+        File::options().write(true).open(cache.entry_path("aa01")).unwrap().set_modified(past).unwrap();
         fs::write(cache.tmp_dir().join("stale"), b"x").unwrap();
 
         let report = cache.gc(new.size).unwrap();
@@ -477,14 +410,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let run_a = Cache::open(dir.path(), LockMode::Shared).unwrap();
         let _run_b = Cache::open(dir.path(), LockMode::Shared).unwrap();
-        let probe = File::options()
-            .write(true)
-            .open(dir.path().join("lock"))
-            .unwrap();
-        assert!(
-            probe.try_lock().is_err(),
-            "exclusive lock must wait while runs hold it"
-        );
+        let probe = File::options().write(true).open(dir.path().join("lock")).unwrap();
+        assert!(probe.try_lock().is_err(), "exclusive lock must wait while runs hold it");
         assert!(probe.try_lock_shared().is_ok());
         probe.unlock().unwrap();
         drop(run_a);

@@ -38,24 +38,10 @@ pub struct NodeEvent {
 
 #[derive(Clone, Debug)]
 pub enum ExecEvent {
-    Started {
-        index: usize,
-        id: String,
-        reasons: Vec<String>,
-    },
-    Steps {
-        index: usize,
-        total: u64,
-    },
-    Step {
-        index: usize,
-        done: u64,
-        message: String,
-    },
-    Log {
-        index: usize,
-        message: String,
-    },
+    Started { index: usize, id: String, reasons: Vec<String> },
+    Steps { index: usize, total: u64 },
+    Step { index: usize, done: u64, message: String },
+    Log { index: usize, message: String },
     Finished(NodeEvent),
 }
 
@@ -77,23 +63,13 @@ pub struct NodeProgress {
 
 impl Progress for NodeProgress {
     fn set_steps(&self, total: u64) {
-        let _ = self.tx.send(ExecEvent::Steps {
-            index: self.index,
-            total,
-        });
+        let _ = self.tx.send(ExecEvent::Steps { index: self.index, total });
     }
     fn step(&self, done: u64, message: &str) {
-        let _ = self.tx.send(ExecEvent::Step {
-            index: self.index,
-            done,
-            message: message.to_string(),
-        });
+        let _ = self.tx.send(ExecEvent::Step { index: self.index, done, message: message.to_string() });
     }
     fn log(&self, message: &str) {
-        let _ = self.tx.send(ExecEvent::Log {
-            index: self.index,
-            message: message.to_string(),
-        });
+        let _ = self.tx.send(ExecEvent::Log { index: self.index, message: message.to_string() });
     }
 }
 

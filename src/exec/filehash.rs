@@ -48,10 +48,7 @@ impl FileHasher {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
             Err(e) => Some(format!("unreadable: {e}")),
             Ok(m) if m.is_dir() => Some(self.hash_dir(path)),
-            Ok(m) => Some(
-                self.hash_file(path, &m)
-                    .unwrap_or_else(|e| format!("unreadable: {e}")),
-            ),
+            Ok(m) => Some(self.hash_file(path, &m).unwrap_or_else(|e| format!("unreadable: {e}"))),
         }
     }
 
@@ -76,15 +73,9 @@ impl FileHasher {
         }
         files.sort_by(|a, b| a.0.cmp(&b.0));
         for (p, meta) in files {
-            let rel = p
-                .strip_prefix(root)
-                .unwrap_or(&p)
-                .to_string_lossy()
-                .into_owned();
+            let rel = p.strip_prefix(root).unwrap_or(&p).to_string_lossy().into_owned();
             let hash = match meta {
-                Some(m) => self
-                    .hash_file(&p, &m)
-                    .unwrap_or_else(|e| format!("unreadable: {e}")),
+                Some(m) => self.hash_file(&p, &m).unwrap_or_else(|e| format!("unreadable: {e}")),
                 None => "unlistable".to_string(),
             };
             for part in [rel.as_bytes(), hash.as_bytes()] {
@@ -97,9 +88,7 @@ impl FileHasher {
 
     fn memo_path(&self, path: &Path) -> PathBuf {
         let id = blake3::hash(path.as_os_str().as_encoded_bytes()).to_hex();
-        self.memo_dir
-            .join(&id[..2])
-            .join(format!("{}.json", &id[2..]))
+        self.memo_dir.join(&id[..2]).join(format!("{}.json", &id[2..]))
     }
 
     fn hash_file(&self, path: &Path, meta: &fs::Metadata) -> std::io::Result<String> {
@@ -107,9 +96,7 @@ impl FileHasher {
         let memo_path = self.memo_path(path);
         let path_str = path.to_string_lossy();
         if let Some(stamp) = &stamp
-            && let Some(memo) = fs::read(&memo_path)
-                .ok()
-                .and_then(|b| serde_json::from_slice::<Memo>(&b).ok())
+            && let Some(memo) = fs::read(&memo_path).ok().and_then(|b| serde_json::from_slice::<Memo>(&b).ok())
             && memo.path == path_str
             && memo.stamp == *stamp
         {
@@ -117,17 +104,9 @@ impl FileHasher {
         }
         let hash = hash_contents(path)?;
         if let Some(stamp) = stamp
-            && meta.modified().is_ok_and(|t| {
-                SystemTime::now()
-                    .duration_since(t)
-                    .is_ok_and(|age| age > RACY_WINDOW)
-            })
+            && meta.modified().is_ok_and(|t| SystemTime::now().duration_since(t).is_ok_and(|age| age > RACY_WINDOW))
         {
-            let memo = Memo {
-                path: path_str.into_owned(),
-                stamp,
-                hash: hash.clone(),
-            };
+            let memo = Memo { path: path_str.into_owned(), stamp, hash: hash.clone() };
             if let Ok(bytes) = serde_json::to_vec(&memo) {
                 // A lost memo only costs a re-hash next time.
                 let _ = write_atomic_in(&self.tmp_dir, &memo_path, &bytes);
@@ -138,21 +117,12 @@ impl FileHasher {
 }
 
 fn stamp(meta: &fs::Metadata) -> Option<Stamp> {
-    let mtime_ns = meta
-        .modified()
-        .ok()?
-        .duration_since(SystemTime::UNIX_EPOCH)
-        .ok()?
-        .as_nanos();
+    let mtime_ns = meta.modified().ok()?.duration_since(SystemTime::UNIX_EPOCH).ok()?.as_nanos();
     #[cfg(unix)]
     let inode = std::os::unix::fs::MetadataExt::ino(meta);
     #[cfg(not(unix))]
     let inode = 0;
-    Some(Stamp {
-        size: meta.len(),
-        mtime_ns,
-        inode,
-    })
+    Some(Stamp { size: meta.len(), mtime_ns, inode })
 }
 
 /// blake3 of a file's bytes, streamed.
@@ -181,12 +151,7 @@ mod tests {
 
     fn age(path: &Path) {
         let past = SystemTime::now() - Duration::from_secs(60);
-        fs::File::options()
-            .write(true)
-            .open(path)
-            .unwrap()
-            .set_modified(past)
-            .unwrap();
+        fs::File::options().write(true).open(path).unwrap().set_modified(past).unwrap();
     }
 
     #[test]
@@ -207,10 +172,7 @@ mod tests {
         assert_eq!(h.hash_path(&f).unwrap(), "memo");
         // Any change of content (and so of mtime) is noticed.
         fs::write(&f, b"world").unwrap();
-        assert_eq!(
-            h.hash_path(&f).unwrap(),
-            blake3::hash(b"world").to_hex().as_str()
-        );
+        assert_eq!(h.hash_path(&f).unwrap(), blake3::hash(b"world").to_hex().as_str());
     }
 
     #[test]

@@ -88,61 +88,27 @@ mod tests {
     use serde_json::json;
 
     fn key(params: serde_json::Value, inputs: &[(&str, &str)], files: &[(&str, &str)]) -> String {
-        let inputs = inputs
-            .iter()
-            .map(|(a, b)| (a.to_string(), b.to_string()))
-            .collect();
-        let files = files
-            .iter()
-            .map(|(a, b)| (a.to_string(), b.to_string()))
-            .collect();
-        node_key(&KeyInputs {
-            kind: "resize",
-            version: 1,
-            params: &params,
-            inputs: &inputs,
-            files: &files,
-        })
+        let inputs = inputs.iter().map(|(a, b)| (a.to_string(), b.to_string())).collect();
+        let files = files.iter().map(|(a, b)| (a.to_string(), b.to_string())).collect();
+        node_key(&KeyInputs { kind: "resize", version: 1, params: &params, inputs: &inputs, files: &files })
     }
 
     #[test]
     fn canonical_json_sorts_keys_at_every_level() {
-        let a: serde_json::Value =
-            serde_json::from_str(r#"{"b":1,"a":{"y":[2,{"d":1,"c":0}],"x":null}}"#).unwrap();
-        assert_eq!(
-            canonical_json(&a),
-            r#"{"a":{"x":null,"y":[2,{"c":0,"d":1}]},"b":1}"#
-        );
+        let a: serde_json::Value = serde_json::from_str(r#"{"b":1,"a":{"y":[2,{"d":1,"c":0}],"x":null}}"#).unwrap();
+        assert_eq!(canonical_json(&a), r#"{"a":{"x":null,"y":[2,{"c":0,"d":1}]},"b":1}"#);
     }
 
     #[test]
     fn key_tracks_every_component() {
         let base = key(json!({"width": 4}), &[("image", "h1")], &[("/a.png", "f1")]);
-        assert_eq!(
-            base,
-            key(json!({"width": 4}), &[("image", "h1")], &[("/a.png", "f1")])
-        );
-        assert_ne!(
-            base,
-            key(json!({"width": 5}), &[("image", "h1")], &[("/a.png", "f1")])
-        );
-        assert_ne!(
-            base,
-            key(json!({"width": 4}), &[("image", "h2")], &[("/a.png", "f1")])
-        );
-        assert_ne!(
-            base,
-            key(json!({"width": 4}), &[("mask", "h1")], &[("/a.png", "f1")])
-        );
-        assert_ne!(
-            base,
-            key(json!({"width": 4}), &[("image", "h1")], &[("/a.png", "f2")])
-        );
+        assert_eq!(base, key(json!({"width": 4}), &[("image", "h1")], &[("/a.png", "f1")]));
+        assert_ne!(base, key(json!({"width": 5}), &[("image", "h1")], &[("/a.png", "f1")]));
+        assert_ne!(base, key(json!({"width": 4}), &[("image", "h2")], &[("/a.png", "f1")]));
+        assert_ne!(base, key(json!({"width": 4}), &[("mask", "h1")], &[("/a.png", "f1")]));
+        assert_ne!(base, key(json!({"width": 4}), &[("image", "h1")], &[("/a.png", "f2")]));
         assert_ne!(base, key(json!({"width": 4}), &[("image", "h1")], &[]));
         // Length prefixes keep field boundaries apart.
-        assert_ne!(
-            key(json!({}), &[("ab", "c")], &[]),
-            key(json!({}), &[("a", "bc")], &[])
-        );
+        assert_ne!(key(json!({}), &[("ab", "c")], &[]), key(json!({}), &[("a", "bc")], &[]));
     }
 }

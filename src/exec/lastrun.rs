@@ -35,10 +35,7 @@ fn record_path(cache: &Cache, graph: &Path) -> std::path::PathBuf {
 impl LastRun {
     /// The record for `graph`, empty when there is none or it is unreadable.
     pub fn load(cache: &Cache, graph: &Path) -> LastRun {
-        fs::read(record_path(cache, graph))
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok())
-            .unwrap_or_default()
+        fs::read(record_path(cache, graph)).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default()
     }
 
     /// Merge `nodes` into the stored record (re-read first, so a concurrent

@@ -62,17 +62,9 @@ pub fn plan(graph: &FlatGraph, cache: &Cache, force: Force) -> Result<Vec<PlanIt
                 match resolver.lookup(graph, node, &rec) {
                     Lookup::Hit(entry) => {
                         outputs[i] = Some(entry.outputs);
-                        PlanItem {
-                            index: i,
-                            state: PlanState::Cached,
-                            reasons: vec![],
-                        }
+                        PlanItem { index: i, state: PlanState::Cached, reasons: vec![] }
                     }
-                    Lookup::Miss(reasons) => PlanItem {
-                        index: i,
-                        state: PlanState::WillRun,
-                        reasons,
-                    },
+                    Lookup::Miss(reasons) => PlanItem { index: i, state: PlanState::WillRun, reasons },
                 }
             }
         };

@@ -68,11 +68,7 @@ impl fmt::Display for Reason {
 
 /// Explain a key miss by comparing what the key is made of now with the
 /// node's last record. `from` names the node feeding each input port.
-pub fn diff(
-    last: Option<&NodeRecord>,
-    now: &NodeRecord,
-    from: &dyn Fn(&str) -> String,
-) -> Vec<Reason> {
+pub fn diff(last: Option<&NodeRecord>, now: &NodeRecord, from: &dyn Fn(&str) -> String) -> Vec<Reason> {
     let Some(last) = last else {
         return vec![Reason::NeverRun];
     };
@@ -81,20 +77,13 @@ pub fn diff(
         return vec![Reason::NeverRun];
     }
     if last.version != now.version {
-        out.push(Reason::KindVersionChanged {
-            old: last.version,
-            new: now.version,
-        });
+        out.push(Reason::KindVersionChanged { old: last.version, new: now.version });
     }
     diff_json("", &last.params, &now.params, &mut out);
-    let ports: std::collections::BTreeSet<&String> =
-        last.inputs.keys().chain(now.inputs.keys()).collect();
+    let ports: std::collections::BTreeSet<&String> = last.inputs.keys().chain(now.inputs.keys()).collect();
     for port in ports {
         if last.inputs.get(port) != now.inputs.get(port) {
-            out.push(Reason::InputChanged {
-                port: port.clone(),
-                from: from(port),
-            });
+            out.push(Reason::InputChanged { port: port.clone(), from: from(port) });
         }
     }
     for (path, hash) in &now.files {
@@ -118,30 +107,13 @@ fn diff_json(path: &str, old: &serde_json::Value, new: &serde_json::Value, out: 
     if let (J::Object(a), J::Object(b)) = (old, new) {
         let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
         for k in keys {
-            let sub = if path.is_empty() {
-                k.clone()
-            } else {
-                format!("{path}.{k}")
-            };
+            let sub = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
             let null = J::Null;
-            diff_json(
-                &sub,
-                a.get(k).unwrap_or(&null),
-                b.get(k).unwrap_or(&null),
-                out,
-            );
+            diff_json(&sub, a.get(k).unwrap_or(&null), b.get(k).unwrap_or(&null), out);
         }
     } else if old != new {
-        let name = if path.is_empty() {
-            "params".to_string()
-        } else {
-            path.to_string()
-        };
-        out.push(Reason::ParamChanged {
-            name,
-            old: old.to_string(),
-            new: new.to_string(),
-        });
+        let name = if path.is_empty() { "params".to_string() } else { path.to_string() };
+        out.push(Reason::ParamChanged { name, old: old.to_string(), new: new.to_string() });
     }
 }
 
@@ -168,29 +140,10 @@ mod tests {
         let old = rec(json!({"width": 64, "filter": "triangle"}), "h1", "f1");
         assert_eq!(diff(None, &old, &from), vec![Reason::NeverRun]);
         let now = rec(json!({"width": 32, "filter": "triangle"}), "h2", "f2");
-        let reasons: Vec<String> = diff(Some(&old), &now, &from)
-            .iter()
-            .map(|r| r.to_string())
-            .collect();
-        assert_eq!(
-            reasons,
-            [
-                "param width: 64 -> 32",
-                "input image (from photo) changed",
-                "input file /a.png changed"
-            ]
-        );
+        let reasons: Vec<String> = diff(Some(&old), &now, &from).iter().map(|r| r.to_string()).collect();
+        assert_eq!(reasons, ["param width: 64 -> 32", "input image (from photo) changed", "input file /a.png changed"]);
         assert_eq!(diff(Some(&old), &old, &from), vec![Reason::NotInCache]);
-        let gone = rec(
-            json!({"width": 64, "filter": "triangle"}),
-            "h1",
-            MISSING_FILE,
-        );
-        assert_eq!(
-            diff(Some(&old), &gone, &from),
-            vec![Reason::InputFileMissing {
-                path: "/a.png".into()
-            }]
-        );
+        let gone = rec(json!({"width": 64, "filter": "triangle"}), "h1", MISSING_FILE);
+        assert_eq!(diff(Some(&old), &gone, &from), vec![Reason::InputFileMissing { path: "/a.png".into() }]);
     }
 }

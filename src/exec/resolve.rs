@@ -27,9 +27,7 @@ impl Force {
         match self {
             Force::None => false,
             Force::All => true,
-            Force::Nodes(ids) => {
-                ids.contains(id) || id.match_indices('/').any(|(i, _)| ids.contains(&id[..i]))
-            }
+            Force::Nodes(ids) => ids.contains(id) || id.match_indices('/').any(|(i, _)| ids.contains(&id[..i])),
         }
     }
 }
@@ -62,10 +60,7 @@ impl<'a> Resolver<'a> {
             .input_files
             .iter()
             .map(|p| {
-                let hash = self
-                    .hasher
-                    .hash_path(p)
-                    .unwrap_or_else(|| MISSING_FILE.to_string());
+                let hash = self.hasher.hash_path(p).unwrap_or_else(|| MISSING_FILE.to_string());
                 (stable_path(p), hash)
             })
             .collect();
@@ -80,21 +75,8 @@ impl<'a> Resolver<'a> {
         let params = with_stable_paths(&node.params.canonical, &spelled);
         let kind = node.kind.name();
         let version = node.kind.version();
-        let key = node_key(&KeyInputs {
-            kind,
-            version,
-            params: &params,
-            inputs: &inputs,
-            files: &files,
-        });
-        NodeRecord {
-            kind: kind.to_string(),
-            version,
-            key,
-            params,
-            inputs,
-            files,
-        }
+        let key = node_key(&KeyInputs { kind, version, params: &params, inputs: &inputs, files: &files });
+        NodeRecord { kind: kind.to_string(), version, key, params, inputs, files }
     }
 
     pub fn lookup(&self, graph: &FlatGraph, node: &NodeInstance, rec: &NodeRecord) -> Lookup {
@@ -112,14 +94,8 @@ impl<'a> Resolver<'a> {
             return Lookup::Miss(reason::diff(self.last.nodes.get(&node.id), rec, &from));
         };
         for port in node.kind.outputs() {
-            if !entry
-                .outputs
-                .get(port.name)
-                .is_some_and(|o| self.cache.object_ok(o))
-            {
-                return Lookup::Miss(vec![Reason::ObjectMissing {
-                    port: port.name.to_string(),
-                }]);
+            if !entry.outputs.get(port.name).is_some_and(|o| self.cache.object_ok(o)) {
+                return Lookup::Miss(vec![Reason::ObjectMissing { port: port.name.to_string() }]);
             }
         }
         for path in &node.output_files {
@@ -170,27 +146,15 @@ pub fn stable_path(path: &Path) -> String {
 
 /// `params` with every string that spells one of the node's file paths
 /// replaced by its stable form.
-fn with_stable_paths(
-    params: &serde_json::Value,
-    spelled: &HashMap<String, String>,
-) -> serde_json::Value {
+fn with_stable_paths(params: &serde_json::Value, spelled: &HashMap<String, String>) -> serde_json::Value {
     use serde_json::Value as J;
     match params {
         J::String(s) => match spelled.get(s) {
             Some(stable) => J::String(stable.clone()),
             None => params.clone(),
         },
-        J::Array(items) => J::Array(
-            items
-                .iter()
-                .map(|v| with_stable_paths(v, spelled))
-                .collect(),
-        ),
-        J::Object(map) => J::Object(
-            map.iter()
-                .map(|(k, v)| (k.clone(), with_stable_paths(v, spelled)))
-                .collect(),
-        ),
+        J::Array(items) => J::Array(items.iter().map(|v| with_stable_paths(v, spelled)).collect()),
+        J::Object(map) => J::Object(map.iter().map(|(k, v)| (k.clone(), with_stable_paths(v, spelled))).collect()),
         other => other.clone(),
     }
 }

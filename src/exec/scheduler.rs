@@ -30,18 +30,12 @@ pub struct RunOptions {
 
 impl Default for RunOptions {
     fn default() -> Self {
-        RunOptions {
-            jobs: default_jobs(),
-            force: Force::None,
-            keep_going: false,
-        }
+        RunOptions { jobs: default_jobs(), force: Force::None, keep_going: false }
     }
 }
 
 pub fn default_jobs() -> usize {
-    std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
+    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
 }
 
 /// State the worker threads share.
@@ -58,12 +52,7 @@ struct Shared<'a> {
 
 /// Run `graph`. Node failures are counted in the summary (and reported as
 /// events); an `Err` means the engine itself could not go on.
-pub fn execute(
-    graph: &FlatGraph,
-    cache: &Cache,
-    opts: &RunOptions,
-    tx: &Sender<ExecEvent>,
-) -> Result<Summary> {
+pub fn execute(graph: &FlatGraph, cache: &Cache, opts: &RunOptions, tx: &Sender<ExecEvent>) -> Result<Summary> {
     let t0 = Instant::now();
     let order = topo_order(graph)?;
     let n = graph.nodes.len();
@@ -90,13 +79,8 @@ pub fn execute(
     let jobs = opts.jobs.max(1);
 
     std::thread::scope(|scope| -> Result<()> {
-        let (done_tx, done_rx) =
-            mpsc::channel::<(usize, NodeRecord, Vec<String>, f64, Result<Entry>)>();
-        let mut ready: VecDeque<usize> = order
-            .iter()
-            .copied()
-            .filter(|&i| deps_left[i] == 0)
-            .collect();
+        let (done_tx, done_rx) = mpsc::channel::<(usize, NodeRecord, Vec<String>, f64, Result<Entry>)>();
+        let mut ready: VecDeque<usize> = order.iter().copied().filter(|&i| deps_left[i] == 0).collect();
         let mut to_run: VecDeque<(usize, NodeRecord, Vec<String>)> = VecDeque::new();
         let mut running = 0usize;
         let mut stop = false;
@@ -129,8 +113,7 @@ pub fn execute(
                 let node = &graph.nodes[i];
                 let inputs = {
                     let outs = shared.outputs.lock().unwrap();
-                    input_hashes(node, &outs)
-                        .with_context(|| format!("node {}: an input is unresolved", node.id))?
+                    input_hashes(node, &outs).with_context(|| format!("node {}: an input is unresolved", node.id))?
                 };
                 let rec = resolver.record(node, inputs);
                 match resolver.lookup(graph, node, &rec) {
@@ -139,15 +122,7 @@ pub fn execute(
                         shared.outputs.lock().unwrap()[i] = Some(entry.outputs);
                         records.insert(node.id.clone(), rec);
                         summary.cached += 1;
-                        send_finished(
-                            tx,
-                            i,
-                            node,
-                            Status::Cached,
-                            started.elapsed().as_secs_f64(),
-                            None,
-                            vec![],
-                        );
+                        send_finished(tx, i, node, Status::Cached, started.elapsed().as_secs_f64(), None, vec![]);
                         release(i, &mut deps_left, &mut ready);
                         done_with(i, &mut uses_left);
                     }
@@ -160,11 +135,8 @@ pub fn execute(
                 && running < jobs
                 && let Some((i, rec, reasons)) = to_run.pop_front()
             {
-                let _ = tx.send(ExecEvent::Started {
-                    index: i,
-                    id: graph.nodes[i].id.clone(),
-                    reasons: reasons.clone(),
-                });
+                let _ =
+                    tx.send(ExecEvent::Started { index: i, id: graph.nodes[i].id.clone(), reasons: reasons.clone() });
                 let done_tx = done_tx.clone();
                 let shared = &shared;
                 running += 1;
@@ -173,21 +145,14 @@ pub fn execute(
                     .spawn_scoped(scope, move || {
                         let started = Instant::now();
                         let result = shared.run_node(i, &rec.key);
-                        let _ = done_tx.send((
-                            i,
-                            rec,
-                            reasons,
-                            started.elapsed().as_secs_f64(),
-                            result,
-                        ));
+                        let _ = done_tx.send((i, rec, reasons, started.elapsed().as_secs_f64(), result));
                     })
                     .context("cannot start a worker thread")?;
             }
             if running == 0 {
                 break;
             }
-            let (i, rec, reasons, seconds, result) =
-                done_rx.recv().context("a worker thread vanished")?;
+            let (i, rec, reasons, seconds, result) = done_rx.recv().context("a worker thread vanished")?;
             running -= 1;
             done_with(i, &mut uses_left);
             let node = &graph.nodes[i];
@@ -201,15 +166,7 @@ pub fn execute(
                 }
                 Err(e) => {
                     summary.failed += 1;
-                    send_finished(
-                        tx,
-                        i,
-                        node,
-                        Status::Failed,
-                        seconds,
-                        Some(super::events::error_chain(&e)),
-                        reasons,
-                    );
+                    send_finished(tx, i, node, Status::Failed, seconds, Some(super::events::error_chain(&e)), reasons);
                     // Without keep_going nothing new starts; running nodes finish.
                     // With it, only this node's dependents never become ready.
                     stop |= !opts.keep_going;
@@ -221,10 +178,7 @@ pub fn execute(
 
     summary.skipped = n - summary.ran - summary.cached - summary.failed;
     // A null re-run changes no record: skip the write (and its fsync).
-    if records
-        .iter()
-        .any(|(id, r)| resolver.last.nodes.get(id) != Some(r))
-    {
+    if records.iter().any(|(id, r)| resolver.last.nodes.get(id) != Some(r)) {
         LastRun::update(cache, &graph.root, records).context("cannot record the last run")?;
     }
     summary.seconds = t0.elapsed().as_secs_f64();
@@ -259,23 +213,19 @@ impl Shared<'_> {
         let outputs = self.compute(i)?;
         let mut refs = BTreeMap::new();
         for (port, artifact) in outputs.map {
-            let r = self
-                .cache
-                .put_object(&artifact)
-                .with_context(|| format!("cannot store output {port}"))?;
+            let r = self.cache.put_object(&artifact).with_context(|| format!("cannot store output {port}"))?;
             if self.has_consumers[i] {
-                self.loaded
-                    .lock()
-                    .unwrap()
-                    .insert(r.hash.clone(), Arc::new(artifact));
+                self.loaded.lock().unwrap().insert(r.hash.clone(), Arc::new(artifact));
             }
             refs.insert(port, r);
         }
         let mut output_files = BTreeMap::new();
         for path in &node.output_files {
-            let hash = self.resolver.hasher.hash_path(path).with_context(|| {
-                format!("the node did not write its output file {}", path.display())
-            })?;
+            let hash = self
+                .resolver
+                .hasher
+                .hash_path(path)
+                .with_context(|| format!("the node did not write its output file {}", path.display()))?;
             output_files.insert(super::resolve::stable_path(path), hash);
         }
         let entry = Entry {
@@ -283,15 +233,10 @@ impl Shared<'_> {
             node: node.id.clone(),
             outputs: refs,
             output_files,
-            created: SystemTime::now()
-                .duration_since(SystemTime::UNIX_EPOCH)
-                .map(|d| d.as_secs())
-                .unwrap_or(0),
+            created: SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0),
             seconds: started.elapsed().as_secs_f64(),
         };
-        self.cache
-            .write_entry(key, &entry)
-            .context("cannot write the cache entry")?;
+        self.cache.write_entry(key, &entry).context("cannot write the cache entry")?;
         Ok(entry)
     }
 
@@ -301,26 +246,15 @@ impl Shared<'_> {
         let node = &self.graph.nodes[i];
         let mut inputs = Inputs::default();
         for link in &node.inputs {
-            inputs.insert(
-                link.port.clone(),
-                self.materialize(link.from, &link.from_port)?,
-            );
+            inputs.insert(link.port.clone(), self.materialize(link.from, &link.from_port)?);
         }
         let scratch = tempfile::Builder::new()
             .prefix("scratch-")
             .tempdir_in(self.cache.tmp_dir())
             .context("cannot create a scratch folder")?;
-        let progress = NodeProgress {
-            index: i,
-            tx: self.tx.clone(),
-        };
-        let ctx = RunContext {
-            progress: &progress,
-            scratch: scratch.path(),
-        };
-        let outputs = match catch_unwind(AssertUnwindSafe(|| {
-            node.kind.run(&node.params, &inputs, &ctx)
-        })) {
+        let progress = NodeProgress { index: i, tx: self.tx.clone() };
+        let ctx = RunContext { progress: &progress, scratch: scratch.path() };
+        let outputs = match catch_unwind(AssertUnwindSafe(|| node.kind.run(&node.params, &inputs, &ctx))) {
             Ok(r) => r?,
             Err(payload) => bail!("node panicked: {}", panic_message(payload.as_ref())),
         };
@@ -335,22 +269,14 @@ impl Shared<'_> {
         let r = self.outputs.lock().unwrap()[from]
             .as_ref()
             .and_then(|o| o.get(port).cloned())
-            .ok_or_else(|| {
-                anyhow!(
-                    "output {port} of {} is not available",
-                    self.graph.nodes[from].id
-                )
-            })?;
+            .ok_or_else(|| anyhow!("output {port} of {} is not available", self.graph.nodes[from].id))?;
         if let Some(a) = self.loaded.lock().unwrap().get(&r.hash) {
             return Ok(a.clone());
         }
         match self.cache.load_object(&r.hash) {
             Ok(a) => {
                 let a = Arc::new(a);
-                self.loaded
-                    .lock()
-                    .unwrap()
-                    .insert(r.hash.clone(), a.clone());
+                self.loaded.lock().unwrap().insert(r.hash.clone(), a.clone());
                 Ok(a)
             }
             Err(e) => {
@@ -360,12 +286,7 @@ impl Shared<'_> {
                     message: format!("{}; running {id} again", super::events::error_chain(&e)),
                 });
                 self.recompute(from)?;
-                self.loaded
-                    .lock()
-                    .unwrap()
-                    .get(&r.hash)
-                    .cloned()
-                    .ok_or_else(|| anyhow!("lost output {port} of {id}"))
+                self.loaded.lock().unwrap().get(&r.hash).cloned().ok_or_else(|| anyhow!("lost output {port} of {id}"))
             }
         }
     }
@@ -374,9 +295,7 @@ impl Shared<'_> {
     fn recompute(&self, i: usize) -> Result<()> {
         let node = &self.graph.nodes[i];
         let expected = self.outputs.lock().unwrap()[i].clone().unwrap_or_default();
-        let outputs = self
-            .compute(i)
-            .with_context(|| format!("re-running {}", node.id))?;
+        let outputs = self.compute(i).with_context(|| format!("re-running {}", node.id))?;
         for (port, artifact) in outputs.map {
             let r = self.cache.replace_object(&artifact)?;
             if expected.get(&port) != Some(&r) {
@@ -385,10 +304,7 @@ impl Shared<'_> {
                     node.id
                 );
             }
-            self.loaded
-                .lock()
-                .unwrap()
-                .insert(r.hash, Arc::new(artifact));
+            self.loaded.lock().unwrap().insert(r.hash, Arc::new(artifact));
         }
         Ok(())
     }
@@ -398,32 +314,15 @@ fn check_outputs(node: &NodeInstance, outputs: &Outputs) -> Result<()> {
     let declared = node.kind.outputs();
     for port in &declared {
         match outputs.map.get(port.name) {
-            None => bail!(
-                "kind {} did not produce its output {}",
-                node.kind.name(),
-                port.name
-            ),
+            None => bail!("kind {} did not produce its output {}", node.kind.name(), port.name),
             Some(a) if a.ty() != port.ty => {
-                bail!(
-                    "kind {} produced {} for output {}, declared {}",
-                    node.kind.name(),
-                    a.ty(),
-                    port.name,
-                    port.ty
-                )
+                bail!("kind {} produced {} for output {}, declared {}", node.kind.name(), a.ty(), port.name, port.ty)
             }
             Some(_) => {}
         }
     }
-    if let Some(extra) = outputs
-        .map
-        .keys()
-        .find(|k| !declared.iter().any(|p| p.name == k.as_str()))
-    {
-        bail!(
-            "kind {} produced undeclared output {extra}",
-            node.kind.name()
-        );
+    if let Some(extra) = outputs.map.keys().find(|k| !declared.iter().any(|p| p.name == k.as_str())) {
+        bail!("kind {} produced undeclared output {extra}", node.kind.name());
     }
     Ok(())
 }

@@ -12,18 +12,13 @@ use super::*;
 use crate::graph::model::{FlatGraph, InputLink, NodeInstance};
 
 fn v(kind: ValueKind) -> Value {
-    Value {
-        kind,
-        span: Span::default(),
-    }
+    Value { kind, span: Span::default() }
 }
 fn s(x: &str) -> Value {
     v(ValueKind::Str(x.to_string()))
 }
 fn map(fields: &[(&str, Value)]) -> Value {
-    v(ValueKind::Map(
-        fields.iter().map(|(k, x)| (s(k), x.clone())).collect(),
-    ))
+    v(ValueKind::Map(fields.iter().map(|(k, x)| (s(k), x.clone())).collect()))
 }
 
 fn node(
@@ -32,20 +27,14 @@ fn node(
     params: Value,
     inputs: &[(&str, usize)],
 ) -> NodeInstance {
-    let params = kind
-        .parse_params(&params)
-        .unwrap_or_else(|e| panic!("{id}: {e}"));
+    let params = kind.parse_params(&params).unwrap_or_else(|e| panic!("{id}: {e}"));
     NodeInstance {
         id: id.to_string(),
         kind,
         params,
         inputs: inputs
             .iter()
-            .map(|(port, from)| InputLink {
-                port: port.to_string(),
-                from: *from,
-                from_port: "image".to_string(),
-            })
+            .map(|(port, from)| InputLink { port: port.to_string(), from: *from, from_port: "image".to_string() })
             .collect(),
         input_files: vec![],
         output_files: vec![],
@@ -57,22 +46,12 @@ fn kind(name: &str) -> std::sync::Arc<dyn iceg_nodes::NodeKind> {
 }
 
 fn load(id: &str, path: &Path) -> NodeInstance {
-    let mut n = node(
-        id,
-        kind("load_image"),
-        map(&[("path", s(path.to_str().unwrap()))]),
-        &[],
-    );
+    let mut n = node(id, kind("load_image"), map(&[("path", s(path.to_str().unwrap()))]), &[]);
     n.input_files = vec![path.to_path_buf()];
     n
 }
 fn save(id: &str, path: &Path, from: usize) -> NodeInstance {
-    let mut n = node(
-        id,
-        kind("save_image"),
-        map(&[("path", s(path.to_str().unwrap()))]),
-        &[("image", from)],
-    );
+    let mut n = node(id, kind("save_image"), map(&[("path", s(path.to_str().unwrap()))]), &[("image", from)]);
     n.output_files = vec![path.to_path_buf()];
     n
 }
@@ -87,19 +66,10 @@ fn chain(dir: &Path, resize_params: Value) -> FlatGraph {
     let nodes = vec![
         load("photo", &dir.join("in.png")),
         node("small", kind("resize"), resize_params, &[("image", 0)]),
-        node(
-            "tinted",
-            kind("hsv_recolor"),
-            map(&[("color", s("#3060ff"))]),
-            &[("image", 1)],
-        ),
+        node("tinted", kind("hsv_recolor"), map(&[("color", s("#3060ff"))]), &[("image", 1)]),
         save("out", &dir.join("out/result.png"), 2),
     ];
-    FlatGraph {
-        root: dir.join("g.ron"),
-        files: vec![],
-        nodes,
-    }
+    FlatGraph { root: dir.join("g.ron"), files: vec![], nodes }
 }
 
 struct Run {
@@ -110,12 +80,7 @@ struct Run {
 
 impl Run {
     fn with(&self, status: Status) -> Vec<String> {
-        let mut ids: Vec<String> = self
-            .events
-            .iter()
-            .filter(|e| e.status == status)
-            .map(|e| e.id.clone())
-            .collect();
+        let mut ids: Vec<String> = self.events.iter().filter(|e| e.status == status).map(|e| e.id.clone()).collect();
         ids.sort();
         ids
     }
@@ -135,11 +100,7 @@ fn run(graph: &FlatGraph, cache_dir: &Path, opts: RunOptions) -> Run {
             _ => {}
         }
     }
-    Run {
-        summary,
-        events,
-        logs,
-    }
+    Run { summary, events, logs }
 }
 
 fn setup() -> (tempfile::TempDir, PathBuf) {
@@ -164,10 +125,7 @@ fn second_run_is_all_cached_and_writes_nothing_new() {
     let second = run(&g, &cache, RunOptions::default());
     assert_eq!(second.summary.ran, 0);
     assert_eq!(second.summary.cached, 4);
-    assert_eq!(
-        std::fs::read(dir.path().join("out/result.png")).unwrap(),
-        out
-    );
+    assert_eq!(std::fs::read(dir.path().join("out/result.png")).unwrap(), out);
 }
 
 #[test]
@@ -175,10 +133,7 @@ fn changed_param_reruns_downstream_only_and_early_cutoff_stops_identical_output(
     let (dir, cache) = setup();
     run(&chain(dir.path(), width(4)), &cache, RunOptions::default());
     // 8x8 input: width 4 alone gives height 4, so the output bytes are equal.
-    let same = map(&[
-        ("width", v(ValueKind::Int(4))),
-        ("height", v(ValueKind::Int(4))),
-    ]);
+    let same = map(&[("width", v(ValueKind::Int(4))), ("height", v(ValueKind::Int(4)))]);
     let r = run(&chain(dir.path(), same), &cache, RunOptions::default());
     assert_eq!(r.with(Status::Ran), ["small"]);
     assert_eq!(r.with(Status::Cached), ["out", "photo", "tinted"]);
@@ -204,27 +159,15 @@ fn changed_input_file_and_deleted_output_are_noticed() {
 #[test]
 fn plan_explains_why() {
     let (dir, cache_dir) = setup();
-    run(
-        &chain(dir.path(), width(4)),
-        &cache_dir,
-        RunOptions::default(),
-    );
+    run(&chain(dir.path(), width(4)), &cache_dir, RunOptions::default());
     let cache = Cache::open(&cache_dir, LockMode::Shared).unwrap();
     let g = chain(dir.path(), width(2));
     let items = plan(&g, &cache, Force::None).unwrap();
     let by_id = |id: &str| items.iter().find(|it| g.nodes[it.index].id == id).unwrap();
     assert_eq!(by_id("photo").state, PlanState::Cached);
     assert_eq!(by_id("small").reasons[0].to_string(), "param width: 4 -> 2");
-    assert_eq!(
-        by_id("tinted").reasons[0].to_string(),
-        "upstream will run: small"
-    );
-    let forced = plan(
-        &chain(dir.path(), width(4)),
-        &cache,
-        Force::Nodes(["tinted".to_string()].into()),
-    )
-    .unwrap();
+    assert_eq!(by_id("tinted").reasons[0].to_string(), "upstream will run: small");
+    let forced = plan(&chain(dir.path(), width(4)), &cache, Force::Nodes(["tinted".to_string()].into())).unwrap();
     let states: Vec<&str> = forced.iter().map(|it| it.state.as_str()).collect();
     assert_eq!(states, ["cached", "cached", "will_run", "will_run"]);
 }
@@ -232,31 +175,15 @@ fn plan_explains_why() {
 #[test]
 fn corrupt_cached_object_is_recomputed_when_needed() {
     let (dir, cache_dir) = setup();
-    run(
-        &chain(dir.path(), width(4)),
-        &cache_dir,
-        RunOptions::default(),
-    );
+    run(&chain(dir.path(), width(4)), &cache_dir, RunOptions::default());
     let clean = std::fs::read(dir.path().join("out/result.png")).unwrap();
     corrupt_all_objects(&cache_dir);
     std::fs::remove_file(dir.path().join("out/result.png")).unwrap();
-    let r = run(
-        &chain(dir.path(), width(4)),
-        &cache_dir,
-        RunOptions::default(),
-    );
+    let r = run(&chain(dir.path(), width(4)), &cache_dir, RunOptions::default());
     assert_eq!(r.summary.failed, 0, "{:?}", r.events);
     assert_eq!(r.with(Status::Ran), ["out"]);
-    assert_eq!(
-        std::fs::read(dir.path().join("out/result.png")).unwrap(),
-        clean
-    );
-    assert_eq!(
-        r.logs.len(),
-        3,
-        "each corrupt object on the way is reported: {:?}",
-        r.logs
-    );
+    assert_eq!(std::fs::read(dir.path().join("out/result.png")).unwrap(), clean);
+    assert_eq!(r.logs.len(), 3, "each corrupt object on the way is reported: {:?}", r.logs);
     assert!(r.logs[0].contains("corrupt"), "{:?}", r.logs);
 }
 
@@ -309,39 +236,19 @@ fn failures_and_panics_are_reported_and_keep_going_finishes_independent_branches
     let (dir, cache) = setup();
     let mut g = chain(dir.path(), width(4));
     g.nodes.push(load("missing", &dir.path().join("nope.png")));
-    g.nodes
-        .push(node("bad", Kind::<Panics>::shared(), map(&[]), &[]));
-    g.nodes
-        .push(node("after_bad", kind("resize"), width(2), &[("image", 5)]));
-    let opts = RunOptions {
-        keep_going: true,
-        ..RunOptions::default()
-    };
+    g.nodes.push(node("bad", Kind::<Panics>::shared(), map(&[]), &[]));
+    g.nodes.push(node("after_bad", kind("resize"), width(2), &[("image", 5)]));
+    let opts = RunOptions { keep_going: true, ..RunOptions::default() };
     let r = run(&g, &cache, opts.clone());
     assert_eq!(r.with(Status::Failed), ["bad", "missing"]);
     assert_eq!(r.with(Status::Ran), ["out", "photo", "small", "tinted"]);
     assert_eq!((r.summary.failed, r.summary.skipped), (2, 1));
-    let err = |id: &str| {
-        r.events
-            .iter()
-            .find(|e| e.id == id)
-            .unwrap()
-            .error
-            .clone()
-            .unwrap()
-    };
-    assert!(
-        err("bad").contains("panicked: boom in test kind"),
-        "{}",
-        err("bad")
-    );
+    let err = |id: &str| r.events.iter().find(|e| e.id == id).unwrap().error.clone().unwrap();
+    assert!(err("bad").contains("panicked: boom in test kind"), "{}", err("bad"));
     assert!(err("missing").contains("nope.png"), "{}", err("missing"));
     // What succeeded stays cached.
     let again = run(&g, &cache, opts);
-    assert_eq!(
-        again.with(Status::Cached),
-        ["out", "photo", "small", "tinted"]
-    );
+    assert_eq!(again.with(Status::Cached), ["out", "photo", "small", "tinted"]);
 }
 
 #[test]
@@ -349,21 +256,13 @@ fn without_keep_going_nothing_new_starts_after_a_failure() {
     let (dir, cache) = setup();
     let mut g = chain(dir.path(), width(4));
     // The failing node is first in dependency order and jobs = 1, so it fails before anything else starts.
-    g.nodes
-        .insert(0, node("bad", Kind::<Panics>::shared(), map(&[]), &[]));
+    g.nodes.insert(0, node("bad", Kind::<Panics>::shared(), map(&[]), &[]));
     for n in &mut g.nodes[1..] {
         for l in &mut n.inputs {
             l.from += 1;
         }
     }
-    let r = run(
-        &g,
-        &cache,
-        RunOptions {
-            jobs: 1,
-            ..RunOptions::default()
-        },
-    );
+    let r = run(&g, &cache, RunOptions { jobs: 1, ..RunOptions::default() });
     assert_eq!(r.with(Status::Failed), ["bad"]);
     assert!(r.summary.ran <= 1, "{:?}", r.summary);
     assert_eq!(r.summary.skipped, 5 - 1 - r.summary.ran);
@@ -383,10 +282,7 @@ impl Node for Counts {
         vec![Port::output("report", ArtifactType::Json, "done")]
     }
     fn run(_: &NoParams, _: &Inputs, ctx: &RunContext) -> anyhow::Result<Outputs> {
-        assert!(
-            ctx.scratch.is_dir() && std::fs::read_dir(ctx.scratch)?.next().is_none(),
-            "empty scratch folder"
-        );
+        assert!(ctx.scratch.is_dir() && std::fs::read_dir(ctx.scratch)?.next().is_none(), "empty scratch folder");
         std::fs::write(ctx.scratch.join("junk"), b"x")?;
         ctx.progress.set_steps(3);
         for i in 1..=3 {
@@ -413,26 +309,10 @@ fn progress_reaches_the_event_channel_and_scratch_is_removed() {
     let events: Vec<ExecEvent> = rx.into_iter().collect();
     assert!(matches!(&events[0], ExecEvent::Started { index: 0, id, .. } if id == "count"));
     assert!(matches!(events[1], ExecEvent::Steps { index: 0, total: 3 }));
-    let steps: Vec<u64> = events
-        .iter()
-        .filter_map(|e| {
-            if let ExecEvent::Step { done, .. } = e {
-                Some(*done)
-            } else {
-                None
-            }
-        })
-        .collect();
+    let steps: Vec<u64> =
+        events.iter().filter_map(|e| if let ExecEvent::Step { done, .. } = e { Some(*done) } else { None }).collect();
     assert_eq!(steps, [1, 2, 3]);
-    assert!(
-        events
-            .iter()
-            .any(|e| matches!(e, ExecEvent::Log { message, .. } if message == "counted"))
-    );
+    assert!(events.iter().any(|e| matches!(e, ExecEvent::Log { message, .. } if message == "counted")));
     assert!(matches!(events.last().unwrap(), ExecEvent::Finished(n) if n.status == Status::Ran));
-    assert_eq!(
-        std::fs::read_dir(cache.tmp_dir()).unwrap().count(),
-        0,
-        "scratch folder removed"
-    );
+    assert_eq!(std::fs::read_dir(cache.tmp_dir()).unwrap().count(), 0, "scratch folder removed");
 }

@@ -22,18 +22,11 @@ pub fn dag(graph: &FlatGraph) -> DiGraph<usize, ()> {
 pub fn topo_order(graph: &FlatGraph) -> Result<Vec<usize>> {
     for node in &graph.nodes {
         if let Some(l) = node.inputs.iter().find(|l| l.from >= graph.nodes.len()) {
-            bail!(
-                "node {} links to node index {} which does not exist",
-                node.id,
-                l.from
-            );
+            bail!("node {} links to node index {} which does not exist", node.id, l.from);
         }
     }
     match petgraph::algo::toposort(&dag(graph), None) {
         Ok(order) => Ok(order.into_iter().map(|ix| ix.index()).collect()),
-        Err(cycle) => bail!(
-            "graph has a cycle through node {}",
-            graph.nodes[cycle.node_id().index()].id
-        ),
+        Err(cycle) => bail!("graph has a cycle through node {}", graph.nodes[cycle.node_id().index()].id),
     }
 }

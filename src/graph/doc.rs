@@ -87,22 +87,14 @@ pub fn read(value: &Value, file: &Arc<SourceFile>, diags: &mut Vec<Diagnostic>) 
         match name {
             "params" => {
                 for (n, s, p) in r.string_map(v, "graph param", &[]).unwrap_or_default() {
-                    doc.params.push(Named {
-                        name: n.to_string(),
-                        name_span: s,
-                        value: p.clone(),
-                    });
+                    doc.params.push(Named { name: n.to_string(), name_span: s, value: p.clone() });
                 }
             }
             "inputs" => {
                 doc.inputs_key = Some(name_span);
                 for (n, s, ty) in r.string_map(v, "graph input", &[]).unwrap_or_default() {
                     if let Some(ty) = r.artifact_type(ty) {
-                        doc.inputs.push(Named {
-                            name: n.to_string(),
-                            name_span: s,
-                            value: ty,
-                        });
+                        doc.inputs.push(Named { name: n.to_string(), name_span: s, value: ty });
                     }
                 }
             }
@@ -119,11 +111,7 @@ pub fn read(value: &Value, file: &Arc<SourceFile>, diags: &mut Vec<Diagnostic>) 
             "outputs" => {
                 for (n, s, link) in r.string_map(v, "graph output", &[]).unwrap_or_default() {
                     if let Some(link) = r.link(link) {
-                        doc.outputs.push(Named {
-                            name: n.to_string(),
-                            name_span: s,
-                            value: link,
-                        });
+                        doc.outputs.push(Named { name: n.to_string(), name_span: s, value: link });
                     }
                 }
             }
@@ -132,9 +120,8 @@ pub fn read(value: &Value, file: &Arc<SourceFile>, diags: &mut Vec<Diagnostic>) 
     }
     if !has_nodes {
         r.diags.push(
-            Diagnostic::at(file, value.span, "this graph", "graph has no `nodes` field").with_help(
-                "a graph file is `( nodes: { \"id\": (kind: \"...\", params: (...)) } )`",
-            ),
+            Diagnostic::at(file, value.span, "this graph", "graph has no `nodes` field")
+                .with_help("a graph file is `( nodes: { \"id\": (kind: \"...\", params: (...)) } )`"),
         );
     }
     doc
@@ -142,8 +129,7 @@ pub fn read(value: &Value, file: &Arc<SourceFile>, diags: &mut Vec<Diagnostic>) 
 
 impl Reader<'_> {
     fn error(&mut self, span: Span, label: &str, message: String) {
-        self.diags
-            .push(Diagnostic::at(self.file, span, label, message));
+        self.diags.push(Diagnostic::at(self.file, span, label, message));
     }
 
     /// Entries of a map or struct with string keys. Duplicate keys are reported
@@ -172,13 +158,8 @@ impl Reader<'_> {
                 continue;
             };
             if !allowed.is_empty() && !allowed.contains(&name) {
-                let help =
-                    closest(name, allowed.iter().copied()).map(|c| format!("did you mean `{c}`?"));
-                let list = allowed
-                    .iter()
-                    .map(|a| format!("`{a}`"))
-                    .collect::<Vec<_>>()
-                    .join(", ");
+                let help = closest(name, allowed.iter().copied()).map(|c| format!("did you mean `{c}`?"));
+                let list = allowed.iter().map(|a| format!("`{a}`")).collect::<Vec<_>>().join(", ");
                 let d = Diagnostic::at(
                     self.file,
                     k.span,
@@ -189,13 +170,8 @@ impl Reader<'_> {
                 continue;
             }
             if let Some(&first) = seen.get(name) {
-                let d = Diagnostic::at(
-                    self.file,
-                    k.span,
-                    "defined again here",
-                    format!("duplicate {what} `{name}`"),
-                )
-                .with_label(first, "first defined here");
+                let d = Diagnostic::at(self.file, k.span, "defined again here", format!("duplicate {what} `{name}`"))
+                    .with_label(first, "first defined here");
                 self.diags.push(d);
                 continue;
             }
@@ -206,20 +182,13 @@ impl Reader<'_> {
     }
 
     fn node_id_ok(&mut self, id: &str, span: Span) -> bool {
-        let bad_char = id
-            .chars()
-            .find(|c| matches!(c, '.' | '/' | '$') || c.is_whitespace());
+        let bad_char = id.chars().find(|c| matches!(c, '.' | '/' | '$') || c.is_whitespace());
         let problem = if id.is_empty() {
             "node id is empty".to_string()
         } else if id == INPUTS_NODE {
-            format!(
-                "node id `{INPUTS_NODE}` is reserved (links `in.port` name a subgraph's inputs)"
-            )
+            format!("node id `{INPUTS_NODE}` is reserved (links `in.port` name a subgraph's inputs)")
         } else if let Some(c) = bad_char {
-            format!(
-                "node id `{id}` contains `{}`; ids may not contain `.`, `/`, `$` or spaces",
-                c.escape_debug()
-            )
+            format!("node id `{id}` contains `{}`; ids may not contain `.`, `/`, `$` or spaces", c.escape_debug())
         } else {
             return true;
         };
@@ -247,21 +216,14 @@ impl Reader<'_> {
                 "kind" => match fv.as_str() {
                     Some(k) => kind = Some((k.to_string(), fv.span)),
                     None => {
-                        let msg =
-                            format!("node kind must be a string, found {}", fv.kind.describe());
+                        let msg = format!("node kind must be a string, found {}", fv.kind.describe());
                         self.error(fv.span, "expected a string", msg)
                     }
                 },
                 "inputs" => {
-                    for (port, port_span, link) in
-                        self.string_map(fv, "input port", &[]).unwrap_or_default()
-                    {
+                    for (port, port_span, link) in self.string_map(fv, "input port", &[]).unwrap_or_default() {
                         if let Some(link) = self.link(link) {
-                            inputs.push(Named {
-                                name: port.to_string(),
-                                name_span: port_span,
-                                value: link,
-                            });
+                            inputs.push(Named { name: port.to_string(), name_span: port_span, value: link });
                         }
                     }
                 }
@@ -273,9 +235,7 @@ impl Reader<'_> {
                         if unique.len() != all.len() {
                             let entries = unique
                                 .into_iter()
-                                .map(|(k, s, v)| {
-                                    (Value::new(ValueKind::Str(k.into()), s), v.clone())
-                                })
+                                .map(|(k, s, v)| (Value::new(ValueKind::Str(k.into()), s), v.clone()))
                                 .collect();
                             params = Value::new(ValueKind::Map(entries), fv.span);
                         }
@@ -288,39 +248,21 @@ impl Reader<'_> {
             self.error(id_span, "this node", format!("node `{id}` has no `kind`"));
             return None;
         };
-        Some(NodeDoc {
-            id: id.to_string(),
-            id_span,
-            kind,
-            kind_span,
-            inputs,
-            params,
-        })
+        Some(NodeDoc { id: id.to_string(), id_span, kind, kind_span, inputs, params })
     }
 
     fn link(&mut self, v: &Value) -> Option<LinkRef> {
         let Some(text) = v.as_str() else {
-            let msg = format!(
-                "a link must be a string \"node.port\", found {}",
-                v.kind.describe()
-            );
+            let msg = format!("a link must be a string \"node.port\", found {}", v.kind.describe());
             self.error(v.span, "expected \"node.port\"", msg);
             return None;
         };
         match text.split_once('.') {
             Some((node, port)) if !node.is_empty() && !port.is_empty() && !port.contains('.') => {
-                Some(LinkRef {
-                    node: node.to_string(),
-                    port: port.to_string(),
-                    span: v.span,
-                })
+                Some(LinkRef { node: node.to_string(), port: port.to_string(), span: v.span })
             }
             _ => {
-                self.error(
-                    v.span,
-                    "expected \"node.port\"",
-                    format!("link \"{text}\" must be \"node.port\""),
-                );
+                self.error(v.span, "expected \"node.port\"", format!("link \"{text}\" must be \"node.port\""));
                 None
             }
         }
@@ -328,25 +270,15 @@ impl Reader<'_> {
 
     fn artifact_type(&mut self, v: &Value) -> Option<ArtifactType> {
         let names = ArtifactType::ALL.map(|t| t.name());
-        let found = v
-            .as_str()
-            .and_then(|s| ArtifactType::ALL.into_iter().find(|t| t.name() == s));
+        let found = v.as_str().and_then(|s| ArtifactType::ALL.into_iter().find(|t| t.name() == s));
         if found.is_none() {
-            let what = v
-                .as_str()
-                .map_or_else(|| v.kind.describe().to_string(), |s| format!("`{s}`"));
-            let help = v
-                .as_str()
-                .and_then(|s| closest(s, names))
-                .map(|c| format!("did you mean `{c}`?"));
+            let what = v.as_str().map_or_else(|| v.kind.describe().to_string(), |s| format!("`{s}`"));
+            let help = v.as_str().and_then(|s| closest(s, names)).map(|c| format!("did you mean `{c}`?"));
             let d = Diagnostic::at(
                 self.file,
                 v.span,
                 "unknown type",
-                format!(
-                    "unknown artifact type {what} (expected one of {})",
-                    names.join(", ")
-                ),
+                format!("unknown artifact type {what} (expected one of {})", names.join(", ")),
             );
             self.diags.push(d.with_help_opt(help));
         }

@@ -32,44 +32,25 @@ pub struct Diagnostic {
 impl Diagnostic {
     /// A problem that belongs to no file (for example a `--set` key).
     pub fn new(message: impl Into<String>) -> Diagnostic {
-        Diagnostic {
-            message: message.into(),
-            help: None,
-            file: None,
-            labels: Vec::new(),
-            named: None,
-        }
+        Diagnostic { message: message.into(), help: None, file: None, labels: Vec::new(), named: None }
     }
 
     /// A problem at `span` of `file`, the span labelled `label`.
-    pub fn at(
-        file: &Arc<SourceFile>,
-        span: Span,
-        label: impl Into<String>,
-        message: impl Into<String>,
-    ) -> Diagnostic {
+    pub fn at(file: &Arc<SourceFile>, span: Span, label: impl Into<String>, message: impl Into<String>) -> Diagnostic {
         let (line, col) = file.line_col(span.start);
         let name = format!("{}:{line}:{col}", file.path.display());
         Diagnostic {
             message: message.into(),
             help: None,
             file: Some(file.clone()),
-            labels: vec![Label {
-                span,
-                text: label.into(),
-                primary: true,
-            }],
+            labels: vec![Label { span, text: label.into(), primary: true }],
             named: Some(NamedSource::new(name, file.text.clone())),
         }
     }
 
     /// A secondary label in the same file.
     pub fn with_label(mut self, span: Span, text: impl Into<String>) -> Diagnostic {
-        self.labels.push(Label {
-            span,
-            text: text.into(),
-            primary: false,
-        });
+        self.labels.push(Label { span, text: text.into(), primary: false });
         self
     }
 
@@ -95,16 +76,8 @@ impl Diagnostic {
     /// Identity for de-duplication: the same problem reached twice (a subgraph file
     /// included by two nodes) is reported once.
     fn key(&self) -> (Option<PathBuf>, usize, usize, &str) {
-        let (start, end) = self
-            .labels
-            .first()
-            .map_or((0, 0), |l| (l.span.start, l.span.end));
-        (
-            self.file.as_ref().map(|f| f.path.clone()),
-            start,
-            end,
-            &self.message,
-        )
+        let (start, end) = self.labels.first().map_or((0, 0), |l| (l.span.start, l.span.end));
+        (self.file.as_ref().map(|f| f.path.clone()), start, end, &self.message)
     }
 }
 
@@ -129,9 +102,7 @@ impl std::error::Error for Diagnostic {}
 
 impl miette::Diagnostic for Diagnostic {
     fn help<'a>(&'a self) -> Option<Box<dyn fmt::Display + 'a>> {
-        self.help
-            .as_ref()
-            .map(|h| Box::new(h) as Box<dyn fmt::Display>)
+        self.help.as_ref().map(|h| Box::new(h) as Box<dyn fmt::Display>)
     }
     fn source_code(&self) -> Option<&dyn SourceCode> {
         self.named.as_ref().map(|n| n as &dyn SourceCode)
@@ -171,10 +142,7 @@ impl GraphError {
                 unique.push(d);
             }
         }
-        GraphError {
-            diagnostics: unique,
-            files: Vec::new(),
-        }
+        GraphError { diagnostics: unique, files: Vec::new() }
     }
 
     pub fn with_files(mut self, files: Vec<PathBuf>) -> GraphError {
@@ -198,11 +166,7 @@ impl GraphError {
     }
 
     pub fn render_with(&self, colour: bool) -> String {
-        let theme = if colour {
-            GraphicalTheme::unicode()
-        } else {
-            GraphicalTheme::unicode_nocolor()
-        };
+        let theme = if colour { GraphicalTheme::unicode() } else { GraphicalTheme::unicode_nocolor() };
         let handler = GraphicalReportHandler::new_themed(theme)
             .with_wrap_lines(false)
             .without_primary_span_start()
@@ -239,11 +203,7 @@ impl std::error::Error for GraphError {}
 
 impl miette::Diagnostic for GraphError {
     fn help<'a>(&'a self) -> Option<Box<dyn fmt::Display + 'a>> {
-        self.diagnostics
-            .first()?
-            .help
-            .as_ref()
-            .map(|h| Box::new(h) as Box<dyn fmt::Display>)
+        self.diagnostics.first()?.help.as_ref().map(|h| Box::new(h) as Box<dyn fmt::Display>)
     }
     fn source_code(&self) -> Option<&dyn SourceCode> {
         miette::Diagnostic::source_code(self.diagnostics.first()?)
@@ -252,11 +212,6 @@ impl miette::Diagnostic for GraphError {
         miette::Diagnostic::labels(self.diagnostics.first()?)
     }
     fn related<'a>(&'a self) -> Option<Box<dyn Iterator<Item = &'a dyn miette::Diagnostic> + 'a>> {
-        Some(Box::new(
-            self.diagnostics
-                .iter()
-                .skip(1)
-                .map(|d| d as &dyn miette::Diagnostic),
-        ))
+        Some(Box::new(self.diagnostics.iter().skip(1).map(|d| d as &dyn miette::Diagnostic)))
     }
 }

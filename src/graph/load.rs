@@ -112,11 +112,7 @@ impl Loader {
         }
     }
 
-    pub fn load(
-        mut self,
-        path: &Path,
-        overrides: &[(String, String)],
-    ) -> Result<FlatGraph, GraphError> {
+    pub fn load(mut self, path: &Path, overrides: &[(String, String)]) -> Result<FlatGraph, GraphError> {
         let Some((root, canonical)) = self.read_file(path, None) else {
             return Err(GraphError::new(self.diags).with_files(self.files));
         };
@@ -127,9 +123,7 @@ impl Loader {
                 "declared here",
                 "this graph declares inputs, so it can only run as a subgraph",
             )
-            .with_help(
-                "include it from another graph with `(kind: \"this_file.ron\", inputs: { ... })`",
-            );
+            .with_help("include it from another graph with `(kind: \"this_file.ron\", inputs: { ... })`");
             self.diags.push(d);
         }
         let mut env = params::defaults(&root.doc, &root.dir);
@@ -151,14 +145,13 @@ impl Loader {
         self.diags.extend(overwrites);
         if !self.diags.is_empty() {
             // Read like a compiler: by file (in the order read), then by position.
-            let order: HashMap<&PathBuf, usize> =
-                self.files.iter().enumerate().map(|(i, f)| (f, i)).collect();
+            let order: HashMap<&PathBuf, usize> = self.files.iter().enumerate().map(|(i, f)| (f, i)).collect();
             let mut keyed: Vec<_> = std::mem::take(&mut self.diags)
                 .into_iter()
                 .map(|d| {
-                    let key = d.location().map(|(path, line, col)| {
-                        (order.get(&path).copied().unwrap_or(usize::MAX), line, col)
-                    });
+                    let key = d
+                        .location()
+                        .map(|(path, line, col)| (order.get(&path).copied().unwrap_or(usize::MAX), line, col));
                     (key, d)
                 })
                 .collect();
@@ -166,19 +159,11 @@ impl Loader {
             let diags = keyed.into_iter().map(|(_, d)| d).collect();
             return Err(GraphError::new(diags).with_files(self.files));
         }
-        Ok(FlatGraph {
-            root: path.to_path_buf(),
-            files: self.files,
-            nodes,
-        })
+        Ok(FlatGraph { root: path.to_path_buf(), files: self.files, nodes })
     }
 
     /// Read and parse a graph file once; `from` is the including node's `kind`.
-    fn read_file(
-        &mut self,
-        path: &Path,
-        from: Option<(&Arc<SourceFile>, Span)>,
-    ) -> Option<(Arc<Loaded>, PathBuf)> {
+    fn read_file(&mut self, path: &Path, from: Option<(&Arc<SourceFile>, Span)>) -> Option<(Arc<Loaded>, PathBuf)> {
         let report = |diags: &mut Vec<Diagnostic>, message: String| {
             diags.push(match from {
                 Some((file, span)) => Diagnostic::at(file, span, "included here", message),
@@ -188,10 +173,7 @@ impl Loader {
         let canonical = match path.canonicalize() {
             Ok(c) => c,
             Err(e) => {
-                report(
-                    &mut self.diags,
-                    format!("cannot read graph file {}: {e}", path.display()),
-                );
+                report(&mut self.diags, format!("cannot read graph file {}: {e}", path.display()));
                 return None;
             }
         };
@@ -205,20 +187,14 @@ impl Loader {
                     let at = e.utf8_error().valid_up_to();
                     report(
                         &mut self.diags,
-                        format!(
-                            "graph file {} is not UTF-8 (bad byte at offset {at})",
-                            path.display()
-                        ),
+                        format!("graph file {} is not UTF-8 (bad byte at offset {at})", path.display()),
                     );
                     self.parsed.insert(canonical, None);
                     return None;
                 }
             },
             Err(e) => {
-                report(
-                    &mut self.diags,
-                    format!("cannot read graph file {}: {e}", path.display()),
-                );
+                report(&mut self.diags, format!("cannot read graph file {}: {e}", path.display()));
                 return None;
             }
         };
@@ -231,29 +207,15 @@ impl Loader {
                 let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
                 let ok = self.diags.len() == before || from.is_none();
                 // An invalid subgraph is reported once, in its own file; its nodes are not inlined.
-                ok.then(|| {
-                    Arc::new(Loaded {
-                        file: file.clone(),
-                        doc,
-                        dir,
-                    })
-                })
+                ok.then(|| Arc::new(Loaded { file: file.clone(), doc, dir }))
             }
             Err(e) => {
-                self.diags.push(Diagnostic::at(
-                    &file,
-                    e.span,
-                    "here",
-                    format!("syntax error: {}", e.message),
-                ));
+                self.diags.push(Diagnostic::at(&file, e.span, "here", format!("syntax error: {}", e.message)));
                 None
             }
         };
         if from.is_some() && loaded.is_none() {
-            report(
-                &mut self.diags,
-                format!("subgraph {} is invalid", path.display()),
-            );
+            report(&mut self.diags, format!("subgraph {} is invalid", path.display()));
         }
         self.parsed.insert(canonical.clone(), loaded.clone());
         loaded.map(|l| (l, canonical))
@@ -279,13 +241,7 @@ impl Loader {
         for (index, node) in loaded.doc.nodes.iter().enumerate() {
             let mut origins = HashMap::new();
             let before = self.diags.len();
-            let params = params::substitute(
-                &node.params,
-                env,
-                &loaded.file,
-                &mut origins,
-                &mut self.diags,
-            );
+            let params = params::substitute(&node.params, env, &loaded.file, &mut origins, &mut self.diags);
             let params_ok = self.diags.len() == before;
             let local = if node.kind.ends_with(".ron") {
                 self.instantiate_subgraph(scope, index, params, &origins)
@@ -304,8 +260,7 @@ impl Loader {
                 });
                 Local::Real(self.drafts.len() - 1)
             } else {
-                let help = closest(&node.kind, self.kinds.keys().copied())
-                    .map(|c| format!("did you mean `{c}`?"));
+                let help = closest(&node.kind, self.kinds.keys().copied()).map(|c| format!("did you mean `{c}`?"));
                 let mut names: Vec<_> = self.kinds.keys().copied().collect();
                 names.sort_unstable();
                 let d = Diagnostic::at(
@@ -315,10 +270,7 @@ impl Loader {
                     format!("unknown node kind `{}`", node.kind),
                 )
                 .with_help(help.unwrap_or_else(|| {
-                    format!(
-                        "known kinds: {}; a subgraph is a path ending in .ron",
-                        names.join(", ")
-                    )
+                    format!("known kinds: {}; a subgraph is a path ending in .ron", names.join(", "))
                 }));
                 self.diags.push(d);
                 Local::Broken
@@ -337,32 +289,17 @@ impl Loader {
         let outer = self.scopes[scope].loaded.clone();
         let node = &outer.doc.nodes[index];
         let path = outer.dir.join(&node.kind);
-        let Some((sub, canonical)) = self.read_file(&path, Some((&outer.file, node.kind_span)))
-        else {
+        let Some((sub, canonical)) = self.read_file(&path, Some((&outer.file, node.kind_span))) else {
             return Local::Broken;
         };
         if let Some(pos) = self.including.iter().position(|p| *p == canonical) {
             let chain: Vec<String> = self.including[pos..]
                 .iter()
                 .chain(std::iter::once(&canonical))
-                .map(|p| {
-                    p.file_name().map_or_else(
-                        || p.display().to_string(),
-                        |n| n.to_string_lossy().into_owned(),
-                    )
-                })
+                .map(|p| p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned()))
                 .collect();
-            let msg = format!(
-                "subgraph {} includes itself: {}",
-                path.display(),
-                chain.join(" -> ")
-            );
-            self.diags.push(Diagnostic::at(
-                &outer.file,
-                node.kind_span,
-                "included again here",
-                msg,
-            ));
+            let msg = format!("subgraph {} includes itself: {}", path.display(), chain.join(" -> "));
+            self.diags.push(Diagnostic::at(&outer.file, node.kind_span, "included again here", msg));
             return Local::Broken;
         }
 
@@ -377,12 +314,7 @@ impl Loader {
                     node.id,
                     other.describe()
                 );
-                self.diags.push(Diagnostic::at(
-                    &outer.file,
-                    params.span,
-                    "expected params",
-                    msg,
-                ));
+                self.diags.push(Diagnostic::at(&outer.file, params.span, "expected params", msg));
                 &[]
             }
         };
@@ -401,9 +333,7 @@ impl Loader {
                         format!("its params: {}", list.join(", "))
                     }
                 );
-                self.diags.push(
-                    Diagnostic::at(&outer.file, key.span, "unknown param", msg).with_help_opt(help),
-                );
+                self.diags.push(Diagnostic::at(&outer.file, key.span, "unknown param", msg).with_help_opt(help));
                 continue;
             }
             let default = &sub.doc.param(name).expect("checked above").value;
@@ -414,21 +344,11 @@ impl Loader {
                     default.kind.describe(),
                     value.kind.describe()
                 );
-                self.diags
-                    .push(Diagnostic::at(&outer.file, value.span, "wrong type", msg));
+                self.diags.push(Diagnostic::at(&outer.file, value.span, "wrong type", msg));
                 continue;
             }
-            let origin = origins
-                .get(&value.span)
-                .cloned()
-                .unwrap_or_else(|| outer.dir.clone());
-            env.insert(
-                name.to_string(),
-                Bound {
-                    value: value.clone(),
-                    origin,
-                },
-            );
+            let origin = origins.get(&value.span).cloned().unwrap_or_else(|| outer.dir.clone());
+            env.insert(name.to_string(), Bound { value: value.clone(), origin });
         }
 
         // Node inputs feed the subgraph's declared inputs.
@@ -436,8 +356,7 @@ impl Loader {
         for input in &node.inputs {
             if sub.doc.input(&input.name).is_none() {
                 let known = sub.doc.inputs.iter().map(|p| p.name.as_str());
-                let help =
-                    closest(&input.name, known.clone()).map(|c| format!("did you mean `{c}`?"));
+                let help = closest(&input.name, known.clone()).map(|c| format!("did you mean `{c}`?"));
                 let list: Vec<_> = known.map(|k| format!("`{k}`")).collect();
                 let msg = format!(
                     "subgraph {} has no input `{}` ({})",
@@ -449,35 +368,23 @@ impl Loader {
                         format!("its inputs: {}", list.join(", "))
                     }
                 );
-                self.diags.push(
-                    Diagnostic::at(&outer.file, input.name_span, "unknown input", msg)
-                        .with_help_opt(help),
-                );
+                self.diags.push(Diagnostic::at(&outer.file, input.name_span, "unknown input", msg).with_help_opt(help));
                 continue;
             }
             input_links.insert(input.name.clone(), input.value.clone());
         }
         for declared in &sub.doc.inputs {
-            if !input_links.contains_key(&declared.name)
-                && !node.inputs.iter().any(|i| i.name == declared.name)
-            {
+            if !input_links.contains_key(&declared.name) && !node.inputs.iter().any(|i| i.name == declared.name) {
                 let msg = format!(
                     "node `{}` (subgraph {}) is missing input `{}` ({})",
                     node.id, node.kind, declared.name, declared.value
                 );
-                self.diags
-                    .push(Diagnostic::at(&outer.file, node.id_span, "this node", msg));
+                self.diags.push(Diagnostic::at(&outer.file, node.id_span, "this node", msg));
             }
         }
 
         let prefix = format!("{}{}/", self.scopes[scope].prefix, node.id);
-        self.scopes.push(Scope {
-            loaded: sub,
-            prefix,
-            parent: Some(scope),
-            locals: HashMap::new(),
-            input_links,
-        });
+        self.scopes.push(Scope { loaded: sub, prefix, parent: Some(scope), locals: HashMap::new(), input_links });
         let child = self.scopes.len() - 1;
         self.including.push(canonical);
         self.instantiate(child, &env);
@@ -502,25 +409,14 @@ impl Loader {
                         "link \"{}\": `in` names a subgraph's inputs, and this graph declares none",
                         link.text()
                     );
-                    return Err(Some(Box::new(Diagnostic::at(
-                        file,
-                        link.span,
-                        "no graph inputs",
-                        msg,
-                    ))));
+                    return Err(Some(Box::new(Diagnostic::at(file, link.span, "no graph inputs", msg))));
                 };
                 if sc.loaded.doc.input(&link.port).is_none() {
                     let known = sc.loaded.doc.inputs.iter().map(|i| i.name.as_str());
-                    let help =
-                        closest(&link.port, known).map(|c| format!("did you mean `in.{c}`?"));
-                    let msg = format!(
-                        "link \"{}\": this graph declares no input `{}`",
-                        link.text(),
-                        link.port
-                    );
+                    let help = closest(&link.port, known).map(|c| format!("did you mean `in.{c}`?"));
+                    let msg = format!("link \"{}\": this graph declares no input `{}`", link.text(), link.port);
                     return Err(Some(Box::new(
-                        Diagnostic::at(file, link.span, "unknown graph input", msg)
-                            .with_help_opt(help),
+                        Diagnostic::at(file, link.span, "unknown graph input", msg).with_help_opt(help),
                     )));
                 }
                 // Unfed inputs were reported where the subgraph is included.
@@ -534,8 +430,7 @@ impl Loader {
                     if sc.parent.is_some() {
                         names.push(INPUTS_NODE);
                     }
-                    let help = closest(&link.node, names.iter().copied())
-                        .map(|c| format!("did you mean `{c}`?"));
+                    let help = closest(&link.node, names.iter().copied()).map(|c| format!("did you mean `{c}`?"));
                     let msg = format!("link \"{}\": there is no node `{}`", link.text(), link.node);
                     return Err(Some(Box::new(
                         Diagnostic::at(file, link.span, "unknown node", msg).with_help_opt(help),
@@ -545,11 +440,7 @@ impl Loader {
                 Some(Local::Real(i)) => {
                     let d = &self.drafts[*i];
                     return match d.info.outputs.iter().find(|p| p.name == link.port) {
-                        Some(p) => Ok(Resolved {
-                            node: *i,
-                            port: link.port.clone(),
-                            ty: p.ty,
-                        }),
+                        Some(p) => Ok(Resolved { node: *i, port: link.port.clone(), ty: p.ty }),
                         None => {
                             let known = d.info.outputs.iter().map(|p| p.name);
                             let help = closest(&link.port, known.clone())
@@ -568,8 +459,7 @@ impl Loader {
                                 }
                             );
                             Err(Some(Box::new(
-                                Diagnostic::at(file, link.span, "unknown output", msg)
-                                    .with_help_opt(help),
+                                Diagnostic::at(file, link.span, "unknown output", msg).with_help_opt(help),
                             )))
                         }
                     };
@@ -599,24 +489,15 @@ impl Loader {
                                 }
                             );
                             return Err(Some(Box::new(
-                                Diagnostic::at(file, link.span, "unknown output", msg)
-                                    .with_help_opt(help),
+                                Diagnostic::at(file, link.span, "unknown output", msg).with_help_opt(help),
                             )));
                         }
                     }
                 }
             }
         }
-        let msg = format!(
-            "link \"{}\" loops through subgraph inputs and outputs",
-            link.text()
-        );
-        Err(Some(Box::new(Diagnostic::at(
-            &self.scopes[scope].loaded.file,
-            link.span,
-            "loops",
-            msg,
-        ))))
+        let msg = format!("link \"{}\" loops through subgraph inputs and outputs", link.text());
+        Err(Some(Box::new(Diagnostic::at(&self.scopes[scope].loaded.file, link.span, "loops", msg))))
     }
 
     /// The type a link delivers as seen where it is written: a subgraph input's declared type.
@@ -637,16 +518,8 @@ impl Loader {
         to: ArtifactType,
         target: String,
     ) -> Diagnostic {
-        let msg = format!(
-            "type mismatch: \"{}\" is {from}, but {target} takes {to}",
-            link.text()
-        );
-        Diagnostic::at(
-            &self.scopes[scope].loaded.file,
-            link.span,
-            format!("this is {from}"),
-            msg,
-        )
+        let msg = format!("type mismatch: \"{}\" is {from}, but {target} takes {to}", link.text());
+        Diagnostic::at(&self.scopes[scope].loaded.file, link.span, format!("this is {from}"), msg)
     }
 
     fn link_all(&mut self) {
@@ -660,8 +533,7 @@ impl Loader {
             for input in &node.inputs {
                 let Some(port) = d.info.inputs.iter().find(|p| p.name == input.name) else {
                     let known = d.info.inputs.iter().map(|p| p.name);
-                    let help =
-                        closest(&input.name, known.clone()).map(|c| format!("did you mean `{c}`?"));
+                    let help = closest(&input.name, known.clone()).map(|c| format!("did you mean `{c}`?"));
                     let list: Vec<_> = known.map(|k| format!("`{k}`")).collect();
                     let msg = format!(
                         "node `{}` ({}) has no input `{}` ({})",
@@ -674,35 +546,17 @@ impl Loader {
                             format!("its inputs: {}", list.join(", "))
                         }
                     );
-                    diags.push(
-                        Diagnostic::at(&loaded.file, input.name_span, "unknown input", msg)
-                            .with_help_opt(help),
-                    );
+                    diags.push(Diagnostic::at(&loaded.file, input.name_span, "unknown input", msg).with_help_opt(help));
                     continue;
                 };
                 match self.resolve(scope, &input.value) {
                     Ok(r) => {
                         let seen = self.visible_type(scope, &input.value, &r);
                         if seen != port.ty {
-                            let target = format!(
-                                "input `{}` of `{}` ({})",
-                                port.name,
-                                node.id,
-                                d.kind.name()
-                            );
-                            diags.push(self.type_mismatch(
-                                scope,
-                                &input.value,
-                                seen,
-                                port.ty,
-                                target,
-                            ));
+                            let target = format!("input `{}` of `{}` ({})", port.name, node.id, d.kind.name());
+                            diags.push(self.type_mismatch(scope, &input.value, seen, port.ty, target));
                         }
-                        links.push(InputLink {
-                            port: port.name.to_string(),
-                            from: r.node,
-                            from_port: r.port,
-                        });
+                        links.push(InputLink { port: port.name.to_string(), from: r.node, from_port: r.port });
                     }
                     Err(e) => diags.extend(e.map(|d| *d)),
                 }
@@ -716,9 +570,8 @@ impl Loader {
                         port.name,
                         port.ty
                     );
-                    let d = Diagnostic::at(&loaded.file, node.id_span, "this node", msg).with_help(
-                        format!("add `inputs: {{ \"{}\": \"other_node.port\" }}`", port.name),
-                    );
+                    let d = Diagnostic::at(&loaded.file, node.id_span, "this node", msg)
+                        .with_help(format!("add `inputs: {{ \"{}\": \"other_node.port\" }}`", port.name));
                     diags.push(d);
                 }
             }
@@ -734,18 +587,9 @@ impl Loader {
                             Ok(r) => {
                                 let seen = self.visible_type(parent, link, &r);
                                 if seen != input.value {
-                                    let target = format!(
-                                        "subgraph input `{}` of {}",
-                                        input.name,
-                                        sub.file.path.display()
-                                    );
-                                    diags.push(self.type_mismatch(
-                                        parent,
-                                        link,
-                                        seen,
-                                        input.value,
-                                        target,
-                                    ));
+                                    let target =
+                                        format!("subgraph input `{}` of {}", input.name, sub.file.path.display());
+                                    diags.push(self.type_mismatch(parent, link, seen, input.value, target));
                                 }
                             }
                             Err(e) => diags.extend(e.map(|d| *d)),
@@ -776,32 +620,19 @@ impl Loader {
         let mut cycles = Vec::new();
         // kosaraju_scc walks with explicit stacks; petgraph's tarjan_scc recurses per node.
         for scc in petgraph::algo::kosaraju_scc(&g) {
-            let first = scc
-                .iter()
-                .copied()
-                .min()
-                .expect("components are never empty");
+            let first = scc.iter().copied().min().expect("components are never empty");
             if scc.len() > 1 || g.contains_edge(first, first) {
                 cycles.push(cycle_through(&g, &scc, first));
             }
         }
         cycles.sort();
         for cycle in cycles {
-            let names: Vec<&str> = cycle
-                .iter()
-                .chain(cycle.first())
-                .map(|&i| self.drafts[i].id.as_str())
-                .collect();
+            let names: Vec<&str> = cycle.iter().chain(cycle.first()).map(|&i| self.drafts[i].id.as_str()).collect();
             let head = &self.drafts[cycle[0]];
             let loaded = &self.scopes[head.scope].loaded;
             let node = &loaded.doc.nodes[head.node];
             let msg = format!("cycle: {}", names.join(" -> "));
-            let mut d = Diagnostic::at(
-                &loaded.file,
-                node.id_span,
-                "this node depends on itself",
-                msg,
-            );
+            let mut d = Diagnostic::at(&loaded.file, node.id_span, "this node depends on itself", msg);
             // The message names every node; labels beyond a screenful only slow
             // miette's drawing down (a 10,000-node cycle took seconds).
             const MAX_CYCLE_LABELS: usize = 16;
@@ -811,8 +642,7 @@ impl Loader {
                     d = d.with_label(loaded.doc.nodes[other.node].id_span, "on the cycle");
                 }
             }
-            self.diags
-                .push(d.with_help("a node's inputs must not depend on its own outputs"));
+            self.diags.push(d.with_help("a node's inputs must not depend on its own outputs"));
         }
     }
 
@@ -847,8 +677,7 @@ impl Loader {
                         d.kind.name(),
                         fmt_number(&v.kind)
                     );
-                    self.diags
-                        .push(Diagnostic::at(file, v.span, why.clone(), msg));
+                    self.diags.push(Diagnostic::at(file, v.span, why.clone(), msg));
                 }
             }
             let (input_files, output_files) =
@@ -866,18 +695,8 @@ impl Loader {
                     output_files,
                 }),
                 Err(e) => {
-                    let msg = format!(
-                        "invalid params for `{}` ({}): {}",
-                        node.id,
-                        d.kind.name(),
-                        e.message
-                    );
-                    self.diags.push(Diagnostic::at(
-                        file,
-                        e.span.unwrap_or(params.span),
-                        e.message,
-                        msg,
-                    ));
+                    let msg = format!("invalid params for `{}` ({}): {}", node.id, d.kind.name(), e.message);
+                    self.diags.push(Diagnostic::at(file, e.span.unwrap_or(params.span), e.message, msg));
                 }
             }
         }
@@ -899,12 +718,7 @@ impl Loader {
             return (inputs, outputs);
         };
         for (key, value) in entries.iter_mut() {
-            let Some(role) = info
-                .paths
-                .iter()
-                .find(|(f, _)| Some(f.as_str()) == key.as_str())
-                .map(|p| p.1)
-            else {
+            let Some(role) = info.paths.iter().find(|(f, _)| Some(f.as_str()) == key.as_str()).map(|p| p.1) else {
                 continue;
             };
             let list_origin = origins.get(&value.span).cloned();
@@ -917,18 +731,14 @@ impl Loader {
                 let ValueKind::Str(s) = &mut item.kind else {
                     continue;
                 };
-                let base = origins
-                    .get(&span)
-                    .cloned()
-                    .or_else(|| list_origin.clone())
-                    .unwrap_or_else(|| dir.to_path_buf());
+                let base =
+                    origins.get(&span).cloned().or_else(|| list_origin.clone()).unwrap_or_else(|| dir.to_path_buf());
                 let resolved = base.join(&*s);
                 match resolved.to_str() {
                     Some(r) => *s = r.to_string(),
                     None => {
                         let msg = format!("path {} is not valid UTF-8", resolved.display());
-                        self.diags
-                            .push(Diagnostic::at(file, span, "this path", msg));
+                        self.diags.push(Diagnostic::at(file, span, "this path", msg));
                         continue;
                     }
                 }
@@ -1025,10 +835,7 @@ mod tests {
         const VERSION: u32 = 1;
         const DOC: &'static str = "test";
         fn inputs() -> Vec<Port> {
-            vec![
-                Port::required("image", ArtifactType::Image, ""),
-                Port::optional("extra", ArtifactType::Json, ""),
-            ]
+            vec![Port::required("image", ArtifactType::Image, ""), Port::optional("extra", ArtifactType::Json, "")]
         }
         fn outputs() -> Vec<Port> {
             vec![Port::output("image", ArtifactType::Image, "")]
@@ -1056,11 +863,7 @@ mod tests {
     }
 
     fn kinds() -> Vec<Arc<dyn NodeKind>> {
-        vec![
-            Kind::<MakeJson>::shared(),
-            Kind::<TakeImage>::shared(),
-            Kind::<MakeImage>::shared(),
-        ]
+        vec![Kind::<MakeJson>::shared(), Kind::<TakeImage>::shared(), Kind::<MakeImage>::shared()]
     }
 
     fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
@@ -1074,10 +877,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let text = "(nodes: {\n \"j\": (kind: \"make_json\"),\n \"t\": (kind: \"take_image\", inputs: { \"image\": \"j.doc\", \"extra\": \"j.doc\" }),\n})";
         let path = write(dir.path(), "g.ron", text);
-        let e = Loader::new(kinds())
-            .load(&path, &[])
-            .err()
-            .expect("type mismatch");
+        let e = Loader::new(kinds()).load(&path, &[]).err().expect("type mismatch");
         let lines: Vec<String> = e.diagnostics().iter().map(|d| d.line()).collect();
         assert_eq!(
             lines,
@@ -1092,22 +892,9 @@ mod tests {
     const MIDDLE: &str = r#"(inputs: { "x": "Image" }, nodes: { "deep": (kind: "inner.ron", inputs: { "x": "in.x" }) }, outputs: { "out": "deep.done", "raw": "deep.same" })"#;
 
     fn links(g: &FlatGraph, id: &str) -> Vec<(String, String, String)> {
-        let n = g
-            .nodes
-            .iter()
-            .find(|n| n.id == id)
-            .unwrap_or_else(|| panic!("no node {id}"));
-        let mut l: Vec<_> = n
-            .inputs
-            .iter()
-            .map(|l| {
-                (
-                    l.port.clone(),
-                    g.nodes[l.from].id.clone(),
-                    l.from_port.clone(),
-                )
-            })
-            .collect();
+        let n = g.nodes.iter().find(|n| n.id == id).unwrap_or_else(|| panic!("no node {id}"));
+        let mut l: Vec<_> =
+            n.inputs.iter().map(|l| (l.port.clone(), g.nodes[l.from].id.clone(), l.from_port.clone())).collect();
         l.sort();
         l
     }
@@ -1130,9 +917,7 @@ mod tests {
                 "done": (kind: "take_image", inputs: { "image": "m.out" }),
             })"#,
         );
-        let g = Loader::new(kinds())
-            .load(&root, &[])
-            .unwrap_or_else(|e| panic!("{e}"));
+        let g = Loader::new(kinds()).load(&root, &[]).unwrap_or_else(|e| panic!("{e}"));
         let ids: Vec<&str> = g.nodes.iter().map(|n| n.id.as_str()).collect();
         assert_eq!(ids, ["src", "m/deep/t", "raw", "done"]);
         assert_eq!(links(&g, "m/deep/t"), [link("image", "src", "image")]);
@@ -1165,10 +950,7 @@ mod tests {
             "root.ron",
             r#"(nodes: { "a": (kind: "take_image", inputs: { "image": "m.raw" }), "m": (kind: "middle.ron", inputs: { "x": "a.image" }) })"#,
         );
-        let e = Loader::new(kinds())
-            .load(&root, &[])
-            .err()
-            .expect("self cycle");
+        let e = Loader::new(kinds()).load(&root, &[]).err().expect("self cycle");
         let msgs: Vec<&str> = e.diagnostics().iter().map(|d| d.message.as_str()).collect();
         assert_eq!(msgs, ["cycle: a -> a"]);
     }
@@ -1193,10 +975,7 @@ mod tests {
                 "c": (kind: "take_image", inputs: { "image": "a.nope" }),
             })"#,
         );
-        let e = Loader::new(kinds())
-            .load(&root, &[])
-            .err()
-            .expect("invalid");
+        let e = Loader::new(kinds()).load(&root, &[]).err().expect("invalid");
         let msgs: Vec<&str> = e.diagnostics().iter().map(|d| d.message.as_str()).collect();
         for expected in [
             "subgraph inner.ron has no param `size` (it has no params)",
@@ -1207,15 +986,12 @@ mod tests {
             assert!(msgs.contains(&expected), "{expected:?} not in {msgs:?}");
         }
         assert!(
-            msgs.iter()
-                .any(|m| m
-                    .starts_with("type mismatch: \"j.doc\" is Json, but subgraph input `x` of")),
+            msgs.iter().any(|m| m.starts_with("type mismatch: \"j.doc\" is Json, but subgraph input `x` of")),
             "{msgs:?}"
         );
         assert!(
-            msgs.iter()
-                .any(|m| m.starts_with("link \"a.nope\": subgraph `a`")
-                    && m.ends_with("has no output `nope` (its outputs: `same`, `done`)")),
+            msgs.iter().any(|m| m.starts_with("link \"a.nope\": subgraph `a`")
+                && m.ends_with("has no output `nope` (its outputs: `same`, `done`)")),
             "{msgs:?}"
         );
     }

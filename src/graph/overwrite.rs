@@ -65,12 +65,8 @@ pub fn check(sites: &[PathSite], graph_files: &[PathBuf]) -> Vec<Diagnostic> {
     for out in sites.iter().filter(|s| s.role == PathRole::Output) {
         let target = normalise(&out.path);
         if let Some((_, first)) = writers.iter().find(|(p, s)| *p == target && s.node != out.node) {
-            let msg = format!(
-                "output path of `{}` is also written by `{}`: {}",
-                out.node,
-                first.node,
-                target.display()
-            );
+            let msg =
+                format!("output path of `{}` is also written by `{}`: {}", out.node, first.node, target.display());
             let mut d = Diagnostic::at(&out.file, out.span, "second writer", msg)
                 .with_help("two nodes writing one file would race; give each its own path");
             if Arc::ptr_eq(&first.file, &out.file) {
@@ -81,7 +77,13 @@ pub fn check(sites: &[PathSite], graph_files: &[PathBuf]) -> Vec<Diagnostic> {
         writers.push((target.clone(), out));
         let clash = reads.iter().find(|(read, _)| target.starts_with(read) || read.starts_with(&target));
         if let Some((read, what)) = clash {
-            let relation = if *read == target { "is" } else if target.starts_with(read) { "is inside" } else { "contains" };
+            let relation = if *read == target {
+                "is"
+            } else if target.starts_with(read) {
+                "is inside"
+            } else {
+                "contains"
+            };
             let msg = format!(
                 "output path of `{}` would overwrite what the graph reads: {} {relation} {what} ({})",
                 out.node,

@@ -23,38 +23,20 @@ pub fn parse_override(s: &str) -> Result<(String, String), String> {
 
 /// The graph's params with their defaults; relative paths in them resolve against `dir`.
 pub fn defaults(doc: &GraphDoc, dir: &Path) -> Env {
-    doc.params
-        .iter()
-        .map(|p| {
-            (
-                p.name.clone(),
-                Bound {
-                    value: p.value.clone(),
-                    origin: dir.to_path_buf(),
-                },
-            )
-        })
-        .collect()
+    doc.params.iter().map(|p| (p.name.clone(), Bound { value: p.value.clone(), origin: dir.to_path_buf() })).collect()
 }
 
 /// Can a value of kind `new` replace default `old`? (Integers may stand for floats;
 /// a `None` / `()` default accepts anything.)
 pub(super) fn same_type(old: &ValueKind, new: &ValueKind) -> bool {
-    matches!(
-        (old, new),
-        (ValueKind::Unit, _) | (ValueKind::Float(_), ValueKind::Int(_))
-    ) || std::mem::discriminant(old) == std::mem::discriminant(new)
+    matches!((old, new), (ValueKind::Unit, _) | (ValueKind::Float(_), ValueKind::Int(_)))
+        || std::mem::discriminant(old) == std::mem::discriminant(new)
 }
 
 /// Apply `--set` overrides. String params take the text literally; others parse it
 /// as RON and must keep the default's type. Relative paths resolve against the
 /// current directory.
-pub fn apply_overrides(
-    env: &mut Env,
-    doc: &GraphDoc,
-    overrides: &[(String, String)],
-    diags: &mut Vec<Diagnostic>,
-) {
+pub fn apply_overrides(env: &mut Env, doc: &GraphDoc, overrides: &[(String, String)], diags: &mut Vec<Diagnostic>) {
     for (key, text) in overrides {
         let Some(param) = doc.param(key) else {
             let known = doc.params.iter().map(|p| p.name.as_str());
@@ -75,10 +57,7 @@ pub fn apply_overrides(
             Value::new(ValueKind::Str(text.clone()), Span::new(0, text.len()))
         } else {
             // The text becomes its own little source so errors can point into it.
-            let file = Arc::new(SourceFile::new(
-                PathBuf::from(format!("--set {key}")),
-                text.clone(),
-            ));
+            let file = Arc::new(SourceFile::new(PathBuf::from(format!("--set {key}")), text.clone()));
             match ron::parse(text) {
                 Ok(v) if same_type(&param.value.kind, &v.kind) => v,
                 Ok(v) => {
@@ -101,13 +80,7 @@ pub fn apply_overrides(
                 }
             }
         };
-        env.insert(
-            key.clone(),
-            Bound {
-                value,
-                origin: PathBuf::new(),
-            },
-        );
+        env.insert(key.clone(), Bound { value, origin: PathBuf::new() });
     }
 }
 
@@ -125,10 +98,7 @@ pub fn substitute(
         ValueKind::Str(s) if s.starts_with("$$") => ValueKind::Str(s[1..].to_string()),
         ValueKind::Str(s) if s.starts_with('$') => {
             let name = &s[1..];
-            let is_name = !name.is_empty()
-                && name
-                    .chars()
-                    .all(|c| c.is_alphanumeric() || c == '_' || c == '-');
+            let is_name = !name.is_empty() && name.chars().all(|c| c.is_alphanumeric() || c == '_' || c == '-');
             match env.get(name) {
                 Some(bound) if is_name => {
                     origins.insert(value.span, bound.origin.clone());
@@ -136,15 +106,11 @@ pub fn substitute(
                 }
                 _ if !is_name => {
                     let msg = format!("\"{s}\" is not a graph param reference");
-                    diags.push(
-                        Diagnostic::at(file, value.span, "here", msg)
-                            .with_help("write `$$` for a literal `$`"),
-                    );
+                    diags.push(Diagnostic::at(file, value.span, "here", msg).with_help("write `$$` for a literal `$`"));
                     value.kind.clone()
                 }
                 _ => {
-                    let help = closest(name, env.keys().map(String::as_str))
-                        .map(|c| format!("did you mean `${c}`?"));
+                    let help = closest(name, env.keys().map(String::as_str)).map(|c| format!("did you mean `${c}`?"));
                     let mut names: Vec<_> = env.keys().map(|k| format!("`{k}`")).collect();
                     names.sort();
                     let list = if names.is_empty() {
@@ -153,25 +119,17 @@ pub fn substitute(
                         format!("graph params: {}", names.join(", "))
                     };
                     let msg = format!("unknown graph param `${name}` ({list})");
-                    diags.push(
-                        Diagnostic::at(file, value.span, "unknown param", msg).with_help_opt(help),
-                    );
+                    diags.push(Diagnostic::at(file, value.span, "unknown param", msg).with_help_opt(help));
                     value.kind.clone()
                 }
             }
         }
-        ValueKind::List(items) => ValueKind::List(
-            items
-                .iter()
-                .map(|v| substitute(v, env, file, origins, diags))
-                .collect(),
-        ),
-        ValueKind::Map(entries) => ValueKind::Map(
-            entries
-                .iter()
-                .map(|(k, v)| (k.clone(), substitute(v, env, file, origins, diags)))
-                .collect(),
-        ),
+        ValueKind::List(items) => {
+            ValueKind::List(items.iter().map(|v| substitute(v, env, file, origins, diags)).collect())
+        }
+        ValueKind::Map(entries) => {
+            ValueKind::Map(entries.iter().map(|(k, v)| (k.clone(), substitute(v, env, file, origins, diags))).collect())
+        }
         other => other.clone(),
     };
     Value::new(kind, value.span)
@@ -179,15 +137,10 @@ pub fn substitute(
 
 fn with_span(value: &Value, span: Span) -> Value {
     let kind = match &value.kind {
-        ValueKind::List(items) => {
-            ValueKind::List(items.iter().map(|v| with_span(v, span)).collect())
+        ValueKind::List(items) => ValueKind::List(items.iter().map(|v| with_span(v, span)).collect()),
+        ValueKind::Map(entries) => {
+            ValueKind::Map(entries.iter().map(|(k, v)| (with_span(k, span), with_span(v, span))).collect())
         }
-        ValueKind::Map(entries) => ValueKind::Map(
-            entries
-                .iter()
-                .map(|(k, v)| (with_span(k, span), with_span(v, span)))
-                .collect(),
-        ),
         other => other.clone(),
     };
     Value::new(kind, span)
@@ -199,18 +152,9 @@ mod tests {
 
     #[test]
     fn override_parsing() {
-        assert_eq!(
-            parse_override("color=#ff0000"),
-            Ok(("color".into(), "#ff0000".into()))
-        );
-        assert_eq!(
-            parse_override("expr=a=b"),
-            Ok(("expr".into(), "a=b".into()))
-        );
-        assert_eq!(
-            parse_override(" width =256"),
-            Ok(("width".into(), "256".into()))
-        );
+        assert_eq!(parse_override("color=#ff0000"), Ok(("color".into(), "#ff0000".into())));
+        assert_eq!(parse_override("expr=a=b"), Ok(("expr".into(), "a=b".into())));
+        assert_eq!(parse_override(" width =256"), Ok(("width".into(), "256".into())));
         assert_eq!(parse_override("empty="), Ok(("empty".into(), "".into())));
         assert!(parse_override("novalue").is_err());
         assert!(parse_override("=5").is_err());
@@ -221,9 +165,6 @@ mod tests {
         assert!(same_type(&ValueKind::Float(1.0), &ValueKind::Int(2)));
         assert!(!same_type(&ValueKind::Int(1), &ValueKind::Float(2.0)));
         assert!(same_type(&ValueKind::Unit, &ValueKind::Str("x".into())));
-        assert!(!same_type(
-            &ValueKind::Bool(true),
-            &ValueKind::Str("x".into())
-        ));
+        assert!(!same_type(&ValueKind::Bool(true), &ValueKind::Str("x".into())));
     }
 }

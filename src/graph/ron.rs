@@ -24,17 +24,8 @@ pub struct SyntaxError {
 
 pub fn parse(text: &str) -> Result<Value, SyntaxError> {
     // A UTF-8 byte order mark (some Windows editors write one) is not content.
-    let start = if text.starts_with('\u{feff}') {
-        '\u{feff}'.len_utf8()
-    } else {
-        0
-    };
-    let mut p = Parser {
-        src: text,
-        bytes: text.as_bytes(),
-        pos: start,
-        depth: 0,
-    };
+    let start = if text.starts_with('\u{feff}') { '\u{feff}'.len_utf8() } else { 0 };
+    let mut p = Parser { src: text, bytes: text.as_bytes(), pos: start, depth: 0 };
     p.skip_trivia()?;
     let value = p.value()?;
     p.skip_trivia()?;
@@ -64,25 +55,16 @@ impl<'a> Parser<'a> {
     }
 
     fn error(&self, start: usize, end: usize, message: impl Into<String>) -> SyntaxError {
-        SyntaxError {
-            span: Span::new(start, end.max(start)),
-            message: message.into(),
-        }
+        SyntaxError { span: Span::new(start, end.max(start)), message: message.into() }
     }
 
     /// Error at the current character (or at the end of the file).
     fn error_here(&self, message: &str) -> SyntaxError {
         match self.src[self.pos..].chars().next() {
-            Some(c) => self.error(
-                self.pos,
-                self.pos + c.len_utf8(),
-                format!("{message}: found `{}`", c.escape_debug()),
-            ),
-            None => self.error(
-                self.pos,
-                self.pos,
-                format!("{message}: found the end of the file"),
-            ),
+            Some(c) => {
+                self.error(self.pos, self.pos + c.len_utf8(), format!("{message}: found `{}`", c.escape_debug()))
+            }
+            None => self.error(self.pos, self.pos, format!("{message}: found the end of the file")),
         }
     }
 
@@ -98,9 +80,7 @@ impl<'a> Parser<'a> {
                         self.pos += 1;
                     }
                 }
-                Some(b'/') if self.bytes.get(self.pos + 1) == Some(&b'*') => {
-                    self.block_comment()?
-                }
+                Some(b'/') if self.bytes.get(self.pos + 1) == Some(&b'*') => self.block_comment()?,
                 _ => return Ok(()),
             }
         }
@@ -148,17 +128,12 @@ impl<'a> Parser<'a> {
         match self.peek() {
             Some(b'"') => self.string(),
             Some(b'\'') => self.char_literal(),
-            Some(b'r') if matches!(self.bytes.get(self.pos + 1), Some(b'"' | b'#')) => {
-                self.raw_string()
-            }
+            Some(b'r') if matches!(self.bytes.get(self.pos + 1), Some(b'"' | b'#')) => self.raw_string(),
             Some(b'0'..=b'9' | b'-' | b'+' | b'.') => self.number(),
             Some(b'[') => {
                 self.pos += 1;
                 let items = self.items(b']')?;
-                Ok(Value::new(
-                    ValueKind::List(items),
-                    Span::new(start, self.pos),
-                ))
+                Ok(Value::new(ValueKind::List(items), Span::new(start, self.pos)))
             }
             Some(b'{') => self.map(),
             Some(b'(') => self.parens(start),
@@ -248,10 +223,7 @@ impl<'a> Parser<'a> {
             self.skip_trivia()?;
             if self.peek() == Some(b'}') {
                 self.pos += 1;
-                return Ok(Value::new(
-                    ValueKind::Map(entries),
-                    Span::new(start, self.pos),
-                ));
+                return Ok(Value::new(ValueKind::Map(entries), Span::new(start, self.pos)));
             }
             let key = self.value()?;
             self.skip_trivia()?;
@@ -280,10 +252,7 @@ impl<'a> Parser<'a> {
             return self.struct_fields(start);
         }
         let items = self.items(b')')?;
-        Ok(Value::new(
-            ValueKind::List(items),
-            Span::new(start, self.pos),
-        ))
+        Ok(Value::new(ValueKind::List(items), Span::new(start, self.pos)))
     }
 
     /// Is the text at `pos` an identifier followed by `:`?
@@ -303,20 +272,14 @@ impl<'a> Parser<'a> {
             self.skip_trivia()?;
             if self.peek() == Some(b')') {
                 self.pos += 1;
-                return Ok(Value::new(
-                    ValueKind::Map(entries),
-                    Span::new(start, self.pos),
-                ));
+                return Ok(Value::new(ValueKind::Map(entries), Span::new(start, self.pos)));
             }
             if !self.peek().is_some_and(is_ident_start) {
                 return Err(self.error_here("expected a field name"));
             }
             let key_start = self.pos;
             let name = self.identifier();
-            let key = Value::new(
-                ValueKind::Str(name.to_string()),
-                Span::new(key_start, self.pos),
-            );
+            let key = Value::new(ValueKind::Str(name.to_string()), Span::new(key_start, self.pos));
             self.skip_trivia()?;
             self.expect(b':', "expected `:` after the field name")?;
             self.skip_trivia()?;
@@ -364,17 +327,10 @@ impl<'a> Parser<'a> {
             }
         };
         if self.peek() != Some(b'\'') {
-            return Err(self.error(
-                start,
-                self.pos,
-                "character literal must hold exactly one character",
-            ));
+            return Err(self.error(start, self.pos, "character literal must hold exactly one character"));
         }
         self.pos += 1;
-        Ok(Value::new(
-            ValueKind::Str(c.to_string()),
-            Span::new(start, self.pos),
-        ))
+        Ok(Value::new(ValueKind::Str(c.to_string()), Span::new(start, self.pos)))
     }
 
     /// One escape sequence, the `\` at `self.pos`.
@@ -394,15 +350,8 @@ impl<'a> Parser<'a> {
                 return self.unicode_escape(start);
             }
             _ => {
-                let end = self.src[self.pos..]
-                    .chars()
-                    .next()
-                    .map_or(self.pos, |c| self.pos + c.len_utf8());
-                return Err(self.error(
-                    start,
-                    end,
-                    format!("unknown escape `{}`", &self.src[start..end]),
-                ));
+                let end = self.src[self.pos..].chars().next().map_or(self.pos, |c| self.pos + c.len_utf8());
+                return Err(self.error(start, end, format!("unknown escape `{}`", &self.src[start..end])));
             }
         };
         self.pos += 1;
@@ -419,17 +368,9 @@ impl<'a> Parser<'a> {
             self.pos += 1;
         }
         let digits = &self.src[digits_start..self.pos];
-        let well_formed = if braced {
-            !digits.is_empty() && self.peek() == Some(b'}')
-        } else {
-            digits.len() >= 4
-        };
+        let well_formed = if braced { !digits.is_empty() && self.peek() == Some(b'}') } else { digits.len() >= 4 };
         if !well_formed {
-            return Err(self.error(
-                start,
-                self.pos,
-                "unicode escape must be `\\u{1F600}` or `\\u00e9`",
-            ));
+            return Err(self.error(start, self.pos, "unicode escape must be `\\u{1F600}` or `\\u00e9`"));
         }
         if braced {
             self.pos += 1;
@@ -437,36 +378,21 @@ impl<'a> Parser<'a> {
             self.pos = digits_start + 4;
         }
         let hex = if braced { digits } else { &digits[..4] };
-        u32::from_str_radix(hex, 16)
-            .ok()
-            .and_then(char::from_u32)
-            .ok_or_else(|| {
-                self.error(
-                    start,
-                    self.pos,
-                    format!(
-                        "`{}` is not a unicode scalar value",
-                        &self.src[start..self.pos]
-                    ),
-                )
-            })
+        u32::from_str_radix(hex, 16).ok().and_then(char::from_u32).ok_or_else(|| {
+            self.error(start, self.pos, format!("`{}` is not a unicode scalar value", &self.src[start..self.pos]))
+        })
     }
 
     fn raw_string(&mut self) -> Result<Value, SyntaxError> {
         let start = self.pos;
         self.pos += 1;
-        let hashes = self.bytes[self.pos..]
-            .iter()
-            .take_while(|&&b| b == b'#')
-            .count();
+        let hashes = self.bytes[self.pos..].iter().take_while(|&&b| b == b'#').count();
         self.pos += hashes;
         if self.peek() != Some(b'"') {
             return Err(self.error(start, self.pos, "expected `\"` to start the raw string"));
         }
         self.pos += 1;
-        let closing: String = std::iter::once('"')
-            .chain(std::iter::repeat_n('#', hashes))
-            .collect();
+        let closing: String = std::iter::once('"').chain(std::iter::repeat_n('#', hashes)).collect();
         match self.src[self.pos..].find(&closing) {
             None => Err(self.error(start, start + 1, "raw string is never closed")),
             Some(len) => {
@@ -491,29 +417,16 @@ impl<'a> Parser<'a> {
         if radix != 10 {
             self.pos += 2;
             let digits_start = self.pos;
-            while self
-                .peek()
-                .is_some_and(|b| b.is_ascii_alphanumeric() || b == b'_')
-            {
+            while self.peek().is_some_and(|b| b.is_ascii_alphanumeric() || b == b'_') {
                 self.pos += 1;
             }
-            let digits: String = self.src[digits_start..self.pos]
-                .chars()
-                .filter(|&c| c != '_')
-                .collect();
+            let digits: String = self.src[digits_start..self.pos].chars().filter(|&c| c != '_').collect();
             let negative = self.bytes[start] == b'-';
-            return i64::from_str_radix(
-                &format!("{}{digits}", if negative { "-" } else { "" }),
-                radix,
-            )
-            .map(|i| Value::new(ValueKind::Int(i), Span::new(start, self.pos)))
-            .map_err(|e| {
-                self.error(
-                    start,
-                    self.pos,
-                    format!("invalid integer `{}`: {e}", &self.src[start..self.pos]),
-                )
-            });
+            return i64::from_str_radix(&format!("{}{digits}", if negative { "-" } else { "" }), radix)
+                .map(|i| Value::new(ValueKind::Int(i), Span::new(start, self.pos)))
+                .map_err(|e| {
+                    self.error(start, self.pos, format!("invalid integer `{}`: {e}", &self.src[start..self.pos]))
+                });
         }
         let mut is_float = false;
         let digits = |p: &mut Self| {
@@ -524,12 +437,7 @@ impl<'a> Parser<'a> {
             p.pos > s
         };
         let mut any = digits(self);
-        if self.peek() == Some(b'.')
-            && self
-                .bytes
-                .get(self.pos + 1)
-                .is_some_and(|b| b.is_ascii_digit() || !any)
-        {
+        if self.peek() == Some(b'.') && self.bytes.get(self.pos + 1).is_some_and(|b| b.is_ascii_digit() || !any) {
             is_float = true;
             self.pos += 1;
             any |= digits(self);
@@ -550,10 +458,7 @@ impl<'a> Parser<'a> {
         if self.peek().is_some_and(is_ident_char) {
             return Err(self.error_here("unexpected character in number"));
         }
-        let text: String = self.src[start..self.pos]
-            .chars()
-            .filter(|&c| c != '_')
-            .collect();
+        let text: String = self.src[start..self.pos].chars().filter(|&c| c != '_').collect();
         let span = Span::new(start, self.pos);
         if is_float {
             text.parse::<f64>()
@@ -606,23 +511,14 @@ mod tests {
 
     #[test]
     fn containers_comments_and_trailing_commas() {
-        let v = parse(
-            "/* a /* nested */ comment */ (a: 1, // line\n b: [1, 2.0,], c: {\"k\": (1, 2)},)",
-        )
-        .unwrap();
-        let ValueKind::Map(entries) = &v.kind else {
-            panic!("{v:?}")
-        };
+        let v = parse("/* a /* nested */ comment */ (a: 1, // line\n b: [1, 2.0,], c: {\"k\": (1, 2)},)").unwrap();
+        let ValueKind::Map(entries) = &v.kind else { panic!("{v:?}") };
         let keys: Vec<_> = entries.iter().map(|(k, _)| k.as_str().unwrap()).collect();
         assert_eq!(keys, ["a", "b", "c"]);
-        let ValueKind::List(items) = &entries[1].1.kind else {
-            panic!()
-        };
+        let ValueKind::List(items) = &entries[1].1.kind else { panic!() };
         let kinds: Vec<_> = items.iter().map(|v| v.kind.clone()).collect();
         assert_eq!(kinds, [ValueKind::Int(1), ValueKind::Float(2.0)]);
-        let ValueKind::Map(inner) = &entries[2].1.kind else {
-            panic!()
-        };
+        let ValueKind::Map(inner) = &entries[2].1.kind else { panic!() };
         assert!(matches!(&inner[0].1.kind, ValueKind::List(items) if items.len() == 2));
         // Named structs keep their fields, the name is dropped.
         assert!(matches!(kind("Point(x: 1, y: 2)"), ValueKind::Map(e) if e.len() == 2));
@@ -632,15 +528,10 @@ mod tests {
     fn spans_are_byte_ranges_of_each_value_and_key() {
         let text = "{ \"photo\": (kind: \"resize\", n: 12) }";
         let v = parse(text).unwrap();
-        let ValueKind::Map(entries) = &v.kind else {
-            panic!()
-        };
+        let ValueKind::Map(entries) = &v.kind else { panic!() };
         let (k, node) = &entries[0];
         assert_eq!(&text[k.span.start..k.span.end], "\"photo\"");
-        assert_eq!(
-            &text[node.span.start..node.span.end],
-            "(kind: \"resize\", n: 12)"
-        );
+        assert_eq!(&text[node.span.start..node.span.end], "(kind: \"resize\", n: 12)");
         let kind = node.field("kind").unwrap();
         assert_eq!(&text[kind.span.start..kind.span.end], "\"resize\"");
         let n = node.field("n").unwrap();
@@ -649,24 +540,16 @@ mod tests {
 
     #[test]
     fn duplicate_keys_are_kept() {
-        let ValueKind::Map(entries) = kind("{ \"a\": 1, \"a\": 2 }") else {
-            panic!()
-        };
+        let ValueKind::Map(entries) = kind("{ \"a\": 1, \"a\": 2 }") else { panic!() };
         assert_eq!(entries.len(), 2);
     }
 
     #[test]
     fn syntax_errors_have_spans_and_messages() {
         let e = parse("(a: 1 b: 2)").unwrap_err();
-        assert_eq!(
-            (e.span, e.message.as_str()),
-            (Span::new(6, 7), "expected `,` or `)`: found `b`")
-        );
+        assert_eq!((e.span, e.message.as_str()), (Span::new(6, 7), "expected `,` or `)`: found `b`"));
         let e = parse("\"abc").unwrap_err();
-        assert_eq!(
-            (e.span.start, e.message.as_str()),
-            (0, "string is never closed")
-        );
+        assert_eq!((e.span.start, e.message.as_str()), (0, "string is never closed"));
         let e = parse("[1, 2").unwrap_err();
         assert_eq!(e.message, "expected `,` or `]`: found the end of the file");
         let e = parse("\"\\q\"").unwrap_err();
@@ -683,16 +566,8 @@ mod tests {
     fn deep_nesting_is_an_error_not_a_stack_overflow() {
         let deep = "[".repeat(100_000);
         let e = parse(&deep).unwrap_err();
-        assert!(
-            e.message.contains("nested more than 128 levels"),
-            "{}",
-            e.message
-        );
-        let ok = format!(
-            "{}1{}",
-            "[".repeat(MAX_DEPTH - 1),
-            "]".repeat(MAX_DEPTH - 1)
-        );
+        assert!(e.message.contains("nested more than 128 levels"), "{}", e.message);
+        let ok = format!("{}1{}", "[".repeat(MAX_DEPTH - 1), "]".repeat(MAX_DEPTH - 1));
         assert!(parse(&ok).is_ok());
         let deep_some = "Some(".repeat(10_000);
         assert!(parse(&deep_some).is_err());
@@ -709,9 +584,7 @@ mod tests {
         // A small deterministic LCG: no dependency, same bytes every run.
         let mut state = 0x2545_f491_4f6c_dd1du64;
         let mut next = move || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (state >> 33) as usize
         };
         let alphabet = b"()[]{}:,\"'\\/*#r-+.0123456789eExu_abcSomeNonetrue \n\t";
@@ -729,14 +602,8 @@ mod tests {
             }
             let text = String::from_utf8_lossy(&bytes);
             if let Err(e) = parse(&text) {
-                assert!(
-                    e.span.start <= e.span.end && e.span.end <= text.len(),
-                    "{e:?}"
-                );
-                assert!(
-                    text.is_char_boundary(e.span.start) && text.is_char_boundary(e.span.end),
-                    "{e:?}"
-                );
+                assert!(e.span.start <= e.span.end && e.span.end <= text.len(), "{e:?}");
+                assert!(text.is_char_boundary(e.span.start) && text.is_char_boundary(e.span.end), "{e:?}");
             }
         }
     }

@@ -57,10 +57,7 @@ pub struct ParamsInfo {
 
 pub fn analyse(schema: &schemars::Schema) -> ParamsInfo {
     let root = schema.as_value();
-    let defs = root
-        .get("$defs")
-        .or_else(|| root.get("definitions"))
-        .and_then(J::as_object);
+    let defs = root.get("$defs").or_else(|| root.get("definitions")).and_then(J::as_object);
     let mut info = ParamsInfo::default();
     let Some(props) = root.get("properties").and_then(J::as_object) else {
         return info;
@@ -79,11 +76,7 @@ pub fn analyse(schema: &schemars::Schema) -> ParamsInfo {
 }
 
 fn deref<'a>(s: &'a J, defs: Option<&'a Map<String, J>>) -> &'a J {
-    let target = s
-        .get("$ref")
-        .and_then(J::as_str)
-        .and_then(|r| r.rsplit('/').next())
-        .and_then(|name| defs?.get(name));
+    let target = s.get("$ref").and_then(J::as_str).and_then(|r| r.rsplit('/').next()).and_then(|name| defs?.get(name));
     target.unwrap_or(s)
 }
 
@@ -103,9 +96,7 @@ fn path_role(s: &J, defs: Option<&Map<String, J>>) -> Option<PathRole> {
         let role = match alt.get("format").and_then(J::as_str) {
             Some(INPUT_PATH_FORMAT) => Some(PathRole::Input),
             Some(OUTPUT_PATH_FORMAT) => Some(PathRole::Output),
-            _ => alt
-                .get("items")
-                .and_then(|items| path_role(deref(items, defs), defs)),
+            _ => alt.get("items").and_then(|items| path_role(deref(items, defs), defs)),
         };
         if role.is_some() {
             return role;
@@ -167,22 +158,10 @@ mod tests {
         assert_eq!(range("plain").unwrap().minimum, Some(1.0));
         assert_eq!(range("maybe").unwrap().minimum, Some(-1.0));
         assert!(range("name").is_none());
-        assert_eq!(
-            range("plain").unwrap().violation(0.0).as_deref(),
-            Some("must be at least 1")
-        );
-        assert_eq!(
-            range("plain").unwrap().violation(11.0).as_deref(),
-            Some("must be at most 10")
-        );
+        assert_eq!(range("plain").unwrap().violation(0.0).as_deref(), Some("must be at least 1"));
+        assert_eq!(range("plain").unwrap().violation(11.0).as_deref(), Some("must be at most 10"));
         assert_eq!(range("plain").unwrap().violation(5.0), None);
-        let excl = Range {
-            exclusive_minimum: Some(0.0),
-            ..Range::default()
-        };
-        assert_eq!(
-            excl.violation(0.0).as_deref(),
-            Some("must be greater than 0")
-        );
+        let excl = Range { exclusive_minimum: Some(0.0), ..Range::default() };
+        assert_eq!(excl.violation(0.0).as_deref(), Some("must be greater than 0"));
     }
 }

@@ -15,9 +15,7 @@ pub struct Project {
 
 impl Project {
     pub fn new() -> Project {
-        Project {
-            dir: tempfile::tempdir().unwrap(),
-        }
+        Project { dir: tempfile::tempdir().unwrap() }
     }
 
     pub fn path(&self, rel: &str) -> PathBuf {
@@ -44,11 +42,7 @@ impl Project {
 
     /// `iceg <args>` in the project folder.
     pub fn iceg(&self, args: &[&str]) -> Output {
-        iceg()
-            .current_dir(self.dir.path())
-            .args(args)
-            .output()
-            .unwrap()
+        iceg().current_dir(self.dir.path()).args(args).output().unwrap()
     }
 
     /// `iceg run <graph> --json <extra>`, parsed.
@@ -61,11 +55,7 @@ impl Project {
 
 pub fn write_png(path: &Path, size: u32, seed: u8) {
     let img = image::RgbImage::from_fn(size, size, |x, y| {
-        image::Rgb([
-            (x * 255 / size.max(1)) as u8,
-            (y * 255 / size.max(1)) as u8,
-            seed.wrapping_add((x ^ y) as u8),
-        ])
+        image::Rgb([(x * 255 / size.max(1)) as u8, (y * 255 / size.max(1)) as u8, seed.wrapping_add((x ^ y) as u8)])
     });
     img.save(path).unwrap();
 }
@@ -81,16 +71,9 @@ impl RunResult {
         let stdout = String::from_utf8(out.stdout).unwrap();
         let events = stdout
             .lines()
-            .map(|l| {
-                serde_json::from_str(l)
-                    .unwrap_or_else(|e| panic!("stdout line is not JSON ({e}): {l:?}"))
-            })
+            .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("stdout line is not JSON ({e}): {l:?}")))
             .collect();
-        RunResult {
-            code: out.status.code().unwrap_or(-1),
-            events,
-            stderr: String::from_utf8_lossy(&out.stderr).into(),
-        }
+        RunResult { code: out.status.code().unwrap_or(-1), events, stderr: String::from_utf8_lossy(&out.stderr).into() }
     }
 
     /// Sorted ids of node events with this status.
@@ -106,11 +89,7 @@ impl RunResult {
     }
 
     pub fn summary(&self) -> &serde_json::Value {
-        self.events
-            .iter()
-            .rev()
-            .find(|e| e["event"] == "summary")
-            .expect("no summary event")
+        self.events.iter().rev().find(|e| e["event"] == "summary").expect("no summary event")
     }
 
     pub fn node(&self, id: &str) -> &serde_json::Value {
@@ -121,11 +100,7 @@ impl RunResult {
     }
 
     pub fn ok(self) -> RunResult {
-        assert_eq!(
-            self.code, 0,
-            "iceg failed: {}\n{:?}",
-            self.stderr, self.events
-        );
+        assert_eq!(self.code, 0, "iceg failed: {}\n{:?}", self.stderr, self.events);
         self
     }
 }

@@ -35,9 +35,9 @@ impl<'de> Deserialize<'de> for Color {
             Hex(String),
             Rgb([f32; 3]),
         }
-        match Repr::deserialize(d).map_err(|_| {
-            serde::de::Error::custom("expected a colour: \"#rrggbb\", \"#rgb\" or [r, g, b] in 0..1")
-        })? {
+        match Repr::deserialize(d)
+            .map_err(|_| serde::de::Error::custom("expected a colour: \"#rrggbb\", \"#rgb\" or [r, g, b] in 0..1"))?
+        {
             Repr::Hex(s) => parse_hex(&s).map_err(serde::de::Error::custom),
             Repr::Rgb(v) => {
                 if v.iter().all(|x| (0.0..=1.0).contains(x)) {

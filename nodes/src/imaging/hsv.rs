@@ -58,7 +58,11 @@ pub fn mean_hue_saturation(pixels: impl Iterator<Item = ([f32; 3], f32)>) -> Opt
     if w <= 0.0 {
         return None;
     }
-    let hue = if sx == 0.0 && sy == 0.0 { 0.0 } else { sy.atan2(sx).rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU };
+    let hue = if sx == 0.0 && sy == 0.0 {
+        0.0
+    } else {
+        sy.atan2(sx).rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU
+    };
     Some((hue as f32, (ss / w) as f32))
 }
 

@@ -39,7 +39,8 @@ pub fn write_image(img: &Image, path: &Path, sixteen_bit: bool) -> Result<()> {
         _ => bail!("cannot tell the image format of {} (use .png, .jpg or .jpeg)", path.display()),
     };
     let dynimg = to_dynamic(img, sixteen_bit && format == image::ImageFormat::Png)?;
-    let dynimg = if format == image::ImageFormat::Jpeg { image::DynamicImage::ImageRgb8(dynimg.to_rgb8()) } else { dynimg };
+    let dynimg =
+        if format == image::ImageFormat::Jpeg { image::DynamicImage::ImageRgb8(dynimg.to_rgb8()) } else { dynimg };
     crate::atomic_file::write_atomic(path, |w| {
         // The encoders want Seek; encode to memory first (outputs are small).
         let mut buf = std::io::Cursor::new(Vec::new());

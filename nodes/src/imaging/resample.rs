@@ -13,7 +13,8 @@ pub fn resize(img: &Image, width: u32, height: u32, filter: image::imageops::Fil
         p[..c].copy_from_slice(px);
         rgba.extend_from_slice(&p);
     }
-    let buf: image::Rgba32FImage = image::ImageBuffer::from_raw(img.width, img.height, rgba).context("bad image size")?;
+    let buf: image::Rgba32FImage =
+        image::ImageBuffer::from_raw(img.width, img.height, rgba).context("bad image size")?;
     let out = image::imageops::resize(&buf, width, height, filter);
     let data = out.into_raw().chunks_exact(4).flat_map(|p| p[..c].to_vec()).collect();
     Ok(Image { width, height, channels: img.channels, data })

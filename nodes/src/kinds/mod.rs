@@ -2,10 +2,10 @@
 
 pub mod hsv_recolor;
 pub mod load_image;
+pub mod load_splat;
 pub mod load_views;
 pub mod orbit_views;
 pub mod render_views;
-pub mod load_splat;
 pub mod resize;
 pub mod sample_views;
 pub mod save_image;

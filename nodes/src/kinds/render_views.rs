@@ -29,12 +29,7 @@ pub struct RenderViews;
 
 /// Refuses cameras the rasteriser cannot use, naming the view.
 pub fn check_camera(name: &str, c: &Camera) -> Result<()> {
-    ensure!(
-        c.width > 0 && c.height > 0,
-        "view '{name}': image size {}x{} is empty",
-        c.width,
-        c.height
-    );
+    ensure!(c.width > 0 && c.height > 0, "view '{name}': image size {}x{} is empty", c.width, c.height);
     ensure!(
         (c.width as u64) * (c.height as u64) <= 1 << 28,
         "view '{name}': image size {}x{} is too large to render",
@@ -47,11 +42,7 @@ pub fn check_camera(name: &str, c: &Camera) -> Result<()> {
         c.fx,
         c.fy
     );
-    let finite = [c.cx, c.cy]
-        .iter()
-        .chain(c.rotation.as_flattened())
-        .chain(&c.translation)
-        .all(|v| v.is_finite());
+    let finite = [c.cx, c.cy].iter().chain(c.rotation.as_flattened()).chain(&c.translation).all(|v| v.is_finite());
     ensure!(finite, "view '{name}': camera has a non-finite value");
     Ok(())
 }
@@ -60,12 +51,7 @@ pub fn check_camera(name: &str, c: &Camera) -> Result<()> {
 pub fn render_view(g: &Gaussians, view: &View, settings: &RenderSettings) -> Result<Image> {
     check_camera(&view.name, &view.camera)?;
     let (r, _) = CpuRasterizer.forward(g, &view.camera, settings, None);
-    Ok(Image {
-        width: r.width,
-        height: r.height,
-        channels: 3,
-        data: r.color,
-    })
+    Ok(Image { width: r.width, height: r.height, channels: 3, data: r.color })
 }
 
 impl Node for RenderViews {
@@ -78,19 +64,11 @@ rasteriser (3DGS conventions). One image per view, named after the view; colours
     fn inputs() -> Vec<Port> {
         vec![
             Port::required("splat", ArtifactType::Splat, "scene to render"),
-            Port::required(
-                "views",
-                ArtifactType::ViewSet,
-                "cameras to render from (their images are ignored)",
-            ),
+            Port::required("views", ArtifactType::ViewSet, "cameras to render from (their images are ignored)"),
         ]
     }
     fn outputs() -> Vec<Port> {
-        vec![Port::output(
-            "images",
-            ArtifactType::ImageSet,
-            "one RGB image per view",
-        )]
+        vec![Port::output("images", ArtifactType::ImageSet, "one RGB image per view")]
     }
     fn check(p: &RenderViewsParams) -> Result<(), (String, String)> {
         match p.sh_degree {
@@ -102,17 +80,11 @@ rasteriser (3DGS conventions). One image per view, named after the view; colours
         let splat = inputs.get::<Gaussians>("splat")?;
         splat.check_shapes().context("input 'splat' is malformed")?;
         let views = inputs.get::<Vec<View>>("views")?;
-        let settings = RenderSettings {
-            background: p.background.0.map(f64::from),
-            active_sh_degree: p.sh_degree,
-        };
+        let settings = RenderSettings { background: p.background.0.map(f64::from), active_sh_degree: p.sh_degree };
         ctx.progress.set_steps(views.len() as u64);
         let mut images = Vec::with_capacity(views.len());
         for (k, view) in views.iter().enumerate() {
-            images.push(NamedImage {
-                name: view.name.clone(),
-                image: render_view(splat, view, &settings)?,
-            });
+            images.push(NamedImage { name: view.name.clone(), image: render_view(splat, view, &settings)? });
             ctx.progress.step(k as u64 + 1, &view.name);
         }
         Ok(Outputs::new().with("images", images))
@@ -129,10 +101,7 @@ mod tests {
 
     fn run(p: RenderViewsParams, splat: Gaussians, views: Vec<View>) -> Result<Vec<NamedImage>> {
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext {
-            progress: &NoProgress,
-            scratch: dir.path(),
-        };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
         let mut inputs = Inputs::default();
         inputs.insert("splat", Arc::new(Artifact::Splat(splat)));
         inputs.insert("views", Arc::new(Artifact::ViewSet(views)));
@@ -144,12 +113,7 @@ mod tests {
     }
 
     fn view(name: &str, camera: Camera) -> View {
-        View {
-            name: name.into(),
-            camera,
-            image: None,
-            mask: None,
-        }
+        View { name: name.into(), camera, image: None, mask: None }
     }
 
     #[test]
@@ -160,53 +124,23 @@ mod tests {
         moved.translation = [0.0, 0.0, -100.0]; // everything far behind: background only
         moved.rotation[2][2] = -1.0;
         moved.rotation[0][0] = -1.0;
-        let p = RenderViewsParams {
-            background: Color([0.0, 1.0, 0.0]),
-            sh_degree: Some(1),
-        };
-        let out = run(
-            p,
-            g.clone(),
-            vec![view("front", cam.clone()), view("away", moved)],
-        )
-        .unwrap();
-        assert_eq!(
-            out.iter().map(|n| n.name.as_str()).collect::<Vec<_>>(),
-            ["front", "away"]
-        );
-        assert_eq!(
-            (
-                out[0].image.width,
-                out[0].image.height,
-                out[0].image.channels
-            ),
-            (24, 16, 3)
-        );
-        let settings = RenderSettings {
-            background: [0.0, 1.0, 0.0],
-            active_sh_degree: Some(1),
-        };
-        assert_eq!(
-            out[0].image.data,
-            CpuRasterizer.forward(&g, &cam, &settings, None).0.color
-        );
+        let p = RenderViewsParams { background: Color([0.0, 1.0, 0.0]), sh_degree: Some(1) };
+        let out = run(p, g.clone(), vec![view("front", cam.clone()), view("away", moved)]).unwrap();
+        assert_eq!(out.iter().map(|n| n.name.as_str()).collect::<Vec<_>>(), ["front", "away"]);
+        assert_eq!((out[0].image.width, out[0].image.height, out[0].image.channels), (24, 16, 3));
+        let settings = RenderSettings { background: [0.0, 1.0, 0.0], active_sh_degree: Some(1) };
+        assert_eq!(out[0].image.data, CpuRasterizer.forward(&g, &cam, &settings, None).0.color);
         assert!(out[1].image.data.chunks(3).all(|p| p == [0.0, 1.0, 0.0]));
     }
 
     #[test]
     fn bad_splat_and_camera_are_errors_naming_the_problem() {
         let cam = camera(8, 8, 8.0);
-        let mut g =
-            random_gaussians(&cam, &SceneSpec::covering(&cam, 3, 1.0, 0), 1).map(|v| v as f32);
-        let p = || RenderViewsParams {
-            background: black(),
-            sh_degree: None,
-        };
+        let mut g = random_gaussians(&cam, &SceneSpec::covering(&cam, 3, 1.0, 0), 1).map(|v| v as f32);
+        let p = || RenderViewsParams { background: black(), sh_degree: None };
         let mut bad_cam = cam.clone();
         bad_cam.fx = 0.0;
-        let err = run(p(), g.clone(), vec![view("v7", bad_cam)])
-            .unwrap_err()
-            .to_string();
+        let err = run(p(), g.clone(), vec![view("v7", bad_cam)]).unwrap_err().to_string();
         assert!(err.contains("v7") && err.contains("focal"), "{err}");
         g.sh.pop();
         let err = format!("{:#}", run(p(), g, vec![view("v", cam)]).unwrap_err());

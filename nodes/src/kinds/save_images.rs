@@ -38,10 +38,8 @@ pub struct SaveImages;
 
 /// An image name as a file name: path separators and other awkward characters become '_'.
 fn file_stem(name: &str) -> String {
-    let stem: String = name
-        .chars()
-        .map(|c| if c.is_alphanumeric() || matches!(c, '-' | '_' | '.') { c } else { '_' })
-        .collect();
+    let stem: String =
+        name.chars().map(|c| if c.is_alphanumeric() || matches!(c, '-' | '_' | '.') { c } else { '_' }).collect();
     match stem.trim_matches('.') {
         "" => "image".to_string(),
         s => s.to_string(),
@@ -77,7 +75,11 @@ one file per image named after it; each file is written atomically.";
         let mut unique = paths.clone();
         unique.sort();
         unique.dedup();
-        ensure!(unique.len() == paths.len(), "two images of the set map to the same file name in {}", p.dir.0.display());
+        ensure!(
+            unique.len() == paths.len(),
+            "two images of the set map to the same file name in {}",
+            p.dir.0.display()
+        );
         ctx.progress.set_steps(images.len() as u64);
         let done = std::sync::atomic::AtomicU64::new(0);
         images.par_iter().zip(&paths).try_for_each(|(n, path)| {
@@ -122,13 +124,15 @@ mod tests {
     fn colliding_names_are_an_error() {
         let dir = tempfile::tempdir().unwrap();
         let img = Image::new(1, 1, 3);
-        let set = vec![
-            NamedImage { name: "a/b".into(), image: img.clone() },
-            NamedImage { name: "a_b".into(), image: img },
-        ];
+        let set =
+            vec![NamedImage { name: "a/b".into(), image: img.clone() }, NamedImage { name: "a_b".into(), image: img }];
         let mut inputs = Inputs::default();
         inputs.insert("images", std::sync::Arc::new(Artifact::ImageSet(set)));
-        let p = SaveImagesParams { dir: OutputPath(dir.path().join("o")), format: ImageFileFormat::Png, sixteen_bit: false };
+        let p = SaveImagesParams {
+            dir: OutputPath(dir.path().join("o")),
+            format: ImageFileFormat::Png,
+            sixteen_bit: false,
+        };
         let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
         let err = SaveImages::run(&p, &inputs, &ctx).unwrap_err().to_string();
         assert!(err.contains("same file name"), "{err}");

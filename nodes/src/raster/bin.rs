@@ -25,17 +25,10 @@ impl TileBins {
 /// Tile range [x0, x1) x [y0, y1) covered by a splat's radius box (gsplat's rule).
 pub fn tile_rect<T: Real>(s: &Splat2d<T>, tiles_x: u32, tiles_y: u32) -> [u32; 4] {
     let ts = TILE_SIZE as f64;
-    let (mx, my) = (
-        s.mean[0].to_f64().unwrap_or(f64::NAN),
-        s.mean[1].to_f64().unwrap_or(f64::NAN),
-    );
+    let (mx, my) = (s.mean[0].to_f64().unwrap_or(f64::NAN), s.mean[1].to_f64().unwrap_or(f64::NAN));
     let r = s.radius as f64;
     let clampi = |v: f64, hi: u32| {
-        if v.is_nan() {
-            0
-        } else {
-            v.clamp(0.0, hi as f64) as u32
-        }
+        if v.is_nan() { 0 } else { v.clamp(0.0, hi as f64) as u32 }
     };
     [
         clampi(((mx - r) / ts).floor(), tiles_x),
@@ -50,10 +43,7 @@ pub fn bin<T: Real>(splats: &[Splat2d<T>], orig_ids: &[u32], width: u32, height:
     let tiles_x = width.div_ceil(TILE_SIZE);
     let tiles_y = height.div_ceil(TILE_SIZE);
     let n_tiles = (tiles_x * tiles_y) as usize;
-    let rects: Vec<[u32; 4]> = splats
-        .par_iter()
-        .map(|s| tile_rect(s, tiles_x, tiles_y))
-        .collect();
+    let rects: Vec<[u32; 4]> = splats.par_iter().map(|s| tile_rect(s, tiles_x, tiles_y)).collect();
     let mut offsets = vec![0usize; n_tiles + 1];
     for r in &rects {
         for ty in r[2]..r[3] {
@@ -92,38 +82,22 @@ pub fn bin<T: Real>(splats: &[Splat2d<T>], orig_ids: &[u32], width: u32, height:
                 .then(orig_ids[a as usize].cmp(&orig_ids[b as usize]))
         })
     });
-    TileBins {
-        tiles_x,
-        tiles_y,
-        offsets,
-        ids,
-    }
+    TileBins { tiles_x, tiles_y, offsets, ids }
 }
 
 /// Visible Gaussians in the order of the tile holding their centre (then by index): tile
 /// lists then read a small region of the splat array instead of all of it (cache locality).
 /// Returns the scene indices in that order.
-pub fn spatial_order<T: Real>(
-    projected: &[Option<Splat2d<T>>],
-    width: u32,
-    height: u32,
-) -> Vec<u32> {
+pub fn spatial_order<T: Real>(projected: &[Option<Splat2d<T>>], width: u32, height: u32) -> Vec<u32> {
     let tiles_x = width.div_ceil(TILE_SIZE);
     let tiles_y = height.div_ceil(TILE_SIZE);
     let ts = TILE_SIZE as f64;
     let key = |s: &Splat2d<T>| {
-        let tx = (s.mean[0].to_f64().unwrap_or(0.0) / ts)
-            .floor()
-            .clamp(0.0, (tiles_x - 1) as f64) as usize;
-        let ty = (s.mean[1].to_f64().unwrap_or(0.0) / ts)
-            .floor()
-            .clamp(0.0, (tiles_y - 1) as f64) as usize;
+        let tx = (s.mean[0].to_f64().unwrap_or(0.0) / ts).floor().clamp(0.0, (tiles_x - 1) as f64) as usize;
+        let ty = (s.mean[1].to_f64().unwrap_or(0.0) / ts).floor().clamp(0.0, (tiles_y - 1) as f64) as usize;
         ty * tiles_x as usize + tx
     };
-    let keys: Vec<usize> = projected
-        .par_iter()
-        .map(|p| p.as_ref().map_or(usize::MAX, key))
-        .collect();
+    let keys: Vec<usize> = projected.par_iter().map(|p| p.as_ref().map_or(usize::MAX, key)).collect();
     let n_tiles = (tiles_x * tiles_y) as usize;
     let mut start = vec![0usize; n_tiles + 1];
     for &k in keys.iter().filter(|&&k| k != usize::MAX) {

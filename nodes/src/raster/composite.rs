@@ -47,13 +47,7 @@ fn falloff<T: Real>(s: &Splat2d<T>, dx: T, dy: T) -> (T, T) {
 /// Falloff of `s` at the pixel centres x0 + k (k < N) of row y: alpha (0 where skipped)
 /// and raw = opacity * exp(power). A fixed lane count lets the loop vectorise.
 #[inline(always)]
-fn row_lanes<T: Real, const N: usize>(
-    s: &Splat2d<T>,
-    x0: u32,
-    y: u32,
-    alpha: &mut [T],
-    raw: &mut [T],
-) {
+fn row_lanes<T: Real, const N: usize>(s: &Splat2d<T>, x0: u32, y: u32, alpha: &mut [T], raw: &mut [T]) {
     let dy = s.mean[1] - lit::<T>(y as f64 + 0.5);
     let (alpha, raw) = (&mut alpha[..N], &mut raw[..N]);
     for k in 0..N {
@@ -96,12 +90,7 @@ fn local_box<T>(s: &Splat2d<T>, r: TileRect) -> Option<(u32, u32, u32, u32)> {
     if x0 > x1 || y0 > y1 {
         return None;
     }
-    Some((
-        x0 as u32 - r.x0,
-        x1 as u32 - r.x0,
-        y0 as u32 - r.y0,
-        y1 as u32 - r.y0,
-    ))
+    Some((x0 as u32 - r.x0, x1 as u32 - r.x0, y0 as u32 - r.y0, y1 as u32 - r.y0))
 }
 
 /// Reused per-thread buffers for one tile.
@@ -165,14 +154,7 @@ pub fn forward_tile<T: Real>(
         };
         let feat = features.map(|(f, ch)| (&f[id as usize * ch..id as usize * ch + ch], ch));
         for ly in y0..=y1 {
-            row_alphas(
-                s,
-                r.x0,
-                r.y0 + ly,
-                (x0, x1),
-                &mut sc.row_alpha,
-                &mut sc.row_raw,
-            );
+            row_alphas(s, r.x0, r.y0 + ly, (x0, x1), &mut sc.row_alpha, &mut sc.row_raw);
             for lx in x0..=x1 {
                 let p = ly as usize * ts + lx as usize;
                 let alpha = sc.row_alpha[lx as usize];
@@ -245,14 +227,7 @@ pub fn backward_tile<T: Real>(
         let mut acc = [zero; PAIR_GRAD_FIXED];
         sc.feat_acc.fill(zero);
         for ly in y0..=y1 {
-            row_alphas(
-                s,
-                r.x0,
-                r.y0 + ly,
-                (x0, x1),
-                &mut sc.row_alpha,
-                &mut sc.row_raw,
-            );
+            row_alphas(s, r.x0, r.y0 + ly, (x0, x1), &mut sc.row_alpha, &mut sc.row_raw);
             let dy = s.mean[1] - lit::<T>((r.y0 + ly) as f64 + 0.5);
             for lx in x0..=x1 {
                 let p = ly as usize * ts + lx as usize;
@@ -281,8 +256,7 @@ pub fn backward_tile<T: Real>(
                     for k in 0..ch {
                         let v = vf[p * ch + k];
                         sc.feat_acc[k] = sc.feat_acc[k] + w * v;
-                        v_alpha =
-                            v_alpha + v * (f[k] * t_before - sc.features[p * ch + k] / one_minus);
+                        v_alpha = v_alpha + v * (f[k] * t_before - sc.features[p * ch + k] / one_minus);
                         sc.features[p * ch + k] = sc.features[p * ch + k] + w * f[k];
                     }
                 }

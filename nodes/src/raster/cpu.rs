@@ -5,9 +5,7 @@
 use rayon::prelude::*;
 
 use super::bin::{TileBins, bin, spatial_order};
-use super::composite::{
-    PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, backward_tile, forward_tile,
-};
+use super::composite::{PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, backward_tile, forward_tile};
 use super::consts::TILE_SIZE;
 use super::project::{Cam, Grad2d, Splat2d, backward as project_backward, project};
 use super::{GaussianGrads, OutputGrads, Rasterizer, Real, RenderSettings, Rendered, lit};
@@ -42,8 +40,7 @@ impl<T: Real> CpuSaved<T> {
 }
 
 fn active_degree<T>(g: &Gaussians<T>, s: &RenderSettings) -> u32 {
-    s.active_sh_degree
-        .map_or(g.sh_degree, |d| d.min(g.sh_degree))
+    s.active_sh_degree.map_or(g.sh_degree, |d| d.min(g.sh_degree))
 }
 
 fn check_inputs<T>(g: &Gaussians<T>, camera: &Camera, features: Option<(&[T], usize)>) {
@@ -51,28 +48,14 @@ fn check_inputs<T>(g: &Gaussians<T>, camera: &Camera, features: Option<(&[T], us
         panic!("rasteriser given inconsistent Gaussians: {e}");
     }
     if let Some((f, ch)) = features {
-        assert_eq!(
-            f.len(),
-            g.len() * ch,
-            "features: {} values for {} Gaussians x {ch} channels",
-            f.len(),
-            g.len()
-        );
+        assert_eq!(f.len(), g.len() * ch, "features: {} values for {} Gaussians x {ch} channels", f.len(), g.len());
     }
-    assert!(
-        camera.width > 0 && camera.height > 0,
-        "camera has an empty image"
-    );
+    assert!(camera.width > 0 && camera.height > 0, "camera has an empty image");
 }
 
 fn tile_rect(camera: &Camera, tx: u32, ty: u32) -> TileRect {
     let (x0, y0) = (tx * TILE_SIZE, ty * TILE_SIZE);
-    TileRect {
-        x0,
-        y0,
-        w: TILE_SIZE.min(camera.width - x0),
-        h: TILE_SIZE.min(camera.height - y0),
-    }
+    TileRect { x0, y0, w: TILE_SIZE.min(camera.width - x0), h: TILE_SIZE.min(camera.height - y0) }
 }
 
 /// Splits `v` into consecutive chunks of the given lengths.
@@ -99,27 +82,16 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         check_inputs(gaussians, camera, features);
         let cam = Cam::<T>::new(camera);
         let degree = active_degree(gaussians, settings);
-        let projected: Vec<Option<Splat2d<T>>> = (0..gaussians.len())
-            .into_par_iter()
-            .map(|i| project(gaussians, i, &cam, degree))
-            .collect();
+        let projected: Vec<Option<Splat2d<T>>> =
+            (0..gaussians.len()).into_par_iter().map(|i| project(gaussians, i, &cam, degree)).collect();
         let visible: Vec<bool> = projected.iter().map(Option::is_some).collect();
         let scene_ids = spatial_order(&projected, camera.width, camera.height);
-        let splats: Vec<Splat2d<T>> = scene_ids
-            .iter()
-            .map(|&i| projected[i as usize].unwrap_or_default())
-            .collect();
+        let splats: Vec<Splat2d<T>> = scene_ids.iter().map(|&i| projected[i as usize].unwrap_or_default()).collect();
         drop(projected);
         let bins = bin(&splats, &scene_ids, camera.width, camera.height);
         // Features gathered into the same order as `splats`.
         let ordered_features: Option<(Vec<T>, usize)> = features.map(|(f, c)| {
-            (
-                scene_ids
-                    .iter()
-                    .flat_map(|&i| f[i as usize * c..(i as usize + 1) * c].iter().copied())
-                    .collect(),
-                c,
-            )
+            (scene_ids.iter().flat_map(|&i| f[i as usize * c..(i as usize + 1) * c].iter().copied()).collect(), c)
         });
         let features = ordered_features.as_ref().map(|(f, c)| (&f[..], *c));
 
@@ -145,31 +117,29 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
             .enumerate()
             .collect();
         let bg: [T; 3] = settings.background.map(lit);
-        jobs.into_par_iter()
-            .for_each(|(ty, (((((col, al), de), fe), tr), la))| {
-                let mut sc = TileScratch::<T>::new(ch);
-                for tx in 0..bins.tiles_x {
-                    let r = tile_rect(camera, tx, ty as u32);
-                    let t = ty * bins.tiles_x as usize + tx as usize;
-                    forward_tile(r, bins.tile(t), &splats, features, &mut sc);
-                    for ly in 0..r.h as usize {
-                        for lx in 0..r.w as usize {
-                            let p = ly * ts + lx;
-                            let q = ly * w + r.x0 as usize + lx;
-                            let tf = sc.trans[p];
-                            for c in 0..3 {
-                                col[q * 3 + c] = sc.color[p * 3 + c] + tf * bg[c];
-                            }
-                            al[q] = T::one() - tf;
-                            de[q] = sc.depth[p];
-                            fe[q * ch..(q + 1) * ch]
-                                .copy_from_slice(&sc.features[p * ch..(p + 1) * ch]);
-                            tr[q] = tf;
-                            la[q] = sc.last[p];
+        jobs.into_par_iter().for_each(|(ty, (((((col, al), de), fe), tr), la))| {
+            let mut sc = TileScratch::<T>::new(ch);
+            for tx in 0..bins.tiles_x {
+                let r = tile_rect(camera, tx, ty as u32);
+                let t = ty * bins.tiles_x as usize + tx as usize;
+                forward_tile(r, bins.tile(t), &splats, features, &mut sc);
+                for ly in 0..r.h as usize {
+                    for lx in 0..r.w as usize {
+                        let p = ly * ts + lx;
+                        let q = ly * w + r.x0 as usize + lx;
+                        let tf = sc.trans[p];
+                        for c in 0..3 {
+                            col[q * 3 + c] = sc.color[p * 3 + c] + tf * bg[c];
                         }
+                        al[q] = T::one() - tf;
+                        de[q] = sc.depth[p];
+                        fe[q * ch..(q + 1) * ch].copy_from_slice(&sc.features[p * ch..(p + 1) * ch]);
+                        tr[q] = tf;
+                        la[q] = sc.last[p];
                     }
                 }
-            });
+            }
+        });
         let rendered = Rendered {
             width: camera.width,
             height: camera.height,
@@ -179,18 +149,7 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
             features: features.map(|_| feats),
             feature_channels: ch,
         };
-        (
-            rendered,
-            CpuSaved {
-                splats,
-                scene_ids,
-                visible,
-                bins,
-                final_trans,
-                last,
-                degree,
-            },
-        )
+        (rendered, CpuSaved { splats, scene_ids, visible, bins, final_trans, last, degree })
     }
 
     fn backward(
@@ -205,11 +164,7 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         check_inputs(gaussians, camera, features);
         let (w, h) = (camera.width as usize, camera.height as usize);
         let ch = features.map_or(0, |(_, c)| c);
-        assert_eq!(
-            grads.color.len(),
-            w * h * 3,
-            "colour gradient has the wrong size"
-        );
+        assert_eq!(grads.color.len(), w * h * 3, "colour gradient has the wrong size");
         if let Some(a) = grads.alpha {
             assert_eq!(a.len(), w * h, "alpha gradient has the wrong size");
         }
@@ -220,12 +175,7 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         let bins = &saved.bins;
         let ordered_features: Option<(Vec<T>, usize)> = features.map(|(f, c)| {
             let ids = &saved.scene_ids;
-            (
-                ids.iter()
-                    .flat_map(|&i| f[i as usize * c..(i as usize + 1) * c].iter().copied())
-                    .collect(),
-                c,
-            )
+            (ids.iter().flat_map(|&i| f[i as usize * c..(i as usize + 1) * c].iter().copied()).collect(), c)
         });
         let ordered = ordered_features.as_ref().map(|(f, c)| (&f[..], *c));
         let ts = TILE_SIZE as usize;
@@ -233,13 +183,10 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         let mut pair_grads = vec![T::zero(); bins.ids.len() * stride];
         let tx_n = bins.tiles_x as usize;
         let band_pairs = |b: usize| bins.offsets[(b + 1) * tx_n] - bins.offsets[b * tx_n];
-        let jobs: Vec<_> = split_lengths(
-            &mut pair_grads,
-            (0..bins.tiles_y as usize).map(|b| band_pairs(b) * stride),
-        )
-        .into_iter()
-        .enumerate()
-        .collect();
+        let jobs: Vec<_> = split_lengths(&mut pair_grads, (0..bins.tiles_y as usize).map(|b| band_pairs(b) * stride))
+            .into_iter()
+            .enumerate()
+            .collect();
         let bg: [T; 3] = settings.background.map(lit);
         let feature_grads = grads.features.filter(|_| ch > 0);
         jobs.into_par_iter().for_each(|(ty, out)| {
@@ -280,15 +227,7 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
                 };
                 let lo = (bins.offsets[t] - band_start) * stride;
                 let hi = (bins.offsets[t + 1] - band_start) * stride;
-                backward_tile(
-                    r,
-                    bins.tile(t),
-                    &saved.splats,
-                    ordered,
-                    &gin,
-                    &mut sc,
-                    &mut out[lo..hi],
-                );
+                backward_tile(r, bins.tile(t), &saved.splats, ordered, &gin, &mut sc, &mut out[lo..hi]);
             }
         });
 

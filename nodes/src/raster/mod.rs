@@ -16,14 +16,7 @@ pub use cpu::{CpuRasterizer, CpuSaved};
 
 /// The float type a rasteriser runs in: f32 for work, f64 for finite-difference tests.
 pub trait Real:
-    num_traits::Float
-    + num_traits::FromPrimitive
-    + Default
-    + Send
-    + Sync
-    + std::fmt::Debug
-    + std::iter::Sum
-    + 'static
+    num_traits::Float + num_traits::FromPrimitive + Default + Send + Sync + std::fmt::Debug + std::iter::Sum + 'static
 {
     /// exp used for Gaussian falloff: std in f64 (the finite-difference reference); in f32 a
     /// branch-free polynomial (within 2 ulp for the falloff range) that vectorises.
@@ -72,10 +65,7 @@ pub struct RenderSettings {
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        RenderSettings {
-            background: [0.0; 3],
-            active_sh_degree: None,
-        }
+        RenderSettings { background: [0.0; 3], active_sh_degree: None }
     }
 }
 

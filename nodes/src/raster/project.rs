@@ -43,14 +43,8 @@ impl<T: Real> Cam<T> {
             rot: c.rotation.map(|r| r.map(lit)),
             trans: c.translation.map(lit),
             center: c.center().map(lit),
-            lim_x: (
-                lit(c.cx / c.fx + extra * tan_x),
-                lit((w - c.cx) / c.fx + extra * tan_x),
-            ),
-            lim_y: (
-                lit(c.cy / c.fy + extra * tan_y),
-                lit((h - c.cy) / c.fy + extra * tan_y),
-            ),
+            lim_x: (lit(c.cx / c.fx + extra * tan_x), lit((w - c.cx) / c.fx + extra * tan_x)),
+            lim_y: (lit(c.cy / c.fy + extra * tan_y), lit((h - c.cy) / c.fy + extra * tan_y)),
         }
     }
 }
@@ -97,21 +91,9 @@ fn quat_to_rot<T: Real>(q: [T; 4]) -> M3<T> {
     let [w, x, y, z] = q;
     let (one, two) = (T::one(), lit::<T>(2.0));
     [
-        [
-            one - two * (y * y + z * z),
-            two * (x * y - w * z),
-            two * (x * z + w * y),
-        ],
-        [
-            two * (x * y + w * z),
-            one - two * (x * x + z * z),
-            two * (y * z - w * x),
-        ],
-        [
-            two * (x * z - w * y),
-            two * (y * z + w * x),
-            one - two * (x * x + y * y),
-        ],
+        [one - two * (y * y + z * z), two * (x * y - w * z), two * (x * z + w * y)],
+        [two * (x * y + w * z), one - two * (x * x + z * z), two * (y * z - w * x)],
+        [two * (x * z - w * y), two * (y * z + w * x), one - two * (x * x + y * y)],
     ]
 }
 
@@ -143,11 +125,7 @@ struct Geometry<T> {
 fn geometry<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>) -> Option<Geometry<T>> {
     let t = {
         let r = matvec(&cam.rot, g.means[i]);
-        [
-            r[0] + cam.trans[0],
-            r[1] + cam.trans[1],
-            r[2] + cam.trans[2],
-        ]
+        [r[0] + cam.trans[0], r[1] + cam.trans[1], r[2] + cam.trans[2]]
     };
     let z = t[2];
     if !(z >= lit(consts::NEAR_PLANE)) {
@@ -176,51 +154,21 @@ fn geometry<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>) -> Option<Geometr
     let (u, cu) = clamp(t[0] / z, cam.lim_x);
     let (v, cv) = clamp(t[1] / z, cam.lim_y);
     let o = T::zero();
-    let j = [
-        [cam.fx / z, o, -cam.fx * u / z],
-        [o, cam.fy / z, -cam.fy * v / z],
-    ];
+    let j = [[cam.fx / z, o, -cam.fx * u / z], [o, cam.fy / z, -cam.fy * v / z]];
     // cov2d = J Sigma_cam J^T + dilation I
-    let js = [0, 1].map(|r| {
-        [0, 1, 2].map(|c| {
-            j[r][0] * sigma_cam[0][c] + j[r][1] * sigma_cam[1][c] + j[r][2] * sigma_cam[2][c]
-        })
-    });
+    let js = [0, 1]
+        .map(|r| [0, 1, 2].map(|c| j[r][0] * sigma_cam[0][c] + j[r][1] * sigma_cam[1][c] + j[r][2] * sigma_cam[2][c]));
     let dot = |a: &[T; 3], b: &[T; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     let dil: T = lit(consts::DILATION);
-    let cov = [
-        dot(&js[0], &j[0]) + dil,
-        dot(&js[0], &j[1]),
-        dot(&js[1], &j[1]) + dil,
-    ];
-    Some(Geometry {
-        t,
-        rot_q,
-        qn,
-        q_norm,
-        scale,
-        m,
-        sigma_cam,
-        uv: [u, v],
-        clamped: [cu, cv],
-        j,
-        cov,
-    })
+    let cov = [dot(&js[0], &j[0]) + dil, dot(&js[0], &j[1]), dot(&js[1], &j[1]) + dil];
+    Some(Geometry { t, rot_q, qn, q_norm, scale, m, sigma_cam, uv: [u, v], clamped: [cu, cv], j, cov })
 }
 
 fn view_dir<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>) -> ([T; 3], T) {
     let p = g.means[i];
-    let d = [
-        p[0] - cam.center[0],
-        p[1] - cam.center[1],
-        p[2] - cam.center[2],
-    ];
+    let d = [p[0] - cam.center[0], p[1] - cam.center[1], p[2] - cam.center[2]];
     let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-    if len > T::zero() {
-        (d.map(|v| v / len), len)
-    } else {
-        ([T::zero(); 3], T::zero())
-    }
+    if len > T::zero() { (d.map(|v| v / len), len) } else { ([T::zero(); 3], T::zero()) }
 }
 
 /// Colour before the clamp: sum_k b_k sh_k + 0.5, per channel.
@@ -237,12 +185,7 @@ fn raw_color<T: Real>(g: &Gaussians<T>, i: usize, degree: u32, basis: &[T; 16]) 
 }
 
 /// Projects Gaussian `i`; None when culled (behind the near plane, degenerate, or off-screen).
-pub fn project<T: Real>(
-    g: &Gaussians<T>,
-    i: usize,
-    cam: &Cam<T>,
-    degree: u32,
-) -> Option<Splat2d<T>> {
+pub fn project<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>, degree: u32) -> Option<Splat2d<T>> {
     let geo = geometry(g, i, cam)?;
     let [a, b, c] = geo.cov;
     let det = a * c - b * b;
@@ -250,10 +193,7 @@ pub fn project<T: Real>(
         return None;
     }
     let z = geo.t[2];
-    let mean = [
-        cam.fx * geo.t[0] / z + cam.cx,
-        cam.fy * geo.t[1] / z + cam.cy,
-    ];
+    let mean = [cam.fx * geo.t[0] / z + cam.cx, cam.fy * geo.t[1] / z + cam.cy];
     let mid = lit::<T>(0.5) * (a + c);
     let lambda_max = mid + (mid * mid - det).max(lit(0.1)).sqrt();
     let radius_f = (lit::<T>(3.0) * lambda_max.sqrt()).ceil();
@@ -283,15 +223,7 @@ pub fn project<T: Real>(
             ]
         }
     };
-    Some(Splat2d {
-        mean,
-        conic: [c / det, -b / det, a / det],
-        depth: z,
-        opacity,
-        color,
-        radius: r as u32,
-        pixel_box,
-    })
+    Some(Splat2d { mean, conic: [c / det, -b / det, a / det], depth: z, opacity, color, radius: r as u32, pixel_box })
 }
 
 /// dL/d(2D quantities) of one Gaussian, summed over pixels.
@@ -369,10 +301,7 @@ pub fn backward<T: Real>(
     let det = a * c - b * b;
     let q = [[c / det, -b / det], [-b / det, a / det]];
     let half: T = lit(0.5);
-    let vq = [
-        [g2.conic[0], half * g2.conic[1]],
-        [half * g2.conic[1], g2.conic[2]],
-    ];
+    let vq = [[g2.conic[0], half * g2.conic[1]], [half * g2.conic[1], g2.conic[2]]];
     let mut v_cov = [[zero; 2]; 2];
     for r in 0..2 {
         for s in 0..2 {
@@ -459,22 +388,15 @@ pub fn backward<T: Real>(
     let [qw, qx, qy, qz] = geo.qn;
     let vr = v_r;
     let v_qn = [
-        two * (-qz * vr[0][1] + qy * vr[0][2] + qz * vr[1][0] - qx * vr[1][2] - qy * vr[2][0]
-            + qx * vr[2][1]),
+        two * (-qz * vr[0][1] + qy * vr[0][2] + qz * vr[1][0] - qx * vr[1][2] - qy * vr[2][0] + qx * vr[2][1]),
         two * (qy * vr[0][1] + qz * vr[0][2] + qy * vr[1][0] - two * qx * vr[1][1] - qw * vr[1][2]
             + qz * vr[2][0]
             + qw * vr[2][1]
             - two * qx * vr[2][2]),
-        two * (-two * qy * vr[0][0]
-            + qx * vr[0][1]
-            + qw * vr[0][2]
-            + qx * vr[1][0]
-            + qz * vr[1][2]
-            - qw * vr[2][0]
+        two * (-two * qy * vr[0][0] + qx * vr[0][1] + qw * vr[0][2] + qx * vr[1][0] + qz * vr[1][2] - qw * vr[2][0]
             + qz * vr[2][1]
             - two * qy * vr[2][2]),
-        two * (-two * qz * vr[0][0] - qw * vr[0][1] + qx * vr[0][2] + qw * vr[1][0]
-            - two * qz * vr[1][1]
+        two * (-two * qz * vr[0][0] - qw * vr[0][1] + qx * vr[0][2] + qw * vr[1][0] - two * qz * vr[1][1]
             + qy * vr[1][2]
             + qx * vr[2][0]
             + qy * vr[2][1]),
@@ -482,10 +404,5 @@ pub fn backward<T: Real>(
     let dq = (0..4).fold(zero, |acc, k| acc + geo.qn[k] * v_qn[k]);
     let rotation = [0, 1, 2, 3].map(|k| (v_qn[k] - geo.qn[k] * dq) / geo.q_norm);
 
-    RawGrad {
-        mean: v_mean,
-        log_scale,
-        rotation,
-        opacity_logit,
-    }
+    RawGrad { mean: v_mean, log_scale, rotation, opacity_logit }
 }

@@ -64,14 +64,8 @@ impl SceneSpec {
 pub fn random_gaussians(camera: &Camera, spec: &SceneSpec, seed: u64) -> Gaussians<f64> {
     let mut rng = Pcg64::seed_from_u64(seed);
     let k = sh_coeffs(spec.sh_degree);
-    let (tx, ty) = (
-        0.5 * camera.width as f64 / camera.fx,
-        0.5 * camera.height as f64 / camera.fy,
-    );
-    let mut g = Gaussians {
-        sh_degree: spec.sh_degree,
-        ..Default::default()
-    };
+    let (tx, ty) = (0.5 * camera.width as f64 / camera.fx, 0.5 * camera.height as f64 / camera.fy);
+    let mut g = Gaussians { sh_degree: spec.sh_degree, ..Default::default() };
     let log_uniform = |rng: &mut Pcg64, lo: f64, hi: f64| rng.random_range(lo.ln()..=hi.ln());
     for _ in 0..spec.count {
         let z = rng.random_range(spec.depth.0..=spec.depth.1);
@@ -80,13 +74,9 @@ pub fn random_gaussians(camera: &Camera, spec: &SceneSpec, seed: u64) -> Gaussia
         g.means.push([x, y, z]);
         let base = log_uniform(&mut rng, spec.scale.0, spec.scale.1);
         let a = spec.anisotropy.max(1.0);
-        g.log_scales.push(std::array::from_fn(|_| {
-            base + log_uniform(&mut rng, 1.0 / a, a)
-        }));
-        g.rotations
-            .push(std::array::from_fn(|_| rng.random_range(-1.0..=1.0)));
-        g.opacity_logits
-            .push(rng.random_range(spec.opacity_logit.0..=spec.opacity_logit.1));
+        g.log_scales.push(std::array::from_fn(|_| base + log_uniform(&mut rng, 1.0 / a, a)));
+        g.rotations.push(std::array::from_fn(|_| rng.random_range(-1.0..=1.0)));
+        g.opacity_logits.push(rng.random_range(spec.opacity_logit.0..=spec.opacity_logit.1));
         for j in 0..k * 3 {
             let sd = if j < 3 { 1.0 } else { spec.sh_rest };
             g.sh.push(rng.random_range(-1.0..=1.0) * sd);

@@ -7,13 +7,8 @@ pub use crate::splat::sh_coeffs as sh_count;
 
 pub const SH_C0: f64 = crate::splat::SH_C0;
 pub const SH_C1: f64 = 0.4886025119029199;
-pub const SH_C2: [f64; 5] = [
-    1.0925484305920792,
-    -1.0925484305920792,
-    0.31539156525252005,
-    -1.0925484305920792,
-    0.5462742152960396,
-];
+pub const SH_C2: [f64; 5] =
+    [1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396];
 pub const SH_C3: [f64; 7] = [
     -0.5900435899266435,
     2.890611442640554,
@@ -79,11 +74,7 @@ pub fn basis_grad<T: Real>(degree: u32, n: [T; 3], out: &mut [[T; 3]; 16]) {
     let two = lit::<T>(2.0);
     out[4] = [c2[0] * y, c2[0] * x, o];
     out[5] = [o, c2[1] * z, c2[1] * y];
-    out[6] = [
-        -two * c2[2] * x,
-        -two * c2[2] * y,
-        lit::<T>(4.0) * c2[2] * z,
-    ];
+    out[6] = [-two * c2[2] * x, -two * c2[2] * y, lit::<T>(4.0) * c2[2] * z];
     out[7] = [c2[3] * z, o, c2[3] * x];
     out[8] = [two * c2[4] * x, -two * c2[4] * y, o];
     if degree == 2 {
@@ -93,21 +84,9 @@ pub fn basis_grad<T: Real>(degree: u32, n: [T; 3], out: &mut [[T; 3]; 16]) {
     let (three, four, six, eight) = (lit::<T>(3.0), lit::<T>(4.0), lit::<T>(6.0), lit::<T>(8.0));
     out[9] = [c3[0] * six * x * y, c3[0] * (three * xx - three * yy), o];
     out[10] = [c3[1] * y * z, c3[1] * x * z, c3[1] * x * y];
-    out[11] = [
-        -two * c3[2] * x * y,
-        c3[2] * (four * zz - xx - three * yy),
-        eight * c3[2] * y * z,
-    ];
-    out[12] = [
-        -six * c3[3] * x * z,
-        -six * c3[3] * y * z,
-        c3[3] * (six * zz - three * xx - three * yy),
-    ];
-    out[13] = [
-        c3[4] * (four * zz - three * xx - yy),
-        -two * c3[4] * x * y,
-        eight * c3[4] * x * z,
-    ];
+    out[11] = [-two * c3[2] * x * y, c3[2] * (four * zz - xx - three * yy), eight * c3[2] * y * z];
+    out[12] = [-six * c3[3] * x * z, -six * c3[3] * y * z, c3[3] * (six * zz - three * xx - three * yy)];
+    out[13] = [c3[4] * (four * zz - three * xx - yy), -two * c3[4] * x * y, eight * c3[4] * x * z];
     out[14] = [two * c3[5] * x * z, -two * c3[5] * y * z, c3[5] * (xx - yy)];
     out[15] = [c3[6] * (three * xx - three * yy), -six * c3[6] * x * y, o];
 }
@@ -130,11 +109,7 @@ mod tests {
             basis(3, m, &mut bm);
             for k in 0..16 {
                 let fd = (bp[k] - bm[k]) / 2e-6;
-                assert!(
-                    (fd - g[k][axis]).abs() < 1e-6,
-                    "k {k} axis {axis}: fd {fd} vs {}",
-                    g[k][axis]
-                );
+                assert!((fd - g[k][axis]).abs() < 1e-6, "k {k} axis {axis}: fd {fd} vs {}", g[k][axis]);
             }
         }
     }

@@ -56,7 +56,12 @@ impl<T> Gaussians<T> {
         ensure!(self.rotations.len() == n, "{} rotations for {n} Gaussians", self.rotations.len());
         ensure!(self.opacity_logits.len() == n, "{} opacities for {n} Gaussians", self.opacity_logits.len());
         let k = sh_coeffs(self.sh_degree);
-        ensure!(self.sh.len() == n * k * 3, "{} SH values for {n} Gaussians of degree {}", self.sh.len(), self.sh_degree);
+        ensure!(
+            self.sh.len() == n * k * 3,
+            "{} SH values for {n} Gaussians of degree {}",
+            self.sh.len(),
+            self.sh_degree
+        );
         Ok(())
     }
 }

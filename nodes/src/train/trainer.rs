@@ -2,8 +2,8 @@
 //! existing splat on (edited) views, or training from scratch with density control.
 
 use anyhow::{Result, bail, ensure};
-use rand::{Rng, SeedableRng};
 use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
 
 use crate::artifact::Image;
 use crate::camera::Camera;
@@ -257,7 +257,11 @@ fn recomposite(target: &Image, alpha: &Image, old: [f64; 3], new: [f64; 3], out:
     out.data.clear();
     let ch = target.channels as usize;
     out.data.extend(
-        target.data.chunks_exact(ch).zip(&alpha.data).flat_map(|(p, &a)| [0, 1, 2].map(|c| p[c] + (1.0 - a) * shift[c])),
+        target
+            .data
+            .chunks_exact(ch)
+            .zip(&alpha.data)
+            .flat_map(|(p, &a)| [0, 1, 2].map(|c| p[c] + (1.0 - a) * shift[c])),
     );
 }
 
@@ -442,8 +446,11 @@ pub(crate) mod tests {
                 Image { width: 24, height: 24, channels: 3, data: r.color }
             })
             .collect();
-        let views: Vec<TrainView> =
-            cams.iter().zip(&targets).map(|(c, t)| TrainView { camera: c, target: t, mask: None, alpha: None }).collect();
+        let views: Vec<TrainView> = cams
+            .iter()
+            .zip(&targets)
+            .map(|(c, t)| TrainView { camera: c, target: t, mask: None, alpha: None })
+            .collect();
         let mut g = truth.clone();
         let mut rng = rand_pcg::Pcg64::seed_from_u64(2);
         g.sh.iter_mut().for_each(|v| *v = rng.random::<f32>() * 2.0 - 1.0);
