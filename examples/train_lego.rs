@@ -22,7 +22,7 @@ struct Every(u64, Instant);
 impl Progress for Every {
     fn set_steps(&self, _: u64) {}
     fn step(&self, done: u64, message: &str) {
-        if done % self.0 == 0 {
+        if done.is_multiple_of(self.0) {
             let s = self.1.elapsed().as_secs_f64();
             eprintln!("step {done:>6}  {message}  {:.1} s  {:.2} it/s", s, done as f64 / s);
         }

@@ -398,7 +398,7 @@ fn read_camera(r: &mut Reader) -> Result<Camera> {
     Ok(Camera { width, height, fx, fy, cx, cy, rotation, translation })
 }
 fn triples<const N: usize>(v: Vec<f32>, what: &str) -> Result<Vec<[f32; N]>> {
-    ensure!(v.len() % N == 0, "{what}: length {} is not a multiple of {N}", v.len());
+    ensure!(v.len().is_multiple_of(N), "{what}: length {} is not a multiple of {N}", v.len());
     Ok(v.chunks_exact(N).map(|c| c.try_into().unwrap()).collect())
 }
 fn read_gaussians(r: &mut Reader) -> Result<Gaussians> {

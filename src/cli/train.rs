@@ -121,7 +121,7 @@ impl Progress for TrainProgress {
             None => {
                 let total = self.total.load(std::sync::atomic::Ordering::Relaxed);
                 let every = (total / 10).max(1);
-                if done % every == 0 || done == total {
+                if done.is_multiple_of(every) || done == total {
                     eprintln!("step {done}/{total}  {message}");
                 }
             }

@@ -75,8 +75,8 @@ fn premultiplied(img: &Image) -> Image {
 fn unpremultiply(img: &mut Image) {
     img.data.par_chunks_mut(4).for_each(|p| {
         let inv = if p[3] > 0.0 { 1.0 / p[3] } else { 0.0 };
-        for k in 0..3 {
-            p[k] = (p[k] * inv).min(1.0);
+        for v in &mut p[..3] {
+            *v = (*v * inv).min(1.0);
         }
     });
 }

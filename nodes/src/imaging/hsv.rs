@@ -86,7 +86,7 @@ mod tests {
         let a = hsv_to_rgb([0.95, 1.0, 1.0]);
         let b = hsv_to_rgb([0.05, 1.0, 1.0]);
         let (h, s) = mean_hue_saturation([(a, 1.0), (b, 1.0)].into_iter()).unwrap();
-        assert!(h < 0.01 || h > 0.99, "mean hue {h}");
+        assert!(!(0.01..=0.99).contains(&h), "mean hue {h}");
         assert!((s - 1.0).abs() < 1e-5);
     }
 }

@@ -180,8 +180,8 @@ mod tests {
 
     #[test]
     fn orbits_a_splat_keeping_it_in_view() {
-        let mut g = Gaussians::<f32>::default();
-        g.means = vec![[-1.0, -1.0, 0.0], [1.0, 1.0, 2.0], [0.0, 0.0, 1.0]];
+        let g =
+            Gaussians::<f32> { means: vec![[-1.0, -1.0, 0.0], [1.0, 1.0, 2.0], [0.0, 0.0, 1.0]], ..Default::default() };
         let params: OrbitViewsParams =
             serde_json::from_str(r#"{"count": 6, "width": 64, "height": 48, "trim": 0.0}"#).unwrap();
         let mut inputs = Inputs::default();

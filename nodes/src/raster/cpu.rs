@@ -194,7 +194,7 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
             let mut final_trans = vec![T::one(); TILE_PIXELS];
             let mut last = vec![0u32; TILE_PIXELS];
             let mut v_color = vec![T::zero(); TILE_PIXELS * 3];
-            let mut v_alpha = vec![T::zero(); TILE_PIXELS];
+            let mut v_alpha = [T::zero(); TILE_PIXELS];
             let mut v_feat = vec![T::zero(); TILE_PIXELS * ch];
             let band_start = bins.offsets[ty * tx_n];
             for tx in 0..bins.tiles_x {

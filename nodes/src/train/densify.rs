@@ -54,11 +54,11 @@ impl Default for DensifyConfig {
 impl DensifyConfig {
     /// Does density control run after step `s` (1-based)?
     pub fn densifies_at(&self, s: u64) -> bool {
-        s > self.from_step && s < self.until_step && s % self.interval == 0
+        s > self.from_step && s < self.until_step && s.is_multiple_of(self.interval)
     }
     /// Does opacity reset after step `s` (1-based)?
     pub fn resets_opacity_at(&self, s: u64) -> bool {
-        s < self.until_step && self.opacity_reset_interval > 0 && s % self.opacity_reset_interval == 0
+        s < self.until_step && self.opacity_reset_interval > 0 && s.is_multiple_of(self.opacity_reset_interval)
     }
 }
 

@@ -131,11 +131,7 @@ fn check_views(views: &[TrainView]) -> Result<()> {
 }
 
 fn settings(cfg: &TrainConfig, g: &Gaussians<f32>, step: u64) -> RenderSettings {
-    let active = if cfg.sh_degree_interval == 0 {
-        None
-    } else {
-        Some(((step / cfg.sh_degree_interval) as u32).min(g.sh_degree))
-    };
+    let active = step.checked_div(cfg.sh_degree_interval).map(|d| (d as u32).min(g.sh_degree));
     RenderSettings { background: cfg.background, active_sh_degree: active }
 }
 
