@@ -23,11 +23,25 @@ pub enum ArtifactType {
     Splat,
     /// Cameras with optional images and masks: a dataset or a set of render poses.
     ViewSet,
+    /// Part label maps, one per image (named like the views or image they label).
+    Labels,
+    /// Dense per-pixel descriptors, one grid per image (possibly coarser than the image).
+    Features,
+    /// One part label per Gaussian of a splat (lifted parts, or a scene's ground truth).
+    GaussianLabels,
 }
 
 impl ArtifactType {
-    pub const ALL: [ArtifactType; 5] =
-        [ArtifactType::Image, ArtifactType::ImageSet, ArtifactType::Json, ArtifactType::Splat, ArtifactType::ViewSet];
+    pub const ALL: [ArtifactType; 8] = [
+        ArtifactType::Image,
+        ArtifactType::ImageSet,
+        ArtifactType::Json,
+        ArtifactType::Splat,
+        ArtifactType::ViewSet,
+        ArtifactType::Labels,
+        ArtifactType::Features,
+        ArtifactType::GaussianLabels,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -36,6 +50,9 @@ impl ArtifactType {
             ArtifactType::Json => "Json",
             ArtifactType::Splat => "Splat",
             ArtifactType::ViewSet => "ViewSet",
+            ArtifactType::Labels => "Labels",
+            ArtifactType::Features => "Features",
+            ArtifactType::GaussianLabels => "GaussianLabels",
         }
     }
 
@@ -46,6 +63,9 @@ impl ArtifactType {
             ArtifactType::Json => 3,
             ArtifactType::Splat => 4,
             ArtifactType::ViewSet => 5,
+            ArtifactType::Labels => 6,
+            ArtifactType::Features => 7,
+            ArtifactType::GaussianLabels => 8,
         }
     }
 
@@ -103,6 +123,45 @@ pub struct View {
     pub mask: Option<Image>,
 }
 
+/// Marks "no part" in a [`LabelMap`] or [`GaussianLabels`].
+pub const NO_LABEL: u32 = u32::MAX;
+
+/// Part labels of one image: `data[y * width + x]` in `0..count`, or [`NO_LABEL`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct LabelMap {
+    pub name: String,
+    pub width: u32,
+    pub height: u32,
+    /// Number of parts; every label is below it.
+    pub count: u32,
+    pub data: Vec<u32>,
+}
+
+impl LabelMap {
+    pub fn new(name: impl Into<String>, width: u32, height: u32, count: u32) -> Self {
+        LabelMap { name: name.into(), width, height, count, data: vec![NO_LABEL; width as usize * height as usize] }
+    }
+}
+
+/// Dense descriptors of one image: a `width` x `height` grid of `dim`-vectors, row-major,
+/// interleaved (`data[(y * width + x) * dim + d]`). The grid spans the whole image, so a
+/// coarse grid (a ViT's patches) maps to pixels by scaling coordinates.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FeatureMap {
+    pub name: String,
+    pub width: u32,
+    pub height: u32,
+    pub dim: u32,
+    pub data: Vec<f32>,
+}
+
+/// One label per Gaussian, in `0..count` or [`NO_LABEL`].
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct GaussianLabels {
+    pub count: u32,
+    pub labels: Vec<u32>,
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub enum Artifact {
     Image(Image),
@@ -110,6 +169,9 @@ pub enum Artifact {
     Json(serde_json::Value),
     Splat(Gaussians),
     ViewSet(Vec<View>),
+    Labels(Vec<LabelMap>),
+    Features(Vec<FeatureMap>),
+    GaussianLabels(GaussianLabels),
 }
 
 const MAGIC: &[u8; 8] = b"ICEGART\0";
@@ -125,6 +187,9 @@ impl Artifact {
             Artifact::Json(_) => ArtifactType::Json,
             Artifact::Splat(_) => ArtifactType::Splat,
             Artifact::ViewSet(_) => ArtifactType::ViewSet,
+            Artifact::Labels(_) => ArtifactType::Labels,
+            Artifact::Features(_) => ArtifactType::Features,
+            Artifact::GaussianLabels(_) => ArtifactType::GaussianLabels,
         }
     }
 
@@ -157,6 +222,30 @@ impl Artifact {
                     write_opt_image(w, v.image.as_ref())?;
                     write_opt_image(w, v.mask.as_ref())?;
                 }
+            }
+            Artifact::Labels(maps) => {
+                write_u64(w, maps.len() as u64)?;
+                for m in maps {
+                    write_str(w, &m.name)?;
+                    w.write_all(&m.width.to_le_bytes())?;
+                    w.write_all(&m.height.to_le_bytes())?;
+                    w.write_all(&m.count.to_le_bytes())?;
+                    write_u32s(w, &m.data)?;
+                }
+            }
+            Artifact::Features(maps) => {
+                write_u64(w, maps.len() as u64)?;
+                for m in maps {
+                    write_str(w, &m.name)?;
+                    w.write_all(&m.width.to_le_bytes())?;
+                    w.write_all(&m.height.to_le_bytes())?;
+                    w.write_all(&m.dim.to_le_bytes())?;
+                    write_f32s(w, &m.data)?;
+                }
+            }
+            Artifact::GaussianLabels(g) => {
+                w.write_all(&g.count.to_le_bytes())?;
+                write_u32s(w, &g.labels)?;
             }
         }
         Ok(())
@@ -210,6 +299,51 @@ impl Artifact {
                 }
                 Artifact::ViewSet(views)
             }
+            ArtifactType::Labels => {
+                let n = r.count(20)?;
+                let mut maps = Vec::with_capacity(n);
+                for _ in 0..n {
+                    let name = r.string()?;
+                    let (width, height, count) = (r.u32()?, r.u32()?, r.u32()?);
+                    let data = r.u32s()?;
+                    ensure!(
+                        data.len() == width as usize * height as usize,
+                        "label map '{name}': {} labels for {width}x{height}",
+                        data.len()
+                    );
+                    ensure!(
+                        data.iter().all(|&l| l < count || l == NO_LABEL),
+                        "label map '{name}' has a label outside 0..{count}"
+                    );
+                    maps.push(LabelMap { name, width, height, count, data });
+                }
+                Artifact::Labels(maps)
+            }
+            ArtifactType::Features => {
+                let n = r.count(20)?;
+                let mut maps = Vec::with_capacity(n);
+                for _ in 0..n {
+                    let name = r.string()?;
+                    let (width, height, dim) = (r.u32()?, r.u32()?, r.u32()?);
+                    let data = r.f32s()?;
+                    ensure!(
+                        data.len() as u64 == width as u64 * height as u64 * dim as u64,
+                        "feature map '{name}': {} values for {width}x{height}x{dim}",
+                        data.len()
+                    );
+                    maps.push(FeatureMap { name, width, height, dim, data });
+                }
+                Artifact::Features(maps)
+            }
+            ArtifactType::GaussianLabels => {
+                let count = r.u32()?;
+                let labels = r.u32s()?;
+                ensure!(
+                    labels.iter().all(|&l| l < count || l == NO_LABEL),
+                    "Gaussian labels hold a label outside 0..{count}"
+                );
+                Artifact::GaussianLabels(GaussianLabels { count, labels })
+            }
         };
         ensure!(r.pos == bytes.len(), "{} trailing bytes after artifact", bytes.len() - r.pos);
         Ok(art)
@@ -250,6 +384,9 @@ artifact_kind!(Vec<NamedImage>, ImageSet);
 artifact_kind!(serde_json::Value, Json);
 artifact_kind!(Gaussians, Splat);
 artifact_kind!(Vec<View>, ViewSet);
+artifact_kind!(Vec<LabelMap>, Labels);
+artifact_kind!(Vec<FeatureMap>, Features);
+artifact_kind!(GaussianLabels, GaussianLabels);
 
 struct HashWriter<'a>(&'a mut blake3::Hasher);
 impl Write for HashWriter<'_> {
@@ -272,6 +409,14 @@ fn write_str(w: &mut dyn Write, s: &str) -> Result<()> {
 fn write_f32s(w: &mut dyn Write, v: &[f32]) -> Result<()> {
     write_u64(w, v.len() as u64)?;
     // One buffered write per array; per-element write_all calls are slow.
+    let mut bytes = Vec::with_capacity(v.len() * 4);
+    for x in v {
+        bytes.extend_from_slice(&x.to_le_bytes());
+    }
+    Ok(w.write_all(&bytes)?)
+}
+fn write_u32s(w: &mut dyn Write, v: &[u32]) -> Result<()> {
+    write_u64(w, v.len() as u64)?;
     let mut bytes = Vec::with_capacity(v.len() * 4);
     for x in v {
         bytes.extend_from_slice(&x.to_le_bytes());
@@ -357,6 +502,11 @@ impl<'a> Reader<'a> {
         let n = self.count(1)?;
         Ok(String::from_utf8(self.take(n)?.to_vec())?)
     }
+    fn u32s(&mut self) -> Result<Vec<u32>> {
+        let n = self.count(4)?;
+        let bytes = self.take(n * 4)?;
+        Ok(bytes.chunks_exact(4).map(|b| u32::from_le_bytes(b.try_into().unwrap())).collect())
+    }
     fn f32s(&mut self) -> Result<Vec<f32>> {
         let n = self.count(4)?;
         let bytes = self.take(n * 4)?;
@@ -427,6 +577,20 @@ mod tests {
         assert_eq!(a, b);
         img.data[4] = 0.25;
         assert_ne!(a.content_hash(), Artifact::Image(img).content_hash());
+    }
+
+    #[test]
+    fn part_types_round_trip_and_refuse_bad_labels() {
+        let mut lm = LabelMap::new("v0", 2, 1, 3);
+        lm.data[1] = 2;
+        let f = FeatureMap { name: "v0".into(), width: 1, height: 1, dim: 2, data: vec![0.5, -1.0] };
+        let g = GaussianLabels { count: 2, labels: vec![1, NO_LABEL, 0] };
+        for a in [Artifact::Labels(vec![lm.clone()]), Artifact::Features(vec![f]), Artifact::GaussianLabels(g)] {
+            assert_eq!(Artifact::decode(&a.to_bytes()).unwrap(), a);
+        }
+        lm.data[0] = 3;
+        let err = Artifact::decode(&Artifact::Labels(vec![lm]).to_bytes()).unwrap_err();
+        assert!(err.to_string().contains("outside 0..3"), "{err}");
     }
 
     #[test]

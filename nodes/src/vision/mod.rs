@@ -1,0 +1,6 @@
+//! Finding and describing parts of images: segmentation (built-in and SAM through ONNX)
+//! and dense descriptors (built-in and DINO through ONNX).
+
+pub mod dino;
+pub mod onnx;
+pub mod sam;
