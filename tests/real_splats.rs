@@ -23,13 +23,14 @@ fn load(rel: &str) -> (Gaussians, SplatFormat) {
     splat::read(&path).unwrap_or_else(|e| panic!("{rel}: {e:#}"))
 }
 
-const EXPECTED: [(&str, usize, SplatFormat, u32); 14] = [
+const EXPECTED: [(&str, usize, SplatFormat, u32); 15] = [
     ("splats/lod2_tile_0.ply", 6831, SplatFormat::Ply, 3),
     ("splats/lod3_tile_0.ply", 1971, SplatFormat::Ply, 3),
     ("splats/lod4_tile_0.ply", 489, SplatFormat::Ply, 3),
     ("splats/lod5_tile_0.ply", 111, SplatFormat::Ply, 3),
     ("splats/pc_short.ply", 100, SplatFormat::Ply, 3),
     ("splats/minimal.splat", 4, SplatFormat::Splat, 0),
+    ("splats/minimal.ksplat", 4, SplatFormat::Ksplat, 0),
     ("splats/minimal-raw.spz", 4, SplatFormat::Spz, 0),
     ("splats/minimal-v2.spz", 4, SplatFormat::Spz, 0),
     ("splats/minimal-v3.spz", 4, SplatFormat::Spz, 0),
@@ -125,12 +126,32 @@ fn minimal_fixtures_decode_to_the_same_four_splats() {
     }
 }
 
+/// minimal.ksplat (compression level 0) holds minimal.splat's four splats: the
+/// same f32 positions and scales, the same colour and alpha bytes, and rotations
+/// that agree within the .splat's 8-bit quantisation.
 #[test]
 #[ignore = "needs ../shared/data; run by .ci/run"]
-fn ksplat_is_a_clear_unsupported_error() {
-    let path = data_dir().join("splats/minimal.ksplat");
-    let err = format!("{:#}", splat::read(&path).unwrap_err());
-    assert!(err.contains("unsupported format") && err.contains("minimal.ksplat"), "{err}");
+fn ksplat_matches_the_splat_fixture() {
+    let (k, format) = load("splats/minimal.ksplat");
+    assert_eq!(format, SplatFormat::Ksplat);
+    let (s, _) = load("splats/minimal.splat");
+    assert_eq!((k.len(), k.sh_degree), (4, 0));
+    assert_eq!(k.means, s.means);
+    for i in 0..4 {
+        for a in 0..3 {
+            let (ks, ss) = (k.log_scales[i][a].exp(), s.log_scales[i][a].exp());
+            assert!((ks - ss).abs() <= 1e-6 * ss, "splat {i}: scale {ks} vs {ss}");
+            assert!((k.sh[i * 3 + a] - s.sh[i * 3 + a]).abs() < 1e-5, "splat {i}: colour {a}");
+        }
+        assert!((k.opacity_logits[i] - s.opacity_logits[i]).abs() < 1e-5, "splat {i}: opacity");
+        let norm = |q: [f32; 4]| {
+            let n = q.iter().map(|v| v * v).sum::<f32>().sqrt();
+            q.map(|v| v / n)
+        };
+        let (kq, sq) = (norm(k.rotations[i]), norm(s.rotations[i]));
+        let dot: f32 = kq.iter().zip(&sq).map(|(a, b)| a * b).sum();
+        assert!(dot.abs() > 1.0 - 1e-3, "splat {i}: rotation {kq:?} vs {sq:?}");
+    }
 }
 
 #[test]
@@ -188,13 +209,6 @@ fn iceg_info_json_reports_every_real_splat() {
         let max = v["bounds"]["max"].as_array().unwrap();
         assert!(min.iter().zip(max).all(|(a, b)| a.as_f64().unwrap() <= b.as_f64().unwrap()), "{rel}: {v}");
     }
-    let out = Command::new(env!("CARGO_BIN_EXE_iceg"))
-        .arg("info")
-        .arg(data_dir().join("splats/minimal.ksplat"))
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("unsupported format"));
 }
 
 /// biker.spz stands on a ground plane at y = 0 with y up (spz's RUB); read
@@ -209,4 +223,23 @@ fn biker_spz_comes_out_y_down_like_the_ply_scenes() {
     let (guitar, _) = load("splats/guitar.compressed.ply");
     let b = guitar.bounds().unwrap();
     assert!(b.max[1] < 0.1 && b.min[1] < -4.0, "guitar bounds {b:?}");
+}
+
+/// Written as v4 at Niantic's zstd level, biker.spz comes out about the size
+/// Niantic's writer made it (2,242,956 bytes); a fast level gave 2.65 MB.
+#[test]
+#[ignore = "needs ../shared/data; run by .ci/run"]
+fn biker_spz_rewritten_as_v4_is_within_5_percent_of_the_original() {
+    const ORIGINAL: f64 = 2_242_956.0;
+    let src = data_dir().join("splats/biker.spz");
+    assert_eq!(std::fs::metadata(&src).unwrap().len() as f64, ORIGINAL, "the fixture changed");
+    let (g, _) = load("splats/biker.spz");
+    let mut bytes = Vec::new();
+    splat::spz::write(&mut bytes, &g, splat::spz::SpzVersion::V4).unwrap();
+    let ratio = bytes.len() as f64 / ORIGINAL;
+    eprintln!("biker.spz re-encoded as v4: {} bytes, {ratio:.4} x the original", bytes.len());
+    assert!((ratio - 1.0).abs() <= 0.05, "v4 re-encode is {} bytes, {ratio:.3} x the original", bytes.len());
+    let back = splat::spz::read(&bytes).unwrap();
+    assert_eq!(back.len(), g.len());
+    assert_eq!(back.means, g.means, "positions are already on the 12-bit grid, so they come back exactly");
 }

@@ -123,14 +123,8 @@ pub fn read(ply: &PlyFile) -> Result<Gaussians> {
     }
 
     let k = sh_coeffs(sh_degree);
-    let mut g = Gaussians {
-        sh_degree,
-        means: Vec::with_capacity(n),
-        log_scales: Vec::with_capacity(n),
-        rotations: Vec::with_capacity(n),
-        opacity_logits: Vec::with_capacity(n),
-        sh: vec![0.0; n * k * 3],
-    };
+    let mut g = Gaussians::with_capacity(sh_degree, n);
+    g.sh.resize(n * k * 3, 0.0);
     for i in 0..n {
         let ci = i / CHUNK_SIZE;
         let r = |j: usize| ranges[j][ci];

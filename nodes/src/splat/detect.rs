@@ -1,5 +1,5 @@
 //! Which splat format a file is: by its magic bytes and header first, by its
-//! extension only where the format has no magic (.splat).
+//! extension only where the format has no magic (.splat, .ksplat).
 
 use std::path::Path;
 
@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::ply;
 
-/// A splat file format iceg reads (and, except `CompressedPly`, writes).
+/// A splat file format iceg reads (and, except `CompressedPly` and `Ksplat`, writes).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum SplatFormat {
@@ -20,11 +20,13 @@ pub enum SplatFormat {
     Spz,
     /// PlayCanvas / SuperSplat `compressed.ply` (256-Gaussian chunks, packed u32 fields).
     CompressedPly,
+    /// mkkellogg GaussianSplats3D `.ksplat` (read only; compression levels 0 to 2, SH up to degree 2).
+    Ksplat,
 }
 
 impl SplatFormat {
-    pub const ALL: [SplatFormat; 4] =
-        [SplatFormat::Ply, SplatFormat::Splat, SplatFormat::Spz, SplatFormat::CompressedPly];
+    pub const ALL: [SplatFormat; 5] =
+        [SplatFormat::Ply, SplatFormat::Splat, SplatFormat::Spz, SplatFormat::CompressedPly, SplatFormat::Ksplat];
 
     /// Name as used in params and `iceg info --json`.
     pub fn name(self) -> &'static str {
@@ -33,6 +35,7 @@ impl SplatFormat {
             SplatFormat::Splat => "splat",
             SplatFormat::Spz => "spz",
             SplatFormat::CompressedPly => "compressed_ply",
+            SplatFormat::Ksplat => "ksplat",
         }
     }
 
@@ -42,11 +45,12 @@ impl SplatFormat {
             SplatFormat::Splat => "antimatter15 .splat",
             SplatFormat::Spz => "Niantic SPZ",
             SplatFormat::CompressedPly => "PlayCanvas compressed PLY",
+            SplatFormat::Ksplat => "mkkellogg GaussianSplats3D .ksplat",
         }
     }
 
     pub fn can_write(self) -> bool {
-        self != SplatFormat::CompressedPly
+        !matches!(self, SplatFormat::CompressedPly | SplatFormat::Ksplat)
     }
 
     /// The format a path's name asks for when writing (`.compressed.ply` before `.ply`).
@@ -60,6 +64,8 @@ impl SplatFormat {
             Some(SplatFormat::Splat)
         } else if name.ends_with(".spz") {
             Some(SplatFormat::Spz)
+        } else if name.ends_with(".ksplat") {
+            Some(SplatFormat::Ksplat)
         } else {
             None
         }
@@ -90,12 +96,11 @@ pub fn detect(bytes: &[u8], path: &Path) -> Result<SplatFormat> {
     let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
     match ext.as_deref() {
         Some("splat") => Ok(SplatFormat::Splat),
-        Some("ksplat") => {
-            bail!("unsupported format: .ksplat (mkkellogg GaussianSplats3D) is not read by iceg; convert it to .ply")
-        }
+        // No magic: a version 0.x header is all there is.
+        Some("ksplat") => Ok(SplatFormat::Ksplat),
         Some("sog") => bail!("unsupported format: .sog (PlayCanvas SOGS) is not read by iceg; convert it to .ply"),
         _ => bail!(
-            "unknown splat format: no PLY ('ply') or SPZ (gzip / 'NGSP') magic, and the name does not end in .splat"
+            "unknown splat format: no PLY ('ply') or SPZ (gzip / 'NGSP') magic, and the name ends in neither .splat nor .ksplat"
         ),
     }
 }
@@ -112,7 +117,8 @@ mod tests {
         assert_eq!(detect(&[0x1f, 0x8b, 8], Path::new("a")).unwrap(), SplatFormat::Spz);
         assert_eq!(detect(&[0u8; 32], p).unwrap(), SplatFormat::Splat);
         assert!(detect(&[0u8; 32], Path::new("a.bin")).unwrap_err().to_string().contains("unknown splat format"));
-        assert!(detect(&[0u8; 32], Path::new("a.ksplat")).unwrap_err().to_string().contains("unsupported format"));
+        assert_eq!(detect(&[0u8; 32], Path::new("a.KSPLAT")).unwrap(), SplatFormat::Ksplat);
+        assert!(detect(&[0u8; 32], Path::new("a.sog")).unwrap_err().to_string().contains("unsupported format"));
         assert_eq!(SplatFormat::from_extension(Path::new("A.Compressed.PLY")), Some(SplatFormat::CompressedPly));
         assert_eq!(SplatFormat::from_extension(Path::new("a.spz")), Some(SplatFormat::Spz));
     }

@@ -68,14 +68,7 @@ fn read_vertex(v: &ElementData, sh_degree: u32) -> Result<Gaussians> {
             });
         }
     }
-    let mut g = Gaussians {
-        sh_degree,
-        means: Vec::with_capacity(n),
-        log_scales: Vec::with_capacity(n),
-        rotations: Vec::with_capacity(n),
-        opacity_logits: Vec::with_capacity(n),
-        sh: Vec::with_capacity(n * k * 3),
-    };
+    let mut g = Gaussians::with_capacity(sh_degree, n);
     // Record by record: the file is row-major, so this reads it once, in order.
     for i in 0..n {
         let get = |c: &Column| v.get_f32(*c, i);

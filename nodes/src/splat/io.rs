@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail, ensure};
 
 use super::detect::{SplatFormat, detect};
 use super::spz::SpzVersion;
-use super::{Gaussians, compressed_ply, inria, ply, splat_file, spz};
+use super::{Gaussians, compressed_ply, inria, ksplat, ply, splat_file, spz};
 
 /// exp(20) is about 5e8 scene units: no real Gaussian is that large, and
 /// larger values overflow once squared into a covariance.
@@ -38,6 +38,7 @@ fn decode(bytes: &[u8], format: SplatFormat) -> Result<Gaussians> {
         SplatFormat::CompressedPly => compressed_ply::read(&ply::PlyFile::parse(bytes)?),
         SplatFormat::Splat => splat_file::read(bytes),
         SplatFormat::Spz => spz::read(bytes),
+        SplatFormat::Ksplat => ksplat::read(bytes),
     }
 }
 
@@ -77,8 +78,8 @@ pub fn encode(g: &Gaussians, format: SplatFormat, w: &mut dyn Write) -> Result<(
         SplatFormat::Ply => inria::write(w, g),
         SplatFormat::Splat => splat_file::write(w, g),
         SplatFormat::Spz => spz::write(w, g, SpzVersion::V3),
-        SplatFormat::CompressedPly => {
-            bail!("writing PlayCanvas compressed PLY is not supported; write .ply, .splat or .spz")
+        SplatFormat::CompressedPly | SplatFormat::Ksplat => {
+            bail!("writing {} is not supported; write .ply, .splat or .spz", format.description())
         }
     }
 }

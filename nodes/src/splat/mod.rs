@@ -1,4 +1,5 @@
-//! Gaussian splat scenes: the structure-of-arrays model and file formats.
+//! Gaussian splat scenes: the structure-of-arrays model and file formats
+//! (read: .ply, compressed .ply, .splat, .spz, .ksplat; written: .ply, .splat, .spz).
 
 use anyhow::{Result, ensure};
 
@@ -6,6 +7,7 @@ pub mod compressed_ply;
 pub mod detect;
 pub mod inria;
 pub mod io;
+pub mod ksplat;
 pub mod ply;
 pub mod quant;
 pub mod splat_file;
@@ -39,6 +41,18 @@ pub struct Gaussians<T = f32> {
 }
 
 impl<T> Gaussians<T> {
+    /// No Gaussians yet, with room for `n` of SH degree `sh_degree` (readers push into it).
+    pub fn with_capacity(sh_degree: u32, n: usize) -> Self {
+        Gaussians {
+            sh_degree,
+            means: Vec::with_capacity(n),
+            log_scales: Vec::with_capacity(n),
+            rotations: Vec::with_capacity(n),
+            opacity_logits: Vec::with_capacity(n),
+            sh: Vec::with_capacity(n * sh_coeffs(sh_degree) * 3),
+        }
+    }
+
     pub fn len(&self) -> usize {
         self.means.len()
     }

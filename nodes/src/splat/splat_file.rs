@@ -35,14 +35,7 @@ pub fn read(bytes: &[u8]) -> Result<Gaussians> {
         bytes.len()
     );
     let n = bytes.len() / BYTES_PER_SPLAT;
-    let mut g = Gaussians {
-        sh_degree: 0,
-        means: Vec::with_capacity(n),
-        log_scales: Vec::with_capacity(n),
-        rotations: Vec::with_capacity(n),
-        opacity_logits: Vec::with_capacity(n),
-        sh: Vec::with_capacity(n * 3),
-    };
+    let mut g = Gaussians::with_capacity(0, n);
     let f = |r: &[u8], i: usize| f32::from_le_bytes(r[i * 4..i * 4 + 4].try_into().unwrap());
     for r in bytes.chunks_exact(BYTES_PER_SPLAT) {
         g.means.push([f(r, 0), f(r, 1), f(r, 2)]);

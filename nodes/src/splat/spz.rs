@@ -45,6 +45,9 @@ const SQRT1_2: f64 = std::f64::consts::FRAC_1_SQRT_2;
 /// Upper bound on how much zstd or gzip can expand data, to reject counts
 /// that no file of this size could hold before allocating for them.
 const MAX_EXPANSION: u64 = 1100;
+/// zstd level for v4 streams: the one Niantic's writer uses (`compressZstd` in
+/// load-spz.cc), so iceg's files come out the size of theirs.
+const V4_ZSTD_LEVEL: i32 = 12;
 /// Fixed-point precision used when writing (~0.25 mm for metre-scale scenes).
 const WRITE_FRACTIONAL_BITS: u8 = 12;
 /// Quantisation buckets for SH when writing: 5 bits for degree 1, 4 above.
@@ -191,8 +194,7 @@ fn decode_v4(h: &Header, bytes: &[u8]) -> Result<Gaussians> {
 }
 
 fn unzstd(frame: &[u8], want: usize) -> Result<Vec<u8>> {
-    let mut src = frame;
-    let dec = ruzstd::decoding::StreamingDecoder::new(&mut src).map_err(|e| anyhow::anyhow!("bad zstd frame: {e}"))?;
+    let dec = zstd::stream::read::Decoder::new(frame).context("bad zstd frame")?;
     let mut out = Vec::new();
     dec.take(want as u64 + 1).read_to_end(&mut out).context("corrupt zstd data")?;
     ensure!(out.len() == want, "zstd stream holds {} bytes; {want} expected", out.len());
@@ -212,14 +214,7 @@ fn decode(
     let k = sh_coeffs(h.sh_degree);
     let step = 0.5f64.powi(h.fractional_bits as i32);
     let fixed = |b: &[u8]| ((i32::from_le_bytes([b[0], b[1], b[2], 0]) << 8) >> 8) as f64 * step;
-    let mut g = Gaussians {
-        sh_degree: h.sh_degree,
-        means: Vec::with_capacity(n),
-        log_scales: Vec::with_capacity(n),
-        rotations: Vec::with_capacity(n),
-        opacity_logits: Vec::with_capacity(n),
-        sh: Vec::with_capacity(n * k * 3),
-    };
+    let mut g = Gaussians::with_capacity(h.sh_degree, n);
     for i in 0..n {
         let p = &pos[i * 9..i * 9 + 9];
         // RUB -> RDF.
@@ -376,11 +371,11 @@ pub fn write(w: &mut dyn Write, g: &Gaussians, version: SpzVersion) -> Result<()
             enc.finish()?;
         }
         SpzVersion::V4 => {
-            let frames: Vec<Vec<u8>> = blocks
+            let frames = blocks
                 .iter()
                 .filter(|b| !b.is_empty())
-                .map(|b| ruzstd::encoding::compress_to_vec(&b[..], ruzstd::encoding::CompressionLevel::Fastest))
-                .collect();
+                .map(|b| zstd::bulk::compress(b, V4_ZSTD_LEVEL).context("zstd compression failed"))
+                .collect::<Result<Vec<_>>>()?;
             header.push(frames.len() as u8);
             header.extend_from_slice(&(V4_HEADER as u32).to_le_bytes());
             header.extend_from_slice(&[0u8; 12]);

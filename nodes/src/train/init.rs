@@ -2,7 +2,10 @@
 //! one per point, opacity 0.1, identity rotation, isotropic scale
 //! sqrt(mean squared distance to the 3 nearest neighbours).
 
-use anyhow::{Result, ensure};
+use std::num::NonZero;
+
+use anyhow::{Result, anyhow, ensure};
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rand::Rng;
 use rayon::prelude::*;
 
@@ -31,7 +34,7 @@ pub fn from_points(positions: &[[f32; 3]], colors: &[[f32; 3]], sh_degree: u32) 
     }
     let logit = (INIT_OPACITY / (1.0 - INIT_OPACITY)).ln() as f32;
     let log_scales =
-        knn_mean_dist2(positions).into_iter().map(|d2| [(0.5 * d2.max(MIN_DIST2).ln()) as f32; 3]).collect();
+        knn_mean_dist2(positions)?.into_iter().map(|d2| [(0.5 * d2.max(MIN_DIST2).ln()) as f32; 3]).collect();
     Ok(Gaussians {
         sh_degree,
         means: positions.to_vec(),
@@ -61,89 +64,31 @@ pub fn random_in_cube(
 }
 
 /// Mean squared distance of each point to its 3 nearest other points (fewer if
-/// there are fewer), on a uniform grid. Exact: a shell is searched until it cannot
-/// hold anything closer than the third best.
-pub fn knn_mean_dist2(p: &[[f32; 3]]) -> Vec<f64> {
+/// there are fewer). Exact, through a k-d tree, so a few far outliers (common in
+/// COLMAP clouds) cost no more than any other point; a grid sized from the full
+/// bounds went quadratic on them. Results depend only on the point set: the
+/// distances of the exact k nearest do not depend on the tree's shape.
+pub fn knn_mean_dist2(p: &[[f32; 3]]) -> Result<Vec<f64>> {
+    const NEIGHBOURS: usize = 3;
     let n = p.len();
     if n < 2 {
-        return vec![MIN_DIST2; n];
+        return Ok(vec![MIN_DIST2; n]);
     }
-    let mut lo = [f64::MAX; 3];
-    let mut hi = [f64::MIN; 3];
-    for q in p {
-        for a in 0..3 {
-            lo[a] = lo[a].min(q[a] as f64);
-            hi[a] = hi[a].max(q[a] as f64);
-        }
-    }
-    let span = [0, 1, 2].map(|a| (hi[a] - lo[a]).max(1e-9));
-    // About two points per cell.
-    let volume = span[0] * span[1] * span[2];
-    let mut cell = (2.0 * volume / n as f64).cbrt();
-    let max_dim = (4.0 * n as f64).cbrt().ceil().max(1.0);
-    cell = cell.max(span.iter().cloned().fold(0.0, f64::max) / max_dim);
-    let dims = span.map(|s| ((s / cell).floor() as usize + 1).min(max_dim as usize + 1));
-    let cell_of =
-        |q: &[f32; 3]| -> [usize; 3] { [0, 1, 2].map(|a| (((q[a] as f64 - lo[a]) / cell) as usize).min(dims[a] - 1)) };
-    let flat = |c: [usize; 3]| (c[2] * dims[1] + c[1]) * dims[0] + c[0];
-    // Counting sort of point indices by cell.
-    let ncells = dims[0] * dims[1] * dims[2];
-    let mut start = vec![0usize; ncells + 1];
-    let cells: Vec<usize> = p.iter().map(|q| flat(cell_of(q))).collect();
-    for &c in &cells {
-        start[c + 1] += 1;
-    }
-    for i in 0..ncells {
-        start[i + 1] += start[i];
-    }
-    let mut fill = start.clone();
-    let mut sorted = vec![0usize; n];
-    for (i, &c) in cells.iter().enumerate() {
-        sorted[fill[c]] = i;
-        fill[c] += 1;
-    }
-    let max_shell = dims.iter().copied().max().unwrap();
-    (0..n)
-        .into_par_iter()
-        .map(|i| {
-            let q = p[i];
-            let c = cell_of(&q);
-            let mut best = [f64::MAX; 3];
-            for r in 0..=max_shell {
-                // Points in shell r are at least (r - 1) * cell away.
-                if best[2] < f64::MAX && ((r as f64 - 1.0).max(0.0) * cell).powi(2) > best[2] {
-                    break;
-                }
-                let range = |a: usize| (c[a].saturating_sub(r), (c[a] + r).min(dims[a] - 1));
-                let (x0, x1) = range(0);
-                let (y0, y1) = range(1);
-                let (z0, z1) = range(2);
-                for z in z0..=z1 {
-                    for y in y0..=y1 {
-                        for x in x0..=x1 {
-                            let on_shell = x.abs_diff(c[0]) == r || y.abs_diff(c[1]) == r || z.abs_diff(c[2]) == r;
-                            if !on_shell {
-                                continue;
-                            }
-                            let f = flat([x, y, z]);
-                            for &j in &sorted[start[f]..start[f + 1]] {
-                                if j == i {
-                                    continue;
-                                }
-                                let d2: f64 = (0..3).map(|a| ((p[j][a] - q[a]) as f64).powi(2)).sum();
-                                if d2 < best[2] {
-                                    best[2] = d2;
-                                    best.sort_by(f64::total_cmp);
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-            let found: Vec<f64> = best.into_iter().filter(|&d| d < f64::MAX).collect();
-            found.iter().sum::<f64>() / found.len() as f64
+    ensure!(p.iter().all(|q| q.iter().all(|v| v.is_finite())), "points contain a non-finite coordinate");
+    let points: Vec<[f64; 3]> = p.iter().map(|q| q.map(f64::from)).collect();
+    let tree = ImmutableKdTree::<f64, 3>::new_from_slice(&points)
+        .map_err(|e| anyhow!("cannot index {n} points for the neighbour search: {e}"))?;
+    // The query point itself comes back first at distance 0 (or a duplicate of it, at
+    // the same distance), so ask for one more and drop the first.
+    let wanted = NonZero::new((NEIGHBOURS + 1).min(n)).expect("n >= 2");
+    Ok(points
+        .par_iter()
+        .map(|q| {
+            let found = tree.query(q).nearest_n::<SquaredEuclidean<f64>>(wanted).execute();
+            let others = &found[1..];
+            others.iter().map(|r| r.distance).sum::<f64>() / others.len() as f64
         })
-        .collect()
+        .collect())
 }
 
 #[cfg(test)]
@@ -156,7 +101,7 @@ mod tests {
             .map(|i| {
                 let mut d: Vec<f64> = (0..p.len())
                     .filter(|&j| j != i)
-                    .map(|j| (0..3).map(|a| ((p[j][a] - p[i][a]) as f64).powi(2)).sum())
+                    .map(|j| (0..3).map(|a| (p[j][a] as f64 - p[i][a] as f64).powi(2)).sum())
                     .collect();
                 d.sort_by(f64::total_cmp);
                 let k = d.len().min(3);
@@ -165,19 +110,52 @@ mod tests {
             .collect()
     }
 
+    fn assert_matches_brute(p: &[[f32; 3]]) {
+        let fast = knn_mean_dist2(p).unwrap();
+        let slow = brute(p);
+        assert_eq!(fast.len(), slow.len());
+        for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
+            assert!((a - b).abs() <= 1e-12 * b.max(1e-30), "point {i}: {a} vs {b}");
+        }
+    }
+
     #[test]
-    fn grid_knn_matches_brute_force() {
+    fn knn_matches_brute_force_on_a_clustered_cloud() {
         let mut rng = rand_pcg::Pcg64::seed_from_u64(4);
-        // A clustered cloud (dense blob + sparse outliers) stresses the shell bound.
+        // A dense blob plus sparse points around it.
         let mut p: Vec<[f32; 3]> = (0..600).map(|_| [0, 1, 2].map(|_| rng.random::<f32>() * 0.1)).collect();
         p.extend((0..40).map(|_| [0, 1, 2].map(|_| rng.random::<f32>() * 10.0 - 5.0)));
         p.push(p[3]); // a duplicate point: distance 0
-        let fast = knn_mean_dist2(&p);
-        let slow = brute(&p);
-        for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
-            assert!((a - b).abs() <= 1e-12 + 1e-9 * b, "point {i}: {a} vs {b}");
-        }
-        assert_eq!(knn_mean_dist2(&p[..2]), brute(&p[..2]));
+        assert_matches_brute(&p);
+        assert_eq!(knn_mean_dist2(&p[..2]).unwrap(), brute(&p[..2]));
+        assert_eq!(knn_mean_dist2(&p[..3]).unwrap(), brute(&p[..3]));
+        assert_eq!(knn_mean_dist2(&p[..1]).unwrap(), vec![MIN_DIST2]);
+    }
+
+    #[test]
+    fn knn_matches_brute_force_with_far_outliers() {
+        // What made the old bounds-sized grid quadratic: a unit cloud and a few points
+        // thousands of units away, one of them isolated, two close to each other.
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+        let mut p: Vec<[f32; 3]> = (0..500).map(|_| [0, 1, 2].map(|_| rng.random::<f32>() * 4.0 - 2.0)).collect();
+        p.push([1000.0, 1000.0, 1000.0]);
+        p.push([-5000.0, 20.0, 7000.0]);
+        p.push([-5000.5, 20.0, 7000.0]);
+        p.push([0.0, 1e6, 0.0]);
+        assert_matches_brute(&p);
+        // The isolated outlier's neighbours are the other outliers, not the cloud.
+        let d = knn_mean_dist2(&p).unwrap();
+        assert!(d[500] > 1e6 && d[503] > 1e11);
+    }
+
+    #[test]
+    fn knn_handles_many_identical_points() {
+        // More copies than a k-d tree leaf holds, plus a few distinct points.
+        let mut p = vec![[0.25f32, -1.0, 3.0]; 100];
+        p.extend([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]]);
+        assert_matches_brute(&p);
+        assert!(knn_mean_dist2(&p).unwrap()[..100].iter().all(|&d| d == 0.0));
+        assert!(knn_mean_dist2(&[[f32::NAN, 0.0, 0.0], [0.0; 3]]).is_err());
     }
 
     #[test]
