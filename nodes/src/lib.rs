@@ -11,6 +11,7 @@ pub mod registry;
 pub mod value;
 
 pub mod camera;
+pub mod geometry;
 pub mod imaging;
 pub mod raster;
 pub mod splat;

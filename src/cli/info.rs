@@ -9,7 +9,7 @@ use serde_json::json;
 
 #[derive(Args)]
 pub struct InfoArgs {
-    /// Splat file (.ply, compressed .ply, .splat or .spz; detected from its contents).
+    /// Splat file (.ply, compressed .ply, .splat, .spz or .ksplat; detected from its contents).
     pub file: PathBuf,
     /// Print one JSON object (keys: file, format, count, sh_degree, bounds, opacity, max_scale).
     #[arg(long)]

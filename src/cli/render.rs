@@ -16,7 +16,7 @@ use iceg_nodes::splat;
 
 #[derive(Args)]
 pub struct RenderArgs {
-    /// Splat file (.ply, compressed .ply, .splat or .spz).
+    /// Splat file (.ply, compressed .ply, .splat, .spz or .ksplat).
     pub splat: PathBuf,
     /// Cameras: a transforms.json (or its folder) or a COLMAP dataset folder.
     #[arg(long)]

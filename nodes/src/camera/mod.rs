@@ -14,15 +14,15 @@ pub mod downscale;
 pub mod orbit;
 pub mod points_ply;
 pub mod transforms_json;
-pub mod vec3;
 pub mod view_image;
 
 pub use dataset::{Dataset, DatasetOptions, Points3D, load_dataset, load_points, open_dataset};
 pub use orbit::{Bounds, OrbitSpec, orbit_cameras};
 
 use anyhow::{Result, ensure};
+use glam::DVec3;
 
-use vec3::{cross, dot, normalize, sub};
+use crate::geometry::{from_rows, quat_wxyz_to_mat3, to_rows, unit};
 
 /// Pinhole camera. Pixel (u, v) of a camera-space point (x, y, z), z > 0 in front:
 /// u = fx x / z + cx, v = fy y / z + cy, in OpenCV axes (x right, y down, z forward).
@@ -46,13 +46,7 @@ pub const ORTHONORMAL_TOLERANCE: f64 = 1e-3;
 impl Camera {
     /// Camera centre in world space: -R^T t.
     pub fn center(&self) -> [f64; 3] {
-        let r = &self.rotation;
-        let t = &self.translation;
-        [
-            -(r[0][0] * t[0] + r[1][0] * t[1] + r[2][0] * t[2]),
-            -(r[0][1] * t[0] + r[1][1] * t[1] + r[2][1] * t[2]),
-            -(r[0][2] * t[0] + r[1][2] * t[1] + r[2][2] * t[2]),
-        ]
+        (-(from_rows(&self.rotation).transpose() * DVec3::from(self.translation))).to_array()
     }
 
     /// A camera with the given intrinsics and a world-to-camera pose taken from an
@@ -118,12 +112,13 @@ impl Camera {
     ) -> Result<Camera> {
         ensure!(width > 0 && height > 0, "camera size {width}x{height} must be positive");
         ensure!(fov_x > 0.0 && fov_x < std::f64::consts::PI, "field of view {fov_x} rad must be in (0, pi)");
-        let forward = normalize(sub(target, eye)).ok_or_else(|| anyhow::anyhow!("look_at: eye and target coincide"))?;
-        let right = normalize(cross(forward, up))
+        let forward = unit(DVec3::from(target) - DVec3::from(eye))
+            .ok_or_else(|| anyhow::anyhow!("look_at: eye and target coincide"))?;
+        let right = unit(forward.cross(DVec3::from(up)))
             .ok_or_else(|| anyhow::anyhow!("look_at: the view direction is parallel to the up vector"))?;
         // OpenCV y points down the image: z x x.
-        let down = cross(forward, right);
-        let rotation = [right, down, forward];
+        let down = forward.cross(right);
+        let rotation = [right.to_array(), down.to_array(), forward.to_array()];
         let translation = neg_rotate(&rotation, eye);
         let f = focal_for_fov(fov_x, width);
         Ok(Camera {
@@ -140,9 +135,7 @@ impl Camera {
 
     /// World point in camera space (OpenCV axes).
     pub fn world_to_camera(&self, p: [f64; 3]) -> [f64; 3] {
-        let r = &self.rotation;
-        let t = &self.translation;
-        [dot(r[0], p) + t[0], dot(r[1], p) + t[1], dot(r[2], p) + t[2]]
+        (from_rows(&self.rotation) * DVec3::from(p) + DVec3::from(self.translation)).to_array()
     }
 
     /// Pixel coordinates (u, v) of a world point, or None when it is not in front (z <= 0).
@@ -209,21 +202,22 @@ pub fn focal_for_fov(fov: f64, size: u32) -> f64 {
 
 /// -R p.
 fn neg_rotate(r: &[[f64; 3]; 3], p: [f64; 3]) -> [f64; 3] {
-    [-dot(r[0], p), -dot(r[1], p), -dot(r[2], p)]
+    (-(from_rows(r) * DVec3::from(p))).to_array()
 }
 
 /// Is `r` a proper rotation (finite, orthonormal within tolerance, determinant +1)?
 pub fn check_rotation(r: &[[f64; 3]; 3]) -> Result<()> {
     ensure!(r.iter().flatten().all(|v| v.is_finite()), "rotation {r:?} is not finite");
+    let rows = r.map(DVec3::from);
     let mut worst = 0.0f64;
     for i in 0..3 {
         for j in 0..3 {
             let expected = if i == j { 1.0 } else { 0.0 };
-            worst = worst.max((dot(r[i], r[j]) - expected).abs());
+            worst = worst.max((rows[i].dot(rows[j]) - expected).abs());
         }
     }
     ensure!(worst <= ORTHONORMAL_TOLERANCE, "rotation is not orthonormal (off by {worst:.3e}): {r:?}");
-    let det = dot(r[0], cross(r[1], r[2]));
+    let det = rows[0].dot(rows[1].cross(rows[2]));
     ensure!(det > 0.0, "rotation has determinant {det:.3} (a reflection, not a rotation)");
     Ok(())
 }
@@ -233,12 +227,7 @@ pub fn quat_to_rotation(q: [f64; 4]) -> Result<[[f64; 3]; 3]> {
     ensure!(q.iter().all(|v| v.is_finite()), "quaternion {q:?} is not finite");
     let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
     ensure!(n > 1e-12, "quaternion {q:?} has zero length");
-    let [w, x, y, z] = q.map(|v| v / n);
-    Ok([
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
-    ])
+    Ok(to_rows(quat_wxyz_to_mat3(q).expect("finite and non-zero")))
 }
 
 #[cfg(test)]

@@ -3,9 +3,10 @@
 //! at a centre. Pure function of the spec: deterministic.
 
 use anyhow::{Result, ensure};
+use glam::DVec3;
 
 use super::Camera;
-use super::vec3::{add, cross, dot, normalize, scale, sub};
+use crate::geometry::unit;
 
 /// Axis-aligned bounds of a point set.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -45,12 +46,12 @@ impl Bounds {
     }
 
     pub fn center(&self) -> [f64; 3] {
-        scale(add(self.min, self.max), 0.5)
+        ((DVec3::from(self.min) + DVec3::from(self.max)) * 0.5).to_array()
     }
 
     /// Radius of the bounding sphere around [`Bounds::center`]: half the diagonal.
     pub fn radius(&self) -> f64 {
-        0.5 * super::vec3::norm(sub(self.max, self.min))
+        0.5 * (DVec3::from(self.max) - DVec3::from(self.min)).length()
     }
 }
 
@@ -87,7 +88,8 @@ pub fn orbit_cameras(spec: &OrbitSpec) -> Result<Vec<Camera>> {
     ensure!(spec.count >= 1, "orbit needs at least one camera");
     ensure!(spec.distance.is_finite() && spec.distance > 0.0, "orbit distance {} must be positive", spec.distance);
     ensure!(spec.center.iter().all(|v| v.is_finite()), "orbit centre {:?} is not finite", spec.center);
-    let up = normalize(spec.up).ok_or_else(|| anyhow::anyhow!("up vector {:?} has no direction", spec.up))?;
+    let up = unit(DVec3::from(spec.up)).ok_or_else(|| anyhow::anyhow!("up vector {:?} has no direction", spec.up))?;
+    let center = DVec3::from(spec.center);
     let (e1, e2) = horizontal_axes(up);
     let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
     let start = spec.start_azimuth_deg.to_radians();
@@ -112,20 +114,22 @@ pub fn orbit_cameras(spec: &OrbitSpec) -> Result<Vec<Camera>> {
                     (start + golden * i as f64, s.clamp(-1.0, 1.0).asin())
                 }
             };
-            let horizontal = add(scale(e1, azimuth.cos()), scale(e2, azimuth.sin()));
-            let dir = add(scale(horizontal, elevation.cos()), scale(up, elevation.sin()));
-            let eye = add(spec.center, scale(dir, spec.distance));
-            Camera::look_at(eye, spec.center, up, spec.width, spec.height, spec.fov_x)
+            let horizontal = e1 * azimuth.cos() + e2 * azimuth.sin();
+            let dir = horizontal * elevation.cos() + up * elevation.sin();
+            let eye = center + dir * spec.distance;
+            Camera::look_at(eye.to_array(), spec.center, up.to_array(), spec.width, spec.height, spec.fov_x)
         })
         .collect()
 }
 
 /// Two unit vectors spanning the plane perpendicular to `up`, chosen deterministically.
-fn horizontal_axes(up: [f64; 3]) -> ([f64; 3], [f64; 3]) {
-    let axes = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-    let a = axes.into_iter().min_by(|a, b| dot(*a, up).abs().total_cmp(&dot(*b, up).abs())).expect("three axes");
-    let e1 = normalize(sub(a, scale(up, dot(a, up)))).expect("an axis least aligned with up is not parallel to it");
-    (e1, cross(up, e1))
+fn horizontal_axes(up: DVec3) -> (DVec3, DVec3) {
+    let a = [DVec3::X, DVec3::Y, DVec3::Z]
+        .into_iter()
+        .min_by(|a, b| a.dot(up).abs().total_cmp(&b.dot(up).abs()))
+        .expect("three axes");
+    let e1 = unit(a - up * a.dot(up)).expect("an axis least aligned with up is not parallel to it");
+    (e1, up.cross(e1))
 }
 
 #[cfg(test)]
@@ -155,8 +159,8 @@ mod tests {
         for cam in &cams {
             let [u, v] = cam.project(s.center).unwrap();
             assert!((u - 20.0).abs() < 1e-9 && (v - 15.0).abs() < 1e-9);
-            let d = sub(cam.center(), s.center);
-            assert!((super::super::vec3::norm(d) - 3.0).abs() < 1e-9);
+            let d = DVec3::from(cam.center()) - DVec3::from(s.center);
+            assert!((d.length() - 3.0).abs() < 1e-9);
             assert!((d[2] / 3.0 - 30f64.to_radians().sin()).abs() < 1e-9);
         }
         assert_eq!(cams, orbit_cameras(&s).unwrap());

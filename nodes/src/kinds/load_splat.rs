@@ -22,8 +22,8 @@ impl Node for LoadSplat {
     type Params = LoadSplatParams;
     const NAME: &'static str = "load_splat";
     const VERSION: u32 = 1;
-    const DOC: &'static str = "Read a Gaussian splat file (INRIA .ply, compressed .ply, .splat or .spz, detected from \
-its contents) into a Splat of raw INRIA parameters. Malformed files and non-finite or absurd values are errors.";
+    const DOC: &'static str = "Read a Gaussian splat file (INRIA .ply, compressed .ply, .splat, .spz or .ksplat, \
+detected from its contents) into a Splat of raw INRIA parameters. Malformed files and non-finite or absurd values are errors.";
 
     fn inputs() -> Vec<Port> {
         vec![]

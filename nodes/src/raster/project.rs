@@ -7,6 +7,7 @@ use super::sh;
 use super::{Real, consts, lit};
 use crate::camera::Camera;
 use crate::splat::Gaussians;
+use crate::splat::quant::sigmoid;
 
 type M3<T> = [[T; 3]; 3];
 
@@ -100,10 +101,6 @@ fn quat_to_rot<T: Real>(q: [T; 4]) -> M3<T> {
 fn normalized<T: Real>(q: [T; 4]) -> ([T; 4], T) {
     let norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
     (q.map(|v| v / norm), norm)
-}
-
-fn sigmoid<T: Real>(x: T) -> T {
-    T::one() / (T::one() + (-x).exp())
 }
 
 /// Intermediates shared by forward and backward.

@@ -7,8 +7,9 @@ use super::SH_C0;
 /// Small enough that encoding the logit again gives back the same byte.
 const ALPHA_EPS: f64 = 1e-6;
 
-pub fn sigmoid(x: f64) -> f64 {
-    1.0 / (1.0 + (-x).exp())
+/// The logistic function, the one copy for every float type (opacity logits to alphas).
+pub fn sigmoid<T: num_traits::Float>(x: T) -> T {
+    T::one() / (T::one() + (-x).exp())
 }
 
 /// Opacity logit for an alpha in 0..=1 (clamped off the asymptotes).

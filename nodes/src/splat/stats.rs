@@ -68,7 +68,7 @@ impl<T: Copy + Into<f64>> Gaussians<T> {
 
     /// Opacity and scale ranges; None for an empty scene.
     pub fn stats(&self) -> Option<Stats> {
-        let opacity = Range::of(self.opacity_logits.iter().map(|&o| sigmoid(o.into())))?;
+        let opacity = Range::of(self.opacity_logits.iter().map(|&o| sigmoid::<f64>(o.into())))?;
         let max_scale =
             Range::of(self.log_scales.iter().map(|s| s.iter().map(|&l| l.into()).fold(f64::MIN, f64::max).exp()))?;
         Some(Stats { opacity, max_scale })

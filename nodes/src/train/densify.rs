@@ -5,10 +5,13 @@
 //! Adam moments, so optimiser state stays aligned; new Gaussians start with
 //! zero moments.
 
+use glam::{DMat3, DVec3};
 use rand::Rng;
 
 use crate::raster::GaussianGrads;
+use crate::geometry::quat_wxyz_to_mat3;
 use crate::splat::Gaussians;
+use crate::splat::quant::sigmoid;
 use crate::train::adam::Adam;
 
 #[derive(Clone, Debug, PartialEq)]
@@ -145,26 +148,11 @@ fn apply(g: &mut Gaussians<f32>, adam: &mut Adam, idx: &[usize], fresh_from: usi
     zero_from(&mut adam.v, fresh_from);
 }
 
-/// Rotation matrix of an un-normalised wxyz quaternion.
-pub fn rotation_matrix(q: [f32; 4]) -> [[f64; 3]; 3] {
-    let n = q.iter().map(|&v| (v as f64) * (v as f64)).sum::<f64>().sqrt();
-    let [w, x, y, z] = if n > 0.0 { q.map(|v| v as f64 / n) } else { [1.0, 0.0, 0.0, 0.0] };
-    [
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
-    ]
-}
-
 /// A standard normal sample (Box-Muller; rand_distr is not worth a dependency).
 fn normal(rng: &mut impl Rng) -> f64 {
     let u1: f64 = 1.0 - rng.random::<f64>(); // (0, 1]
     let u2: f64 = rng.random();
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-}
-
-fn sigmoid(x: f32) -> f64 {
-    1.0 / (1.0 + (-(x as f64)).exp())
 }
 
 fn max_scale(g: &Gaussians<f32>, i: usize) -> f64 {
@@ -212,18 +200,19 @@ pub fn densify_and_prune(
     // Children: positions sampled from the parent's Gaussian, scales shrunk.
     let shrink = SPLIT_SCALE_DIVISOR.ln() as f32;
     for j in first_child..g.len() {
-        let r = rotation_matrix(g.rotations[j]);
+        let r = quat_wxyz_to_mat3(g.rotations[j].map(f64::from)).unwrap_or(DMat3::IDENTITY);
         let s = g.log_scales[j].map(|v| (v as f64).exp());
-        let local = [normal(rng) * s[0], normal(rng) * s[1], normal(rng) * s[2]];
-        for (a, row) in r.iter().enumerate() {
-            g.means[j][a] += (row[0] * local[0] + row[1] * local[1] + row[2] * local[2]) as f32;
+        let local = DVec3::new(normal(rng) * s[0], normal(rng) * s[1], normal(rng) * s[2]);
+        let offset = r * local;
+        for a in 0..3 {
+            g.means[j][a] += offset[a] as f32;
         }
         g.log_scales[j] = g.log_scales[j].map(|v| v - shrink);
     }
 
     let keep: Vec<usize> = (0..g.len())
         .filter(|&i| {
-            let transparent = sigmoid(g.opacity_logits[i]) < cfg.min_opacity;
+            let transparent = sigmoid(f64::from(g.opacity_logits[i])) < cfg.min_opacity;
             let large = prune_large
                 && (radius[i] as f64 > cfg.max_screen_radius || max_scale(g, i) > cfg.max_world_scale * extent);
             !(transparent || large)
@@ -364,7 +353,7 @@ mod tests {
         let mut g = scene(&[0.0; 3], &[3.0, -6.0, 0.0]);
         let mut adam = adam_with_state(&g);
         reset_opacity(&mut g, &mut adam, 0.01);
-        assert!((sigmoid(g.opacity_logits[0]) - 0.01).abs() < 1e-6);
+        assert!((sigmoid(f64::from(g.opacity_logits[0])) - 0.01).abs() < 1e-6);
         assert_eq!(g.opacity_logits[1], -6.0);
         assert!(adam.v.opacity_logits.iter().all(|&v| v == 0.0));
         assert_eq!(adam.m.means[1], [2.0; 3], "other moments untouched");

@@ -81,14 +81,22 @@ pub fn knn_mean_dist2(p: &[[f32; 3]]) -> Result<Vec<f64>> {
     // The query point itself comes back first at distance 0 (or a duplicate of it, at
     // the same distance), so ask for one more and drop the first.
     let wanted = NonZero::new((NEIGHBOURS + 1).min(n)).expect("n >= 2");
-    Ok(points
+    // Query in the tree's leaf order: neighbouring queries touch the same leaves, so a
+    // large cloud stays in cache (input order, random in space, was 2.7x slower at 1M points).
+    let order: Vec<(u32, [f64; 3])> = tree.iter().collect();
+    let found: Vec<(u32, f64)> = order
         .par_iter()
-        .map(|q| {
-            let found = tree.query(q).nearest_n::<SquaredEuclidean<f64>>(wanted).execute();
+        .map(|&(i, q)| {
+            let found = tree.query(&q).nearest_n::<SquaredEuclidean<f64>>(wanted).execute();
             let others = &found[1..];
-            others.iter().map(|r| r.distance).sum::<f64>() / others.len() as f64
+            (i, others.iter().map(|r| r.distance).sum::<f64>() / others.len() as f64)
         })
-        .collect())
+        .collect();
+    let mut mean = vec![0.0; n];
+    for (i, d) in found {
+        mean[i as usize] = d;
+    }
+    Ok(mean)
 }
 
 #[cfg(test)]
