@@ -320,8 +320,8 @@ mod tests {
         }
         for (i, p) in s.iter().enumerate() {
             let c = centers[i / 2];
-            for a in 0..3 {
-                let q = ((p.center[a] - c[a]) * 32767.0 / 4.0).round() + 32767.0;
+            for (v, c) in p.center.iter().zip(c) {
+                let q = ((v - c) * 32767.0 / 4.0).round() + 32767.0;
                 b.extend((q as u16).to_le_bytes());
             }
             for v in p.scale.iter().chain(&p.rot) {

@@ -33,6 +33,7 @@
 use std::io::{Read, Write};
 
 use anyhow::{Context, Result, ensure};
+use rayon::prelude::*;
 
 use super::quant::{alpha_to_logit, sigmoid, to_u8};
 use super::{Gaussians, sh_coeffs};
@@ -371,8 +372,9 @@ pub fn write(w: &mut dyn Write, g: &Gaussians, version: SpzVersion) -> Result<()
             enc.finish()?;
         }
         SpzVersion::V4 => {
+            // Level 12 is slow (seconds for a large SH block); streams compress independently.
             let frames = blocks
-                .iter()
+                .par_iter()
                 .filter(|b| !b.is_empty())
                 .map(|b| zstd::bulk::compress(b, V4_ZSTD_LEVEL).context("zstd compression failed"))
                 .collect::<Result<Vec<_>>>()?;

@@ -8,8 +8,8 @@
 use glam::{DMat3, DVec3};
 use rand::Rng;
 
-use crate::raster::GaussianGrads;
 use crate::geometry::quat_wxyz_to_mat3;
+use crate::raster::GaussianGrads;
 use crate::splat::Gaussians;
 use crate::splat::quant::sigmoid;
 use crate::train::adam::Adam;
