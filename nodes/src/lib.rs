@@ -4,6 +4,9 @@
 
 pub mod artifact;
 pub mod atomic_file;
+#[cfg(test)]
+mod code_fingerprint;
+pub mod code_identity;
 pub mod kinds;
 pub mod node;
 pub mod params;

@@ -113,8 +113,10 @@ impl Outputs {
 pub trait Node: Send + Sync + 'static {
     type Params: DeserializeOwned + Serialize + schemars::JsonSchema + Send + Sync + 'static;
     const NAME: &'static str;
-    /// Bump when the kind's output for the same inputs and params changes.
-    const VERSION: u32;
+    /// Bump only when the output changes for a reason the code fingerprint cannot see
+    /// (a system library loaded at run time, such as onnxruntime); source edits in this
+    /// crate and dependency versions already change the key (`code_identity`).
+    const VERSION: u32 = 1;
     /// One-paragraph description for `iceg nodes`.
     const DOC: &'static str;
     fn inputs() -> Vec<Port>;
@@ -137,6 +139,8 @@ pub struct ParsedParams {
 pub trait NodeKind: Send + Sync {
     fn name(&self) -> &'static str;
     fn version(&self) -> u32;
+    /// Blake3 (hex) of the source this kind's code reaches and of Cargo.lock, from build.rs.
+    fn code_fingerprint(&self) -> &'static str;
     fn doc(&self) -> &'static str;
     fn inputs(&self) -> Vec<Port>;
     fn outputs(&self) -> Vec<Port>;
@@ -159,6 +163,9 @@ impl<N: Node> NodeKind for Kind<N> {
     }
     fn version(&self) -> u32 {
         N::VERSION
+    }
+    fn code_fingerprint(&self) -> &'static str {
+        crate::code_identity::for_type(std::any::type_name::<N>())
     }
     fn doc(&self) -> &'static str {
         N::DOC

@@ -87,6 +87,7 @@ pub fn describe(kind: &dyn NodeKind) -> J {
     json!({
         "name": kind.name(),
         "version": kind.version(),
+        "code": kind.code_fingerprint(),
         "doc": kind.doc(),
         "inputs": kind.inputs().iter().map(|p| port_json(p, true)).collect::<Vec<_>>(),
         "outputs": kind.outputs().iter().map(|p| port_json(p, false)).collect::<Vec<_>>(),

@@ -8,6 +8,8 @@ use std::fmt::Write as _;
 pub struct KeyInputs<'a> {
     pub kind: &'a str,
     pub version: u32,
+    /// Fingerprint of the kind's source and dependency versions (`NodeKind::code_fingerprint`).
+    pub code: &'a str,
     pub params: &'a serde_json::Value,
     /// Input port -> content hash of the artifact feeding it.
     pub inputs: &'a BTreeMap<String, String>,
@@ -22,6 +24,7 @@ pub fn node_key(k: &KeyInputs) -> String {
     field(&mut h, b"iceg-key-v1");
     field(&mut h, k.kind.as_bytes());
     field(&mut h, &k.version.to_le_bytes());
+    field(&mut h, k.code.as_bytes());
     field(&mut h, canonical_json(k.params).as_bytes());
     h.update(&(k.inputs.len() as u64).to_le_bytes());
     for (port, hash) in k.inputs {
@@ -88,9 +91,13 @@ mod tests {
     use serde_json::json;
 
     fn key(params: serde_json::Value, inputs: &[(&str, &str)], files: &[(&str, &str)]) -> String {
+        key_with_code("c1", params, inputs, files)
+    }
+
+    fn key_with_code(code: &str, params: serde_json::Value, inputs: &[(&str, &str)], files: &[(&str, &str)]) -> String {
         let inputs = inputs.iter().map(|(a, b)| (a.to_string(), b.to_string())).collect();
         let files = files.iter().map(|(a, b)| (a.to_string(), b.to_string())).collect();
-        node_key(&KeyInputs { kind: "resize", version: 1, params: &params, inputs: &inputs, files: &files })
+        node_key(&KeyInputs { kind: "resize", version: 1, code, params: &params, inputs: &inputs, files: &files })
     }
 
     #[test]
@@ -108,6 +115,7 @@ mod tests {
         assert_ne!(base, key(json!({"width": 4}), &[("mask", "h1")], &[("/a.png", "f1")]));
         assert_ne!(base, key(json!({"width": 4}), &[("image", "h1")], &[("/a.png", "f2")]));
         assert_ne!(base, key(json!({"width": 4}), &[("image", "h1")], &[]));
+        assert_ne!(base, key_with_code("c2", json!({"width": 4}), &[("image", "h1")], &[("/a.png", "f1")]));
         // Length prefixes keep field boundaries apart.
         assert_ne!(key(json!({}), &[("ab", "c")], &[]), key(json!({}), &[("a", "bc")], &[]));
     }

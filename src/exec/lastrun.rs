@@ -14,6 +14,9 @@ use super::cache::Cache;
 pub struct NodeRecord {
     pub kind: String,
     pub version: u32,
+    /// The kind's code fingerprint (absent in records written before it existed).
+    #[serde(default)]
+    pub code: String,
     pub key: String,
     pub params: serde_json::Value,
     pub inputs: BTreeMap<String, String>,

@@ -12,6 +12,8 @@ pub enum Reason {
         old: u32,
         new: u32,
     },
+    /// The source the kind's code reaches (or a dependency version) changed.
+    CodeChanged,
     ParamChanged {
         name: String,
         old: String,
@@ -51,6 +53,7 @@ impl fmt::Display for Reason {
             Reason::KindVersionChanged { old, new } => {
                 write!(f, "kind version changed {old} -> {new}")
             }
+            Reason::CodeChanged => write!(f, "node code changed"),
             Reason::ParamChanged { name, old, new } => write!(f, "param {name}: {old} -> {new}"),
             Reason::InputChanged { port, from } => write!(f, "input {port} (from {from}) changed"),
             Reason::InputFileChanged { path } => write!(f, "input file {path} changed"),
@@ -78,6 +81,9 @@ pub fn diff(last: Option<&NodeRecord>, now: &NodeRecord, from: &dyn Fn(&str) -> 
     }
     if last.version != now.version {
         out.push(Reason::KindVersionChanged { old: last.version, new: now.version });
+    }
+    if last.code != now.code {
+        out.push(Reason::CodeChanged);
     }
     diff_json("", &last.params, &now.params, &mut out);
     let ports: std::collections::BTreeSet<&String> = last.inputs.keys().chain(now.inputs.keys()).collect();
@@ -127,6 +133,7 @@ mod tests {
         NodeRecord {
             kind: "resize".into(),
             version: 1,
+            code: "c1".into(),
             key: String::new(),
             params,
             inputs: BTreeMap::from([("image".into(), input.into())]),
@@ -145,5 +152,7 @@ mod tests {
         assert_eq!(diff(Some(&old), &old, &from), vec![Reason::NotInCache]);
         let gone = rec(json!({"width": 64, "filter": "triangle"}), "h1", MISSING_FILE);
         assert_eq!(diff(Some(&old), &gone, &from), vec![Reason::InputFileMissing { path: "/a.png".into() }]);
+        let rebuilt = NodeRecord { code: "c2".into(), ..old.clone() };
+        assert_eq!(diff(Some(&old), &rebuilt, &from), vec![Reason::CodeChanged]);
     }
 }

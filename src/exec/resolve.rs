@@ -75,8 +75,9 @@ impl<'a> Resolver<'a> {
         let params = with_stable_paths(&node.params.canonical, &spelled);
         let kind = node.kind.name();
         let version = node.kind.version();
-        let key = node_key(&KeyInputs { kind, version, params: &params, inputs: &inputs, files: &files });
-        NodeRecord { kind: kind.to_string(), version, key, params, inputs, files }
+        let code = node.kind.code_fingerprint();
+        let key = node_key(&KeyInputs { kind, version, code, params: &params, inputs: &inputs, files: &files });
+        NodeRecord { kind: kind.to_string(), version, code: code.to_string(), key, params, inputs, files }
     }
 
     pub fn lookup(&self, graph: &FlatGraph, node: &NodeInstance, rec: &NodeRecord) -> Lookup {

@@ -44,7 +44,6 @@ fn rgb_at(img: &Image, i: usize) -> [f32; 3] {
 impl Node for HsvRecolor {
     type Params = HsvRecolorParams;
     const NAME: &'static str = "hsv_recolor";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Set hue and saturation of an image (or of the region an optional mask selects) \
 to a target colour, keeping value, so shading and texture survive. The target is the `color` param, or \
 the circular-mean hue and mean saturation of a `source` image (within `source_mask`).";

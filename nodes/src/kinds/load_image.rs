@@ -20,7 +20,6 @@ pub struct LoadImage;
 impl Node for LoadImage {
     type Params = LoadImageParams;
     const NAME: &'static str = "load_image";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Read an image file (PNG 8/16-bit or JPEG) into an Image.";
 
     fn inputs() -> Vec<Port> {

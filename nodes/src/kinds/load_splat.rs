@@ -21,7 +21,6 @@ pub struct LoadSplat;
 impl Node for LoadSplat {
     type Params = LoadSplatParams;
     const NAME: &'static str = "load_splat";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Read a Gaussian splat file (INRIA .ply, compressed .ply, .splat or .spz, detected from \
 its contents) into a Splat of raw INRIA parameters. Malformed files and non-finite or absurd values are errors.";
 

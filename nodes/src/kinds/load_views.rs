@@ -62,7 +62,6 @@ impl LoadViewsParams {
 impl Node for LoadViews {
     type Params = LoadViewsParams;
     const NAME: &'static str = "load_views";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Load a dataset (NeRF-synthetic / nerfstudio transforms.json, or a COLMAP sparse model \
 in .bin or .txt) as views: OpenCV-axes cameras and RGB images composited on `background`. Lens distortion is \
 ignored (logged). Views keep the file's frame order (COLMAP: sorted by image name) and are named by file stem.";

@@ -83,7 +83,6 @@ pub struct OrbitViews;
 impl Node for OrbitViews {
     type Params = OrbitViewsParams;
     const NAME: &'static str = "orbit_views";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Cameras on a circle (or a spiral band of the sphere) around a scene, all looking at \
 its centre: for scenes that come without a dataset. Centre and distance come from the linked splat's bounds \
 (trimmed of floaters) or from the `center` / `radius` params. Views have no images; names are orbit_000, ...";

@@ -57,7 +57,6 @@ pub fn render_view(g: &Gaussians, view: &View, settings: &RenderSettings) -> Res
 impl Node for RenderViews {
     type Params = RenderViewsParams;
     const NAME: &'static str = "render_views";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Render a splat from every camera of a view set with the CPU reference \
 rasteriser (3DGS conventions). One image per view, named after the view; colours are not clamped.";
 

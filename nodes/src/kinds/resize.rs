@@ -51,7 +51,6 @@ fn target_size(p: &ResizeParams, img: &Image) -> (u32, u32) {
 impl Node for Resize {
     type Params = ResizeParams;
     const NAME: &'static str = "resize";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Resample an image to a new size; a missing side keeps the aspect ratio.";
 
     fn inputs() -> Vec<Port> {

@@ -69,7 +69,6 @@ pub fn sample_indices(n: usize, k: usize, mode: SampleMode, seed: u64) -> Vec<us
 impl Node for SampleViews {
     type Params = SampleViewsParams;
     const NAME: &'static str = "sample_views";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Keep a subset of views: a `fraction` (default 0.2, the paper's 20%) or a `count`, \
 evenly spaced through the input order or seeded-random; the kept views stay in input order.";
 

@@ -23,7 +23,6 @@ pub struct SaveImage;
 impl Node for SaveImage {
     type Params = SaveImageParams;
     const NAME: &'static str = "save_image";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Write an Image to a PNG or JPEG file (atomically: temp file, then rename).";
 
     fn inputs() -> Vec<Port> {

@@ -49,7 +49,6 @@ fn file_stem(name: &str) -> String {
 impl Node for SaveImages {
     type Params = SaveImagesParams;
     const NAME: &'static str = "save_images";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Write every image of an ImageSet (e.g. rendered views) into a folder, \
 one file per image named after it; each file is written atomically.";
 

@@ -33,7 +33,6 @@ impl SaveSplat {
 impl Node for SaveSplat {
     type Params = SaveSplatParams;
     const NAME: &'static str = "save_splat";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Write a Splat to an INRIA .ply (lossless float32), antimatter15 .splat or Niantic .spz \
 file, by `format` or the path's extension; atomically (temp file, then rename).";
 

@@ -138,7 +138,6 @@ pub fn run_with<R: Rasterizer<f32>>(raster: &R, p: &TrainParams, inputs: &Inputs
 impl Node for Train {
     type Params = TrainParams;
     const NAME: &'static str = "train";
-    const VERSION: u32 = 2;
     const DOC: &'static str = "Optimise a splat so its renders match the views' images (masks weight pixels), \
 with L_GS = (1 - lambda) L1 + lambda (1 - SSIM) and Adam at INRIA's learning rates. With a `splat` input \
 it fine-tunes (freeze_geometry keeps the shape and trains colour only); without one it trains from a \
