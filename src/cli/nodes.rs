@@ -1,4 +1,5 @@
 use clap::Args;
+use iceg_nodes::value::closest;
 use iceg_nodes::{NodeKind, Port, registry};
 use serde_json::{Value as J, json};
 
@@ -16,15 +17,9 @@ pub fn run(args: NodesArgs) -> i32 {
     kinds.sort_by_key(|k| k.name());
     if let Some(name) = &args.kind {
         let Some(kind) = kinds.iter().find(|k| k.name() == name) else {
-            let best = kinds
-                .iter()
-                .map(|k| (strsim::jaro_winkler(name, k.name()), k.name()))
-                .max_by(|a, b| a.0.total_cmp(&b.0));
-            match best {
-                Some((score, n)) if score > 0.6 => {
-                    eprintln!("error: no node kind `{name}`; did you mean `{n}`?")
-                }
-                _ => eprintln!("error: no node kind `{name}`; `iceg nodes` lists them"),
+            match closest(name, kinds.iter().map(|k| k.name())) {
+                Some(n) => eprintln!("error: no node kind `{name}`; did you mean `{n}`?"),
+                None => eprintln!("error: no node kind `{name}`; `iceg nodes` lists them"),
             }
             return 2;
         };

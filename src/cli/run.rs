@@ -94,13 +94,9 @@ pub fn parse_force(values: &[String], graph: &FlatGraph) -> Result<Force, i32> {
     for v in values {
         let prefix = format!("{v}/");
         if !graph.nodes.iter().any(|n| n.id == *v || n.id.starts_with(&prefix)) {
-            let best =
-                graph.nodes.iter().map(|n| (strsim::jaro_winkler(v, &n.id), &n.id)).max_by(|a, b| a.0.total_cmp(&b.0));
-            match best {
-                Some((score, id)) if score > 0.7 => {
-                    eprintln!("error: --force {v}: no such node; did you mean `{id}`?")
-                }
-                _ => eprintln!("error: --force {v}: no such node"),
+            match iceg_nodes::value::closest(v, graph.nodes.iter().map(|n| n.id.as_str())) {
+                Some(id) => eprintln!("error: --force {v}: no such node; did you mean `{id}`?"),
+                None => eprintln!("error: --force {v}: no such node"),
             }
             return Err(2);
         }
