@@ -125,6 +125,10 @@ fn nodes_json_lists_kinds_with_ports_and_params() {
     let one = p.iceg(&["nodes", "save_image", "--json"]);
     let one: serde_json::Value = serde_json::from_slice(&one.stdout).unwrap();
     assert_eq!(one["name"], "save_image");
+    assert!(one["examples"][0]["graph"].as_str().unwrap().contains("kind: \"save_image\""));
+    assert_eq!(one["code"].as_str().unwrap().len(), 64);
+    let human = String::from_utf8_lossy(&p.iceg(&["nodes", "resize"]).stdout).into_owned();
+    assert!(human.contains("examples:") && human.contains("kind: \"resize\""), "{human}");
     let typo = p.iceg(&["nodes", "resise"]);
     assert_eq!(typo.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&typo.stderr).contains("did you mean `resize`"));

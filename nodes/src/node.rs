@@ -109,6 +109,15 @@ impl Outputs {
     }
 }
 
+/// A small graph that uses a kind: documentation that is also a test. `graph` is
+/// RON in the format of `graphs/*.ron`; it runs in a folder holding a copy of
+/// `examples/data/` as `data/` (so it reads `data/photo.png`) and writes under `out/`.
+#[derive(Clone, Copy, Debug)]
+pub struct Example {
+    pub description: &'static str,
+    pub graph: &'static str,
+}
+
 /// A node kind, written once per kind as a plain struct.
 pub trait Node: Send + Sync + 'static {
     type Params: DeserializeOwned + Serialize + schemars::JsonSchema + Send + Sync + 'static;
@@ -126,6 +135,10 @@ pub trait Node: Send + Sync + 'static {
         Ok(())
     }
     fn run(params: &Self::Params, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs>;
+    /// At least one runnable example (a test fails for a registered kind without one).
+    fn examples() -> Vec<Example> {
+        Vec::new()
+    }
 }
 
 /// Params after validation: the typed struct (opaque to the engine) and its
@@ -147,6 +160,7 @@ pub trait NodeKind: Send + Sync {
     fn params_schema(&self) -> schemars::Schema;
     fn parse_params(&self, value: &Value) -> std::result::Result<ParsedParams, ParamError>;
     fn run(&self, params: &ParsedParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs>;
+    fn examples(&self) -> Vec<Example>;
 }
 
 pub struct Kind<N>(PhantomData<N>);
@@ -191,5 +205,8 @@ impl<N: Node> NodeKind for Kind<N> {
     fn run(&self, params: &ParsedParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
         let typed = params.typed.downcast_ref::<N::Params>().context("params were parsed by a different kind")?;
         N::run(typed, inputs, ctx)
+    }
+    fn examples(&self) -> Vec<Example> {
+        N::examples()
     }
 }

@@ -34,7 +34,7 @@ pub fn run(args: NodesArgs) -> i32 {
             if i > 0 {
                 println!();
             }
-            print!("{}", human(d));
+            print!("{}", human(d, args.kind.is_some()));
         }
     }
     0
@@ -83,6 +83,7 @@ pub fn describe(kind: &dyn NodeKind) -> J {
         "name": kind.name(),
         "version": kind.version(),
         "code": kind.code_fingerprint(),
+        "examples": kind.examples().iter().map(|e| json!({"description": e.description, "graph": e.graph})).collect::<Vec<_>>(),
         "doc": kind.doc(),
         "inputs": kind.inputs().iter().map(|p| port_json(p, true)).collect::<Vec<_>>(),
         "outputs": kind.outputs().iter().map(|p| port_json(p, false)).collect::<Vec<_>>(),
@@ -138,7 +139,8 @@ fn type_name(s: &J, defs: &J) -> String {
     }
 }
 
-fn human(d: &J) -> String {
+/// `with_examples`: also the example graphs (for `iceg nodes KIND`).
+fn human(d: &J, with_examples: bool) -> String {
     let mut out =
         format!("{} (v{})\n  {}\n", d["name"].as_str().unwrap_or(""), d["version"], d["doc"].as_str().unwrap_or(""));
     for (title, key) in [("inputs", "inputs"), ("outputs", "outputs")] {
@@ -174,6 +176,16 @@ fn human(d: &J) -> String {
                 line.push_str(&format!(" = {def}"));
             }
             out.push_str(&format!("{line} - {}\n", p["doc"].as_str().unwrap_or("")));
+        }
+    }
+    let examples = d["examples"].as_array().cloned().unwrap_or_default();
+    if with_examples && !examples.is_empty() {
+        out.push_str("  examples:\n");
+        for e in examples {
+            out.push_str(&format!("    {}\n", e["description"].as_str().unwrap_or("")));
+            for line in e["graph"].as_str().unwrap_or("").lines() {
+                out.push_str(&format!("      {line}\n"));
+            }
         }
     }
     out

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use crate::artifact::{ArtifactType, Image};
 use crate::imaging::color::Color;
 use crate::imaging::hsv::{hsv_to_rgb, mean_hue_saturation, rgb_to_hsv};
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 
 /// Params of `hsv_recolor`.
 #[derive(Serialize, Deserialize, JsonSchema)]
@@ -114,6 +114,31 @@ the circular-mean hue and mean saturation of a `source` image (within `source_ma
             }
         });
         Ok(Outputs::new().with("image", out))
+    }
+    fn examples() -> Vec<Example> {
+        vec![
+            Example {
+                description: "Recolour a photo to a fixed blue, keeping its shading.",
+                graph: r##"(
+  nodes: {
+    "photo": (kind: "load_image", params: (path: "data/photo.png")),
+    "tinted": (kind: "hsv_recolor", inputs: { "image": "photo.image" }, params: (color: "#3060ff", strength: 0.8)),
+    "save": (kind: "save_image", inputs: { "image": "tinted.image" }, params: (path: "out/tinted.png")),
+  },
+)"##,
+            },
+            Example {
+                description: "Take the colour from a second image instead of a param.",
+                graph: r##"(
+  nodes: {
+    "photo": (kind: "load_image", params: (path: "data/photo.png")),
+    "style": (kind: "load_image", params: (path: "data/palette.png")),
+    "styled": (kind: "hsv_recolor", inputs: { "image": "photo.image", "source": "style.image" }),
+    "save": (kind: "save_image", inputs: { "image": "styled.image" }, params: (path: "out/styled.png")),
+  },
+)"##,
+            },
+        ]
     }
 }
 

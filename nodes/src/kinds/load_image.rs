@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifact::ArtifactType;
 use crate::imaging::io::read_image;
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::params::InputPath;
 
 /// Params of `load_image`.
@@ -30,5 +30,18 @@ impl Node for LoadImage {
     }
     fn run(p: &LoadImageParams, _: &Inputs, _: &RunContext) -> Result<Outputs> {
         Ok(Outputs::new().with("image", read_image(&p.path.0)?))
+    }
+    fn examples() -> Vec<Example> {
+        vec![
+            Example {
+                description: "Read a PNG and write it back out.",
+                graph: r##"(
+  nodes: {
+    "photo": (kind: "load_image", params: (path: "data/photo.png")),
+    "save": (kind: "save_image", inputs: { "image": "photo.image" }, params: (path: "out/photo.png")),
+  },
+)"##,
+            },
+        ]
     }
 }

@@ -3,7 +3,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::artifact::ArtifactType;
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::params::InputPath;
 use crate::splat;
 
@@ -34,6 +34,19 @@ its contents) into a Splat of raw INRIA parameters. Malformed files and non-fini
         let (g, format) = splat::read(&p.path.0)?;
         ctx.progress.log(&format!("{} Gaussians, SH degree {}, {}", g.len(), g.sh_degree, format.description()));
         Ok(Outputs::new().with("splat", g))
+    }
+    fn examples() -> Vec<Example> {
+        vec![
+            Example {
+                description: "Read a .splat file and write it as a .ply.",
+                graph: r##"(
+  nodes: {
+    "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
+    "save": (kind: "save_splat", inputs: { "splat": "scene.splat" }, params: (path: "out/blobs.ply")),
+  },
+)"##,
+            },
+        ]
     }
 }
 

@@ -6,7 +6,7 @@ use crate::artifact::ArtifactType;
 use crate::camera::dataset::{DatasetOptions, open_dataset};
 use crate::camera::downscale::DOWNSCALE_FACTORS;
 use crate::imaging::color::Color;
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::params::InputPath;
 
 /// Params of `load_views`.
@@ -95,6 +95,21 @@ ignored (logged). Views keep the file's frame order (COLMAP: sorted by image nam
         }
         ctx.progress.log(&format!("{} views from {}", ds.views.len(), target.display()));
         Ok(Outputs::new().with("views", ds.views))
+    }
+    fn examples() -> Vec<Example> {
+        vec![
+            Example {
+                description: "Read a transforms.json dataset and render a splat from its cameras.",
+                graph: r##"(
+  nodes: {
+    "views": (kind: "load_views", params: (path: "data/views", downscale: 2)),
+    "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
+    "render": (kind: "render_views", inputs: { "splat": "scene.splat", "views": "views.views" }),
+    "save": (kind: "save_images", inputs: { "images": "render.images" }, params: (dir: "out/renders")),
+  },
+)"##,
+            },
+        ]
     }
 }
 

@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifact::{ArtifactType, View};
 use crate::camera::orbit::{Bounds, OrbitSpec, fit_distance, orbit_cameras};
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::splat::Gaussians;
 
 /// Params of `orbit_views`.
@@ -168,6 +168,22 @@ its centre: for scenes that come without a dataset. Centre and distance come fro
             .map(|(i, camera)| View { name: format!("orbit_{i:03}"), camera, image: None, mask: None })
             .collect();
         Ok(Outputs::new().with("views", views))
+    }
+    fn examples() -> Vec<Example> {
+        vec![
+            Example {
+                description: "Cameras on a band of the sphere around a splat, rendered.",
+                graph: r##"(
+  nodes: {
+    "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
+    "orbit": (kind: "orbit_views", inputs: { "splat": "scene.splat" },
+              params: (count: 4, elevation: 10.0, elevation_max: 40.0, width: 32, height: 24)),
+    "render": (kind: "render_views", inputs: { "splat": "scene.splat", "views": "orbit.views" }),
+    "save": (kind: "save_images", inputs: { "images": "render.images" }, params: (dir: "out/orbit")),
+  },
+)"##,
+            },
+        ]
     }
 }
 

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use crate::artifact::{ArtifactType, Image, NamedImage, View};
 use crate::camera::Camera;
 use crate::imaging::color::Color;
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::raster::{CpuRasterizer, Rasterizer, RenderSettings};
 use crate::splat::Gaussians;
 
@@ -87,6 +87,22 @@ rasteriser (3DGS conventions). One image per view, named after the view; colours
             ctx.progress.step(k as u64 + 1, &view.name);
         }
         Ok(Outputs::new().with("images", images))
+    }
+    fn examples() -> Vec<Example> {
+        vec![
+            Example {
+                description: "Render a splat over a white background.",
+                graph: r##"(
+  nodes: {
+    "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
+    "orbit": (kind: "orbit_views", inputs: { "splat": "scene.splat" }, params: (count: 3, width: 32, height: 32)),
+    "render": (kind: "render_views", inputs: { "splat": "scene.splat", "views": "orbit.views" },
+               params: (background: "#ffffff", sh_degree: 0)),
+    "save": (kind: "save_images", inputs: { "images": "render.images" }, params: (dir: "out/white")),
+  },
+)"##,
+            },
+        ]
     }
 }
 

@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifact::{ArtifactType, Image};
 use crate::imaging::resample::resize;
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 
 #[derive(Serialize, Deserialize, JsonSchema, Clone, Copy, PartialEq, Eq, Debug)]
 #[serde(rename_all = "snake_case")]
@@ -82,5 +82,19 @@ impl Node for Resize {
             Filter::Lanczos3 => image::imageops::FilterType::Lanczos3,
         };
         Ok(Outputs::new().with("image", resize(img, w, h, filter)?))
+    }
+    fn examples() -> Vec<Example> {
+        vec![
+            Example {
+                description: "Shrink a photo to 64 pixels wide, keeping its aspect ratio.",
+                graph: r##"(
+  nodes: {
+    "photo": (kind: "load_image", params: (path: "data/photo.png")),
+    "small": (kind: "resize", inputs: { "image": "photo.image" }, params: (width: 64, filter: "lanczos3")),
+    "save": (kind: "save_image", inputs: { "image": "small.image" }, params: (path: "out/small.png")),
+  },
+)"##,
+            },
+        ]
     }
 }

@@ -4,7 +4,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::artifact::{ArtifactType, View};
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 
 #[derive(Serialize, Deserialize, JsonSchema, Clone, Copy, PartialEq, Eq, Debug)]
 #[serde(rename_all = "snake_case")]
@@ -99,6 +99,22 @@ evenly spaced through the input order or seeded-random; the kept views stay in i
         let kept: Vec<View> = sample_indices(n, k, p.mode, p.seed).into_iter().map(|i| views[i].clone()).collect();
         ctx.progress.log(&format!("kept {k} of {n} views"));
         Ok(Outputs::new().with("views", kept))
+    }
+    fn examples() -> Vec<Example> {
+        vec![
+            Example {
+                description: "Keep a seeded-random fifth of ten orbit views and render them.",
+                graph: r##"(
+  nodes: {
+    "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
+    "orbit": (kind: "orbit_views", inputs: { "splat": "scene.splat" }, params: (count: 10, width: 32, height: 32)),
+    "some": (kind: "sample_views", inputs: { "views": "orbit.views" }, params: (fraction: 0.2, mode: "random", seed: 7)),
+    "render": (kind: "render_views", inputs: { "splat": "scene.splat", "views": "some.views" }),
+    "save": (kind: "save_images", inputs: { "images": "render.images" }, params: (dir: "out/sampled")),
+  },
+)"##,
+            },
+        ]
     }
 }
 

@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifact::{ArtifactType, Image};
 use crate::imaging::io::write_image;
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::params::OutputPath;
 
 /// Params of `save_image`.
@@ -43,5 +43,18 @@ impl Node for SaveImage {
     fn run(p: &SaveImageParams, inputs: &Inputs, _: &RunContext) -> Result<Outputs> {
         write_image(inputs.get::<Image>("image")?, &p.path.0, p.sixteen_bit)?;
         Ok(Outputs::new())
+    }
+    fn examples() -> Vec<Example> {
+        vec![
+            Example {
+                description: "Write an image as a 16-bit PNG.",
+                graph: r##"(
+  nodes: {
+    "photo": (kind: "load_image", params: (path: "data/photo.png")),
+    "save": (kind: "save_image", inputs: { "image": "photo.image" }, params: (path: "out/photo16.png", sixteen_bit: true)),
+  },
+)"##,
+            },
+        ]
     }
 }

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifact::{ArtifactType, NamedImage};
 use crate::imaging::io::write_image;
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::params::OutputPath;
 
 #[derive(Serialize, Deserialize, JsonSchema, Clone, Copy, PartialEq, Eq, Debug)]
@@ -88,6 +88,21 @@ one file per image named after it; each file is written atomically.";
             anyhow::Ok(())
         })?;
         Ok(Outputs::new())
+    }
+    fn examples() -> Vec<Example> {
+        vec![
+            Example {
+                description: "Render a splat from three orbit cameras and write one PNG per view.",
+                graph: r##"(
+  nodes: {
+    "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
+    "orbit": (kind: "orbit_views", inputs: { "splat": "scene.splat" }, params: (count: 3, width: 32, height: 32)),
+    "render": (kind: "render_views", inputs: { "splat": "scene.splat", "views": "orbit.views" }),
+    "save": (kind: "save_images", inputs: { "images": "render.images" }, params: (dir: "out/views")),
+  },
+)"##,
+            },
+        ]
     }
 }
 

@@ -3,7 +3,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::artifact::ArtifactType;
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::params::OutputPath;
 use crate::splat::{self, Gaussians, SplatFormat};
 
@@ -58,6 +58,19 @@ file, by `format` or the path's extension; atomically (temp file, then rename)."
         let format = Self::format(p)?;
         splat::write(&p.path.0, g, format).with_context(|| format!("save_splat to {}", p.path.0.display()))?;
         Ok(Outputs::new())
+    }
+    fn examples() -> Vec<Example> {
+        vec![
+            Example {
+                description: "Write a splat as Niantic's compressed .spz.",
+                graph: r##"(
+  nodes: {
+    "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
+    "save": (kind: "save_splat", inputs: { "splat": "scene.splat" }, params: (path: "out/blobs.spz")),
+  },
+)"##,
+            },
+        ]
     }
 }
 

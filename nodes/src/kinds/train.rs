@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifact::{ArtifactType, View};
 use crate::imaging::color::Color;
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::raster::Rasterizer;
 use crate::raster::cpu::CpuRasterizer;
 use crate::splat::Gaussians;
@@ -184,6 +184,33 @@ random cube of points, usually with densify.";
     }
     fn run(p: &TrainParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
         run_with(&CpuRasterizer, p, inputs, ctx)
+    }
+    fn examples() -> Vec<Example> {
+        vec![
+            Example {
+                description: "Train a small splat from scratch on a two-view dataset.",
+                graph: r##"(
+  nodes: {
+    "views": (kind: "load_views", params: (path: "data/views", downscale: 4)),
+    "train": (kind: "train", inputs: { "views": "views.views" },
+              params: (iters: 20, random_points: 300, sh_degree: 0, densify: true)),
+    "save": (kind: "save_splat", inputs: { "splat": "train.splat" }, params: (path: "out/trained.ply")),
+  },
+)"##,
+            },
+            Example {
+                description: "Fine-tune the colours of an existing splat, keeping its shape.",
+                graph: r##"(
+  nodes: {
+    "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
+    "views": (kind: "load_views", params: (path: "data/views", downscale: 4)),
+    "tune": (kind: "train", inputs: { "splat": "scene.splat", "views": "views.views" },
+             params: (iters: 10, freeze_geometry: true)),
+    "save": (kind: "save_splat", inputs: { "splat": "tune.splat" }, params: (path: "out/tuned.ply")),
+  },
+)"##,
+            },
+        ]
     }
 }
 
