@@ -248,3 +248,22 @@ fn a_graph_that_would_overwrite_its_input_or_write_a_file_twice_exits_2() {
     assert!(r.stderr.contains("output path of `s2` is also written by `s1`"), "{}", r.stderr);
     assert!(!p.path("out/x.png").exists());
 }
+
+#[test]
+fn out_of_range_train_flags_are_usage_errors_naming_the_flag() {
+    let p = Project::new();
+    for (flag, value, why) in [
+        ("--iters", "0", "must be at least 1"),
+        ("--sh-degree", "4", "must be at most 3"),
+        ("--ssim-weight", "1.5", "must be at most 1"),
+        ("--opacity-reg", "-0.5", "must be at least 0"),
+        ("--points", "0", "must be at least 1"),
+        ("--downscale", "3", "must be one of"),
+        ("--background", "red", "must start with '#'"),
+    ] {
+        let out = p.iceg(&["train", "nowhere", "--out", "x.ply", &format!("{flag}={value}")]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flag} {value}: {stderr}");
+        assert!(stderr.contains(flag) && stderr.contains(why), "{flag} {value}: {stderr}");
+    }
+}

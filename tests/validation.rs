@@ -53,6 +53,25 @@ fn valid_graph_checks_ok() {
 }
 
 #[test]
+fn missing_input_file_is_a_graph_error_at_its_path() {
+    let f = err("missing_file");
+    let out = assert_invalid(&f, &[], &format!("{f}:3:50"), "no_such_photo.png of `photo` does not exist");
+    assert!(out.stderr.contains("no such file or folder"), "{}", out.stderr);
+    // Also through a `$param` bound by `--set`, and `iceg run` refuses before running anything.
+    let v = fixture("valid.ron");
+    assert_invalid(&v, &["image=nowhere.png"], &format!("{v}:5:51"), "nowhere.png of `photo` does not exist");
+    let dir = tempfile::tempdir().unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_iceg"))
+        .current_dir(ROOT)
+        .args(["run", &f, "--cache"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert_eq!(run.status.code(), Some(2), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(!Path::new(ROOT).join(FIXTURES).join("errors/out").exists(), "nothing ran");
+}
+
+#[test]
 fn syntax_error() {
     let f = err("syntax");
     assert_invalid(&f, &[], &format!("{f}:3:34"), "syntax error: expected `,` or `)`: found `p`");
@@ -333,13 +352,16 @@ fn relative_paths_resolve_against_the_file_that_gave_the_value() {
     // The typed params see the resolved path too.
     assert_eq!(node("other/mask").params.canonical["path"], dir.join("masks/outer.png").to_str().unwrap());
     // `--set` values resolve against the current directory.
-    let g = load("with_subgraph.ron", &[("mask", "elsewhere/m.png")]);
+    // (Tests run in the package root.)
+    let rel = format!("{FIXTURES}/photo.png");
+    let g = load("with_subgraph.ron", &[("mask", &rel)]);
     let other = g.nodes.iter().find(|n| n.id == "other/mask").unwrap();
-    assert_eq!(other.input_files, [PathBuf::from("elsewhere/m.png")]);
+    assert_eq!(other.input_files, [PathBuf::from(&rel)]);
     // Absolute paths stay as they are.
-    let g = load("with_subgraph.ron", &[("mask", "/abs/m.png")]);
+    let abs = dir.join("photo.png");
+    let g = load("with_subgraph.ron", &[("mask", abs.to_str().unwrap())]);
     let other = g.nodes.iter().find(|n| n.id == "other/mask").unwrap();
-    assert_eq!(other.input_files, [PathBuf::from("/abs/m.png")]);
+    assert_eq!(other.input_files, [abs]);
 }
 
 #[test]
@@ -364,6 +386,7 @@ fn dollar_escapes_and_bad_references() {
   },
 )"#;
     std::fs::write(&path, text).unwrap();
+    std::fs::write(dir.path().join("$weird.png"), b"").unwrap();
     let e = iceg::graph::load(&path, &[]).err().expect("invalid");
     let lines: Vec<String> = e.diagnostics().iter().map(|d| d.line()).collect();
     assert_eq!(lines, [format!("{}:4:89: \"$ red\" is not a graph param reference", path.display())]);
@@ -387,6 +410,7 @@ fn ten_thousand_nodes_validate_quickly() {
     }
     text.push_str("} )");
     std::fs::write(&path, &text).unwrap();
+    std::fs::write(dir.path().join("a.png"), b"").unwrap();
     let start = std::time::Instant::now();
     let g = iceg::graph::load(&path, &[]).unwrap();
     let took = start.elapsed();

@@ -8,6 +8,7 @@ pub mod check;
 pub mod graph;
 pub mod info;
 pub mod nodes;
+pub mod param_flag;
 pub mod plan;
 pub mod progress;
 pub mod render;

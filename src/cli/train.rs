@@ -5,16 +5,22 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, ensure};
+use anyhow::{Context, Result};
 use clap::Args;
 use iceg_nodes::camera::dataset::{DatasetOptions, open_dataset};
-use iceg_nodes::imaging::color::parse_hex;
+use iceg_nodes::camera::downscale::DOWNSCALE_FACTORS;
+use iceg_nodes::imaging::color::{Color, parse_hex};
+use iceg_nodes::kinds::train::TrainParams;
 use iceg_nodes::node::Progress;
 use iceg_nodes::raster::cpu::CpuRasterizer;
 use iceg_nodes::splat;
 use iceg_nodes::train::session::{self, SessionOptions, Start};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
+use super::param_flag::ParamFlag;
+
+/// `iceg train`'s defaults are [`SessionOptions::from_scratch`]; flags shared with the
+/// `train` node take their ranges from its params schema ([`ParamFlag`]).
 #[derive(Args)]
 pub struct TrainArgs {
     /// Dataset: a transforms.json (or its folder) or a COLMAP folder.
@@ -22,43 +28,50 @@ pub struct TrainArgs {
     /// Where to write the trained splat (.ply, .splat or .spz).
     #[arg(long)]
     pub out: PathBuf,
-    /// Optimisation steps (one view each).
-    #[arg(long, default_value_t = 7000)]
+    /// Optimisation steps (one view each); INRIA's 7k for a run from scratch (the `train` node's
+    /// default, 1000, is for fine-tuning).
+    #[arg(long, default_value_t = scratch().iters, value_parser = ParamFlag::<u64>::of::<TrainParams>("iters"))]
     pub iters: u64,
     /// Downscale the images by 1, 2, 4 or 8.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = downscale_flag)]
     pub downscale: u32,
     /// Seed for the view order, the random start and split sampling.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = scratch().seed)]
     pub seed: u64,
-    /// Background for transparent images and behind the Gaussians ("#rrggbb").
-    #[arg(long, default_value = "#ffffff")]
-    pub background: String,
+    /// Background for transparent images and behind the Gaussians ("#rrggbb"); white, as
+    /// NeRF-synthetic scenes are shot (the `train` node's default is black, render_views').
+    #[arg(long, default_value = "#ffffff", value_parser = colour_flag)]
+    pub background: Color,
     /// Random start points when the dataset has no point cloud (a cube of side 2.6 at the origin).
-    #[arg(long, default_value_t = 20_000)]
+    #[arg(long, default_value_t = scratch().random_points,
+          value_parser = ParamFlag::<usize>::of::<TrainParams>("random_points"))]
     pub points: usize,
     /// Upper bound on the Gaussian count while densifying.
-    #[arg(long, default_value_t = 300_000)]
+    #[arg(long, default_value_t = scratch().max_gaussians,
+          value_parser = ParamFlag::<usize>::of::<TrainParams>("max_gaussians"))]
     pub max_gaussians: usize,
     /// SH degree of the trained splat (0..=3).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = scratch().sh_degree, value_parser = ParamFlag::<u32>::of::<TrainParams>("sh_degree"))]
     pub sh_degree: u32,
     /// Composite transparent training images onto a random colour each step (and render
     /// over it), so the scene cannot paint the background into itself.
     #[arg(long)]
     pub random_background: bool,
     /// Steps over which the position learning rate decays 100-fold (INRIA's schedule).
-    #[arg(long, default_value_t = iceg_nodes::train::adam::INRIA_MEANS_DECAY_STEPS)]
+    #[arg(long, default_value_t = scratch().means_lr_decay_steps,
+          value_parser = ParamFlag::<u64>::of::<TrainParams>("means_lr_decay_steps"))]
     pub means_lr_decay_steps: u64,
     /// Weight of a penalty on the mean opacity, which fades out what the views hardly
     /// support (floaters): on lego, 0.01 gave 28.54 dB held out against 27.84 dB without.
-    #[arg(long, default_value_t = 0.01)]
+    /// The `train` node's default is 0: fine-tuning wants every Gaussian it is given.
+    #[arg(long, default_value_t = scratch().opacity_reg,
+          value_parser = ParamFlag::<f64>::of::<TrainParams>("opacity_reg"))]
     pub opacity_reg: f64,
     /// Cap every opacity at 0.01 this often while densifying (INRIA's floater purge); 0: never.
-    #[arg(long, default_value_t = 3000)]
+    #[arg(long, default_value_t = scratch().opacity_reset_interval)]
     pub opacity_reset_every: u64,
-    /// SSIM weight of the loss, (1 - w) L1 + w (1 - SSIM).
-    #[arg(long, default_value_t = 0.2)]
+    /// SSIM weight of the loss, (1 - w) L1 + w (1 - SSIM) (the `train` node's `lambda`).
+    #[arg(long, default_value_t = scratch().lambda, value_parser = ParamFlag::<f32>::of::<TrainParams>("lambda"))]
     pub ssim_weight: f32,
     /// Train on every view (no held-out PSNR).
     #[arg(long)]
@@ -66,6 +79,19 @@ pub struct TrainArgs {
     /// Print the final metrics as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+fn scratch() -> SessionOptions {
+    SessionOptions::from_scratch()
+}
+
+fn colour_flag(s: &str) -> Result<Color, String> {
+    parse_hex(s).map_err(|e| e.to_string())
+}
+
+fn downscale_flag(s: &str) -> Result<u32, String> {
+    let v: u32 = s.parse().map_err(|e| format!("{e}"))?;
+    if DOWNSCALE_FACTORS.contains(&v) { Ok(v) } else { Err(format!("must be one of {DOWNSCALE_FACTORS:?}")) }
 }
 
 pub fn run(args: TrainArgs) -> i32 {
@@ -136,15 +162,8 @@ impl Progress for TrainProgress {
 }
 
 fn train(args: &TrainArgs) -> Result<()> {
-    let background = parse_hex(&args.background).map_err(|e| anyhow::anyhow!("--background: {e}"))?.0;
-    ensure!(args.iters > 0, "--iters must be at least 1");
-    ensure!(args.sh_degree <= 3, "--sh-degree {} > 3", args.sh_degree);
-    ensure!(args.points > 0, "--points must be at least 1");
+    let background = args.background.0;
     let format = splat::io::format_for_path(&args.out)?;
-
-    ensure!((0.0..=1.0).contains(&args.ssim_weight), "--ssim-weight {} is outside 0..1", args.ssim_weight);
-    ensure!(args.opacity_reg >= 0.0 && args.opacity_reg.is_finite(), "--opacity-reg {} must be >= 0", args.opacity_reg);
-    ensure!(args.means_lr_decay_steps > 0, "--means-lr-decay-steps must be at least 1");
     let opts = DatasetOptions {
         downscale: args.downscale,
         background,
@@ -175,7 +194,6 @@ fn train(args: &TrainArgs) -> Result<()> {
         iters: args.iters,
         seed: args.seed,
         background,
-        densify: true,
         max_gaussians: args.max_gaussians,
         holdout: !args.no_holdout,
         random_points: args.points,
@@ -185,7 +203,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         lambda: args.ssim_weight,
         opacity_reg: args.opacity_reg,
         opacity_reset_interval: args.opacity_reset_every,
-        ..SessionOptions::default()
+        ..SessionOptions::from_scratch()
     };
     let progress = TrainProgress::new();
     let t0 = Instant::now();

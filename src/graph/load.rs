@@ -742,6 +742,12 @@ impl Loader {
                         continue;
                     }
                 }
+                // A missing input is a graph error like any other: found before anything runs.
+                if role == PathRole::Input && !resolved.exists() {
+                    let msg = format!("input file {} of `{node_id}` does not exist", resolved.display());
+                    self.diags.push(Diagnostic::at(file, span, "no such file or folder", msg));
+                    continue;
+                }
                 self.path_sites.push(PathSite {
                     path: resolved.clone(),
                     role,

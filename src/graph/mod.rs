@@ -10,7 +10,7 @@ mod overwrite;
 pub use overwrite::normalise;
 mod params;
 pub mod ron;
-mod schema;
+pub mod schema;
 mod source;
 
 use std::path::Path;

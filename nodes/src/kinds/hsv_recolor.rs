@@ -59,15 +59,6 @@ the circular-mean hue and mean saturation of a `source` image (within `source_ma
     fn outputs() -> Vec<Port> {
         vec![Port::output("image", ArtifactType::Image, "recoloured image")]
     }
-    fn check(p: &HsvRecolorParams) -> Result<(), (String, String)> {
-        if !(-1.0..=1.0).contains(&p.value_shift) {
-            return Err(("value_shift".into(), format!("value_shift {} is out of range -1..=1", p.value_shift)));
-        }
-        if !(0.0..=1.0).contains(&p.strength) {
-            return Err(("strength".into(), format!("strength {} is out of range 0..=1", p.strength)));
-        }
-        Ok(())
-    }
     fn run(p: &HsvRecolorParams, inputs: &Inputs, _: &RunContext) -> Result<Outputs> {
         let img = inputs.get::<Image>("image")?;
         ensure!(img.channels >= 3, "hsv_recolor needs an RGB or RGBA image, got {} channels", img.channels);

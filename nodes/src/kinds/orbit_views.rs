@@ -20,6 +20,7 @@ pub struct OrbitViewsParams {
     #[serde(default = "default_elevation")]
     pub elevation: f64,
     /// When set, cameras spiral from `elevation` to this elevation (degrees), evenly over that band of the sphere; otherwise they share one circle.
+    #[schemars(range(min = -90.0, max = 90.0))]
     #[serde(default)]
     pub elevation_max: Option<f64>,
     /// Image width in pixels.
@@ -41,6 +42,7 @@ pub struct OrbitViewsParams {
     #[serde(default)]
     pub center: Option<[f64; 3]>,
     /// Camera distance from the centre; default: the splat's bounding sphere just fits the view, times `margin`.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
     #[serde(default)]
     pub radius: Option<f64>,
     /// Extra distance factor when the radius comes from the bounds.
@@ -95,33 +97,13 @@ its centre: for scenes that come without a dataset. Centre and distance come fro
     }
     fn check(p: &OrbitViewsParams) -> Result<(), (String, String)> {
         let bad = |f: &str, m: String| Err((f.to_string(), m));
-        if p.count == 0 {
-            return bad("count", "count must be at least 1".into());
-        }
-        if p.width == 0 || p.height == 0 {
-            return bad("width", format!("image size {}x{} must be positive", p.width, p.height));
-        }
-        if !(1.0..=170.0).contains(&p.fov) {
-            return bad("fov", format!("fov {} must be in 1..=170 degrees", p.fov));
-        }
+        // Plain ranges are schema attributes (the engine checks them); these need more.
         let limit = if p.elevation_max.is_some() { 90.0 } else { 89.9 };
         if p.elevation.is_nan() || p.elevation.abs() > limit {
             return bad("elevation", format!("elevation {} must be within +-{limit} degrees", p.elevation));
         }
-        if p.elevation_max.is_some_and(|e| e.is_nan() || e.abs() > 90.0) {
-            return bad("elevation_max", "elevation_max must be within +-90 degrees".into());
-        }
-        if p.radius.is_some_and(|r| !(r.is_finite() && r > 0.0)) {
-            return bad("radius", "radius must be positive".into());
-        }
         if p.center.is_some_and(|c| !c.iter().all(|v| v.is_finite())) {
             return bad("center", "center must be finite".into());
-        }
-        if !(p.margin > 0.0 && p.margin.is_finite()) {
-            return bad("margin", "margin must be positive".into());
-        }
-        if !(0.0..=0.45).contains(&p.trim) {
-            return bad("trim", "trim must be in 0..=0.45".into());
         }
         if p.up.iter().all(|v| *v == 0.0) || !p.up.iter().all(|v| v.is_finite()) {
             return bad("up", "up must be a finite non-zero vector".into());

@@ -17,6 +17,7 @@ pub struct RenderViewsParams {
     #[serde(default = "black")]
     pub background: Color,
     /// Highest SH degree to evaluate (0 to 3); default: all the splat has.
+    #[schemars(range(min = 0, max = 3))]
     #[serde(default)]
     pub sh_degree: Option<u32>,
 }
@@ -68,12 +69,6 @@ rasteriser (3DGS conventions). One image per view, named after the view; colours
     }
     fn outputs() -> Vec<Port> {
         vec![Port::output("images", ArtifactType::ImageSet, "one RGB image per view")]
-    }
-    fn check(p: &RenderViewsParams) -> Result<(), (String, String)> {
-        match p.sh_degree {
-            Some(d) if d > 3 => Err(("sh_degree".into(), format!("sh_degree {d} is above 3"))),
-            _ => Ok(()),
-        }
     }
     fn run(p: &RenderViewsParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
         let splat = inputs.get::<Gaussians>("splat")?;

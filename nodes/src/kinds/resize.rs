@@ -59,14 +59,8 @@ impl Node for Resize {
     fn outputs() -> Vec<Port> {
         vec![Port::output("image", ArtifactType::Image, "resized image")]
     }
+    // Ranges come from the schema attributes (checked by the engine); this is the cross-field rule.
     fn check(p: &ResizeParams) -> Result<(), (String, String)> {
-        for (name, v) in [("width", p.width), ("height", p.height)] {
-            if let Some(v) = v
-                && !(1..=16384).contains(&v)
-            {
-                return Err((name.into(), format!("{name} {v} is out of range 1..=16384")));
-            }
-        }
         if p.width.is_none() && p.height.is_none() {
             return Err(("width".into(), "give width, height, or both".into()));
         }

@@ -20,7 +20,7 @@ pub enum SampleMode {
 #[serde(deny_unknown_fields)]
 pub struct SampleViewsParams {
     /// Fraction of the views to keep, rounded, at least one (the paper samples 20%).
-    #[schemars(range(min = 0.0, max = 1.0))]
+    #[schemars(range(max = 1.0), extend("exclusiveMinimum" = 0.0))]
     #[serde(default = "fifth")]
     pub fraction: f64,
     /// Keep exactly this many views instead (capped at the number of views).
@@ -77,15 +77,6 @@ evenly spaced through the input order or seeded-random; the kept views stay in i
     }
     fn outputs() -> Vec<Port> {
         vec![Port::output("views", ArtifactType::ViewSet, "the kept views, in input order")]
-    }
-    fn check(p: &SampleViewsParams) -> Result<(), (String, String)> {
-        if !(p.fraction > 0.0 && p.fraction <= 1.0) {
-            return Err(("fraction".into(), format!("fraction {} must be in (0, 1]", p.fraction)));
-        }
-        if p.count == Some(0) {
-            return Err(("count".into(), "count must be at least 1".into()));
-        }
-        Ok(())
     }
     fn run(p: &SampleViewsParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
         let views = inputs.get::<Vec<View>>("views")?;

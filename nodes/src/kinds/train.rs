@@ -11,88 +11,74 @@ use crate::splat::Gaussians;
 use crate::train::session::{self, SessionOptions, Start};
 
 /// Params of `train`.
+/// Defaults come from [`SessionOptions::default`] (shared with `iceg train`); ranges are the
+/// schema attributes, checked by the engine.
 #[derive(Serialize, Deserialize, JsonSchema, Clone, Debug, PartialEq)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct TrainParams {
     /// Optimisation steps (one view each).
     #[schemars(range(min = 1, max = 1000000))]
-    #[serde(default = "default_iters")]
     pub iters: u64,
     /// Seeds the view order, the random start and split sampling.
-    #[serde(default)]
     pub seed: u64,
     /// Train colour only: positions, scales, rotations and opacity stay fixed.
-    #[serde(default)]
     pub freeze_geometry: bool,
     /// Multiplies every learning rate (INRIA defaults).
-    #[serde(default = "one")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
     pub lr_scale: f64,
     /// SSIM weight in L_GS = (1 - lambda) L1 + lambda (1 - SSIM).
     #[schemars(range(min = 0.0, max = 1.0))]
-    #[serde(default = "default_lambda")]
     pub lambda: f32,
     /// Background behind the Gaussians; RGBA targets are composited over it.
-    #[serde(default = "black")]
     pub background: Color,
     /// INRIA density control: clone, split, prune, opacity reset (not with freeze_geometry).
-    #[serde(default)]
     pub densify: bool,
     /// Upper bound on the Gaussian count while densifying.
-    #[serde(default = "default_max_gaussians")]
+    #[schemars(range(min = 1))]
     pub max_gaussians: usize,
     /// Hold out views 0, 8, 16, ... and report their PSNR in `metrics`.
-    #[serde(default)]
     pub holdout: bool,
     /// Without a `splat` input: number of random start points in the cube.
-    #[serde(default = "default_random_points")]
+    #[schemars(range(min = 1))]
     pub random_points: usize,
     /// Without a `splat` input: half the side of the start cube around the origin.
-    #[serde(default = "default_half_size")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
     pub random_half_size: f64,
     /// Without a `splat` input: SH degree of the new Gaussians (0..=3).
     #[schemars(range(min = 0, max = 3))]
-    #[serde(default = "default_sh_degree")]
     pub sh_degree: u32,
     /// Each step, put RGBA views (load_views with keep_alpha) over a random background.
-    #[serde(default)]
     pub random_background: bool,
     /// Steps over which the position learning rate decays 100-fold (INRIA: 30,000).
-    #[serde(default = "default_decay_steps")]
     #[schemars(range(min = 1))]
     pub means_lr_decay_steps: u64,
     /// Weight of a penalty on the mean opacity that fades unsupported Gaussians (floaters)
     /// when training from scratch; 0 for fine-tuning, where every Gaussian is wanted.
-    #[serde(default)]
     #[schemars(range(min = 0.0))]
     pub opacity_reg: f64,
 }
 
-fn default_iters() -> u64 {
-    1000
-}
-fn one() -> f64 {
-    1.0
-}
-fn default_lambda() -> f32 {
-    0.2
-}
-fn black() -> Color {
-    Color([0.0; 3])
-}
-fn default_max_gaussians() -> usize {
-    300_000
-}
-fn default_random_points() -> usize {
-    20_000
-}
-fn default_half_size() -> f64 {
-    1.3
-}
-fn default_decay_steps() -> u64 {
-    crate::train::adam::INRIA_MEANS_DECAY_STEPS
-}
-fn default_sh_degree() -> u32 {
-    3
+impl Default for TrainParams {
+    fn default() -> Self {
+        let s = SessionOptions::default();
+        TrainParams {
+            iters: s.iters,
+            seed: s.seed,
+            freeze_geometry: s.freeze_geometry,
+            lr_scale: s.lr_scale,
+            lambda: s.lambda,
+            background: Color(s.background),
+            densify: s.densify,
+            max_gaussians: s.max_gaussians,
+            holdout: s.holdout,
+            random_points: s.random_points,
+            random_half_size: s.random_half_size,
+            sh_degree: s.sh_degree,
+            random_background: s.random_background,
+            means_lr_decay_steps: s.means_lr_decay_steps,
+            opacity_reg: s.opacity_reg,
+        }
+    }
 }
 
 impl TrainParams {
@@ -113,7 +99,7 @@ impl TrainParams {
             random_background: self.random_background,
             means_lr_decay_steps: self.means_lr_decay_steps,
             opacity_reg: self.opacity_reg,
-            opacity_reset_interval: crate::train::densify::DensifyConfig::default().opacity_reset_interval,
+            opacity_reset_interval: SessionOptions::default().opacity_reset_interval,
         }
     }
 }
@@ -156,29 +142,8 @@ random cube of points, usually with densify.";
         ]
     }
     fn check(p: &TrainParams) -> Result<(), (String, String)> {
-        if !(p.lr_scale > 0.0 && p.lr_scale.is_finite()) {
-            return Err(("lr_scale".into(), format!("lr_scale {} must be a positive number", p.lr_scale)));
-        }
-        if !(0.0..=1.0).contains(&p.lambda) {
-            return Err(("lambda".into(), format!("lambda {} is outside 0..=1", p.lambda)));
-        }
         if p.densify && p.freeze_geometry {
             return Err(("densify".into(), "densify needs geometry to train; drop freeze_geometry".into()));
-        }
-        if p.sh_degree > 3 {
-            return Err(("sh_degree".into(), format!("sh_degree {} > 3", p.sh_degree)));
-        }
-        if p.iters == 0 {
-            return Err(("iters".into(), "iters must be at least 1".into()));
-        }
-        if !(p.random_half_size > 0.0 && p.random_half_size.is_finite()) {
-            return Err((
-                "random_half_size".into(),
-                format!("random_half_size {} must be positive", p.random_half_size),
-            ));
-        }
-        if p.random_points == 0 {
-            return Err(("random_points".into(), "random_points must be at least 1".into()));
         }
         Ok(())
     }
@@ -238,7 +203,8 @@ mod tests {
         assert!(Train::check(&p).is_ok());
         let bad = params(serde_json::json!({"densify": true, "freeze_geometry": true}));
         assert_eq!(Train::check(&bad).unwrap_err().0, "densify");
-        assert_eq!(Train::check(&params(serde_json::json!({"lr_scale": 0.0}))).unwrap_err().0, "lr_scale");
+        // One source of defaults: the node's are the session's.
+        assert_eq!(p.options(), SessionOptions::default());
         assert!(serde_json::from_value::<TrainParams>(serde_json::json!({"iter": 5})).is_err());
     }
 

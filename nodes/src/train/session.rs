@@ -71,6 +71,23 @@ impl Default for SessionOptions {
     }
 }
 
+impl SessionOptions {
+    /// `iceg train`'s defaults: a full run from scratch. Differs from [`Default`] (the `train`
+    /// node's, tuned for fine-tuning a given splat) where a from-scratch run needs it: INRIA's
+    /// 7k steps, density control, held-out views, white (NeRF-synthetic's) background, and an
+    /// opacity penalty against floaters (on lego, 0.01 gave 28.54 dB held out, 27.84 dB without).
+    pub fn from_scratch() -> SessionOptions {
+        SessionOptions {
+            iters: 7000,
+            background: [1.0; 3],
+            densify: true,
+            holdout: true,
+            opacity_reg: 0.01,
+            ..SessionOptions::default()
+        }
+    }
+}
+
 /// Where training starts.
 pub enum Start<'a> {
     Splat(&'a Gaussians<f32>),
