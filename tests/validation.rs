@@ -514,3 +514,34 @@ fn output_path_that_would_overwrite_an_input_or_the_graph() {
     assert!(out.stderr.contains("is the input of `photo`"), "{}", out.stderr);
     assert!(out.stderr.contains(&format!("[{g}:6:86]")) && out.stderr.contains("is the graph file"), "{}", out.stderr);
 }
+
+#[test]
+fn ranges_that_kinds_no_longer_repeat_come_from_the_schema() {
+    // Exclusive bounds (sample_views fraction, train lr_scale) and former `check` duplicates
+    // (render_views sh_degree, train iters) are reported at the value, one way for every kind.
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(dir.path().join("views")).unwrap();
+    let path = dir.path().join("g.ron");
+    let text = r#"(
+  nodes: {
+    "views": (kind: "load_views", params: (path: "views")),
+    "some": (kind: "sample_views", inputs: { "views": "views.views" }, params: (fraction: 0.0)),
+    "train": (kind: "train", inputs: { "views": "some.views" }, params: (lr_scale: 0, iters: 0)),
+    "render": (kind: "render_views", inputs: { "splat": "train.splat", "views": "some.views" }, params: (sh_degree: 4)),
+  },
+)"#;
+    std::fs::write(&path, text).unwrap();
+    let e = iceg::graph::load(&path, &[]).err().expect("invalid");
+    let mut lines: Vec<String> = e.diagnostics().iter().map(|d| d.line()).collect();
+    lines.sort();
+    let at = |pos: &str, msg: &str| format!("{}:{pos}: {msg}", path.display());
+    assert_eq!(
+        lines,
+        [
+            at("4:91", "param `fraction` of `some` (sample_views) is out of range: 0 must be greater than 0"),
+            at("5:84", "param `lr_scale` of `train` (train) is out of range: 0 must be greater than 0"),
+            at("5:94", "param `iters` of `train` (train) is out of range: 0 must be at least 1"),
+            at("6:117", "param `sh_degree` of `render` (render_views) is out of range: 4 must be at most 3"),
+        ]
+    );
+}
