@@ -4,7 +4,7 @@
 //! Plain std + blake3 so a build script can carry it.
 //!
 //! The walk is textual: from a kind's file it follows every `crate::`, `super::`
-//! and `self::` path (and `use` paths into child modules) to the module files
+//! and `self::` path (and bare `child::` paths into child modules) to the module files
 //! they name, transitively, adding each module's parents (`mod.rs`, `lib.rs`,
 //! which hold shared items such as traits and constants). `include_str!` and
 //! `include_bytes!` files count too. `mod x;` lines are not hashed: they carry
@@ -221,6 +221,12 @@ fn referenced_paths(text: &str, module: &[String]) -> Vec<Vec<String>> {
                     out.extend(cursor.tree(module.to_vec()));
                 }
             }
+            // `child::item` in an expression: a child module is in scope by its bare name.
+            _ if cursor.eat("::") => {
+                let mut base = module.to_vec();
+                base.push(word.to_string());
+                out.extend(cursor.tree(base));
+            }
             _ => {}
         }
         i = word_end.max(cursor.pos.min(bytes.len())).max(i + 1);
@@ -330,12 +336,14 @@ mod tests {
 
     fn base() -> Vec<(&'static str, &'static str)> {
         vec![
-            ("lib.rs", "pub mod kinds;\npub mod math;\npub mod other;\npub use math::Thing;\n"),
+            // A parent's references count for every child: lib.rs re-exports only what all kinds use.
+            ("lib.rs", "pub mod kinds;\npub mod math;\npub mod other;\n"),
             ("kinds/mod.rs", "pub mod blur;\npub mod copy;\n"),
             ("kinds/blur.rs", "use crate::math::{kernel::{self, gauss}, Thing};\nfn f() { crate::math::exp(1.0) }\n"),
             ("kinds/copy.rs", "use crate::other::copy_bytes;\n"),
-            ("math/mod.rs", "pub mod kernel;\npub mod exp;\npub fn exp(x: f64) -> f64 { exp::fast(x) }\n"),
-            ("math/kernel.rs", "use super::exp::fast;\npub fn gauss() {}\n"),
+            ("math/mod.rs", "pub mod consts;\npub mod kernel;\npub mod exp;\npub struct Thing;\npub fn exp(x: f64) -> f64 { exp::fast(x) }\n"),
+            ("math/kernel.rs", "use super::consts::PI;\npub fn gauss() {}\n"),
+            ("math/consts.rs", "pub const PI: f64 = 3.14;\n"),
             ("math/exp.rs", "pub fn fast(x: f64) -> f64 { x }\n"),
             ("other.rs", "pub fn copy_bytes() {}\n"),
         ]
@@ -358,9 +366,10 @@ mod tests {
         let dir = tree(&base());
         let files = reached_files(dir.path(), &["kinds".into(), "blur".into()]).unwrap();
         let names: Vec<String> = files.iter().map(|p| p.to_string_lossy().replace('\\', "/")).collect();
-        // mod.rs from the `use` tree, kernel.rs through braces, exp.rs through kernel's `super::`,
-        // lib.rs and kinds/mod.rs as parents (lib's `use math::Thing` is a child path).
-        assert_eq!(names, ["kinds/blur.rs", "kinds/mod.rs", "lib.rs", "math/exp.rs", "math/kernel.rs", "math/mod.rs"]);
+        // mod.rs from the `use` tree, kernel.rs through braces, consts.rs through kernel's `super::`,
+        // exp.rs through mod.rs's bare `exp::fast`, lib.rs and kinds/mod.rs as parents.
+        let want = ["kinds/blur.rs", "kinds/mod.rs", "lib.rs", "math/consts.rs", "math/exp.rs", "math/kernel.rs", "math/mod.rs"];
+        assert_eq!(names, want);
         let copy = reached_files(dir.path(), &["kinds".into(), "copy".into()]).unwrap();
         assert!(copy.contains(&PathBuf::from("other.rs")) && !copy.contains(&PathBuf::from("math/exp.rs")));
     }
@@ -371,7 +380,7 @@ mod tests {
         assert_eq!(before.keys().collect::<Vec<_>>(), ["blur", "copy"]);
         assert_ne!(before["blur"], before["copy"]);
 
-        // Two levels down (kinds/blur -> math/kernel -> math/exp): blur misses, copy hits.
+        // Two levels down (kinds/blur -> math/mod.rs -> math/exp): blur misses, copy hits.
         let deep = fingerprints(&with(&base(), "math/exp.rs", "pub fn fast(x: f64) -> f64 { x * 1.0 }\n"));
         assert_ne!(deep["blur"], before["blur"]);
         assert_eq!(deep["copy"], before["copy"]);
