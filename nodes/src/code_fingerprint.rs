@@ -341,7 +341,10 @@ mod tests {
             ("kinds/mod.rs", "pub mod blur;\npub mod copy;\n"),
             ("kinds/blur.rs", "use crate::math::{kernel::{self, gauss}, Thing};\nfn f() { crate::math::exp(1.0) }\n"),
             ("kinds/copy.rs", "use crate::other::copy_bytes;\n"),
-            ("math/mod.rs", "pub mod consts;\npub mod kernel;\npub mod exp;\npub struct Thing;\npub fn exp(x: f64) -> f64 { exp::fast(x) }\n"),
+            (
+                "math/mod.rs",
+                "pub mod consts;\npub mod kernel;\npub mod exp;\npub struct Thing;\npub fn exp(x: f64) -> f64 { exp::fast(x) }\n",
+            ),
             ("math/kernel.rs", "use super::consts::PI;\npub fn gauss() {}\n"),
             ("math/consts.rs", "pub const PI: f64 = 3.14;\n"),
             ("math/exp.rs", "pub fn fast(x: f64) -> f64 { x }\n"),
@@ -354,7 +357,11 @@ mod tests {
         kind_fingerprints(dir.path(), b"lock").unwrap().into_iter().map(|k| (k.module, k.hex)).collect()
     }
 
-    fn with(files: &[(&'static str, &'static str)], path: &str, text: &'static str) -> Vec<(&'static str, &'static str)> {
+    fn with(
+        files: &[(&'static str, &'static str)],
+        path: &str,
+        text: &'static str,
+    ) -> Vec<(&'static str, &'static str)> {
         let mut out: Vec<_> = files.iter().filter(|(p, _)| *p != path).copied().collect();
         let leaked: &'static str = Box::leak(path.to_string().into_boxed_str());
         out.push((leaked, text));
@@ -368,7 +375,15 @@ mod tests {
         let names: Vec<String> = files.iter().map(|p| p.to_string_lossy().replace('\\', "/")).collect();
         // mod.rs from the `use` tree, kernel.rs through braces, consts.rs through kernel's `super::`,
         // exp.rs through mod.rs's bare `exp::fast`, lib.rs and kinds/mod.rs as parents.
-        let want = ["kinds/blur.rs", "kinds/mod.rs", "lib.rs", "math/consts.rs", "math/exp.rs", "math/kernel.rs", "math/mod.rs"];
+        let want = [
+            "kinds/blur.rs",
+            "kinds/mod.rs",
+            "lib.rs",
+            "math/consts.rs",
+            "math/exp.rs",
+            "math/kernel.rs",
+            "math/mod.rs",
+        ];
         assert_eq!(names, want);
         let copy = reached_files(dir.path(), &["kinds".into(), "copy".into()]).unwrap();
         assert!(copy.contains(&PathBuf::from("other.rs")) && !copy.contains(&PathBuf::from("math/exp.rs")));
@@ -420,7 +435,8 @@ mod tests {
 
     #[test]
     fn included_files_count() {
-        let mut files = with(&base(), "other.rs", "pub fn copy_bytes() { let _ = include_str!(\"../shaders/a.wgsl\"); }\n");
+        let mut files =
+            with(&base(), "other.rs", "pub fn copy_bytes() { let _ = include_str!(\"../shaders/a.wgsl\"); }\n");
         files.push(("../shaders/a.wgsl", "fn a() {}"));
         let dir = tempfile::tempdir().unwrap();
         let src = dir.path().join("src");

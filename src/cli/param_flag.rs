@@ -57,7 +57,7 @@ where
                 .with_cmd(cmd)
         };
         let v: T = text.parse().map_err(|e: T::Err| fail(e.to_string()))?;
-        match self.range.violation(v.as_f64()) {
+        match self.range.violation(v.to_f64()) {
             Some(why) => Err(fail(why)),
             None => Ok(v),
         }
@@ -66,13 +66,13 @@ where
 
 /// Numbers a flag can hold, as the schema compares them.
 pub trait Numeric {
-    fn as_f64(self) -> f64;
+    fn to_f64(self) -> f64;
 }
 
 macro_rules! numeric {
     ($($t:ty),*) => {$(
         impl Numeric for $t {
-            fn as_f64(self) -> f64 {
+            fn to_f64(self) -> f64 {
                 self as f64
             }
         }

@@ -32,16 +32,14 @@ impl Node for LoadImage {
         Ok(Outputs::new().with("image", read_image(&p.path.0)?))
     }
     fn examples() -> Vec<Example> {
-        vec![
-            Example {
-                description: "Read a PNG and write it back out.",
-                graph: r##"(
+        vec![Example {
+            description: "Read a PNG and write it back out.",
+            graph: r##"(
   nodes: {
     "photo": (kind: "load_image", params: (path: "data/photo.png")),
     "save": (kind: "save_image", inputs: { "image": "photo.image" }, params: (path: "out/photo.png")),
   },
 )"##,
-            },
-        ]
+        }]
     }
 }

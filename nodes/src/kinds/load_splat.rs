@@ -36,17 +36,15 @@ its contents) into a Splat of raw INRIA parameters. Malformed files and non-fini
         Ok(Outputs::new().with("splat", g))
     }
     fn examples() -> Vec<Example> {
-        vec![
-            Example {
-                description: "Read a .splat file and write it as a .ply.",
-                graph: r##"(
+        vec![Example {
+            description: "Read a .splat file and write it as a .ply.",
+            graph: r##"(
   nodes: {
     "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
     "save": (kind: "save_splat", inputs: { "splat": "scene.splat" }, params: (path: "out/blobs.ply")),
   },
 )"##,
-            },
-        ]
+        }]
     }
 }
 

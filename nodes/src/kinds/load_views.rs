@@ -97,10 +97,9 @@ ignored (logged). Views keep the file's frame order (COLMAP: sorted by image nam
         Ok(Outputs::new().with("views", ds.views))
     }
     fn examples() -> Vec<Example> {
-        vec![
-            Example {
-                description: "Read a transforms.json dataset and render a splat from its cameras.",
-                graph: r##"(
+        vec![Example {
+            description: "Read a transforms.json dataset and render a splat from its cameras.",
+            graph: r##"(
   nodes: {
     "views": (kind: "load_views", params: (path: "data/views", downscale: 2)),
     "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
@@ -108,8 +107,7 @@ ignored (logged). Views keep the file's frame order (COLMAP: sorted by image nam
     "save": (kind: "save_images", inputs: { "images": "render.images" }, params: (dir: "out/renders")),
   },
 )"##,
-            },
-        ]
+        }]
     }
 }
 

@@ -152,10 +152,9 @@ its centre: for scenes that come without a dataset. Centre and distance come fro
         Ok(Outputs::new().with("views", views))
     }
     fn examples() -> Vec<Example> {
-        vec![
-            Example {
-                description: "Cameras on a band of the sphere around a splat, rendered.",
-                graph: r##"(
+        vec![Example {
+            description: "Cameras on a band of the sphere around a splat, rendered.",
+            graph: r##"(
   nodes: {
     "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
     "orbit": (kind: "orbit_views", inputs: { "splat": "scene.splat" },
@@ -164,8 +163,7 @@ its centre: for scenes that come without a dataset. Centre and distance come fro
     "save": (kind: "save_images", inputs: { "images": "render.images" }, params: (dir: "out/orbit")),
   },
 )"##,
-            },
-        ]
+        }]
     }
 }
 

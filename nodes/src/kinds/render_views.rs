@@ -84,10 +84,9 @@ rasteriser (3DGS conventions). One image per view, named after the view; colours
         Ok(Outputs::new().with("images", images))
     }
     fn examples() -> Vec<Example> {
-        vec![
-            Example {
-                description: "Render a splat over a white background.",
-                graph: r##"(
+        vec![Example {
+            description: "Render a splat over a white background.",
+            graph: r##"(
   nodes: {
     "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
     "orbit": (kind: "orbit_views", inputs: { "splat": "scene.splat" }, params: (count: 3, width: 32, height: 32)),
@@ -96,8 +95,7 @@ rasteriser (3DGS conventions). One image per view, named after the view; colours
     "save": (kind: "save_images", inputs: { "images": "render.images" }, params: (dir: "out/white")),
   },
 )"##,
-            },
-        ]
+        }]
     }
 }
 

@@ -78,17 +78,15 @@ impl Node for Resize {
         Ok(Outputs::new().with("image", resize(img, w, h, filter)?))
     }
     fn examples() -> Vec<Example> {
-        vec![
-            Example {
-                description: "Shrink a photo to 64 pixels wide, keeping its aspect ratio.",
-                graph: r##"(
+        vec![Example {
+            description: "Shrink a photo to 64 pixels wide, keeping its aspect ratio.",
+            graph: r##"(
   nodes: {
     "photo": (kind: "load_image", params: (path: "data/photo.png")),
     "small": (kind: "resize", inputs: { "image": "photo.image" }, params: (width: 64, filter: "lanczos3")),
     "save": (kind: "save_image", inputs: { "image": "small.image" }, params: (path: "out/small.png")),
   },
 )"##,
-            },
-        ]
+        }]
     }
 }

@@ -92,10 +92,9 @@ evenly spaced through the input order or seeded-random; the kept views stay in i
         Ok(Outputs::new().with("views", kept))
     }
     fn examples() -> Vec<Example> {
-        vec![
-            Example {
-                description: "Keep a seeded-random fifth of ten orbit views and render them.",
-                graph: r##"(
+        vec![Example {
+            description: "Keep a seeded-random fifth of ten orbit views and render them.",
+            graph: r##"(
   nodes: {
     "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
     "orbit": (kind: "orbit_views", inputs: { "splat": "scene.splat" }, params: (count: 10, width: 32, height: 32)),
@@ -104,8 +103,7 @@ evenly spaced through the input order or seeded-random; the kept views stay in i
     "save": (kind: "save_images", inputs: { "images": "render.images" }, params: (dir: "out/sampled")),
   },
 )"##,
-            },
-        ]
+        }]
     }
 }
 

@@ -45,16 +45,14 @@ impl Node for SaveImage {
         Ok(Outputs::new())
     }
     fn examples() -> Vec<Example> {
-        vec![
-            Example {
-                description: "Write an image as a 16-bit PNG.",
-                graph: r##"(
+        vec![Example {
+            description: "Write an image as a 16-bit PNG.",
+            graph: r##"(
   nodes: {
     "photo": (kind: "load_image", params: (path: "data/photo.png")),
     "save": (kind: "save_image", inputs: { "image": "photo.image" }, params: (path: "out/photo16.png", sixteen_bit: true)),
   },
 )"##,
-            },
-        ]
+        }]
     }
 }

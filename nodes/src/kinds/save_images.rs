@@ -90,10 +90,9 @@ one file per image named after it; each file is written atomically.";
         Ok(Outputs::new())
     }
     fn examples() -> Vec<Example> {
-        vec![
-            Example {
-                description: "Render a splat from three orbit cameras and write one PNG per view.",
-                graph: r##"(
+        vec![Example {
+            description: "Render a splat from three orbit cameras and write one PNG per view.",
+            graph: r##"(
   nodes: {
     "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
     "orbit": (kind: "orbit_views", inputs: { "splat": "scene.splat" }, params: (count: 3, width: 32, height: 32)),
@@ -101,8 +100,7 @@ one file per image named after it; each file is written atomically.";
     "save": (kind: "save_images", inputs: { "images": "render.images" }, params: (dir: "out/views")),
   },
 )"##,
-            },
-        ]
+        }]
     }
 }
 

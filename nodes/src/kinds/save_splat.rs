@@ -60,17 +60,15 @@ file, by `format` or the path's extension; atomically (temp file, then rename)."
         Ok(Outputs::new())
     }
     fn examples() -> Vec<Example> {
-        vec![
-            Example {
-                description: "Write a splat as Niantic's compressed .spz.",
-                graph: r##"(
+        vec![Example {
+            description: "Write a splat as Niantic's compressed .spz.",
+            graph: r##"(
   nodes: {
     "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
     "save": (kind: "save_splat", inputs: { "splat": "scene.splat" }, params: (path: "out/blobs.spz")),
   },
 )"##,
-            },
-        ]
+        }]
     }
 }
 
