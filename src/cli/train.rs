@@ -234,3 +234,31 @@ fn train(args: &TrainArgs) -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        args: TrainArgs,
+    }
+
+    #[test]
+    fn flag_defaults_are_the_from_scratch_session_options() {
+        let a = Wrap::parse_from(["iceg", "data", "--out", "x.ply"]).args;
+        let s = SessionOptions::from_scratch();
+        assert_eq!((a.iters, a.seed, a.background.0, a.points), (s.iters, s.seed, s.background, s.random_points));
+        assert_eq!(
+            (a.max_gaussians, a.sh_degree, a.means_lr_decay_steps),
+            (s.max_gaussians, s.sh_degree, s.means_lr_decay_steps)
+        );
+        assert_eq!(
+            (a.opacity_reg, a.opacity_reset_every, a.ssim_weight),
+            (s.opacity_reg, s.opacity_reset_interval, s.lambda)
+        );
+        assert_eq!(a.no_holdout, !s.holdout);
+    }
+}
