@@ -733,9 +733,20 @@ fn sample_views_keeps_fraction_or_count_deterministically() {
     assert_eq!(r1.len(), 10);
     assert_eq!(r1, sample(50, p(0.2, None, SampleMode::Random, 9)));
     assert_ne!(r1, sample(50, p(0.2, None, SampleMode::Random, 10)));
-    assert!(SampleViews::check(&p(0.0, None, SampleMode::Even, 0)).is_err());
-    assert!(SampleViews::check(&p(1.5, None, SampleMode::Even, 0)).is_err());
-    assert!(SampleViews::check(&p(0.2, Some(0), SampleMode::Even, 0)).is_err());
+    // Ranges are the schema's (the loader checks them with positions).
+    assert!(out_of_range("sample_views", "fraction", 0.0).unwrap().contains("greater than 0"));
+    assert!(out_of_range("sample_views", "fraction", 1.5).is_some());
+    assert!(out_of_range("sample_views", "fraction", 1.0).is_none());
+    assert!(out_of_range("sample_views", "count", 0.0).is_some());
+}
+
+/// Why `x` is outside the schema range of `field` of `kind`, if it is.
+fn out_of_range(kind: &str, field: &str, x: f64) -> Option<String> {
+    let k = iceg_nodes::registry::find(kind).unwrap();
+    let info = iceg::graph::schema::analyse(&k.params_schema());
+    let (_, range) =
+        info.ranges.iter().find(|(f, _)| f == field).unwrap_or_else(|| panic!("{kind}.{field} has no range"));
+    range.violation(x)
 }
 
 /// Params as a graph file writes them, through the registry: defaults filled in, bad values refused.
@@ -759,13 +770,13 @@ fn dataset_kinds_parse_graph_params_with_defaults_and_checks() {
     assert_eq!((ov["count"].as_u64(), ov["width"].as_u64()), (Some(24), Some(512)));
     assert_eq!(ov["up"], serde_json::json!([0.0, -1.0, 0.0]));
     assert!(parse_params("orbit_views", "(elevation: 95.0)").unwrap_err().contains("elevation"));
-    assert!(parse_params("orbit_views", "(count: 0)").unwrap_err().contains("count"));
+    assert!(out_of_range("orbit_views", "count", 0.0).is_some());
     assert!(parse_params("orbit_views", "(up: [0.0, 0.0, 0.0])").unwrap_err().contains("up"));
 
     let sv = parse_params("sample_views", "()").unwrap();
     assert_eq!((sv["fraction"].as_f64(), sv["mode"].as_str()), (Some(0.2), Some("even")));
     assert_eq!(parse_params("sample_views", "(count: 7, mode: random, seed: 4)").unwrap()["count"], 7);
-    assert!(parse_params("sample_views", "(fraction: 1.5)").unwrap_err().contains("fraction"));
+    assert!(out_of_range("sample_views", "fraction", 1.5).is_some());
 }
 
 #[test]
