@@ -79,8 +79,9 @@ fn cli_reports_bad_input_clearly() {
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("x.txt"));
 
+    // A bad flag is a usage error (exit 2).
     let o = iceg().args(["train", ".", "--out", "x.ply", "--background", "red"]).output().unwrap();
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--background"));
     assert!(!std::path::Path::new("x.ply").exists());
 }
@@ -152,6 +153,6 @@ fn cli_trains_over_random_backgrounds_and_never_overwrites_the_dataset() {
     assert!(o.status.success(), "stderr: {}", String::from_utf8_lossy(&o.stderr));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--random-background has no effect"));
     let o = iceg().args(["train", ds, "--out", out.to_str().unwrap(), "--ssim-weight", "1.5"]).output().unwrap();
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--ssim-weight"));
 }
