@@ -420,6 +420,8 @@ mod tests {
         assert!(render.contains(&PathBuf::from("raster/fastmath.rs")), "{render:?}");
         let load = reached_files(&src, &["kinds".into(), "load_image".into()]).unwrap();
         assert!(!load.iter().any(|f| f.starts_with("raster")), "{load:?}");
+        // registry.rs gains a line per new kind: no kind may reach it.
+        assert!(!load.contains(&PathBuf::from("registry.rs")) && !render.contains(&PathBuf::from("registry.rs")));
     }
 
     #[test]

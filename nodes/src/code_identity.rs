@@ -16,19 +16,3 @@ pub fn for_type(type_name: &str) -> &'static str {
     let module = rest.rsplit_once("::").map_or("", |(m, _)| m);
     CODE_FINGERPRINTS.iter().find(|(m, _)| *m == module).map_or(UNTRACKED, |(_, hex)| hex)
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn every_registered_kind_has_its_own_fingerprint() {
-        let mut seen = std::collections::HashSet::new();
-        for kind in crate::registry::all() {
-            let fp = kind.code_fingerprint();
-            assert_eq!(fp.len(), 64, "kind {} has no code fingerprint ({fp})", kind.name());
-            assert!(seen.insert(fp), "kind {} shares a fingerprint", kind.name());
-        }
-        assert_eq!(for_type("other_crate::tests::Fake"), UNTRACKED);
-    }
-}

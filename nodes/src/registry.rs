@@ -25,3 +25,19 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
 pub fn find(name: &str) -> Option<Arc<dyn NodeKind>> {
     all().into_iter().find(|k| k.name() == name)
 }
+
+#[cfg(test)]
+mod tests {
+    // Here rather than in code_identity.rs: every kind reaches that file, and a reference to
+    // this list from it would make each new kind change every other kind's fingerprint.
+    #[test]
+    fn every_registered_kind_has_its_own_code_fingerprint() {
+        let mut seen = std::collections::HashSet::new();
+        for kind in super::all() {
+            let fp = kind.code_fingerprint();
+            assert_eq!(fp.len(), 64, "kind {} has no code fingerprint ({fp})", kind.name());
+            assert!(seen.insert(fp), "kind {} shares a fingerprint", kind.name());
+        }
+        assert_eq!(crate::code_identity::for_type("other_crate::tests::Fake"), crate::code_identity::UNTRACKED);
+    }
+}
