@@ -109,12 +109,23 @@ impl Outputs {
     }
 }
 
+/// A small graph that uses a kind: documentation that is also a test. `graph` is
+/// RON in the format of `graphs/*.ron`; it runs in a folder holding a copy of
+/// `examples/data/` as `data/` (so it reads `data/photo.png`) and writes under `out/`.
+#[derive(Clone, Copy, Debug)]
+pub struct Example {
+    pub description: &'static str,
+    pub graph: &'static str,
+}
+
 /// A node kind, written once per kind as a plain struct.
 pub trait Node: Send + Sync + 'static {
     type Params: DeserializeOwned + Serialize + schemars::JsonSchema + Send + Sync + 'static;
     const NAME: &'static str;
-    /// Bump when the kind's output for the same inputs and params changes.
-    const VERSION: u32;
+    /// Bump only when the output changes for a reason the code fingerprint cannot see
+    /// (a system library loaded at run time, such as onnxruntime); source edits in this
+    /// crate and dependency versions already change the key (`code_identity`).
+    const VERSION: u32 = 1;
     /// One-paragraph description for `iceg nodes`.
     const DOC: &'static str;
     fn inputs() -> Vec<Port>;
@@ -124,6 +135,10 @@ pub trait Node: Send + Sync + 'static {
         Ok(())
     }
     fn run(params: &Self::Params, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs>;
+    /// At least one runnable example (a test fails for a registered kind without one).
+    fn examples() -> Vec<Example> {
+        Vec::new()
+    }
 }
 
 /// Params after validation: the typed struct (opaque to the engine) and its
@@ -137,12 +152,15 @@ pub struct ParsedParams {
 pub trait NodeKind: Send + Sync {
     fn name(&self) -> &'static str;
     fn version(&self) -> u32;
+    /// Blake3 (hex) of the source this kind's code reaches and of Cargo.lock, from build.rs.
+    fn code_fingerprint(&self) -> &'static str;
     fn doc(&self) -> &'static str;
     fn inputs(&self) -> Vec<Port>;
     fn outputs(&self) -> Vec<Port>;
     fn params_schema(&self) -> schemars::Schema;
     fn parse_params(&self, value: &Value) -> std::result::Result<ParsedParams, ParamError>;
     fn run(&self, params: &ParsedParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs>;
+    fn examples(&self) -> Vec<Example>;
 }
 
 pub struct Kind<N>(PhantomData<N>);
@@ -159,6 +177,9 @@ impl<N: Node> NodeKind for Kind<N> {
     }
     fn version(&self) -> u32 {
         N::VERSION
+    }
+    fn code_fingerprint(&self) -> &'static str {
+        crate::code_identity::for_type(std::any::type_name::<N>())
     }
     fn doc(&self) -> &'static str {
         N::DOC
@@ -184,5 +205,8 @@ impl<N: Node> NodeKind for Kind<N> {
     fn run(&self, params: &ParsedParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
         let typed = params.typed.downcast_ref::<N::Params>().context("params were parsed by a different kind")?;
         N::run(typed, inputs, ctx)
+    }
+    fn examples(&self) -> Vec<Example> {
+        N::examples()
     }
 }

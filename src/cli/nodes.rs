@@ -1,4 +1,5 @@
 use clap::Args;
+use iceg_nodes::value::closest;
 use iceg_nodes::{NodeKind, Port, registry};
 use serde_json::{Value as J, json};
 
@@ -16,15 +17,9 @@ pub fn run(args: NodesArgs) -> i32 {
     kinds.sort_by_key(|k| k.name());
     if let Some(name) = &args.kind {
         let Some(kind) = kinds.iter().find(|k| k.name() == name) else {
-            let best = kinds
-                .iter()
-                .map(|k| (strsim::jaro_winkler(name, k.name()), k.name()))
-                .max_by(|a, b| a.0.total_cmp(&b.0));
-            match best {
-                Some((score, n)) if score > 0.6 => {
-                    eprintln!("error: no node kind `{name}`; did you mean `{n}`?")
-                }
-                _ => eprintln!("error: no node kind `{name}`; `iceg nodes` lists them"),
+            match closest(name, kinds.iter().map(|k| k.name())) {
+                Some(n) => eprintln!("error: no node kind `{name}`; did you mean `{n}`?"),
+                None => eprintln!("error: no node kind `{name}`; `iceg nodes` lists them"),
             }
             return 2;
         };
@@ -39,7 +34,7 @@ pub fn run(args: NodesArgs) -> i32 {
             if i > 0 {
                 println!();
             }
-            print!("{}", human(d));
+            print!("{}", human(d, args.kind.is_some()));
         }
     }
     0
@@ -87,6 +82,8 @@ pub fn describe(kind: &dyn NodeKind) -> J {
     json!({
         "name": kind.name(),
         "version": kind.version(),
+        "code": kind.code_fingerprint(),
+        "examples": kind.examples().iter().map(|e| json!({"description": e.description, "graph": e.graph})).collect::<Vec<_>>(),
         "doc": kind.doc(),
         "inputs": kind.inputs().iter().map(|p| port_json(p, true)).collect::<Vec<_>>(),
         "outputs": kind.outputs().iter().map(|p| port_json(p, false)).collect::<Vec<_>>(),
@@ -142,7 +139,8 @@ fn type_name(s: &J, defs: &J) -> String {
     }
 }
 
-fn human(d: &J) -> String {
+/// `with_examples`: also the example graphs (for `iceg nodes KIND`).
+fn human(d: &J, with_examples: bool) -> String {
     let mut out =
         format!("{} (v{})\n  {}\n", d["name"].as_str().unwrap_or(""), d["version"], d["doc"].as_str().unwrap_or(""));
     for (title, key) in [("inputs", "inputs"), ("outputs", "outputs")] {
@@ -178,6 +176,16 @@ fn human(d: &J) -> String {
                 line.push_str(&format!(" = {def}"));
             }
             out.push_str(&format!("{line} - {}\n", p["doc"].as_str().unwrap_or("")));
+        }
+    }
+    let examples = d["examples"].as_array().cloned().unwrap_or_default();
+    if with_examples && !examples.is_empty() {
+        out.push_str("  examples:\n");
+        for e in examples {
+            out.push_str(&format!("    {}\n", e["description"].as_str().unwrap_or("")));
+            for line in e["graph"].as_str().unwrap_or("").lines() {
+                out.push_str(&format!("      {line}\n"));
+            }
         }
     }
     out

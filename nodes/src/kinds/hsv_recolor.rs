@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use crate::artifact::{ArtifactType, Image};
 use crate::imaging::color::Color;
 use crate::imaging::hsv::{hsv_to_rgb, mean_hue_saturation, rgb_to_hsv};
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 
 /// Params of `hsv_recolor`.
 #[derive(Serialize, Deserialize, JsonSchema)]
@@ -44,7 +44,6 @@ fn rgb_at(img: &Image, i: usize) -> [f32; 3] {
 impl Node for HsvRecolor {
     type Params = HsvRecolorParams;
     const NAME: &'static str = "hsv_recolor";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Set hue and saturation of an image (or of the region an optional mask selects) \
 to a target colour, keeping value, so shading and texture survive. The target is the `color` param, or \
 the circular-mean hue and mean saturation of a `source` image (within `source_mask`).";
@@ -59,15 +58,6 @@ the circular-mean hue and mean saturation of a `source` image (within `source_ma
     }
     fn outputs() -> Vec<Port> {
         vec![Port::output("image", ArtifactType::Image, "recoloured image")]
-    }
-    fn check(p: &HsvRecolorParams) -> Result<(), (String, String)> {
-        if !(-1.0..=1.0).contains(&p.value_shift) {
-            return Err(("value_shift".into(), format!("value_shift {} is out of range -1..=1", p.value_shift)));
-        }
-        if !(0.0..=1.0).contains(&p.strength) {
-            return Err(("strength".into(), format!("strength {} is out of range 0..=1", p.strength)));
-        }
-        Ok(())
     }
     fn run(p: &HsvRecolorParams, inputs: &Inputs, _: &RunContext) -> Result<Outputs> {
         let img = inputs.get::<Image>("image")?;
@@ -115,6 +105,31 @@ the circular-mean hue and mean saturation of a `source` image (within `source_ma
             }
         });
         Ok(Outputs::new().with("image", out))
+    }
+    fn examples() -> Vec<Example> {
+        vec![
+            Example {
+                description: "Recolour a photo to a fixed blue, keeping its shading.",
+                graph: r##"(
+  nodes: {
+    "photo": (kind: "load_image", params: (path: "data/photo.png")),
+    "tinted": (kind: "hsv_recolor", inputs: { "image": "photo.image" }, params: (color: "#3060ff", strength: 0.8)),
+    "save": (kind: "save_image", inputs: { "image": "tinted.image" }, params: (path: "out/tinted.png")),
+  },
+)"##,
+            },
+            Example {
+                description: "Take the colour from a second image instead of a param.",
+                graph: r##"(
+  nodes: {
+    "photo": (kind: "load_image", params: (path: "data/photo.png")),
+    "style": (kind: "load_image", params: (path: "data/palette.png")),
+    "styled": (kind: "hsv_recolor", inputs: { "image": "photo.image", "source": "style.image" }),
+    "save": (kind: "save_image", inputs: { "image": "styled.image" }, params: (path: "out/styled.png")),
+  },
+)"##,
+            },
+        ]
     }
 }
 

@@ -3,7 +3,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::artifact::ArtifactType;
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::params::InputPath;
 use crate::splat;
 
@@ -21,7 +21,6 @@ pub struct LoadSplat;
 impl Node for LoadSplat {
     type Params = LoadSplatParams;
     const NAME: &'static str = "load_splat";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Read a Gaussian splat file (INRIA .ply, compressed .ply, .splat, .spz or .ksplat, \
 detected from its contents) into a Splat of raw INRIA parameters. Malformed files and non-finite or absurd values are errors.";
 
@@ -35,6 +34,17 @@ detected from its contents) into a Splat of raw INRIA parameters. Malformed file
         let (g, format) = splat::read(&p.path.0)?;
         ctx.progress.log(&format!("{} Gaussians, SH degree {}, {}", g.len(), g.sh_degree, format.description()));
         Ok(Outputs::new().with("splat", g))
+    }
+    fn examples() -> Vec<Example> {
+        vec![Example {
+            description: "Read a .splat file and write it as a .ply.",
+            graph: r##"(
+  nodes: {
+    "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
+    "save": (kind: "save_splat", inputs: { "splat": "scene.splat" }, params: (path: "out/blobs.ply")),
+  },
+)"##,
+        }]
     }
 }
 

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use crate::artifact::{ArtifactType, Image, NamedImage, View};
 use crate::camera::Camera;
 use crate::imaging::color::Color;
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::raster::{CpuRasterizer, Rasterizer, RenderSettings};
 use crate::splat::Gaussians;
 
@@ -17,6 +17,7 @@ pub struct RenderViewsParams {
     #[serde(default = "black")]
     pub background: Color,
     /// Highest SH degree to evaluate (0 to 3); default: all the splat has.
+    #[schemars(range(min = 0, max = 3))]
     #[serde(default)]
     pub sh_degree: Option<u32>,
 }
@@ -57,7 +58,6 @@ pub fn render_view(g: &Gaussians, view: &View, settings: &RenderSettings) -> Res
 impl Node for RenderViews {
     type Params = RenderViewsParams;
     const NAME: &'static str = "render_views";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Render a splat from every camera of a view set with the CPU reference \
 rasteriser (3DGS conventions). One image per view, named after the view; colours are not clamped.";
 
@@ -69,12 +69,6 @@ rasteriser (3DGS conventions). One image per view, named after the view; colours
     }
     fn outputs() -> Vec<Port> {
         vec![Port::output("images", ArtifactType::ImageSet, "one RGB image per view")]
-    }
-    fn check(p: &RenderViewsParams) -> Result<(), (String, String)> {
-        match p.sh_degree {
-            Some(d) if d > 3 => Err(("sh_degree".into(), format!("sh_degree {d} is above 3"))),
-            _ => Ok(()),
-        }
     }
     fn run(p: &RenderViewsParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
         let splat = inputs.get::<Gaussians>("splat")?;
@@ -88,6 +82,20 @@ rasteriser (3DGS conventions). One image per view, named after the view; colours
             ctx.progress.step(k as u64 + 1, &view.name);
         }
         Ok(Outputs::new().with("images", images))
+    }
+    fn examples() -> Vec<Example> {
+        vec![Example {
+            description: "Render a splat over a white background.",
+            graph: r##"(
+  nodes: {
+    "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
+    "orbit": (kind: "orbit_views", inputs: { "splat": "scene.splat" }, params: (count: 3, width: 32, height: 32)),
+    "render": (kind: "render_views", inputs: { "splat": "scene.splat", "views": "orbit.views" },
+               params: (background: "#ffffff", sh_degree: 0)),
+    "save": (kind: "save_images", inputs: { "images": "render.images" }, params: (dir: "out/white")),
+  },
+)"##,
+        }]
     }
 }
 

@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifact::{ArtifactType, Image};
 use crate::imaging::resample::resize;
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 
 #[derive(Serialize, Deserialize, JsonSchema, Clone, Copy, PartialEq, Eq, Debug)]
 #[serde(rename_all = "snake_case")]
@@ -51,7 +51,6 @@ fn target_size(p: &ResizeParams, img: &Image) -> (u32, u32) {
 impl Node for Resize {
     type Params = ResizeParams;
     const NAME: &'static str = "resize";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Resample an image to a new size; a missing side keeps the aspect ratio.";
 
     fn inputs() -> Vec<Port> {
@@ -60,14 +59,8 @@ impl Node for Resize {
     fn outputs() -> Vec<Port> {
         vec![Port::output("image", ArtifactType::Image, "resized image")]
     }
+    // Ranges come from the schema attributes (checked by the engine); this is the cross-field rule.
     fn check(p: &ResizeParams) -> Result<(), (String, String)> {
-        for (name, v) in [("width", p.width), ("height", p.height)] {
-            if let Some(v) = v
-                && !(1..=16384).contains(&v)
-            {
-                return Err((name.into(), format!("{name} {v} is out of range 1..=16384")));
-            }
-        }
         if p.width.is_none() && p.height.is_none() {
             return Err(("width".into(), "give width, height, or both".into()));
         }
@@ -83,5 +76,17 @@ impl Node for Resize {
             Filter::Lanczos3 => image::imageops::FilterType::Lanczos3,
         };
         Ok(Outputs::new().with("image", resize(img, w, h, filter)?))
+    }
+    fn examples() -> Vec<Example> {
+        vec![Example {
+            description: "Shrink a photo to 64 pixels wide, keeping its aspect ratio.",
+            graph: r##"(
+  nodes: {
+    "photo": (kind: "load_image", params: (path: "data/photo.png")),
+    "small": (kind: "resize", inputs: { "image": "photo.image" }, params: (width: 64, filter: "lanczos3")),
+    "save": (kind: "save_image", inputs: { "image": "small.image" }, params: (path: "out/small.png")),
+  },
+)"##,
+        }]
     }
 }

@@ -4,7 +4,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::artifact::{ArtifactType, View};
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 
 #[derive(Serialize, Deserialize, JsonSchema, Clone, Copy, PartialEq, Eq, Debug)]
 #[serde(rename_all = "snake_case")]
@@ -20,7 +20,7 @@ pub enum SampleMode {
 #[serde(deny_unknown_fields)]
 pub struct SampleViewsParams {
     /// Fraction of the views to keep, rounded, at least one (the paper samples 20%).
-    #[schemars(range(min = 0.0, max = 1.0))]
+    #[schemars(range(max = 1.0), extend("exclusiveMinimum" = 0.0))]
     #[serde(default = "fifth")]
     pub fraction: f64,
     /// Keep exactly this many views instead (capped at the number of views).
@@ -69,7 +69,6 @@ pub fn sample_indices(n: usize, k: usize, mode: SampleMode, seed: u64) -> Vec<us
 impl Node for SampleViews {
     type Params = SampleViewsParams;
     const NAME: &'static str = "sample_views";
-    const VERSION: u32 = 1;
     const DOC: &'static str = "Keep a subset of views: a `fraction` (default 0.2, the paper's 20%) or a `count`, \
 evenly spaced through the input order or seeded-random; the kept views stay in input order.";
 
@@ -78,15 +77,6 @@ evenly spaced through the input order or seeded-random; the kept views stay in i
     }
     fn outputs() -> Vec<Port> {
         vec![Port::output("views", ArtifactType::ViewSet, "the kept views, in input order")]
-    }
-    fn check(p: &SampleViewsParams) -> Result<(), (String, String)> {
-        if !(p.fraction > 0.0 && p.fraction <= 1.0) {
-            return Err(("fraction".into(), format!("fraction {} must be in (0, 1]", p.fraction)));
-        }
-        if p.count == Some(0) {
-            return Err(("count".into(), "count must be at least 1".into()));
-        }
-        Ok(())
     }
     fn run(p: &SampleViewsParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
         let views = inputs.get::<Vec<View>>("views")?;
@@ -100,6 +90,20 @@ evenly spaced through the input order or seeded-random; the kept views stay in i
         let kept: Vec<View> = sample_indices(n, k, p.mode, p.seed).into_iter().map(|i| views[i].clone()).collect();
         ctx.progress.log(&format!("kept {k} of {n} views"));
         Ok(Outputs::new().with("views", kept))
+    }
+    fn examples() -> Vec<Example> {
+        vec![Example {
+            description: "Keep a seeded-random fifth of ten orbit views and render them.",
+            graph: r##"(
+  nodes: {
+    "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
+    "orbit": (kind: "orbit_views", inputs: { "splat": "scene.splat" }, params: (count: 10, width: 32, height: 32)),
+    "some": (kind: "sample_views", inputs: { "views": "orbit.views" }, params: (fraction: 0.2, mode: "random", seed: 7)),
+    "render": (kind: "render_views", inputs: { "splat": "scene.splat", "views": "some.views" }),
+    "save": (kind: "save_images", inputs: { "images": "render.images" }, params: (dir: "out/sampled")),
+  },
+)"##,
+        }]
     }
 }
 
