@@ -3,4 +3,5 @@
 
 pub mod dino;
 pub mod onnx;
+pub mod prep;
 pub mod sam;
