@@ -162,7 +162,8 @@ pub enum TensorData {
 }
 
 impl TensorData {
-    fn into_value(self) -> Result<DynValue> {
+    /// As an onnxruntime value, to hand to [`OnnxModel::run_values`] many times.
+    pub fn into_value(self) -> Result<DynValue> {
         let v = match self {
             TensorData::F32(s, d) => Tensor::from_array((s, d))?.into_dyn(),
             TensorData::I32(s, d) => Tensor::from_array((s, d))?.into_dyn(),
@@ -243,10 +244,18 @@ impl OnnxModel {
 
     /// Runs the model on named inputs and returns the named outputs as float32.
     pub fn run(&mut self, inputs: Vec<(&str, TensorData)>, outputs: &[&str]) -> Result<Vec<Output>> {
-        let mut values: Vec<(Cow<'_, str>, SessionInputValue<'_>)> = Vec::with_capacity(inputs.len());
+        let mut values = Vec::with_capacity(inputs.len());
         for (name, data) in inputs {
-            values.push((Cow::Owned(name.to_string()), data.into_value()?.into()));
+            values.push((name, data.into_value()?));
         }
+        let refs: Vec<(&str, &DynValue)> = values.iter().map(|(n, v)| (*n, v)).collect();
+        self.run_values(&refs, outputs)
+    }
+
+    /// As [`OnnxModel::run`] on values made once (no copy of large inputs per call).
+    pub fn run_values(&mut self, inputs: &[(&str, &DynValue)], outputs: &[&str]) -> Result<Vec<Output>> {
+        let values: Vec<(Cow<'_, str>, SessionInputValue<'_>)> =
+            inputs.iter().map(|&(name, v)| (Cow::Borrowed(name), SessionInputValue::from(v))).collect();
         let path = self.path.display().to_string();
         let result = self.session.run(values).map_err(|e| anyhow!("running {path}: {e}"))?;
         let mut out = Vec::with_capacity(outputs.len());

@@ -20,6 +20,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail, ensure};
 
+use ort::value::DynValue;
+
 use super::onnx::{Dtype, OnnxModel, Port, TensorData};
 use super::prep;
 use crate::artifact::{Image, LabelMap};
@@ -163,21 +165,29 @@ impl SamModel {
         let input_name = if self.contract == SamContract::Sam1 { "input_image" } else { "image" };
         let features = self.enc.run(vec![(input_name, frame)], enc_outputs)?;
 
+        // Everything but the prompt is the same for every call: made once.
+        let mut fixed: Vec<(&str, DynValue)> = Vec::new();
+        // Encoder outputs feed the decoder inputs of the same name.
+        for (&name, f) in enc_outputs.iter().zip(features) {
+            let shape = f.shape.iter().map(|&d| d as i64).collect();
+            fixed.push((name, TensorData::F32(shape, f.data).into_value()?));
+        }
+        fixed.push(("mask_input", TensorData::F32(vec![1, 1, 256, 256], vec![0.0; 256 * 256]).into_value()?));
+        fixed.push(("has_mask_input", TensorData::F32(vec![1], vec![0.0]).into_value()?));
+        fixed.push(match self.contract {
+            SamContract::Sam1 => ("orig_im_size", TensorData::F32(vec![2], vec![h as f32, w as f32]).into_value()?),
+            SamContract::Sam2 => ("orig_im_size", TensorData::I32(vec![2], vec![h as i32, w as i32]).into_value()?),
+        });
+        // One positive point and the padding point (0, 0) with label -1 (no box prompt).
+        let labels = TensorData::F32(vec![1, 2], vec![1.0, -1.0]).into_value()?;
+
         let mut candidates = Vec::new();
         for point in prompt_points(opts.points_per_side, w, h, sx, sy) {
-            let mut inputs: Vec<(&str, TensorData)> = features
-                .iter()
-                .map(|f| (f.name.as_str(), TensorData::F32(f.shape.iter().map(|&d| d as i64).collect(), f.data.clone())))
-                .collect();
-            inputs.push(("point_coords", TensorData::F32(vec![1, 2, 2], vec![point[0], point[1], 0.0, 0.0])));
-            inputs.push(("point_labels", TensorData::F32(vec![1, 2], vec![1.0, -1.0])));
-            inputs.push(("mask_input", TensorData::F32(vec![1, 1, 256, 256], vec![0.0; 256 * 256])));
-            inputs.push(("has_mask_input", TensorData::F32(vec![1], vec![0.0])));
-            inputs.push(match self.contract {
-                SamContract::Sam1 => ("orig_im_size", TensorData::F32(vec![2], vec![h as f32, w as f32])),
-                SamContract::Sam2 => ("orig_im_size", TensorData::I32(vec![2], vec![h as i32, w as i32])),
-            });
-            let out = self.dec.run(inputs, &["masks", "iou_predictions"])?;
+            let coords = TensorData::F32(vec![1, 2, 2], vec![point[0], point[1], 0.0, 0.0]).into_value()?;
+            let mut inputs: Vec<(&str, &DynValue)> = fixed.iter().map(|(n, v)| (*n, v)).collect();
+            inputs.push(("point_coords", &coords));
+            inputs.push(("point_labels", &labels));
+            let out = self.dec.run_values(&inputs, &["masks", "iou_predictions"])?;
             let (masks, ious) = (&out[0], &out[1]);
             let channels = check_decoder_output(&self.decoder, masks, ious, w, h)?;
             let plane = w as usize * h as usize;
