@@ -119,7 +119,7 @@ fn nms_suppresses_touching_neighbours_and_the_n_mask_rule_holds() {
     }
     let map = masks_to_labels(&masks, opts.parts, 256, 256, "grid");
     assert_eq!((map.name.as_str(), map.width, map.height, map.count), ("grid", 256, 256, 5));
-    let mut areas = vec![0usize; 5];
+    let mut areas = [0usize; 5];
     map.data.iter().for_each(|&l| areas[l as usize] += 1);
     // part 0 is the rest of the image; 1..4 are four whole discs (the largest: not clipped)
     let disc = masks.iter().map(|m| m.area).max().unwrap();

@@ -65,7 +65,8 @@ impl DinoModel {
         let fixed_size = (shape[2] > 0 && shape[3] > 0).then(|| (shape[3] as u32, shape[2] as u32));
         let run = |model: &mut OnnxModel, w: u32, h: u32| -> Result<(usize, usize)> {
             let data = vec![0.0f32; 3 * w as usize * h as usize];
-            let out = model.run(vec![(input, TensorData::F32(vec![1, 3, h as i64, w as i64], data))], &["last_hidden_state"])?;
+            let out = model
+                .run(vec![(input, TensorData::F32(vec![1, 3, h as i64, w as i64], data))], &["last_hidden_state"])?;
             let s = &out[0].shape;
             ensure!(s.len() == 3 && s[0] == 1, "last_hidden_state has shape {s:?}, expected [1, tokens, dim]");
             Ok((s[1], s[2]))
@@ -77,12 +78,15 @@ impl DinoModel {
             Some((w, h)) => {
                 let (tokens, dim) = run(&mut model, w, h).with_context(|| probe_err(format!("a run at {w}x{h}")))?;
                 let (patch, prefix) = patch_from_tokens(w, h, tokens).with_context(|| {
-                    probe_err(format!("{tokens} tokens at {w}x{h} fit no patch size with 1..={MAX_PREFIX} extra tokens"))
+                    probe_err(format!(
+                        "{tokens} tokens at {w}x{h} fit no patch size with 1..={MAX_PREFIX} extra tokens"
+                    ))
                 })?;
                 (patch, prefix, dim)
             }
             None => {
-                let sizes = format!("runs at {PROBE}x{PROBE} and {}x{PROBE}; export at a fixed size instead", 2 * PROBE);
+                let sizes =
+                    format!("runs at {PROBE}x{PROBE} and {}x{PROBE}; export at a fixed size instead", 2 * PROBE);
                 let (t1, dim) = run(&mut model, PROBE, PROBE).with_context(|| probe_err(sizes.clone()))?;
                 let (t2, _) = run(&mut model, PROBE, 2 * PROBE).with_context(|| probe_err(sizes.clone()))?;
                 let (patch, prefix) = patch_from_probes(t1, t2)
@@ -106,8 +110,15 @@ impl DinoModel {
         ensure!(opts.resolution >= self.patch, "resolution {} is below the patch size {}", opts.resolution, self.patch);
         let (w, h) = self.input_size(image.width, image.height, opts);
         let rgb = prep::rgb_resized(image, w, h);
-        let data =
-            prep::normalised_planar(&rgb, w as usize, h as usize, 1.0, IMAGENET_MEAN, IMAGENET_STD, (w as usize, h as usize));
+        let data = prep::normalised_planar(
+            &rgb,
+            w as usize,
+            h as usize,
+            1.0,
+            IMAGENET_MEAN,
+            IMAGENET_STD,
+            (w as usize, h as usize),
+        );
         let input = TensorData::F32(vec![1, 3, h as i64, w as i64], data);
         let out = self.model.run(vec![(self.input.as_str(), input)], &["last_hidden_state"])?;
         let (gw, gh) = ((w / self.patch) as usize, (h / self.patch) as usize);
@@ -145,7 +156,7 @@ pub fn network_size(width: u32, height: u32, resolution: u32, patch: u32) -> (u3
 /// (patch, prefix) from the token count of a fixed-size export, or None.
 pub fn patch_from_tokens(width: u32, height: u32, tokens: usize) -> Option<(u32, usize)> {
     (2..=64u32)
-        .filter(|p| width % p == 0 && height % p == 0)
+        .filter(|&p| width.is_multiple_of(p) && height.is_multiple_of(p))
         .filter_map(|p| {
             let grid = (width / p) as usize * (height / p) as usize;
             let prefix = tokens.checked_sub(grid)?;
@@ -158,7 +169,7 @@ pub fn patch_from_tokens(width: u32, height: u32, tokens: usize) -> Option<(u32,
 pub fn patch_from_probes(t1: usize, t2: usize) -> Option<(u32, usize)> {
     let grid = t2.checked_sub(t1)?;
     let side = (grid as f64).sqrt().round() as usize;
-    if side == 0 || side * side != grid || PROBE as usize % side != 0 {
+    if side == 0 || side * side != grid || !(PROBE as usize).is_multiple_of(side) {
         return None;
     }
     let prefix = t1.checked_sub(grid)?;

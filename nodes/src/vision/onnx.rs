@@ -73,8 +73,8 @@ pub fn environment() -> Result<&'static Environment> {
         return Ok(env);
     }
     let path = library_path()?;
-    let builder =
-        ort::init_from(&path).map_err(|e| anyhow!("loading onnxruntime from {}: {e}; {}", path.display(), install_hint()))?;
+    let builder = ort::init_from(&path)
+        .map_err(|e| anyhow!("loading onnxruntime from {}: {e}; {}", path.display(), install_hint()))?;
     let env = builder.with_name("iceg").build().map_err(|e| anyhow!("starting onnxruntime: {e}"))?;
     Ok(ENVIRONMENT.get_or_init(|| env))
 }
@@ -226,8 +226,8 @@ impl OnnxModel {
     /// Errors unless the model's inputs are exactly `want` (any order) and it has every output
     /// in `want_outputs`; the message names the file and lists what was expected and found.
     pub fn check(&self, role: &str, contract: &str, want: &[Port], want_outputs: &[Port]) -> Result<()> {
-        let inputs_ok = want.len() == self.inputs.len()
-            && want.iter().all(|w| self.inputs.iter().any(|have| have.satisfies(w)));
+        let inputs_ok =
+            want.len() == self.inputs.len() && want.iter().all(|w| self.inputs.iter().any(|have| have.satisfies(w)));
         let outputs_ok = want_outputs.iter().all(|w| self.outputs.iter().any(|have| have.satisfies(w)));
         if inputs_ok && outputs_ok {
             return Ok(());

@@ -466,17 +466,16 @@ mod tests {
             Mask::from_fn(w, h, 1.0, move |x, y| (x0..x1).contains(&x) && (y0..y1).contains(&y))
         };
         // areas: left half 50, top-right block 20, small 4 inside the left half, tiny 2
-        let masks =
-            vec![rect(8, 10, 0, 1), rect(0, 5, 0, 10), rect(1, 3, 1, 3), rect(5, 10, 0, 4), rect(9, 10, 8, 10)];
+        let masks = vec![rect(8, 10, 0, 1), rect(0, 5, 0, 10), rect(1, 3, 1, 3), rect(5, 10, 0, 4), rect(9, 10, 8, 10)];
         let map = masks_to_labels(&masks, 4, w, h, "view");
         assert_eq!(map.name, "view");
         assert_eq!(map.count, 4);
         let count = |l: u32| map.data.iter().filter(|&&v| v == l).count();
         // left half minus the small square (46) > rest (30) > top-right (20) > small (4)
         assert_eq!([count(0), count(1), count(2), count(3)], [46, 30, 20, 4]);
-        assert_eq!(map.data[1 * 10 + 1], 3); // the small square wins over the left half
-        assert_eq!(map.data[9 * 10 + 9], 1); // the tiny mask is not among the largest 3: rest
-        assert_eq!(map.data[0 * 10 + 9], 2);
+        assert_eq!(map.data[11], 3); // the small square wins over the left half
+        assert_eq!(map.data[99], 1); // the tiny mask is not among the largest 3: rest
+        assert_eq!(map.data[9], 2);
         // parts = 1: everything is one part; no masks: one part
         assert_eq!(masks_to_labels(&masks, 1, w, h, "v").count, 1);
         let empty = masks_to_labels(&[], 5, w, h, "v");
