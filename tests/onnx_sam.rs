@@ -141,6 +141,25 @@ fn sam2_contract_is_detected_and_prompted_in_its_square_frame() {
     assert_eq!(map.count, 3);
 }
 
+#[test]
+fn samexporter_sam2_decoder_is_batched_and_its_low_res_masks_upsampled() {
+    let mut sam = SamModel::load(&fixture("sam2_encoder.onnx"), &fixture("sam2_lowres_decoder.onnx")).unwrap();
+    assert_eq!((sam.contract, sam.batch), (SamContract::Sam2, 64));
+    let mean = [(1.0 - 0.485) / 0.229, (1.0 - 0.456) / 0.224, (1.0 - 0.406) / 0.225];
+    let r = 0.5 * (40.0 + 10.0 * mean.iter().sum::<f32>() / 3.0) / 4.0;
+    // 2x2 prompts in one call; 256x256 pixels = the 256x256 low-res grid, cell centres aligned
+    let opts = SamOptions { points_per_side: 2, parts: 10, ..SamOptions::default() };
+    let masks = sam.generate_masks(&flat(256, 256, 1.0), "white", &opts).unwrap();
+    assert_discs_at(&masks, &[(64.0, 64.0), (192.0, 64.0), (64.0, 192.0), (192.0, 192.0)], r);
+    // 9x9 = 81 prompts: two calls (64 + 17), every prompt answered in grid order
+    let opts = SamOptions { points_per_side: 9, box_nms_thresh: 1.0, ..opts };
+    let masks = sam.generate_masks(&flat(512, 512, 1.0), "white", &opts).unwrap();
+    let step = 512.0 / 9.0;
+    let centres: Vec<(f32, f32)> =
+        (0..9).flat_map(|j| (0..9).map(move |i| ((i as f32 + 0.5) * step, (j as f32 + 0.5) * step))).collect();
+    assert_discs_at(&masks, &centres, 2.0 * r);
+}
+
 fn load_err(encoder: &Path, decoder: &Path) -> String {
     match SamModel::load(encoder, decoder) {
         Ok(_) => panic!("{} + {} loaded", encoder.display(), decoder.display()),

@@ -7,10 +7,13 @@
 //! - SAM2 (encoder `image` -> `high_res_feats_0/1`, `image_embed`): resize to 1024x1024 (SAM2
 //!   does not keep the aspect), ImageNet mean/std on 0..1; `orig_im_size` int32.
 //!
-//! The decoder's `masks` output must be at the original image size (both exports upsample to
-//! `orig_im_size`). Channel 0 of a 4-channel output is the single-mask answer and is skipped;
-//! the other three are the multimask outputs. The official export takes one prompt per call
-//! (its batch dimension is 1), so the grid is decoded one point per call.
+//! Decoders with `orig_im_size` must return `masks` at the original image size. Channel 0 of a
+//! 4-channel output is the single-mask answer and is skipped; the other three are the multimask
+//! outputs. The official export takes one prompt per call (its batch dimension is 1), so the
+//! grid is decoded one point per call, each with the padding point (0, 0) label -1.
+//! samexporter's SAM2 decoder (no `orig_im_size`) takes a batch of prompts (64 per call here),
+//! adds the padding point itself and returns three 256x256 logit maps over the 1024 frame,
+//! upsampled bilinearly to the image here.
 //!
 //! Differences from segment-anything's generator, by choice: `min_mask_region_area` drops
 //! masks smaller than it (SAM instead removes islands and holes below it and re-runs NMS);
@@ -71,9 +74,17 @@ pub struct SamModel {
     pub encoder: PathBuf,
     pub decoder: PathBuf,
     pub contract: SamContract,
+    /// Prompts per decoder call: 1, or up to 64 for a decoder with a dynamic batch dimension.
+    pub batch: usize,
+    low_res: bool,
     enc: OnnxModel,
     dec: OnnxModel,
 }
+
+/// Prompts per call for decoders with a dynamic batch dimension (SAM's points_per_batch).
+const POINTS_PER_BATCH: usize = 64;
+/// Side of the low-resolution mask grid over the 1024 frame.
+const LOW_RES: usize = 256;
 
 fn f32_port(name: &str, shape: &[i64]) -> Port {
     Port::new(name, Dtype::F32, shape)
@@ -101,6 +112,21 @@ fn decoder_prompt_ports() -> Vec<Port> {
         f32_port("mask_input", &[1, 1, 256, 256]),
         f32_port("has_mask_input", &[1]),
     ]
+}
+
+/// samexporter's SAM2 decoder: no `orig_im_size`, the padding point added inside, a batch of
+/// prompts, three 256x256 multimask logits over the 1024 frame.
+fn sam2_low_res_decoder_ports() -> (Vec<Port>, Vec<Port>) {
+    let inputs = vec![
+        f32_port("image_embed", &[1, 256, 64, 64]),
+        f32_port("high_res_feats_0", &[1, 32, 256, 256]),
+        f32_port("high_res_feats_1", &[1, 64, 128, 128]),
+        f32_port("point_coords", &[-1, -1, 2]),
+        f32_port("point_labels", &[-1, -1]),
+        f32_port("mask_input", &[-1, 1, 256, 256]),
+        f32_port("has_mask_input", &[-1]),
+    ];
+    (inputs, vec![f32_port("masks", &[-1, -1, 256, 256]), f32_port("iou_predictions", &[-1, -1])])
 }
 
 fn decoder_ports(contract: SamContract) -> (Vec<Port>, Vec<Port>) {
@@ -135,13 +161,25 @@ impl SamModel {
             SamContract::Sam2 => "SAM2",
         };
         enc.check("SAM encoder", label, &want_in, &want_out)?;
-        let (want_in, want_out) = decoder_ports(contract);
-        let label = match contract {
-            SamContract::Sam1 => "official SAM1 decoder export (to go with a SAM1 encoder)",
-            SamContract::Sam2 => "SAM2 decoder (to go with a SAM2 encoder)",
+        let low_res = contract == SamContract::Sam2 && !dec.has_input("orig_im_size");
+        let (want_in, want_out) = if low_res { sam2_low_res_decoder_ports() } else { decoder_ports(contract) };
+        let label = match (contract, low_res) {
+            (SamContract::Sam1, _) => "official SAM1 decoder export (to go with a SAM1 encoder)",
+            (SamContract::Sam2, false) => "SAM2 decoder with orig_im_size (to go with a SAM2 encoder)",
+            (SamContract::Sam2, true) => "samexporter SAM2 decoder (to go with a SAM2 encoder)",
         };
         dec.check("SAM decoder", label, &want_in, &want_out)?;
-        Ok(SamModel { encoder: encoder.to_path_buf(), decoder: decoder.to_path_buf(), contract, enc, dec })
+        let dynamic_batch = dec.input("point_coords").is_some_and(|p| p.shape[0] < 0);
+        let batch = if low_res && dynamic_batch { POINTS_PER_BATCH } else { 1 };
+        Ok(SamModel {
+            encoder: encoder.to_path_buf(),
+            decoder: decoder.to_path_buf(),
+            contract,
+            batch,
+            low_res,
+            enc,
+            dec,
+        })
     }
 
     /// Parts of `image` as a label map named `name`.
@@ -165,6 +203,51 @@ impl SamModel {
         let input_name = if self.contract == SamContract::Sam1 { "input_image" } else { "image" };
         let features = self.enc.run(vec![(input_name, frame)], enc_outputs)?;
 
+        let mut candidates = Vec::new();
+        let points = prompt_points(opts.points_per_side, w, h, sx, sy);
+        if self.low_res {
+            let mut fixed: Vec<(&str, DynValue)> = Vec::new();
+            for (&name, f) in enc_outputs.iter().zip(features) {
+                let shape = f.shape.iter().map(|&d| d as i64).collect();
+                fixed.push((name, TensorData::F32(shape, f.data).into_value()?));
+            }
+            let upsample = Upsampler::new(LOW_RES, LOW_RES, w as usize, h as usize);
+            // One positive point per prompt; this export appends the padding point itself.
+            for chunk in points.chunks(self.batch) {
+                let b = chunk.len();
+                let coords: Vec<f32> = chunk.iter().flatten().copied().collect();
+                let call = [
+                    ("point_coords", TensorData::F32(vec![b as i64, 1, 2], coords).into_value()?),
+                    ("point_labels", TensorData::F32(vec![b as i64, 1], vec![1.0; b]).into_value()?),
+                    (
+                        "mask_input",
+                        TensorData::F32(vec![b as i64, 1, 256, 256], vec![0.0; b * 256 * 256]).into_value()?,
+                    ),
+                    ("has_mask_input", TensorData::F32(vec![b as i64], vec![0.0; b]).into_value()?),
+                ];
+                let mut inputs: Vec<(&str, &DynValue)> = fixed.iter().map(|(n, v)| (*n, v)).collect();
+                inputs.extend(call.iter().map(|(n, v)| (*n, v)));
+                let out = self.dec.run_values(&inputs, &["masks", "iou_predictions"])?;
+                let (masks, ious) = (&out[0], &out[1]);
+                let s = &masks.shape;
+                let c = s.get(1).copied().unwrap_or(0);
+                if s.len() != 4 || s[0] != b || s[2] != LOW_RES || s[3] != LOW_RES || ious.data.len() != b * c {
+                    bail!(
+                        "SAM decoder {} returned masks {:?} and {} IoU predictions for {b} prompts; expected [{b}, C, 256, 256] and {b} x C",
+                        self.decoder.display(),
+                        s,
+                        ious.data.len()
+                    );
+                }
+                let plane = LOW_RES * LOW_RES;
+                for i in 0..b * c {
+                    let full = upsample.apply(&masks.data[i * plane..(i + 1) * plane]);
+                    consider(&full, ious.data[i], w, h, opts, &mut candidates);
+                }
+            }
+            return Ok(finish(candidates, opts));
+        }
+
         // Everything but the prompt is the same for every call: made once.
         let mut fixed: Vec<(&str, DynValue)> = Vec::new();
         // Encoder outputs feed the decoder inputs of the same name.
@@ -181,8 +264,7 @@ impl SamModel {
         // One positive point and the padding point (0, 0) with label -1 (no box prompt).
         let labels = TensorData::F32(vec![1, 2], vec![1.0, -1.0]).into_value()?;
 
-        let mut candidates = Vec::new();
-        for point in prompt_points(opts.points_per_side, w, h, sx, sy) {
+        for point in points {
             let coords = TensorData::F32(vec![1, 2, 2], vec![point[0], point[1], 0.0, 0.0]).into_value()?;
             let mut inputs: Vec<(&str, &DynValue)> = fixed.iter().map(|(n, v)| (*n, v)).collect();
             inputs.push(("point_coords", &coords));
@@ -192,29 +274,10 @@ impl SamModel {
             let channels = check_decoder_output(&self.decoder, masks, ious, w, h)?;
             let plane = w as usize * h as usize;
             for c in channels {
-                let iou = ious.data[c];
-                if iou <= opts.pred_iou_thresh {
-                    continue;
-                }
-                let logits = &masks.data[c * plane..(c + 1) * plane];
-                if stability_score(logits, opts.stability_score_offset) < opts.stability_score_thresh {
-                    continue;
-                }
-                let mask = Mask::from_logits(logits, w, h, iou);
-                if mask.area > 0 {
-                    candidates.push(mask);
-                }
+                consider(&masks.data[c * plane..(c + 1) * plane], ious.data[c], w, h, opts, &mut candidates);
             }
         }
-        let boxes: Vec<[u32; 4]> = candidates.iter().map(|m| m.bbox).collect();
-        let scores: Vec<f32> = candidates.iter().map(|m| m.score).collect();
-        let keep = nms(&boxes, &scores, opts.box_nms_thresh);
-        let mut slots: Vec<Option<Mask>> = candidates.into_iter().map(Some).collect();
-        Ok(keep
-            .into_iter()
-            .filter_map(|i| slots[i].take())
-            .filter(|m| m.area >= opts.min_mask_region_area as usize)
-            .collect())
+        Ok(finish(candidates, opts))
     }
 
     /// The encoder input and the scale from original pixels to the 1024 frame (x, y).
@@ -233,6 +296,65 @@ impl SamModel {
                 (FRAME as f32 / image.width as f32, FRAME as f32 / image.height as f32, data)
             }
         }
+    }
+}
+
+/// Keeps a mask candidate that passes the IoU and stability filters.
+fn consider(logits: &[f32], iou: f32, w: u32, h: u32, opts: &SamOptions, out: &mut Vec<Mask>) {
+    if iou <= opts.pred_iou_thresh || stability_score(logits, opts.stability_score_offset) < opts.stability_score_thresh
+    {
+        return;
+    }
+    let mask = Mask::from_logits(logits, w, h, iou);
+    if mask.area > 0 {
+        out.push(mask);
+    }
+}
+
+/// Box NMS by predicted IoU, then the minimum area.
+fn finish(candidates: Vec<Mask>, opts: &SamOptions) -> Vec<Mask> {
+    let boxes: Vec<[u32; 4]> = candidates.iter().map(|m| m.bbox).collect();
+    let scores: Vec<f32> = candidates.iter().map(|m| m.score).collect();
+    let keep = nms(&boxes, &scores, opts.box_nms_thresh);
+    let mut slots: Vec<Option<Mask>> = candidates.into_iter().map(Some).collect();
+    keep.into_iter().filter_map(|i| slots[i].take()).filter(|m| m.area >= opts.min_mask_region_area as usize).collect()
+}
+
+/// Bilinear resampling of a `sw` x `sh` grid to `dw` x `dh` (align_corners false, edges
+/// clamped), as torch's interpolate that SAM uses to upscale its low-resolution logits.
+pub struct Upsampler {
+    src: (usize, usize),
+    xs: Vec<(usize, usize, f32)>,
+    ys: Vec<(usize, usize, f32)>,
+}
+
+impl Upsampler {
+    pub fn new(sw: usize, sh: usize, dw: usize, dh: usize) -> Upsampler {
+        let taps = |s: usize, d: usize| -> Vec<(usize, usize, f32)> {
+            (0..d)
+                .map(|i| {
+                    let pos = ((i as f64 + 0.5) * s as f64 / d as f64 - 0.5).max(0.0);
+                    let i0 = (pos.floor() as usize).min(s - 1);
+                    let i1 = (i0 + 1).min(s - 1);
+                    (i0, i1, (pos - i0 as f64) as f32)
+                })
+                .collect()
+        };
+        Upsampler { src: (sw, sh), xs: taps(sw, dw), ys: taps(sh, dh) }
+    }
+
+    pub fn apply(&self, src: &[f32]) -> Vec<f32> {
+        let sw = self.src.0;
+        let mut out = Vec::with_capacity(self.xs.len() * self.ys.len());
+        for &(y0, y1, fy) in &self.ys {
+            let (r0, r1) = (&src[y0 * sw..(y0 + 1) * sw], &src[y1 * sw..(y1 + 1) * sw]);
+            for &(x0, x1, fx) in &self.xs {
+                let top = r0[x0] + (r0[x1] - r0[x0]) * fx;
+                let bottom = r1[x0] + (r1[x1] - r1[x0]) * fx;
+                out.push(top + (bottom - top) * fy);
+            }
+        }
+        out
     }
 }
 
@@ -448,6 +570,17 @@ mod tests {
         assert_eq!(nms(&boxes, &scores, 0.7), vec![3, 1, 2]);
         assert_eq!(nms(&boxes, &scores, 0.3), vec![3, 2]);
         assert_eq!(nms(&boxes, &scores, 1.0), vec![3, 1, 0, 2]);
+    }
+
+    #[test]
+    fn upsampling_matches_torch_bilinear_without_aligned_corners() {
+        // 2x1 -> 4x1: positions -0.25 (clamped), 0.25, 0.75, 1.25 (clamped)
+        let up = Upsampler::new(2, 1, 4, 1);
+        assert_eq!(up.apply(&[0.0, 4.0]), vec![0.0, 1.0, 3.0, 4.0]);
+        let same = Upsampler::new(3, 2, 3, 2);
+        assert_eq!(same.apply(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]), vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        // 4 -> 2 picks the midpoints of pairs
+        assert_eq!(Upsampler::new(4, 1, 2, 1).apply(&[0.0, 2.0, 4.0, 6.0]), vec![1.0, 5.0]);
     }
 
     #[test]
