@@ -36,22 +36,27 @@ fn source_tree_library() -> PathBuf {
 
 /// The library file to load, or an error saying where iceg looked and how to install it.
 pub fn library_path() -> Result<PathBuf> {
-    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH").filter(|p| !p.is_empty()) {
+    let mut candidates = Vec::new();
+    if let Some(dir) = std::env::current_exe().ok().and_then(|e| e.parent().map(Path::to_path_buf)) {
+        candidates.push(dir.join(LIB_NAME));
+    }
+    candidates.push(source_tree_library());
+    find_library(std::env::var_os("ORT_DYLIB_PATH"), &candidates)
+}
+
+/// `from_env` if set (it must exist), else the first existing candidate.
+fn find_library(from_env: Option<std::ffi::OsString>, candidates: &[PathBuf]) -> Result<PathBuf> {
+    if let Some(p) = from_env.filter(|p| !p.is_empty()) {
         let p = PathBuf::from(p);
         if !p.is_file() {
             bail!("ORT_DYLIB_PATH is {} but no such file exists; {}", p.display(), install_hint());
         }
         return Ok(p);
     }
-    let mut tried = Vec::new();
-    if let Some(dir) = std::env::current_exe().ok().and_then(|e| e.parent().map(Path::to_path_buf)) {
-        tried.push(dir.join(LIB_NAME));
-    }
-    tried.push(source_tree_library());
-    if let Some(found) = tried.iter().find(|p| p.is_file()) {
+    if let Some(found) = candidates.iter().find(|p| p.is_file()) {
         return Ok(found.clone());
     }
-    let list: Vec<String> = tried.iter().map(|p| p.display().to_string()).collect();
+    let list: Vec<String> = candidates.iter().map(|p| p.display().to_string()).collect();
     bail!(
         "the ONNX backends need onnxruntime {ORT_VERSION}, which was not found (ORT_DYLIB_PATH is unset; looked at {}); {}",
         list.join(", "),
@@ -268,5 +273,35 @@ impl OnnxModel {
             out.push(Output { name: name.to_string(), shape, data: data.to_vec() });
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_missing_library_is_an_error_with_the_install_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let nowhere = dir.path().join("libonnxruntime.so.1.32.0");
+        let e = find_library(None, std::slice::from_ref(&nowhere)).unwrap_err().to_string();
+        assert!(e.contains(&nowhere.display().to_string()), "{e}");
+        assert!(e.contains("pip install --no-deps --target DIR onnxruntime==1.32.0"), "{e}");
+        let e = find_library(Some(nowhere.clone().into()), &[]).unwrap_err().to_string();
+        assert!(e.contains("ORT_DYLIB_PATH is") && e.contains("pip install"), "{e}");
+        std::fs::write(&nowhere, b"").unwrap();
+        assert_eq!(find_library(None, std::slice::from_ref(&nowhere)).unwrap(), nowhere);
+        assert_eq!(find_library(Some("".into()), std::slice::from_ref(&nowhere)).unwrap(), nowhere);
+    }
+
+    #[test]
+    fn ports_match_dynamic_dimensions_either_way() {
+        let model = Port::new("x", Dtype::F32, &[1, -1, 64]);
+        assert!(model.satisfies(&Port::new("x", Dtype::F32, &[1, 5, 64])));
+        assert!(model.satisfies(&Port::new("x", Dtype::F32, &[-1, -1, -1])));
+        assert!(!model.satisfies(&Port::new("x", Dtype::F32, &[1, 5, 32])));
+        assert!(!model.satisfies(&Port::new("x", Dtype::I32, &[1, 5, 64])));
+        assert!(!model.satisfies(&Port::new("y", Dtype::F32, &[1, 5, 64])));
+        assert_eq!(model.to_string(), "x float32 [1,?,64]");
     }
 }
