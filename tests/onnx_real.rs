@@ -48,6 +48,7 @@ fn vgg16_hed_onnx_runs_on_a_lego_view() {
         assert!(o.data.iter().all(|v| v.is_finite() && *v >= 0.0), "{}: a negative or non-finite value", o.name);
         let nonzero = o.data.iter().filter(|&&v| v > 0.0).count() as f64 / o.data.len() as f64;
         let max = o.data.iter().fold(0.0f32, |a, &b| a.max(b));
+        eprintln!("{}: {:.1}% non-zero, max {max:.1}", o.name, 100.0 * nonzero);
         assert!(nonzero > 0.05 && nonzero < 0.95 && max > 1.0, "{}: {nonzero:.3} non-zero, max {max}", o.name);
     }
     // Flat white background gives near-constant relu3_1 responses; the textured object does
@@ -65,5 +66,6 @@ fn vgg16_hed_onnx_runs_on_a_lego_view() {
         total
     };
     let (object, background) = (variance(28, 28), variance(4, 4));
+    eprintln!("relu3_1 spatial variance: object {object:.1}, background {background:.1}");
     assert!(object > 10.0 * background, "relu3_1 spatial variance: object {object}, background {background}");
 }
