@@ -9,6 +9,8 @@ version=1.32.0
 dir=target/onnxruntime
 lib="$dir/onnxruntime/capi/libonnxruntime.so.$version"
 if [ ! -f "$lib" ]; then
+    python3 -m pip --version >/dev/null 2>&1 ||
+        { echo "test-deps.sh needs python3 with pip (Debian: sudo apt-get install python3-pip)" >&2; exit 1; }
     python3 -m pip install --quiet --disable-pip-version-check --no-deps --target "$dir" \
         "onnxruntime==$version" ||
         python3 -m pip install --quiet --disable-pip-version-check --no-deps --break-system-packages \

@@ -204,3 +204,10 @@ fn bad_options_and_images_are_errors() {
     let e = sam.segment(&empty, "blank", &SamOptions::default()).unwrap_err().to_string();
     assert!(e.contains("blank"), "{e}");
 }
+
+#[test]
+fn models_can_move_to_worker_threads() {
+    fn send<T: Send>() {}
+    send::<SamModel>();
+    send::<iceg_nodes::vision::dino::DinoModel>();
+}
