@@ -2,5 +2,11 @@
 //! and dense descriptors (built-in and DINO through ONNX).
 
 pub mod dino;
+pub mod lab;
 pub mod onnx;
 pub mod sam;
+pub mod segment;
+pub mod segment_eval;
+pub mod segment_graph;
+pub mod segment_merge;
+pub mod segment_smooth;
