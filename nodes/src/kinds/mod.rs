@@ -7,6 +7,7 @@ pub mod load_views;
 pub mod orbit_views;
 pub mod render_views;
 pub mod resize;
+pub mod sam_segment;
 pub mod sample_views;
 pub mod save_image;
 pub mod save_images;

@@ -10,3 +10,5 @@ pub mod segment_eval;
 pub mod segment_graph;
 pub mod segment_merge;
 pub mod segment_smooth;
+pub mod hed;
+pub mod vgg;
