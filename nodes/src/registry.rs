@@ -20,6 +20,7 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::save_splat::SaveSplat>::shared(),
         Kind::<kinds::train::Train>::shared(),
         Kind::<kinds::sam_segment::SamSegment>::shared(),
+        Kind::<kinds::dino_embed::DinoEmbed>::shared(),
     ]
 }
 

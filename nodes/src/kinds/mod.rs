@@ -1,5 +1,6 @@
 //! One file per node kind.
 
+pub mod dino_embed;
 pub mod hsv_recolor;
 pub mod load_image;
 pub mod load_splat;

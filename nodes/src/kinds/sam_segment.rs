@@ -79,7 +79,7 @@ fn default_name() -> String {
     "style".into()
 }
 fn default_hed_resolution() -> u32 {
-    256
+    160
 }
 fn default_points() -> u32 {
     32
@@ -175,7 +175,10 @@ part ids run in decreasing area; a flat image gives a single part.";
             return Err(("stability_score_offset".into(), "stability_score_offset must be finite".into()));
         }
         if !(32..=2048).contains(&p.hed_resolution) {
-            return Err(("hed_resolution".into(), format!("hed_resolution {} is out of range 32..=2048", p.hed_resolution)));
+            return Err((
+                "hed_resolution".into(),
+                format!("hed_resolution {} is out of range 32..=2048", p.hed_resolution),
+            ));
         }
         Ok(())
     }
@@ -265,7 +268,10 @@ mod tests {
     fn segments_views_by_name_and_an_image_as_style() {
         let (img, truth) = synthetic_scene(80, 60, 3, true);
         let mut inputs = Inputs::default();
-        inputs.insert("views", Arc::new(Artifact::ViewSet(vec![view("a", Some(img.clone())), view("b", Some(img.clone()))])));
+        inputs.insert(
+            "views",
+            Arc::new(Artifact::ViewSet(vec![view("a", Some(img.clone())), view("b", Some(img.clone()))])),
+        );
         let p = params(serde_json::json!({"parts": 3})).unwrap();
         let maps = run(&p, inputs).unwrap();
         assert_eq!(maps.iter().map(|m| m.name.as_str()).collect::<Vec<_>>(), ["a", "b"]);

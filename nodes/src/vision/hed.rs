@@ -12,7 +12,8 @@ use super::vgg::{Tensor, Vgg16, read_f32};
 use crate::artifact::Image;
 use crate::imaging::resample::resize;
 
-const SIDES: [(&str, usize); 5] = [("relu1_2", 64), ("relu2_2", 128), ("relu3_3", 256), ("relu4_3", 512), ("relu5_3", 512)];
+const SIDES: [(&str, usize); 5] =
+    [("relu1_2", 64), ("relu2_2", 128), ("relu3_3", 256), ("relu4_3", 512), ("relu5_3", 512)];
 
 pub struct Hed {
     pub vgg: Vgg16,
@@ -44,7 +45,8 @@ impl Hed {
         let (w, h) = (img.width, img.height);
         let scale = (max_side as f32 / w.max(h) as f32).min(1.0);
         let (rw, rh) = (((w as f32 * scale).round() as u32).max(16), ((h as f32 * scale).round() as u32).max(16));
-        let small = if (rw, rh) == (w, h) { img.clone() } else { resize(img, rw, rh, image::imageops::FilterType::Triangle)? };
+        let small =
+            if (rw, rh) == (w, h) { img.clone() } else { resize(img, rw, rh, image::imageops::FilterType::Triangle)? };
         let acts = self.vgg.forward(&Vgg16::preprocess(&small), "relu5_3")?;
         let (rw, rh) = (rw as usize, rh as usize);
         let mut fused = vec![self.fuse.1; rw * rh];

@@ -92,7 +92,8 @@ pub fn to_lab(img: &Image, name: &str) -> Result<LabImage> {
         let [pl, pa, pb] = srgb_to_lab(rgb_of(img, i));
         (l[i], a[i], b[i]) = (pl, pa, pb);
     }
-    let foreground = matches!(img.channels, 2 | 4).then(|| (0..n).map(|i| alpha_of(img, i).unwrap_or(1.0) >= 0.5).collect());
+    let foreground =
+        matches!(img.channels, 2 | 4).then(|| (0..n).map(|i| alpha_of(img, i).unwrap_or(1.0) >= 0.5).collect());
     Ok(LabImage { width: img.width as usize, height: img.height as usize, l, a, b, foreground })
 }
 

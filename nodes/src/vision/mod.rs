@@ -2,6 +2,9 @@
 //! and dense descriptors (built-in and DINO through ONNX).
 
 pub mod dino;
+pub mod embed;
+pub mod embed_eval;
+pub mod hed;
 pub mod lab;
 pub mod onnx;
 pub mod sam;
@@ -10,5 +13,4 @@ pub mod segment_eval;
 pub mod segment_graph;
 pub mod segment_merge;
 pub mod segment_smooth;
-pub mod hed;
 pub mod vgg;

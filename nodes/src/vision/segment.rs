@@ -85,6 +85,8 @@ pub fn segment(img: &Image, name: &str, opts: &SegmentOptions, edges: Option<&[f
         for c in 0..3 {
             reg.sum[c] += p[c] as f64;
         }
+        reg.pos[0] += (i % lab.width) as f64;
+        reg.pos[1] += (i / lab.width) as f64;
     }
     let (w, h) = (lab.width, lab.height);
     let mut boundaries: BTreeMap<(u32, u32), Boundary> = BTreeMap::new();
@@ -112,7 +114,8 @@ pub fn segment(img: &Image, name: &str, opts: &SegmentOptions, edges: Option<&[f
             }
         }
     }
-    let into = merge_regions(regions, boundaries, opts.parts as usize);
+    let diagonal = ((w * w + h * h) as f64).sqrt();
+    let into = merge_regions(regions, boundaries, opts.parts as usize, diagonal);
 
     // Final parts by decreasing area, ties by first pixel.
     let mut area: BTreeMap<u32, (f64, usize)> = BTreeMap::new();

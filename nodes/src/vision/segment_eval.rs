@@ -110,3 +110,93 @@ pub fn synthetic_scene(width: u32, height: u32, shapes: usize, alpha: bool) -> (
     }
     (img, truth)
 }
+
+/// Renders `gaussians` from each camera as an RGBA image (A = coverage) together with its
+/// ground-truth part map: per-Gaussian one-hot labels rendered through the rasteriser's
+/// feature channels. A pixel gets the dominant label when the object covers it (alpha >=
+/// 0.5) and that label holds at least half of the coverage; other pixels are NO_LABEL.
+pub fn render_labelled_views(
+    gaussians: &crate::splat::Gaussians,
+    labels: &[u32],
+    count: u32,
+    cameras: &[crate::camera::Camera],
+) -> Result<Vec<(Image, LabelMap)>> {
+    use crate::raster::{CpuRasterizer, Rasterizer, RenderSettings};
+    ensure!(labels.len() == gaussians.len(), "{} labels for {} Gaussians", labels.len(), gaussians.len());
+    let k = count as usize;
+    let mut onehot = vec![0.0f32; labels.len() * k];
+    for (g, &l) in labels.iter().enumerate() {
+        if l != NO_LABEL {
+            ensure!(l < count, "label {l} of Gaussian {g} is not below {count}");
+            onehot[g * k + l as usize] = 1.0;
+        }
+    }
+    let mut out = Vec::with_capacity(cameras.len());
+    for (v, cam) in cameras.iter().enumerate() {
+        let (r, _) = CpuRasterizer.forward(gaussians, cam, &RenderSettings::default(), Some((&onehot, k)));
+        let feats = r.features.as_ref().expect("features were rendered");
+        let n = (r.width * r.height) as usize;
+        let mut img = Image::new(r.width, r.height, 4);
+        let mut truth = LabelMap::new(format!("view_{v}"), r.width, r.height, count);
+        for i in 0..n {
+            let a = r.alpha[i];
+            for c in 0..3 {
+                // Un-premultiply: the render is composited over black.
+                img.data[i * 4 + c] = if a > 1e-4 { (r.color[i * 3 + c] / a).clamp(0.0, 1.0) } else { 0.0 };
+            }
+            img.data[i * 4 + 3] = a.clamp(0.0, 1.0);
+            let f = &feats[i * k..(i + 1) * k];
+            let (best, &val) = f.iter().enumerate().max_by(|x, y| x.1.total_cmp(y.1)).expect("count >= 1");
+            if a >= 0.5 && val >= 0.5 * a {
+                truth.data[i] = best as u32;
+            }
+        }
+        out.push((img, truth));
+    }
+    Ok(out)
+}
+
+/// Per-point part labels from a point-cloud annotation JSON as the fruit_drops sample
+/// ships it (`dataset.samples[0].labels["ground-truth"].attributes.point_annotations`, one
+/// number per Gaussian).
+pub fn read_point_labels(path: &std::path::Path) -> Result<Vec<u32>> {
+    use anyhow::Context;
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let json: serde_json::Value =
+        serde_json::from_slice(&bytes).with_context(|| format!("{} is not JSON", path.display()))?;
+    json["dataset"]["samples"][0]["labels"]["ground-truth"]["attributes"]["point_annotations"]
+        .as_array()
+        .with_context(|| format!("{}: no dataset.samples[0] ground-truth point_annotations", path.display()))?
+        .iter()
+        .map(|v| {
+            v.as_f64()
+                .filter(|f| *f >= 0.0 && f.fract() == 0.0 && *f < u32::MAX as f64)
+                .map(|f| f as u32)
+                .with_context(|| format!("{}: label {v} is not a non-negative integer", path.display()))
+        })
+        .collect()
+}
+
+/// Cameras that frame a flat object lying in the xy plane from its +z side: `count`
+/// views spread over azimuths -30..30 degrees (about y) and elevations -15..15 degrees,
+/// all with +y up, as the segmentation benchmark and real-data test use for fruit_drops.
+pub fn front_cameras(
+    gaussians: &crate::splat::Gaussians,
+    count: usize,
+    size: u32,
+) -> Result<Vec<crate::camera::Camera>> {
+    use crate::camera::orbit::{Bounds, fit_distance};
+    use anyhow::Context;
+    let b = Bounds::from_points_trimmed(&gaussians.means, 0.01).context("splat has no finite points")?;
+    let fov = 0.8;
+    let (c, d) = (b.center(), fit_distance(b.radius(), size, size, fov) * 0.8);
+    (0..count)
+        .map(|i| {
+            let t = if count > 1 { i as f64 / (count - 1) as f64 } else { 0.5 };
+            let az = (-30.0 + 60.0 * t).to_radians();
+            let el = (15.0 * (std::f64::consts::PI * 2.0 * t).sin()).to_radians();
+            let eye = [c[0] + d * az.sin() * el.cos(), c[1] + d * el.sin(), c[2] + d * az.cos() * el.cos()];
+            crate::camera::Camera::look_at(eye, c, [0.0, 1.0, 0.0], size, size, fov)
+        })
+        .collect()
+}

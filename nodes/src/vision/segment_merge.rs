@@ -22,11 +22,16 @@ const EDGE_FLOOR: f32 = 0.15;
 pub struct Region {
     pub size: f64,
     pub sum: [f64; 3],
+    /// Sum of pixel coordinates (x, y), for the centroid.
+    pub pos: [f64; 2],
 }
 
 impl Region {
     pub fn mean(&self) -> [f64; 3] {
         self.sum.map(|s| s / self.size.max(1.0))
+    }
+    pub fn centroid(&self) -> [f64; 2] {
+        self.pos.map(|s| s / self.size.max(1.0))
     }
 }
 
@@ -51,7 +56,12 @@ fn cost(a: &Region, b: &Region, bd: &Boundary) -> f64 {
 /// Merges regions until at most `target` remain (and no touching pair is closer than
 /// [`SAME_COLOUR_DE`]). Returns for each input region the index of the region it ended in
 /// (a surviving input index). Deterministic: ties are broken by region ids.
-pub fn merge_regions(mut regions: Vec<Region>, mut edges: BTreeMap<(u32, u32), Boundary>, target: usize) -> Vec<u32> {
+pub fn merge_regions(
+    mut regions: Vec<Region>,
+    mut edges: BTreeMap<(u32, u32), Boundary>,
+    target: usize,
+    diagonal: f64,
+) -> Vec<u32> {
     let n = regions.len();
     let mut into: Vec<u32> = (0..n as u32).collect();
     let mut alive = n;
@@ -67,7 +77,7 @@ pub fn merge_regions(mut regions: Vec<Region>, mut edges: BTreeMap<(u32, u32), B
         let (a, b) = match best {
             Some(((_, d2), pair)) if alive > target || d2 < same2 => pair,
             Some(_) => break,
-            None if alive > target => match nearest_unconnected(&regions, &into) {
+            None if alive > target => match nearest_unconnected(&regions, &into, diagonal) {
                 Some(pair) => pair,
                 None => break,
             },
@@ -81,6 +91,8 @@ pub fn merge_regions(mut regions: Vec<Region>, mut edges: BTreeMap<(u32, u32), B
         for c in 0..3 {
             k.sum[c] += g.sum[c];
         }
+        k.pos[0] += g.pos[0];
+        k.pos[1] += g.pos[1];
         regions[gone as usize] = Region::default();
         for t in into.iter_mut() {
             if *t == gone {
@@ -105,18 +117,25 @@ pub fn merge_regions(mut regions: Vec<Region>, mut edges: BTreeMap<(u32, u32), B
     into
 }
 
-/// When the silhouette falls apart into pieces that touch no other region: the smallest
-/// live region and the live region nearest to it in colour.
-fn nearest_unconnected(regions: &[Region], into: &[u32]) -> Option<(u32, u32)> {
-    let live: Vec<u32> = (0..regions.len() as u32).filter(|&r| into[r as usize] == r && regions[r as usize].size > 0.0).collect();
-    let small = *live.iter().min_by(|&&x, &&y| regions[x as usize].size.total_cmp(&regions[y as usize].size).then(x.cmp(&y)))?;
-    let other = live
-        .iter()
-        .copied()
-        .filter(|&r| r != small)
-        .min_by(|&x, &y| {
-            let (dx, dy) = (colour_dist2(&regions[small as usize], &regions[x as usize]), colour_dist2(&regions[small as usize], &regions[y as usize]));
-            dx.total_cmp(&dy).then(x.cmp(&y))
-        })?;
-    Some((small.min(other), small.max(other)))
+/// When the silhouette falls apart into pieces that touch no other region (letters of a
+/// word, scattered objects): the live pair of lowest Ward-weighted distance in colour and
+/// place, the place term counting a centroid gap of the image diagonal as dE 100, so
+/// nearby pieces of one colour join first.
+fn nearest_unconnected(regions: &[Region], into: &[u32], diagonal: f64) -> Option<(u32, u32)> {
+    let live: Vec<u32> =
+        (0..regions.len() as u32).filter(|&r| into[r as usize] == r && regions[r as usize].size > 0.0).collect();
+    let mut best: Option<(f64, (u32, u32))> = None;
+    for (i, &a) in live.iter().enumerate() {
+        for &b in &live[i + 1..] {
+            let (ra, rb) = (&regions[a as usize], &regions[b as usize]);
+            let (ca, cb) = (ra.centroid(), rb.centroid());
+            let place = ((ca[0] - cb[0]).powi(2) + (ca[1] - cb[1]).powi(2)) / (diagonal * diagonal) * 1e4;
+            let h = ra.size * rb.size / (ra.size + rb.size);
+            let c = (colour_dist2(ra, rb) + place) * h.powf(SIZE_EXPONENT as f64);
+            if best.is_none_or(|(bc, _)| c < bc) {
+                best = Some((c, (a, b)));
+            }
+        }
+    }
+    best.map(|(_, p)| p)
 }

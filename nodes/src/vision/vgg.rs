@@ -88,7 +88,12 @@ pub struct Vgg16 {
 /// Reads a named f32 tensor of the expected shape from a safetensors file.
 pub fn read_f32(st: &safetensors::SafeTensors, file: &Path, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
     let t = st.tensor(name).map_err(|e| anyhow::anyhow!("{}: no tensor '{name}' ({e})", file.display()))?;
-    ensure!(t.dtype() == safetensors::Dtype::F32, "{}: tensor '{name}' is {:?}, expected F32", file.display(), t.dtype());
+    ensure!(
+        t.dtype() == safetensors::Dtype::F32,
+        "{}: tensor '{name}' is {:?}, expected F32",
+        file.display(),
+        t.dtype()
+    );
     ensure!(t.shape() == shape, "{}: tensor '{name}' has shape {:?}, expected {shape:?}", file.display(), t.shape());
     Ok(t.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
 }
@@ -160,7 +165,8 @@ pub fn conv3x3_relu(x: &Tensor, conv: &Conv3x3) -> Tensor {
     let (h, w, cin, cout) = (x.height, x.width, x.channels, conv.outputs);
     let k = cin * 9;
     let rows_per_block = (BLOCK_PIXELS / w.max(1)).max(1);
-    let blocks: Vec<(usize, usize)> = (0..h).step_by(rows_per_block).map(|y0| (y0, (y0 + rows_per_block).min(h))).collect();
+    let blocks: Vec<(usize, usize)> =
+        (0..h).step_by(rows_per_block).map(|y0| (y0, (y0 + rows_per_block).min(h))).collect();
     // Each block computes its [cout, rows*w] slab; slabs are then scattered into CHW.
     let slabs: Vec<Vec<f32>> = blocks
         .par_iter()
