@@ -63,3 +63,35 @@ fn builtin_descriptors_match_fruit_drops_parts_across_views() {
 const MIOU_FLOOR: f64 = 0.33;
 /// Measured 210/240 = 0.875 with ground-truth part maps as labels.
 const MATCH_FLOOR: f64 = 0.8;
+
+#[test]
+#[ignore = "needs ../shared/data and ../shared/models; run by .ci/run"]
+fn hed_edges_are_strong_on_fruit_drops_letter_outlines() {
+    let hed_path = data_dir().join("../models/vgg16_hed.safetensors");
+    let hed = iceg_nodes::vision::hed::Hed::load(&hed_path).unwrap();
+    let views = fruit_drops_views();
+    let (img, _) = &views[0];
+    let edges = hed.edges(img, 160).unwrap();
+    assert_eq!(edges.len(), img.pixel_count());
+    assert!(edges.iter().all(|e| (0.0..=1.0).contains(e)));
+    // Lightness steps (dark letters on the light plate) against flat areas.
+    let w = img.width as usize;
+    let lum = |i: usize| img.data[i * 4] + img.data[i * 4 + 1] + img.data[i * 4 + 2];
+    let (mut on, mut n_on, mut off, mut n_off) = (0.0, 0, 0.0, 0);
+    for y in 1..img.height as usize - 1 {
+        for x in 1..w - 1 {
+            let i = y * w + x;
+            if img.data[i * 4 + 3] < 0.5 {
+                continue;
+            }
+            let g = (lum(i + 1) - lum(i - 1)).abs() + (lum(i + w) - lum(i - w)).abs();
+            if g > 0.6 {
+                (on, n_on) = (on + edges[i], n_on + 1);
+            } else if g < 0.05 {
+                (off, n_off) = (off + edges[i], n_off + 1);
+            }
+        }
+    }
+    let (on, off) = (on / n_on as f32, off / n_off as f32);
+    assert!(n_on > 100 && on > 2.0 * off, "HED mean {on} on {n_on} outline pixels vs {off} on {n_off} flat ones");
+}
