@@ -1,9 +1,9 @@
 //! The built-in segmenter: parts of an image without any model download.
 //!
-//! 1. Lab planes and silhouette ([`super::lab`]); 2. bilateral smoothing
-//! ([`super::segment_smooth`]); 3. Felzenszwalb-Huttenlocher graph segmentation
-//! ([`super::segment_graph`]); 4. greedy region merging down to `parts`
-//! ([`super::segment_merge`]), with boundary strength from HED edges when given.
+//! Steps: Lab planes and silhouette ([`super::lab`]), bilateral smoothing
+//! ([`super::segment_smooth`]), Felzenszwalb-Huttenlocher graph segmentation
+//! ([`super::segment_graph`]), greedy region merging down to `parts`
+//! ([`super::segment_merge`]) with boundary strength from HED edges when given.
 //!
 //! Output rules (what downstream nodes can rely on):
 //! - Pixels outside the silhouette (alpha < 0.5 in an RGBA or grey+alpha image) get
@@ -67,7 +67,7 @@ pub fn segment(img: &Image, name: &str, opts: &SegmentOptions, edges: Option<&[f
     let mut region_of = vec![u32::MAX; n];
     let mut root_region: BTreeMap<u32, u32> = BTreeMap::new();
     let mut regions: Vec<Region> = Vec::new();
-    for i in 0..n {
+    for (i, region) in region_of.iter_mut().enumerate() {
         if !lab.is_foreground(i) {
             continue;
         }
@@ -77,13 +77,12 @@ pub fn segment(img: &Image, name: &str, opts: &SegmentOptions, edges: Option<&[f
         if r as usize == regions.len() {
             regions.push(Region::default());
         }
-        region_of[i] = r;
+        *region = r;
         let reg = &mut regions[r as usize];
         reg.size += 1.0;
         // Means of the unsmoothed colours: smoothing is for finding edges only.
-        let p = lab.lab(i);
-        for c in 0..3 {
-            reg.sum[c] += p[c] as f64;
+        for (sum, v) in reg.sum.iter_mut().zip(lab.lab(i)) {
+            *sum += v as f64;
         }
         reg.pos[0] += (i % lab.width) as f64;
         reg.pos[1] += (i / lab.width) as f64;
@@ -119,8 +118,7 @@ pub fn segment(img: &Image, name: &str, opts: &SegmentOptions, edges: Option<&[f
 
     // Final parts by decreasing area, ties by first pixel.
     let mut area: BTreeMap<u32, (f64, usize)> = BTreeMap::new();
-    for i in 0..n {
-        let r = region_of[i];
+    for (i, &r) in region_of.iter().enumerate() {
         if r != u32::MAX {
             let e = area.entry(into[r as usize]).or_insert((0.0, i));
             e.0 += 1.0;
@@ -133,9 +131,8 @@ pub fn segment(img: &Image, name: &str, opts: &SegmentOptions, edges: Option<&[f
         part_of.insert(*r, id as u32);
     }
     let mut map = LabelMap::new(name, img.width, img.height, order.len() as u32);
-    for i in 0..n {
-        let r = region_of[i];
-        map.data[i] = if r == u32::MAX { NO_LABEL } else { part_of[&into[r as usize]] };
+    for (d, &r) in map.data.iter_mut().zip(&region_of) {
+        *d = if r == u32::MAX { NO_LABEL } else { part_of[&into[r as usize]] };
     }
     Ok(map)
 }

@@ -97,8 +97,8 @@ pub fn synthetic_scene(width: u32, height: u32, shapes: usize, alpha: bool) -> (
             let noise = (hash as f32 / 255.0 - 0.5) * 0.08 + 0.04 * ((x + 2 * y) as f32 * 0.7).sin();
             let i = (y * width + x) as usize;
             let base = COLOURS[part];
-            for k in 0..3 {
-                img.data[i * c + k] = (base[k] + noise).clamp(0.0, 1.0);
+            for (px, b) in img.data[i * c..i * c + 3].iter_mut().zip(base) {
+                *px = (b + noise).clamp(0.0, 1.0);
             }
             if alpha {
                 img.data[i * c + 3] = if part == 0 { 0.0 } else { 1.0 };
