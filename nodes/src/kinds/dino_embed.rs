@@ -60,12 +60,12 @@ fn default_resolution() -> u32 {
 
 pub struct DinoEmbed;
 
-/// The label map for image `name`, when labels are linked: matched by name.
-fn labels_for<'a>(labels: Option<&'a Vec<LabelMap>>, name: &str) -> Result<Option<&'a LabelMap>> {
+/// The label map for image `name`, when labels are linked. Views' maps are matched by
+/// name; a single linked `image` takes a single map whatever its name (the style image's
+/// map is named by its segment node's `name` param, which need not agree with this one's).
+fn labels_for<'a>(labels: Option<&'a Vec<LabelMap>>, name: &str, single_image: bool) -> Result<Option<&'a LabelMap>> {
     let Some(maps) = labels else { return Ok(None) };
-    // A single image with a single map: take it whatever its name (the style image's map
-    // may be named after its node); otherwise names must match.
-    if maps.len() == 1 && (maps[0].name == name || name == "style") {
+    if single_image && maps.len() == 1 {
         return Ok(Some(&maps[0]));
     }
     maps.iter().find(|m| m.name == name).map(Some).with_context(|| {
@@ -126,7 +126,7 @@ with `labels` each part's place, size and elongation in the silhouette, plus VGG
                 let vgg = p.vgg.as_ref().map(|v| Vgg16::load(&v.0)).transpose()?;
                 let opts = EmbedOptions { stride: p.stride };
                 for (k, (name, img)) in images.iter().enumerate() {
-                    let l = labels_for(labels, name)?;
+                    let l = labels_for(labels, name, inputs.raw("image").is_some())?;
                     maps.push(embed(img, name, l, vgg.as_ref(), &opts)?);
                     ctx.progress.step(k as u64 + 1, name);
                 }
