@@ -1,5 +1,6 @@
 //! One file per node kind.
 
+pub mod dino_embed;
 pub mod hsv_recolor;
 pub mod load_image;
 pub mod load_splat;
@@ -7,6 +8,7 @@ pub mod load_views;
 pub mod orbit_views;
 pub mod render_views;
 pub mod resize;
+pub mod sam_segment;
 pub mod sample_views;
 pub mod save_image;
 pub mod save_images;
