@@ -19,6 +19,10 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::load_splat::LoadSplat>::shared(),
         Kind::<kinds::save_splat::SaveSplat>::shared(),
         Kind::<kinds::train::Train>::shared(),
+        Kind::<kinds::view_sampler::ViewSampler>::shared(),
+        Kind::<kinds::demo_scene::DemoScene>::shared(),
+        Kind::<kinds::metrics::Metrics>::shared(),
+        Kind::<kinds::exporter::Exporter>::shared(),
     ]
 }
 

@@ -1,9 +1,12 @@
 //! One file per node kind.
 
+pub mod demo_scene;
+pub mod exporter;
 pub mod hsv_recolor;
 pub mod load_image;
 pub mod load_splat;
 pub mod load_views;
+pub mod metrics;
 pub mod orbit_views;
 pub mod render_views;
 pub mod resize;
@@ -12,3 +15,4 @@ pub mod save_image;
 pub mod save_images;
 pub mod save_splat;
 pub mod train;
+pub mod view_sampler;

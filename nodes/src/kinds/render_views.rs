@@ -54,6 +54,26 @@ pub fn render_view(g: &Gaussians, view: &View, settings: &RenderSettings) -> Res
     Ok(Image { width: r.width, height: r.height, channels: 3, data: r.color })
 }
 
+/// Renders one view to a straight-alpha RGBA image: A = the rasteriser's alpha (coverage),
+/// RGB = the colour un-premultiplied (so compositing over any background reproduces the render
+/// over it), clamped to 0..1; where nothing covers the pixel, RGB = `background`.
+pub fn render_view_rgba(g: &Gaussians, view: &View, settings: &RenderSettings) -> Result<Image> {
+    check_camera(&view.name, &view.camera)?;
+    let black = RenderSettings { background: [0.0; 3], ..settings.clone() };
+    let (r, _) = CpuRasterizer.forward(g, &view.camera, &black, None);
+    let bg = settings.background.map(|v| v as f32);
+    let mut data = Vec::with_capacity(r.alpha.len() * 4);
+    for (c, &a) in r.color.chunks_exact(3).zip(&r.alpha) {
+        if a > 1e-4 {
+            data.extend(c.iter().map(|v| (v / a).clamp(0.0, 1.0)));
+        } else {
+            data.extend(bg);
+        }
+        data.push(a.clamp(0.0, 1.0));
+    }
+    Ok(Image { width: r.width, height: r.height, channels: 4, data })
+}
+
 impl Node for RenderViews {
     type Params = RenderViewsParams;
     const NAME: &'static str = "render_views";

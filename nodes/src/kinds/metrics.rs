@@ -1,0 +1,81 @@
+use anyhow::Result;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::artifact::{ArtifactType, GaussianLabels, LabelMap, View};
+use crate::edit::metrics::{MetricsInput, compute, parse_assignment, pick_map};
+use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::splat::Gaussians;
+
+/// Params of `metrics`.
+#[derive(Serialize, Deserialize, JsonSchema, Clone, Debug)]
+#[serde(deny_unknown_fields)]
+pub struct MetricsParams {
+    /// Pixels around the edited area left out of `containment_psnr_db` (edges blend two parts).
+    #[schemars(range(max = 64))]
+    #[serde(default = "two")]
+    pub dilate: u32,
+}
+
+fn two() -> u32 {
+    2
+}
+
+pub struct Metrics;
+
+impl Node for Metrics {
+    type Params = MetricsParams;
+    const NAME: &'static str = "metrics";
+    const VERSION: u32 = 1;
+    const DOC: &'static str = "Measure an edit on held-out cameras: `containment_psnr_db` (unedited pixels of the \
+edited splat's renders against the original's), `region_iou` (edited area against the ground-truth parts, with \
+`truth`), `hue_error_deg` (edited pixels' hue against the target hue), `hue_spread_deg` (how much a part's mean \
+hue varies between views), `matched_correctly` of `parts` (with `truth`, `style_truth` and `style_labels`), and \
+`seconds` (per-node times; an empty object, the engine owns the clock). Definitions: nodes/src/edit/metrics.rs.";
+
+    fn inputs() -> Vec<Port> {
+        vec![
+            Port::required("original", ArtifactType::Splat, "the splat before the edit"),
+            Port::required("edited", ArtifactType::Splat, "the splat after it (same Gaussians)"),
+            Port::required("heldout", ArtifactType::ViewSet, "cameras nobody edited (view_sampler.heldout)"),
+            Port::required("gaussian_parts", ArtifactType::GaussianLabels, "lifted parts of the original's Gaussians"),
+            Port::required("assignment", ArtifactType::Json, "which parts were edited, to which hue"),
+            Port::optional("truth", ArtifactType::GaussianLabels, "ground-truth part of every Gaussian"),
+            Port::optional("style_truth", ArtifactType::Labels, "true parts of the style image (same ids as truth)"),
+            Port::optional("style_labels", ArtifactType::Labels, "the style image's segmentation the matcher used"),
+        ]
+    }
+    fn outputs() -> Vec<Port> {
+        vec![Port::output("metrics", ArtifactType::Json, "the numbers, keys as documented")]
+    }
+    fn run(p: &MetricsParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
+        let assignment = inputs.get::<serde_json::Value>("assignment")?;
+        let targets = parse_assignment(assignment)?;
+        if targets.is_empty() {
+            ctx.progress.log("the assignment edits no part (for every view): edited-area metrics are null");
+        }
+        let style_name = assignment.get("style").and_then(|s| s.as_str()).unwrap_or("style");
+        let style = match (inputs.opt::<Vec<LabelMap>>("style_truth")?, inputs.opt::<Vec<LabelMap>>("style_labels")?) {
+            (Some(t), Some(l)) => {
+                Some((pick_map(t, style_name, "style_truth")?, pick_map(l, style_name, "style_labels")?))
+            }
+            (None, None) => None,
+            _ => anyhow::bail!("link both `style_truth` and `style_labels`, or neither"),
+        };
+        let m = compute(&MetricsInput {
+            original: inputs.get::<Gaussians>("original")?,
+            edited: inputs.get::<Gaussians>("edited")?,
+            heldout: inputs.get::<Vec<View>>("heldout")?,
+            gaussian_parts: inputs.get::<GaussianLabels>("gaussian_parts")?,
+            targets: &targets,
+            truth: inputs.opt::<GaussianLabels>("truth")?,
+            style,
+            dilate: p.dilate,
+        })?;
+        // Per-node seconds belong to the engine, which times every node; this node hands on an
+        // empty object for it to fill (see the report).
+        let json = m.to_json(serde_json::json!({}));
+        ctx.progress.log(&serde_json::to_string(&json)?);
+        Ok(Outputs::new().with("metrics", json))
+    }
+}
