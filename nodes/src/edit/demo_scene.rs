@@ -5,7 +5,7 @@
 //! each Gaussian's part.
 //!
 //! The style image is a painting of a *different* object with the same kind of parts in the
-//! same arrangement (a bigger ball, a smaller turned box, a wider table), seen from a camera
+//! same arrangement (a bigger ball, a smaller box turned further, a wider, thicker table top), seen from a camera
 //! between the dataset's, each part in a clearly different saturated hue with mild texture.
 //! The scene itself is nearly grey, so the edit is plain to see. Parts correspond by place and
 //! size within the silhouette and by shape, which weight-free features can find.
@@ -74,9 +74,9 @@ struct Layout {
     ball_radius: f64,
 }
 
-const SCENE: Layout = Layout { table_half: [0.62, 0.40, 0.03], box_half: 0.15, box_turn_deg: 25.0, ball_radius: 0.16 };
+const SCENE: Layout = Layout { table_half: [0.62, 0.40, 0.03], box_half: 0.17, box_turn_deg: 25.0, ball_radius: 0.13 };
 const STYLE_OBJECT: Layout =
-    Layout { table_half: [0.70, 0.42, 0.04], box_half: 0.13, box_turn_deg: 50.0, ball_radius: 0.21 };
+    Layout { table_half: [0.70, 0.42, 0.04], box_half: 0.16, box_turn_deg: 35.0, ball_radius: 0.15 };
 
 const TABLE_HEIGHT: f64 = 0.72;
 const FLOOR_HALF: f64 = 1.0;

@@ -416,8 +416,8 @@ mod tests {
                 let rgb = [0, 1, 2].map(|c| (SH_C0 as f32) * g.sh[i * 3 + c] + 0.5);
                 let v = rgb_to_hsv(rgb)[2];
                 let new = hsv_to_rgb([hue_deg / 360.0, 0.6, v]);
-                for c in 0..3 {
-                    g.sh[i * 3 + c] = (new[c] - 0.5) / SH_C0 as f32;
+                for (dc, c) in g.sh[i * 3..i * 3 + 3].iter_mut().zip(new) {
+                    *dc = (c - 0.5) / SH_C0 as f32;
                 }
             }
         }

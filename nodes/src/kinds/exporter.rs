@@ -157,7 +157,7 @@ to a temp file and renamed.";
         if p.sheet_rows == 0 || p.turntable_frames == 0 || p.turntable_size < 16 {
             return Err(("sheet_rows".into(), "sheet_rows and turntable_frames must be positive".into()));
         }
-        if !(p.turntable_elevation.abs() < 90.0) {
+        if p.turntable_elevation.is_nan() || p.turntable_elevation.abs() >= 90.0 {
             return Err(("turntable_elevation".into(), "turntable_elevation must be within +-90 degrees".into()));
         }
         if p.up.is_some_and(|u| u.iter().all(|v| *v == 0.0) || !u.iter().all(|v| v.is_finite())) {

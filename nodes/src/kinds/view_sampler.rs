@@ -212,7 +212,7 @@ cameras with RGBA renders of the splat, for evaluation. `width` renders everythi
         if p.width.is_some_and(|w| w < 8) {
             return Err(("width".into(), "width must be at least 8 pixels".into()));
         }
-        if !(p.elevation.abs() < 90.0) {
+        if p.elevation.is_nan() || p.elevation.abs() >= 90.0 {
             return Err(("elevation".into(), "elevation must be within +-90 degrees".into()));
         }
         if !(1.0..=170.0).contains(&p.fov) {
