@@ -10,8 +10,10 @@
 //!   entry with `view: null`).
 //! - `containment_psnr_db`: PSNR (peak 1) of the edited render against the original render over
 //!   the pixels *outside* `A` dilated by `dilate` pixels (square neighbourhood: edges blend the two
-//!   parts, and the dilation keeps that legitimate change out), RGB clamped to 0..1, squared
-//!   errors pooled over all held-out views. Identical pixels give the cap, [`PSNR_CAP_DB`].
+//!   parts, and the dilation keeps that legitimate change out) that either render covers by at
+//!   least [`MIN_COVERAGE`] (empty background would only inflate the number), RGB clamped to
+//!   0..1, squared errors pooled over all held-out views. Identical pixels give the cap,
+//!   [`PSNR_CAP_DB`].
 //! - `region_iou`: with `truth`: each edited lifted part stands for the true part most of its
 //!   Gaussians carry; `T` = pixels belonging (by the truth render) to one of those true parts;
 //!   IoU = |A ∩ T| / |A ∪ T| with the counts pooled over all held-out views (undilated `A`).
@@ -46,6 +48,8 @@ pub const MIN_ALPHA: f32 = 0.5;
 pub const PURE_SHARE: f32 = 0.8;
 pub const MIN_SPREAD_PIXELS: usize = 10;
 pub const PSNR_CAP_DB: f64 = 100.0;
+/// Pixels covered less than this in both renders are empty background, left out of containment.
+pub const MIN_COVERAGE: f32 = 0.01;
 
 /// One edited part and the colour it should get.
 #[derive(Clone, Debug, PartialEq)]
@@ -177,9 +181,10 @@ fn dilate(mask: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
     out
 }
 
-fn render_rgb(g: &Gaussians, view: &View) -> Vec<f32> {
+/// Colour over black and coverage.
+fn render_rgb(g: &Gaussians, view: &View) -> (Vec<f32>, Vec<f32>) {
     let (r, _) = CpuRasterizer.forward(g, &view.camera, &RenderSettings::default(), None);
-    r.color
+    (r.color, r.alpha)
 }
 
 pub fn compute(m: &MetricsInput) -> Result<EditMetrics> {
@@ -234,15 +239,15 @@ pub fn compute(m: &MetricsInput) -> Result<EditMetrics> {
         .par_iter()
         .map(|view| {
             let (w, h) = (view.camera.width as usize, view.camera.height as usize);
-            let before = render_rgb(m.original, view);
-            let after = render_rgb(m.edited, view);
+            let (before, alpha_before) = render_rgb(m.original, view);
+            let (after, alpha_after) = render_rgb(m.edited, view);
             let parts = render_parts(m.original, &m.gaussian_parts.labels, m.gaussian_parts.count, &view.camera);
             let owner = parts.dominant(MIN_ALPHA);
             let area: Vec<bool> = owner.iter().map(|&p| p != NO_LABEL && target_of[p as usize].is_some()).collect();
             let grown = dilate(&area, w, h, m.dilate as usize);
             let mut s = ViewStats { part_hue: vec![(0.0, 0.0, 0); m.targets.len()], ..Default::default() };
             for i in 0..w * h {
-                if !grown[i] {
+                if !grown[i] && alpha_before[i].max(alpha_after[i]) >= MIN_COVERAGE {
                     for c in 0..3 {
                         let d = (after[i * 3 + c].clamp(0.0, 1.0) - before[i * 3 + c].clamp(0.0, 1.0)) as f64;
                         s.sq_err += d * d;
