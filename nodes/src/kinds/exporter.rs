@@ -260,6 +260,22 @@ fn relative_link(dir: &Path, target: &Path) -> String {
     }
 }
 
+/// A small graph using the kind (wired into the per-kind examples when they land). A short
+/// colour fine-tune stands in for the edit; graphs/demo.ron feeds the real metrics.
+pub const EXAMPLE_GRAPH: &str = r#"(
+  nodes: {
+    "scene":  (kind: "demo_scene", params: (views: 12, width: 64, height: 48)),
+    "sample": (kind: "view_sampler", inputs: { "splat": "scene.splat", "views": "scene.views" }),
+    "tune":   (kind: "train", inputs: { "splat": "scene.splat", "views": "sample.views" },
+               params: (iters: 10, freeze_geometry: true)),
+    "export": (kind: "exporter",
+               inputs: { "edited": "tune.splat", "original": "scene.splat", "heldout": "sample.heldout",
+                         "metrics": "tune.metrics" },
+               params: (out: "out/edited.ply", report_dir: "out/edited", turntable_frames: 8,
+                        turntable_size: 64)),
+  },
+)"#;
+
 #[cfg(test)]
 mod tests {
     use super::*;

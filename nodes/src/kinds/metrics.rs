@@ -79,3 +79,39 @@ hue varies between views), `matched_correctly` of `parts` (with `truth`, `style_
         Ok(Outputs::new().with("metrics", json))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Artifact;
+    use crate::edit::demo_scene::{BOX, DemoOptions, build};
+    use crate::node::NoProgress;
+    use std::sync::Arc;
+
+    #[test]
+    fn runs_on_ports_and_wants_both_style_inputs() {
+        let s = build(&DemoOptions { views: 4, width: 32, height: 24, style_width: 32, style_height: 24, seed: 0 })
+            .unwrap();
+        let mut inputs = Inputs::default();
+        inputs.insert("original", Arc::new(Artifact::Splat(s.splat.clone())));
+        inputs.insert("edited", Arc::new(Artifact::Splat(s.splat)));
+        inputs.insert("heldout", Arc::new(Artifact::ViewSet(s.views)));
+        inputs.insert("gaussian_parts", Arc::new(Artifact::GaussianLabels(s.truth.clone())));
+        inputs.insert("truth", Arc::new(Artifact::GaussianLabels(s.truth)));
+        let a = serde_json::json!({"style": "style", "entries": [{"view": null, "part": BOX, "style_part": BOX,
+            "cost": 0.0, "hue": 215.0, "saturation": 0.7}], "warnings": []});
+        inputs.insert("assignment", Arc::new(Artifact::Json(a)));
+        let dir = tempfile::tempdir().unwrap();
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let p = MetricsParams { dilate: 2 };
+        let out = Metrics::run(&p, &inputs, &ctx).unwrap();
+        let Some(Artifact::Json(m)) = out.map.get("metrics") else { panic!("no metrics") };
+        assert_eq!(m["containment_psnr_db"], 100.0);
+        assert_eq!(m["region_iou"], 1.0);
+        assert_eq!(m["seconds"], serde_json::json!({}));
+        assert!(m["matched_correctly"].is_null());
+        inputs.insert("style_truth", Arc::new(Artifact::Labels(vec![s.style_truth])));
+        let err = Metrics::run(&p, &inputs, &ctx).unwrap_err().to_string();
+        assert!(err.contains("style_labels"), "{err}");
+    }
+}
