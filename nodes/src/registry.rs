@@ -21,6 +21,10 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::train::Train>::shared(),
         Kind::<kinds::sam_segment::SamSegment>::shared(),
         Kind::<kinds::dino_embed::DinoEmbed>::shared(),
+        Kind::<kinds::view_sampler::ViewSampler>::shared(),
+        Kind::<kinds::demo_scene::DemoScene>::shared(),
+        Kind::<kinds::metrics::Metrics>::shared(),
+        Kind::<kinds::exporter::Exporter>::shared(),
     ]
 }
 

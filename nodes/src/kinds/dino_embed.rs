@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use super::sam_segment::named_images;
 use crate::artifact::{ArtifactType, FeatureMap, LabelMap};
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::params::InputPath;
 use crate::vision::dino::{DinoModel, DinoOptions};
 use crate::vision::embed::{EmbedOptions, embed};
@@ -83,6 +83,13 @@ impl Node for DinoEmbed {
 with `labels` each part's place, size and elongation in the silhouette, plus VGG16 relu3_3/relu4_3 features when \
 `vgg` is given; a grid of `stride`-pixel cells. Backend `onnx`: a DINO / DINOv2 export (`model`), patch grid.";
 
+    fn examples() -> Vec<Example> {
+        vec![Example {
+            description: "Describe the parts of a small photo with the built-in descriptors.",
+            graph: EXAMPLE_GRAPH,
+        }]
+    }
+
     fn inputs() -> Vec<Port> {
         vec![
             Port::optional(
@@ -145,7 +152,7 @@ with `labels` each part's place, size and elongation in the silhouette, plus VGG
     }
 }
 
-/// Example graph for the per-kind examples (wired up by the lead when `Node::examples` lands).
+/// The kind's example graph (run by tests/node_examples.rs).
 pub const EXAMPLE_GRAPH: &str = r#"// Built-in descriptors of a photo, with part channels from the built-in segmenter.
 (
   nodes: {

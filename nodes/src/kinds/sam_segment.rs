@@ -3,7 +3,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::artifact::{ArtifactType, Image, LabelMap, View};
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::params::InputPath;
 use crate::vision::hed::Hed;
 use crate::vision::sam::{SamModel, SamOptions};
@@ -133,6 +133,13 @@ boundaries when `hed` names vgg16_hed.safetensors). Backend `onnx`: SAM's automa
 `encoder` and `decoder`, largest `parts - 1` masks plus the rest. Transparent pixels (alpha < 0.5) get no label; \
 part ids run in decreasing area; a flat image gives a single part.";
 
+    fn examples() -> Vec<Example> {
+        vec![Example {
+            description: "Segment a small photo into parts with the built-in segmenter.",
+            graph: EXAMPLE_GRAPH,
+        }]
+    }
+
     fn inputs() -> Vec<Port> {
         vec![
             Port::optional("views", ArtifactType::ViewSet, "views with images; one label map per view, named like it"),
@@ -223,7 +230,7 @@ part ids run in decreasing area; a flat image gives a single part.";
     }
 }
 
-/// Example graph for the per-kind examples (wired up by the lead when `Node::examples` lands).
+/// The kind's example graph (run by tests/node_examples.rs).
 pub const EXAMPLE_GRAPH: &str = r#"// Segment a photo into 5 parts with the built-in segmenter.
 (
   nodes: {
