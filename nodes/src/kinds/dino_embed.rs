@@ -159,6 +159,8 @@ pub const EXAMPLE_GRAPH: &str = r#"// Built-in descriptors of a photo, with part
     "photo": (kind: "load_image", params: (path: "data/photo.png")),
     "parts": (kind: "sam_segment", inputs: { "image": "photo.image" }, params: (parts: 4)),
     "embed": (kind: "dino_embed", inputs: { "image": "photo.image", "labels": "parts.labels" }),
+    "show": (kind: "show_features", inputs: { "features": "embed.features" }, params: (channels: (0, 1, 2))),
+    "save": (kind: "save_images", inputs: { "images": "show.images" }, params: (dir: "out/features")),
   },
 )
 "#;

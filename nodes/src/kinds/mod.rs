@@ -16,5 +16,7 @@ pub mod sample_views;
 pub mod save_image;
 pub mod save_images;
 pub mod save_splat;
+pub mod show_features;
+pub mod show_parts;
 pub mod train;
 pub mod view_sampler;

@@ -236,6 +236,8 @@ pub const EXAMPLE_GRAPH: &str = r#"// Segment a photo into 5 parts with the buil
   nodes: {
     "photo": (kind: "load_image", params: (path: "data/photo.png")),
     "parts": (kind: "sam_segment", inputs: { "image": "photo.image" }, params: (parts: 5)),
+    "show": (kind: "show_parts", inputs: { "labels": "parts.labels" }),
+    "save": (kind: "save_images", inputs: { "images": "show.images" }, params: (dir: "out/parts")),
   },
 )
 "#;
