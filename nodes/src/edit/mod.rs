@@ -1,2 +1,6 @@
 //! The edit itself: lifting parts onto Gaussians, matching scene parts to style parts,
 //! recolouring views, fine-tuning, measuring and reporting.
+
+pub mod lift;
+#[cfg(test)]
+pub mod parts_scene;
