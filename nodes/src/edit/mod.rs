@@ -4,3 +4,5 @@
 pub mod lift;
 #[cfg(test)]
 pub mod parts_scene;
+pub mod matching;
+pub mod scene_parts;
