@@ -19,6 +19,7 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::load_splat::LoadSplat>::shared(),
         Kind::<kinds::save_splat::SaveSplat>::shared(),
         Kind::<kinds::train::Train>::shared(),
+        Kind::<kinds::mask_matcher::MaskMatcher>::shared(),
     ]
 }
 

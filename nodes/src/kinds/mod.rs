@@ -4,6 +4,7 @@ pub mod hsv_recolor;
 pub mod load_image;
 pub mod load_splat;
 pub mod load_views;
+pub mod mask_matcher;
 pub mod orbit_views;
 pub mod render_views;
 pub mod resize;
