@@ -20,6 +20,8 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::save_splat::SaveSplat>::shared(),
         Kind::<kinds::train::Train>::shared(),
         Kind::<kinds::mask_matcher::MaskMatcher>::shared(),
+        Kind::<kinds::lift_mask::LiftMask>::shared(),
+        Kind::<kinds::merge_assignments::MergeAssignments>::shared(),
     ]
 }
 

@@ -1,10 +1,12 @@
 //! One file per node kind.
 
 pub mod hsv_recolor;
+pub mod lift_mask;
 pub mod load_image;
 pub mod load_splat;
 pub mod load_views;
 pub mod mask_matcher;
+pub mod merge_assignments;
 pub mod orbit_views;
 pub mod render_views;
 pub mod resize;

@@ -1,0 +1,198 @@
+use anyhow::{Context, Result, bail, ensure};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::artifact::{ArtifactType, Image, LabelMap, NO_LABEL, View};
+use crate::edit::lift::{self, AssignOptions, LiftView};
+use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::splat::Gaussians;
+
+/// Params of `lift_mask`.
+#[derive(Clone, Debug, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LiftMaskParams {
+    /// The camera the mask was drawn on: a view name (a frame's file stem) or its index.
+    pub view: String,
+    /// Multiplies a Gaussian's weight outside the mask before its vote; above 1 keeps
+    /// Gaussians on the mask's edge out of the part.
+    #[serde(default = "one")]
+    #[schemars(range(min = 0.0))]
+    pub background_bias: f32,
+    /// Pixels where the lifted part covers less than this stay outside it.
+    #[serde(default = "half")]
+    #[schemars(range(min = 0.0, max = 1.0))]
+    pub min_coverage: f32,
+}
+
+fn one() -> f32 {
+    1.0
+}
+fn half() -> f32 {
+    0.5
+}
+
+pub struct LiftMask;
+
+/// Manual mode: a mask drawn on dataset frame 0 recoloured into the sampled views.
+pub const EXAMPLE_GRAPH: &str = r#"(
+  nodes: {
+    "scene": (kind: "demo_scene"),
+    "sampled": (kind: "view_sampler", inputs: { splat: "scene.splat", views: "scene.views" }),
+    "mask": (kind: "load_image", params: { path: "data/mask.png" }),
+    "lifted": (kind: "lift_mask", params: { view: "0" }, inputs: {
+      splat: "scene.splat", cameras: "scene.views", views: "sampled.views", mask: "mask.image" }),
+  },
+)"#;
+
+/// The camera `key` names: a view name first, else an index.
+pub fn find_view<'a>(views: &'a [View], key: &str) -> Result<&'a View> {
+    if let Some(v) = views.iter().find(|v| v.name == key) {
+        return Ok(v);
+    }
+    if let Ok(i) = key.trim().parse::<usize>()
+        && let Some(v) = views.get(i)
+    {
+        return Ok(v);
+    }
+    let few: Vec<&str> = views.iter().take(5).map(|v| v.name.as_str()).collect();
+    bail!(
+        "view '{key}' names no camera: the cameras are named {}{} (or give an index 0..{})",
+        few.join(", "),
+        if views.len() > 5 { ", ..." } else { "" },
+        views.len()
+    )
+}
+
+/// White (first channel, or RGB mean, above 0.5) is the part.
+fn mask_labels(mask: &Image, view: &View) -> Result<LabelMap> {
+    let (w, h) = (view.camera.width, view.camera.height);
+    ensure!(
+        (mask.width, mask.height) == (w, h),
+        "the mask is {}x{} but camera '{}' is {w}x{h}",
+        mask.width,
+        mask.height,
+        view.name
+    );
+    let c = mask.channels as usize;
+    let mut map = LabelMap::new(view.name.clone(), w, h, 1);
+    for (l, px) in map.data.iter_mut().zip(mask.data.chunks_exact(c)) {
+        let v = if c >= 3 { (px[0] + px[1] + px[2]) / 3.0 } else { px[0] };
+        let a = if c == 4 || c == 2 { px[c - 1] } else { 1.0 };
+        *l = if v * a > 0.5 { 0 } else { NO_LABEL };
+    }
+    ensure!(map.data.contains(&0), "the mask is empty: no white pixels (above 0.5) mark the part");
+    Ok(map)
+}
+
+impl Node for LiftMask {
+    type Params = LiftMaskParams;
+    const NAME: &'static str = "lift_mask";
+    const VERSION: u32 = 1;
+    const DOC: &'static str = "Manual mode: lift a mask drawn on one camera's image (white = the part) onto the \
+splat's Gaussians and render it into the sampled views. Part 0 is the masked part; `gaussian_parts` marks \
+its Gaussians.";
+
+    fn inputs() -> Vec<Port> {
+        vec![
+            Port::required("splat", ArtifactType::Splat, "the scene"),
+            Port::required("cameras", ArtifactType::ViewSet, "the dataset cameras, holding the drawn-on view"),
+            Port::required("views", ArtifactType::ViewSet, "sampled views to render the part into"),
+            Port::required("mask", ArtifactType::Image, "white = the part, the size of that camera's image"),
+        ]
+    }
+    fn outputs() -> Vec<Port> {
+        vec![
+            Port::output("parts", ArtifactType::Labels, "part 0 = the lifted mask, one map per sampled view"),
+            Port::output("gaussian_parts", ArtifactType::GaussianLabels, "0 for the part's Gaussians"),
+        ]
+    }
+    fn check(p: &LiftMaskParams) -> Result<(), (String, String)> {
+        if !(p.background_bias >= 0.0) {
+            return Err(("background_bias".into(), format!("background_bias {} must be >= 0", p.background_bias)));
+        }
+        if !(0.0..=1.0).contains(&p.min_coverage) {
+            return Err(("min_coverage".into(), format!("min_coverage {} is outside 0..=1", p.min_coverage)));
+        }
+        Ok(())
+    }
+    fn run(p: &LiftMaskParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
+        let splat = inputs.get::<Gaussians>("splat")?;
+        ensure!(!splat.is_empty(), "the splat has no Gaussians");
+        let cameras = inputs.get::<Vec<View>>("cameras")?;
+        let views = inputs.get::<Vec<View>>("views")?;
+        let view = find_view(cameras, &p.view).context("param `view`")?;
+        let map = mask_labels(inputs.get::<Image>("mask")?, view)?;
+        let w = lift::lift_view(splat, &LiftView { camera: &view.camera, labels: &map, coverage: None })?;
+        let gparts = lift::assign(&w, &AssignOptions { background_bias: p.background_bias, ..Default::default() });
+        let n = gparts.labels.iter().filter(|&&l| l == 0).count();
+        ensure!(n > 0, "no Gaussian lies under the mask on camera '{}'", view.name);
+        ctx.progress.log(&format!("{n} Gaussians lifted into the part"));
+        let parts = views
+            .iter()
+            .map(|v| lift::render_labels(splat, &gparts, &v.camera, p.min_coverage, &v.name))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Outputs::new().with("parts", parts).with("gaussian_parts", gparts))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Artifact;
+    use crate::edit::lift::{part_iou, render_labels};
+    use crate::edit::parts_scene::PartsScene;
+    use crate::node::NoProgress;
+    use std::sync::Arc;
+
+    fn run(p: &LiftMaskParams, scene: &PartsScene, mask: Image) -> Result<Outputs> {
+        let views = scene.views(&scene.splat);
+        let mut inputs = Inputs::default();
+        inputs.insert("splat", Arc::new(Artifact::Splat(scene.splat.clone())));
+        inputs.insert("cameras", Arc::new(Artifact::ViewSet(views.clone())));
+        inputs.insert("views", Arc::new(Artifact::ViewSet(views)));
+        inputs.insert("mask", Arc::new(Artifact::Image(mask)));
+        let dir = tempfile::tempdir().unwrap();
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        LiftMask::run(p, &inputs, &ctx)
+    }
+
+    fn params(view: &str) -> LiftMaskParams {
+        serde_json::from_value(serde_json::json!({ "view": view })).unwrap()
+    }
+
+    #[test]
+    fn a_mask_on_one_view_renders_as_the_part_in_the_others() {
+        let s = PartsScene::new(3, 48);
+        // The mask: part 1 as seen from camera 2.
+        let truth2 = render_labels(&s.splat, &s.truth, &s.cameras[2], 0.5, "m").unwrap();
+        let mut mask = Image::new(48, 48, 3);
+        for (i, &l) in truth2.data.iter().enumerate() {
+            if l == 1 {
+                mask.data[i * 3..i * 3 + 3].fill(1.0);
+            }
+        }
+        let out = run(&params("v2"), &s, mask.clone()).unwrap();
+        let Artifact::Labels(parts) = &out.map["parts"] else { panic!() };
+        assert_eq!(parts.len(), 8);
+        // Views near the drawn one see the part where the truth has it.
+        for i in [1, 2, 3] {
+            let t = render_labels(&s.splat, &s.truth, &s.cameras[i], 0.5, "t").unwrap();
+            let iou = part_iou(&parts[i], 0, &t, 1);
+            assert!(iou > 0.85, "view {i}: IoU {iou}");
+        }
+        // By index too.
+        let by_index = run(&params("2"), &s, mask).unwrap();
+        assert_eq!(by_index.map["gaussian_parts"], out.map["gaussian_parts"]);
+    }
+
+    #[test]
+    fn bad_masks_and_views_are_clear_errors() {
+        let s = PartsScene::new(2, 32);
+        let err = run(&params("v0"), &s, Image::new(20, 10, 1)).unwrap_err().to_string();
+        assert!(err.contains("20x10") && err.contains("32x32"), "{err}");
+        let err = run(&params("v0"), &s, Image::new(32, 32, 1)).unwrap_err().to_string();
+        assert!(err.contains("empty"), "{err}");
+        let err = format!("{:#}", run(&params("front"), &s, Image::new(32, 32, 1)).unwrap_err());
+        assert!(err.contains("'front' names no camera") && err.contains("v0, v1"), "{err}");
+    }
+}
