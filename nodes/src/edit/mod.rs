@@ -6,3 +6,4 @@ pub mod lift;
 pub mod parts_scene;
 pub mod matching;
 pub mod scene_parts;
+pub mod recolor;

@@ -3,7 +3,9 @@ use rayon::prelude::*;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::artifact::{ArtifactType, Image};
+use crate::artifact::{ArtifactType, Image, LabelMap, View};
+use crate::edit::matching::Assignment;
+use crate::edit::recolor::{PartColor, RecolorOptions, recolor};
 use crate::imaging::color::Color;
 use crate::imaging::hsv::{hsv_to_rgb, mean_hue_saturation, rgb_to_hsv};
 use crate::node::{Inputs, Node, Outputs, Port, RunContext};
@@ -12,7 +14,8 @@ use crate::node::{Inputs, Node, Outputs, Port, RunContext};
 #[derive(Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct HsvRecolorParams {
-    /// Target colour; its hue and saturation are copied. Needed unless a `source` image is linked.
+    /// Target colour; its hue and saturation are copied. Image mode: needed unless a `source`
+    /// image is linked. Views mode: every labelled part gets it when no `assignment` is linked.
     #[serde(default)]
     pub color: Option<Color>,
     /// Added to value (brightness) in the edited region, -1..1.
@@ -23,6 +26,14 @@ pub struct HsvRecolorParams {
     #[schemars(range(min = 0.0, max = 1.0))]
     #[serde(default = "one")]
     pub strength: f32,
+    /// Views mode: radius in pixels of the tent filter that feathers part edges (0 = hard).
+    #[schemars(range(min = 0, max = 64))]
+    #[serde(default = "two")]
+    pub feather: u32,
+}
+
+fn two() -> u32 {
+    2
 }
 
 fn one() -> f32 {
@@ -44,21 +55,31 @@ fn rgb_at(img: &Image, i: usize) -> [f32; 3] {
 impl Node for HsvRecolor {
     type Params = HsvRecolorParams;
     const NAME: &'static str = "hsv_recolor";
-    const VERSION: u32 = 1;
-    const DOC: &'static str = "Set hue and saturation of an image (or of the region an optional mask selects) \
-to a target colour, keeping value, so shading and texture survive. The target is the `color` param, or \
-the circular-mean hue and mean saturation of a `source` image (within `source_mask`).";
+    const VERSION: u32 = 2;
+    const DOC: &'static str = "Set hue and saturation to a target colour, keeping value, so shading and texture \
+survive. Image mode (link `image`): the whole image or the region `mask` selects takes the `color` param, or \
+the circular-mean hue and mean saturation of a `source` image (within `source_mask`); output `image`, and \
+`views` is empty. Views mode (link `views` and `parts`): each view's parts (the part map named like the view) \
+take their colour from the `assignment` (the view's own entry first, then the scene's), or all of them the \
+`color` param; part edges are feathered. Output `views` (image recoloured, mask = edit weight 0..1), and \
+`image` is the first recoloured view.";
 
     fn inputs() -> Vec<Port> {
         vec![
-            Port::required("image", ArtifactType::Image, "image to recolour (RGB or RGBA)"),
+            Port::optional("image", ArtifactType::Image, "image mode: image to recolour (RGB or RGBA)"),
             Port::optional("mask", ArtifactType::Image, "region weight 0..1 (first channel), same size"),
             Port::optional("source", ArtifactType::Image, "take the colour from this image instead of `color`"),
             Port::optional("source_mask", ArtifactType::Image, "region of `source` to average"),
+            Port::optional("views", ArtifactType::ViewSet, "views mode: views to recolour (RGB or RGBA images)"),
+            Port::optional("parts", ArtifactType::Labels, "views mode: part map per view, named like it"),
+            Port::optional("assignment", ArtifactType::Json, "views mode: colour per part (mask_matcher)"),
         ]
     }
     fn outputs() -> Vec<Port> {
-        vec![Port::output("image", ArtifactType::Image, "recoloured image")]
+        vec![
+            Port::output("image", ArtifactType::Image, "recoloured image (views mode: the first view's)"),
+            Port::output("views", ArtifactType::ViewSet, "views mode: recoloured views, mask = edit weight"),
+        ]
     }
     fn check(p: &HsvRecolorParams) -> Result<(), (String, String)> {
         if !(-1.0..=1.0).contains(&p.value_shift) {
@@ -69,7 +90,66 @@ the circular-mean hue and mean saturation of a `source` image (within `source_ma
         }
         Ok(())
     }
-    fn run(p: &HsvRecolorParams, inputs: &Inputs, _: &RunContext) -> Result<Outputs> {
+    fn run(p: &HsvRecolorParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
+        let views_mode = inputs.raw("views").is_some() || inputs.raw("parts").is_some();
+        match (inputs.raw("image").is_some(), views_mode) {
+            (true, false) => Ok(Outputs::new().with("image", recolor_image(p, inputs)?).with("views", Vec::<View>::new())),
+            (false, true) => recolor_views(p, inputs, ctx),
+            (true, true) => bail!("link either `image` (image mode) or `views` and `parts` (views mode), not both"),
+            (false, false) => bail!("nothing to recolour: link `image` (image mode) or `views` and `parts` (views mode)"),
+        }
+    }
+}
+
+fn recolor_views(p: &HsvRecolorParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
+    let views = inputs.opt::<Vec<View>>("views")?.context("views mode needs the `views` input linked")?;
+    let parts = inputs.opt::<Vec<LabelMap>>("parts")?.context("views mode needs the `parts` input linked")?;
+    for port in ["mask", "source", "source_mask"] {
+        ensure!(inputs.raw(port).is_none(), "input `{port}` belongs to image mode; views mode takes `assignment`");
+    }
+    let assignment = match inputs.opt::<serde_json::Value>("assignment")? {
+        Some(a) => Some(Assignment::from_json(a, "input 'assignment'")?),
+        None => None,
+    };
+    let fixed = match (&assignment, p.color) {
+        (Some(_), _) => None,
+        (None, Some(c)) => {
+            let [h, s, _] = rgb_to_hsv(c.0);
+            Some(PartColor { hue: h, saturation: s })
+        }
+        (None, None) => bail!("views mode needs an `assignment` input or a `color` param"),
+    };
+    let opts = RecolorOptions { value_shift: p.value_shift, strength: p.strength, feather: p.feather };
+    let mut edited_parts = 0usize;
+    let out: Vec<View> = views
+        .iter()
+        .map(|v| {
+            let img = v.image.as_ref().with_context(|| format!("view '{}' has no image to recolour", v.name))?;
+            let map = parts.iter().find(|m| m.name == v.name).with_context(|| {
+                let few: Vec<&str> = parts.iter().take(5).map(|m| m.name.as_str()).collect();
+                format!("no part map named '{}' in `parts` (it has {})", v.name, few.join(", "))
+            })?;
+            let color_of = |l: u32| match &assignment {
+                Some(a) => a.lookup(&v.name, l).map(|e| PartColor {
+                    hue: (e.hue / 360.0).rem_euclid(1.0) as f32,
+                    saturation: e.saturation.clamp(0.0, 1.0) as f32,
+                }),
+                None => fixed,
+            };
+            edited_parts += (0..map.count).filter(|&l| color_of(l).is_some()).count();
+            let (image, mask) = recolor(img, map, color_of, &opts).with_context(|| format!("view '{}'", v.name))?;
+            Ok(View { name: v.name.clone(), camera: v.camera.clone(), image: Some(image), mask: Some(mask) })
+        })
+        .collect::<Result<_>>()?;
+    if edited_parts == 0 {
+        ctx.progress.log("warning: no part of any view has a colour in the assignment; nothing was recoloured");
+    }
+    let first = out.first().and_then(|v| v.image.clone()).unwrap_or_else(|| Image::new(0, 0, 3));
+    Ok(Outputs::new().with("image", first).with("views", out))
+}
+
+fn recolor_image(p: &HsvRecolorParams, inputs: &Inputs) -> Result<Image> {
+        ensure!(inputs.raw("assignment").is_none(), "input `assignment` belongs to views mode");
         let img = inputs.get::<Image>("image")?;
         ensure!(img.channels >= 3, "hsv_recolor needs an RGB or RGBA image, got {} channels", img.channels);
         let mask = inputs.opt::<Image>("mask")?;
@@ -114,8 +194,7 @@ the circular-mean hue and mean saturation of a `source` image (within `source_ma
                 }
             }
         });
-        Ok(Outputs::new().with("image", out))
-    }
+        Ok(out)
 }
 
 #[cfg(test)]
@@ -127,7 +206,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
         let out = HsvRecolor::run(&p, &inputs, &ctx).unwrap();
-        match out.map.into_values().next().unwrap() {
+        match out.map.into_iter().find(|(k, _)| k == "image").unwrap().1 {
             crate::Artifact::Image(i) => i,
             _ => unreachable!(),
         }
@@ -142,10 +221,70 @@ mod tests {
         let mut inputs = Inputs::default();
         inputs.insert("image", std::sync::Arc::new(crate::Artifact::Image(img.clone())));
         inputs.insert("mask", std::sync::Arc::new(crate::Artifact::Image(mask)));
-        let p = HsvRecolorParams { color: Some(Color([1.0, 0.0, 0.0])), value_shift: 0.0, strength: 1.0 };
+        let p = HsvRecolorParams { color: Some(Color([1.0, 0.0, 0.0])), value_shift: 0.0, strength: 1.0, feather: 2 };
         let out = run(p, inputs);
         // Grey pixel becomes pure red at the same value; unmasked pixel untouched.
         assert!((out.data[0] - 0.8).abs() < 1e-6 && out.data[1].abs() < 1e-6 && out.data[2].abs() < 1e-6);
         assert_eq!(&out.data[3..], &img.data[3..]);
+    }
+
+    #[test]
+    fn views_mode_recolours_each_part_from_the_assignment() {
+        use crate::kinds::mask_matcher::tests::{matched, params};
+        let m = matched(&params(serde_json::json!({}))).unwrap();
+        let mut inputs = Inputs::default();
+        inputs.insert("views", std::sync::Arc::new(crate::Artifact::ViewSet(m.views.clone())));
+        for port in ["parts", "assignment"] {
+            inputs.insert(port, std::sync::Arc::new(m.out.map[port].clone()));
+        }
+        let p = HsvRecolorParams { color: None, value_shift: 0.0, strength: 1.0, feather: 1 };
+        let dir = tempfile::tempdir().unwrap();
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let out = HsvRecolor::run(&p, &inputs, &ctx).unwrap();
+        let crate::Artifact::ViewSet(views) = &out.map["views"] else { panic!() };
+        let crate::Artifact::Labels(parts) = &m.out.map["parts"] else { panic!() };
+        let crate::Artifact::Json(a) = &m.out.map["assignment"] else { panic!() };
+        let a = Assignment::from_json(a, "a").unwrap();
+        let mut checked = 0;
+        for (v, map) in views.iter().zip(parts) {
+            let img = v.image.as_ref().unwrap();
+            let mask = v.mask.as_ref().unwrap();
+            let (w, h) = (map.width as i64, map.height as i64);
+            for (i, &l) in map.data.iter().enumerate() {
+                // Two pixels (the feather's reach) inside a part, fully covered: the entry's hue exactly.
+                let (x, y) = (i as i64 % w, i as i64 / w);
+                let inside = (-2..=2).all(|dy: i64| {
+                    (-2..=2).all(|dx: i64| {
+                        let (u, v) = (x + dx, y + dy);
+                        u >= 0 && v >= 0 && u < w && v < h && map.data[(v * w + u) as usize] == l
+                    })
+                });
+                if l == crate::artifact::NO_LABEL || !inside || mask.data[i] < 0.999 || img.data[i * 4 + 3] < 0.999 {
+                    continue;
+                }
+                let e = a.lookup(&v.name, l).unwrap();
+                let [h, s, _] = rgb_to_hsv([img.data[i * 4], img.data[i * 4 + 1], img.data[i * 4 + 2]]);
+                let d = ((h as f64 * 360.0 - e.hue).rem_euclid(360.0)).min((e.hue - h as f64 * 360.0).rem_euclid(360.0));
+                assert!(d < 0.5 && (s as f64 - e.saturation).abs() < 1e-3, "{} px {i}: {h} {s} vs {e:?}", v.name);
+                checked += 1;
+            }
+        }
+        assert!(checked > 500, "{checked}");
+        // Image and views at once: an error.
+        inputs.insert("image", std::sync::Arc::new(crate::Artifact::Image(Image::new(2, 2, 3))));
+        let err = HsvRecolor::run(&p, &inputs, &ctx).unwrap_err().to_string();
+        assert!(err.contains("not both"), "{err}");
+        // Views mode without assignment or colour.
+        let mut bare = Inputs::default();
+        bare.insert("views", std::sync::Arc::new(crate::Artifact::ViewSet(m.views.clone())));
+        bare.insert("parts", std::sync::Arc::new(m.out.map["parts"].clone()));
+        let err = HsvRecolor::run(&p, &bare, &ctx).unwrap_err().to_string();
+        assert!(err.contains("`color`"), "{err}");
+        // With a colour every labelled part takes it.
+        let p = HsvRecolorParams { color: Some(Color([0.0, 0.0, 1.0])), ..p };
+        let out = HsvRecolor::run(&p, &bare, &ctx).unwrap();
+        let crate::Artifact::ViewSet(views) = &out.map["views"] else { panic!() };
+        let w: f32 = views[0].mask.as_ref().unwrap().data.iter().sum();
+        assert!(w > 100.0, "{w}");
     }
 }
