@@ -22,6 +22,7 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::mask_matcher::MaskMatcher>::shared(),
         Kind::<kinds::lift_mask::LiftMask>::shared(),
         Kind::<kinds::merge_assignments::MergeAssignments>::shared(),
+        Kind::<kinds::finetune::Finetune>::shared(),
     ]
 }
 

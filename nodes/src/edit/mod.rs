@@ -7,3 +7,5 @@ pub mod parts_scene;
 pub mod matching;
 pub mod scene_parts;
 pub mod recolor;
+pub mod finetune_cache;
+pub mod finetune;

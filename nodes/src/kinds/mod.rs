@@ -1,5 +1,6 @@
 //! One file per node kind.
 
+pub mod finetune;
 pub mod hsv_recolor;
 pub mod lift_mask;
 pub mod load_image;

@@ -1,0 +1,163 @@
+//! The colour stage of the edit: fine-tune a splat on recoloured views with L_GS, geometry
+//! frozen by default, optionally only the Gaussians of the edited parts (every other
+//! Gaussian keeps its exact bytes: their gradients are zero, and Adam with zero moments
+//! moves nothing). With frozen geometry the blend weights are replayed from a cache.
+
+use std::time::Instant;
+
+use anyhow::{Result, ensure};
+
+use crate::artifact::{GaussianLabels, NO_LABEL, View};
+use crate::camera::Camera;
+use crate::edit::finetune_cache::CachedColorRaster;
+use crate::edit::matching::Assignment;
+use crate::node::Progress;
+use crate::raster::{CpuRasterizer, GaussianGrads, OutputGrads, Rasterizer, RenderSettings, Rendered};
+use crate::splat::Gaussians;
+use crate::train::session::{self, SessionOptions, Start};
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct FinetuneOptions {
+    pub iters: u64,
+    pub seed: u64,
+    pub lambda: f32,
+    pub lr_scale: f64,
+    pub background: [f32; 3],
+    pub freeze_geometry: bool,
+    /// Replay cached blend weights (only with frozen geometry).
+    pub cache: bool,
+    pub cache_limit_bytes: usize,
+}
+
+/// A rasteriser whose gradients are zero outside `trainable` (None: everywhere trainable).
+pub struct Masked<'a, R> {
+    pub inner: R,
+    pub trainable: Option<&'a [bool]>,
+}
+
+impl<R: Rasterizer<f32>> Rasterizer<f32> for Masked<'_, R> {
+    type Saved = R::Saved;
+    fn forward(
+        &self,
+        g: &Gaussians<f32>,
+        c: &Camera,
+        s: &RenderSettings,
+        f: Option<(&[f32], usize)>,
+    ) -> (Rendered<f32>, R::Saved) {
+        self.inner.forward(g, c, s, f)
+    }
+    fn backward(
+        &self,
+        g: &Gaussians<f32>,
+        c: &Camera,
+        s: &RenderSettings,
+        f: Option<(&[f32], usize)>,
+        saved: &R::Saved,
+        grads: &OutputGrads<f32>,
+    ) -> GaussianGrads<f32> {
+        let mut out = self.inner.backward(g, c, s, f, saved, grads);
+        if let Some(t) = self.trainable {
+            let p = &mut out.params;
+            let k = p.coeffs_per_channel() * 3;
+            for (i, _) in t.iter().enumerate().filter(|(_, t)| !**t) {
+                p.means[i] = [0.0; 3];
+                p.log_scales[i] = [0.0; 3];
+                p.rotations[i] = [0.0; 4];
+                p.opacity_logits[i] = 0.0;
+                p.sh[i * k..(i + 1) * k].fill(0.0);
+                out.mean2d_norm[i] = 0.0;
+                out.mean2d[i] = [0.0; 2];
+            }
+        }
+        out
+    }
+}
+
+/// Which Gaussians an edit touches: those whose part the assignment gives a scene-wide
+/// (view = null) entry, or, when it has none (per-view matching, or no assignment as in
+/// manual mode), every Gaussian with a part.
+pub fn edited_gaussians(parts: &GaussianLabels, assignment: Option<&Assignment>) -> Vec<bool> {
+    let scene: Vec<u32> = assignment.map_or(Vec::new(), |a| {
+        a.entries.iter().filter(|e| e.view.is_none()).map(|e| e.part).collect()
+    });
+    parts.labels.iter().map(|&l| l != NO_LABEL && (scene.is_empty() || scene.contains(&l))).collect()
+}
+
+pub struct FinetuneResult {
+    pub splat: Gaussians<f32>,
+    pub metrics: serde_json::Value,
+}
+
+pub fn finetune(
+    splat: &Gaussians<f32>,
+    views: &[View],
+    trainable: Option<&[bool]>,
+    opts: &FinetuneOptions,
+    progress: &dyn Progress,
+) -> Result<FinetuneResult> {
+    ensure!(!splat.is_empty(), "the splat has no Gaussians to fine-tune");
+    if let Some(t) = trainable {
+        ensure!(t.len() == splat.len(), "{} part labels for a splat of {} Gaussians", t.len(), splat.len());
+    }
+    // View masks are edit weights (hsv_recolor), not loss weights: train on the whole view.
+    let views: Vec<View> = views.iter().map(|v| View { mask: None, ..v.clone() }).collect();
+    let so = SessionOptions {
+        iters: opts.iters,
+        seed: opts.seed,
+        freeze_geometry: opts.freeze_geometry,
+        lr_scale: opts.lr_scale,
+        lambda: opts.lambda,
+        background: opts.background,
+        ..SessionOptions::default()
+    };
+    let started = Instant::now();
+    let mut how = "full";
+    let cached = if opts.cache && opts.freeze_geometry {
+        let cams: Vec<&Camera> = views.iter().map(|v| &v.camera).collect();
+        match CachedColorRaster::build(splat, &cams, opts.cache_limit_bytes) {
+            Ok(c) => {
+                how = "cached";
+                Some(c)
+            }
+            Err(e) => {
+                progress.log(&format!("{e}; rasterising every step instead"));
+                None
+            }
+        }
+    } else {
+        None
+    };
+    let setup = started.elapsed().as_secs_f64();
+    let train_start = Instant::now();
+    let result = match cached {
+        Some(c) => session::run(&Masked { inner: c, trainable }, Start::Splat(splat), &views, &so, progress)?,
+        None => session::run(&Masked { inner: CpuRasterizer, trainable }, Start::Splat(splat), &views, &so, progress)?,
+    };
+    let train_s = train_start.elapsed().as_secs_f64();
+    let k = splat.coeffs_per_channel() * 3;
+    let g = &result.splat;
+    let changed = (0..splat.len())
+        .filter(|&i| {
+            g.means[i] != splat.means[i]
+                || g.log_scales[i] != splat.log_scales[i]
+                || g.rotations[i] != splat.rotations[i]
+                || g.opacity_logits[i].to_bits() != splat.opacity_logits[i].to_bits()
+                || g.sh[i * k..(i + 1) * k] != splat.sh[i * k..(i + 1) * k]
+        })
+        .count();
+    let s = &result.summary;
+    let metrics = serde_json::json!({
+        "steps": s.steps,
+        "loss": s.loss_ema,
+        "train_psnr": s.train_psnr,
+        "seconds": setup + train_s,
+        "setup_seconds": setup,
+        "ms_per_step": 1000.0 * train_s / s.steps.max(1) as f64,
+        "rasterizer": how,
+        "gaussians": splat.len(),
+        "gaussians_trainable": trainable.map_or(splat.len(), |t| t.iter().filter(|&&x| x).count()),
+        "gaussians_updated": changed,
+        "views": views.len(),
+    });
+    Ok(FinetuneResult { splat: result.splat, metrics })
+}

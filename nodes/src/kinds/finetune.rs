@@ -1,0 +1,237 @@
+use anyhow::{Context, Result};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::artifact::{ArtifactType, GaussianLabels, View};
+use crate::edit::finetune::{FinetuneOptions, edited_gaussians, finetune};
+use crate::edit::matching::Assignment;
+use crate::imaging::color::Color;
+use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::splat::Gaussians;
+
+/// Params of `finetune`.
+#[derive(Clone, Debug, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FinetuneParams {
+    /// Optimisation steps (one view each).
+    #[schemars(range(min = 1, max = 1000000))]
+    #[serde(default = "default_iters")]
+    pub iters: u64,
+    /// Seeds the view order.
+    #[serde(default)]
+    pub seed: u64,
+    /// SSIM weight in L_GS = (1 - lambda) L1 + lambda (1 - SSIM).
+    #[schemars(range(min = 0.0, max = 1.0))]
+    #[serde(default = "default_lambda")]
+    pub lambda: f32,
+    /// Multiplies every learning rate (INRIA defaults).
+    #[serde(default = "one")]
+    pub lr_scale: f64,
+    /// Background behind the Gaussians; RGBA views are composited over it.
+    #[serde(default = "black")]
+    pub background: Color,
+    /// Train colour only (positions, scales, rotations, opacity fixed): the colour stage.
+    #[serde(default = "yes")]
+    pub freeze_geometry: bool,
+    /// Update only the Gaussians of edited parts (needs `gaussian_parts`); every other
+    /// Gaussian keeps its exact bytes.
+    #[serde(default)]
+    pub edited_only: bool,
+    /// With frozen geometry, rasterise each view once and replay its blend weights.
+    #[serde(default = "yes")]
+    pub cache: bool,
+    /// Above this many MB of cached weights, rasterise every step instead.
+    #[serde(default = "default_cache_mb")]
+    pub cache_limit_mb: u64,
+}
+
+fn default_iters() -> u64 {
+    2000
+}
+fn default_lambda() -> f32 {
+    0.2
+}
+fn one() -> f64 {
+    1.0
+}
+fn black() -> Color {
+    Color([0.0; 3])
+}
+fn yes() -> bool {
+    true
+}
+fn default_cache_mb() -> u64 {
+    4096
+}
+
+pub struct Finetune;
+
+/// Recolour views, then fine-tune only the edited Gaussians.
+pub const EXAMPLE_GRAPH: &str = r#"(
+  nodes: {
+    "tuned": (kind: "finetune", params: { iters: 200, edited_only: true }, inputs: {
+      splat: "scene.splat", views: "recolored.views", gaussian_parts: "lifted.gaussian_parts" }),
+  },
+)"#;
+
+impl Node for Finetune {
+    type Params = FinetuneParams;
+    const NAME: &'static str = "finetune";
+    const VERSION: u32 = 1;
+    const DOC: &'static str = "The edit's colour stage: fine-tune a splat on edited views with L_GS (0.8 L1 + \
+0.2 D-SSIM by default) and Adam, geometry frozen by default, so only colours move. With geometry frozen the \
+per-pixel blend weights never change, so each view is rasterised once and replayed (`cache`). `edited_only` \
+updates only the Gaussians of edited parts (their `gaussian_parts` label has a scene entry in `assignment`, or \
+any label without one); all others keep their exact bytes. View masks (edit weights) do not weight the loss.";
+
+    fn inputs() -> Vec<Port> {
+        vec![
+            Port::required("splat", ArtifactType::Splat, "the splat to edit"),
+            Port::required("views", ArtifactType::ViewSet, "edited views (hsv_recolor)"),
+            Port::optional("gaussian_parts", ArtifactType::GaussianLabels, "part per Gaussian (for edited_only)"),
+            Port::optional("assignment", ArtifactType::Json, "which parts are edited (for edited_only)"),
+        ]
+    }
+    fn outputs() -> Vec<Port> {
+        vec![
+            Port::output("splat", ArtifactType::Splat, "the edited splat"),
+            Port::output("metrics", ArtifactType::Json, "steps, loss, train_psnr, seconds, gaussians_updated, ..."),
+        ]
+    }
+    fn check(p: &FinetuneParams) -> Result<(), (String, String)> {
+        if p.iters == 0 {
+            return Err(("iters".into(), "iters must be at least 1".into()));
+        }
+        if !(p.lr_scale > 0.0 && p.lr_scale.is_finite()) {
+            return Err(("lr_scale".into(), format!("lr_scale {} must be a positive number", p.lr_scale)));
+        }
+        if !(0.0..=1.0).contains(&p.lambda) {
+            return Err(("lambda".into(), format!("lambda {} is outside 0..=1", p.lambda)));
+        }
+        Ok(())
+    }
+    fn run(p: &FinetuneParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
+        let splat = inputs.get::<Gaussians>("splat")?;
+        let views = inputs.get::<Vec<View>>("views")?;
+        let trainable = if p.edited_only {
+            let parts = inputs
+                .opt::<GaussianLabels>("gaussian_parts")?
+                .context("edited_only needs the `gaussian_parts` input linked")?;
+            let assignment = match inputs.opt::<serde_json::Value>("assignment")? {
+                Some(a) => Some(Assignment::from_json(a, "input 'assignment'")?),
+                None => None,
+            };
+            let t = edited_gaussians(parts, assignment.as_ref());
+            if !t.iter().any(|&x| x) {
+                ctx.progress.log("warning: no Gaussian belongs to an edited part; the splat stays as it is");
+            }
+            Some(t)
+        } else {
+            None
+        };
+        let opts = FinetuneOptions {
+            iters: p.iters,
+            seed: p.seed,
+            lambda: p.lambda,
+            lr_scale: p.lr_scale,
+            background: p.background.0,
+            freeze_geometry: p.freeze_geometry,
+            cache: p.cache,
+            cache_limit_bytes: (p.cache_limit_mb as usize).saturating_mul(1 << 20),
+        };
+        let r = finetune(splat, views, trainable.as_deref(), &opts, ctx.progress)?;
+        ctx.progress.log(&format!(
+            "{} steps, train PSNR {:.2} dB, {} Gaussians updated",
+            r.metrics["steps"], r.metrics["train_psnr"], r.metrics["gaussians_updated"]
+        ));
+        Ok(Outputs::new().with("splat", r.splat).with("metrics", r.metrics))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Artifact;
+    use crate::artifact::NO_LABEL;
+    use crate::edit::parts_scene::PartsScene;
+    use crate::node::NoProgress;
+    use crate::splat::SH_C0;
+    use std::sync::Arc;
+
+    /// The parts scene with part 1 recoloured to `rgb`, and views of that as targets.
+    fn edited(rgb: [f32; 3]) -> (PartsScene, Vec<View>, GaussianLabels) {
+        let s = PartsScene::new(3, 40);
+        let mut target = s.splat.clone();
+        for (i, &l) in s.truth.labels.iter().enumerate() {
+            if l == 1 {
+                for c in 0..3 {
+                    target.sh[i * 3 + c] = (rgb[c] - 0.5) / SH_C0 as f32;
+                }
+            }
+        }
+        let views = s.views(&target);
+        let labels = s.truth.labels.iter().map(|&l| if l == 1 { 0 } else { NO_LABEL }).collect();
+        (s, views, GaussianLabels { count: 1, labels })
+    }
+
+    fn run(p: serde_json::Value, s: &PartsScene, views: &[View], parts: Option<&GaussianLabels>) -> Outputs {
+        let mut inputs = Inputs::default();
+        inputs.insert("splat", Arc::new(Artifact::Splat(s.splat.clone())));
+        inputs.insert("views", Arc::new(Artifact::ViewSet(views.to_vec())));
+        if let Some(g) = parts {
+            inputs.insert("gaussian_parts", Arc::new(Artifact::GaussianLabels(g.clone())));
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        Finetune::run(&serde_json::from_value(p).unwrap(), &inputs, &ctx).unwrap()
+    }
+
+    #[test]
+    fn edited_only_moves_the_edited_part_and_keeps_every_other_gaussians_bytes() {
+        let (s, views, parts) = edited([0.2, 0.3, 0.9]);
+        let out = run(serde_json::json!({"iters": 300, "lr_scale": 8.0, "edited_only": true}), &s, &views, Some(&parts));
+        let Artifact::Splat(g) = &out.map["splat"] else { panic!() };
+        let Artifact::Json(m) = &out.map["metrics"] else { panic!() };
+        assert_eq!(m["rasterizer"], "cached");
+        for i in 0..g.len() {
+            if parts.labels[i] == NO_LABEL {
+                assert_eq!(g.sh[i * 3..i * 3 + 3], s.splat.sh[i * 3..i * 3 + 3], "Gaussian {i}");
+            }
+        }
+        assert_eq!(g.means, s.splat.means);
+        assert_eq!(g.opacity_logits, s.splat.opacity_logits);
+        let part1 = parts.labels.iter().filter(|&&l| l == 0).count();
+        let updated = m["gaussians_updated"].as_u64().unwrap() as usize;
+        assert!(updated > part1 / 2 && updated <= part1, "{updated} of {part1}");
+        assert!(m["train_psnr"].as_f64().unwrap() > 28.0, "{m}");
+    }
+
+    #[test]
+    fn cached_and_full_rasterisers_train_alike() {
+        let (s, views, _) = edited([0.9, 0.6, 0.1]);
+        let cached = run(serde_json::json!({"iters": 60, "lr_scale": 4.0}), &s, &views, None);
+        let full = run(serde_json::json!({"iters": 60, "lr_scale": 4.0, "cache": false}), &s, &views, None);
+        let (Artifact::Json(a), Artifact::Json(b)) = (&cached.map["metrics"], &full.map["metrics"]) else { panic!() };
+        assert_eq!((a["rasterizer"].as_str(), b["rasterizer"].as_str()), (Some("cached"), Some("full")));
+        let (la, lb) = (a["loss"].as_f64().unwrap(), b["loss"].as_f64().unwrap());
+        assert!((la - lb).abs() < 1e-3 * lb.max(1e-3) + 1e-5, "loss {la} vs {lb}");
+        let (Artifact::Splat(ga), Artifact::Splat(gb)) = (&cached.map["splat"], &full.map["splat"]) else { panic!() };
+        let d = ga.sh.iter().zip(&gb.sh).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        assert!(d < 1e-2, "SH differ by {d}");
+        // The whole-splat run moved Gaussians outside the edited part too (nothing masks them).
+        assert!(a["gaussians_updated"].as_u64().unwrap() > 200, "{a}");
+    }
+
+    #[test]
+    fn edited_only_without_parts_is_an_error() {
+        let (s, views, _) = edited([0.9, 0.6, 0.1]);
+        let mut inputs = Inputs::default();
+        inputs.insert("splat", Arc::new(Artifact::Splat(s.splat.clone())));
+        inputs.insert("views", Arc::new(Artifact::ViewSet(views)));
+        let dir = tempfile::tempdir().unwrap();
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let p: FinetuneParams = serde_json::from_value(serde_json::json!({"edited_only": true})).unwrap();
+        let err = Finetune::run(&p, &inputs, &ctx).unwrap_err().to_string();
+        assert!(err.contains("gaussian_parts"), "{err}");
+    }
+}
