@@ -11,12 +11,12 @@ pub mod registry;
 pub mod value;
 
 pub mod camera;
+pub mod edit;
 pub mod imaging;
 pub mod raster;
 pub mod splat;
 pub mod train;
 pub mod vision;
-pub mod edit;
 
 pub use artifact::{Artifact, ArtifactType};
 pub use node::{Inputs, Node, NodeKind, Outputs, Port, Progress, RunContext};

@@ -77,9 +77,8 @@ impl<R: Rasterizer<f32>> Rasterizer<f32> for Masked<'_, R> {
 /// (view = null) entry, or, when it has none (per-view matching, or no assignment as in
 /// manual mode), every Gaussian with a part.
 pub fn edited_gaussians(parts: &GaussianLabels, assignment: Option<&Assignment>) -> Vec<bool> {
-    let scene: Vec<u32> = assignment.map_or(Vec::new(), |a| {
-        a.entries.iter().filter(|e| e.view.is_none()).map(|e| e.part).collect()
-    });
+    let scene: Vec<u32> =
+        assignment.map_or(Vec::new(), |a| a.entries.iter().filter(|e| e.view.is_none()).map(|e| e.part).collect());
     parts.labels.iter().map(|&l| l != NO_LABEL && (scene.is_empty() || scene.contains(&l))).collect()
 }
 

@@ -136,8 +136,10 @@ pub fn assign(w: &LabelWeights, opts: &AssignOptions) -> GaussianLabels {
             if total < opts.min_weight {
                 return NO_LABEL;
             }
-            let (best, best_w) =
-                row[..k].iter().enumerate().fold((NO_LABEL, 0.0f32), |acc, (j, &v)| if v > acc.1 { (j as u32, v) } else { acc });
+            let (best, best_w) = row[..k]
+                .iter()
+                .enumerate()
+                .fold((NO_LABEL, 0.0f32), |acc, (j, &v)| if v > acc.1 { (j as u32, v) } else { acc });
             if best == NO_LABEL || best_w <= row[k] * opts.background_bias { NO_LABEL } else { best }
         })
         .collect();
@@ -239,10 +241,8 @@ mod tests {
             .enumerate()
             .map(|(i, c)| render_labels(&s.splat, &s.truth, c, 0.5, &format!("v{i}")).unwrap())
             .collect();
-        let views: Vec<LiftView> = (0..8)
-            .step_by(2)
-            .map(|i| LiftView { camera: &s.cameras[i], labels: &maps[i], coverage: None })
-            .collect();
+        let views: Vec<LiftView> =
+            (0..8).step_by(2).map(|i| LiftView { camera: &s.cameras[i], labels: &maps[i], coverage: None }).collect();
         let lifted = assign(&lift(&s.splat, &views).unwrap(), &AssignOptions::default());
         // Gaussians: the ones the views saw carry their true part.
         let agree = lifted.labels.iter().zip(&s.truth.labels).filter(|(a, b)| a == b).count();

@@ -268,7 +268,8 @@ pub struct Assignment {
 
 impl Assignment {
     pub fn from_json(v: &serde_json::Value, what: &str) -> Result<Assignment> {
-        serde_json::from_value(v.clone()).with_context(|| format!("{what} is not an assignment (style, entries, warnings)"))
+        serde_json::from_value(v.clone())
+            .with_context(|| format!("{what} is not an assignment (style, entries, warnings)"))
     }
     pub fn to_json(&self) -> serde_json::Value {
         serde_json::to_value(self).expect("an assignment serialises")
@@ -312,7 +313,8 @@ mod tests {
         let c = vec![vec![1.0, 2.0], vec![1.5, 100.0]];
         assert_eq!(assign_one_to_one(&c), vec![Some(1), Some(0)]);
         // Brute force over all permutations of a 4x4.
-        let c: Vec<Vec<f64>> = (0..4).map(|i| (0..4).map(|j| ((i * 7 + j * 13) % 11) as f64 + 0.1 * j as f64).collect()).collect();
+        let c: Vec<Vec<f64>> =
+            (0..4).map(|i| (0..4).map(|j| ((i * 7 + j * 13) % 11) as f64 + 0.1 * j as f64).collect()).collect();
         let got = assign_one_to_one(&c);
         let got_cost: f64 = got.iter().enumerate().map(|(i, j)| c[i][j.unwrap()]).sum();
         let mut best = f64::INFINITY;
@@ -363,10 +365,19 @@ mod tests {
     #[test]
     fn merge_keeps_the_cheaper_entry_and_records_its_style() {
         let e = |part, cost, hue| Entry { view: None, part, style_part: 0, cost, hue, saturation: 0.5, source: None };
-        let a = Assignment { style: "a".into(), entries: vec![e(0, 0.1, 10.0), e(1, 0.9, 20.0)], warnings: vec!["w".into()] };
-        let b = Assignment { style: "b".into(), entries: vec![e(0, 0.5, 30.0), e(1, 0.2, 40.0), e(2, 1.0, 50.0)], warnings: vec![] };
+        let a = Assignment {
+            style: "a".into(),
+            entries: vec![e(0, 0.1, 10.0), e(1, 0.9, 20.0)],
+            warnings: vec!["w".into()],
+        };
+        let b = Assignment {
+            style: "b".into(),
+            entries: vec![e(0, 0.5, 30.0), e(1, 0.2, 40.0), e(2, 1.0, 50.0)],
+            warnings: vec![],
+        };
         let m = merge(&a, &b);
-        let got: Vec<(u32, f64, &str)> = m.entries.iter().map(|e| (e.part, e.hue, e.source.as_deref().unwrap())).collect();
+        let got: Vec<(u32, f64, &str)> =
+            m.entries.iter().map(|e| (e.part, e.hue, e.source.as_deref().unwrap())).collect();
         assert_eq!(got, vec![(0, 10.0, "a"), (1, 40.0, "b"), (2, 50.0, "b")]);
         assert_eq!(m.warnings, vec!["w".to_string()]);
         let back = Assignment::from_json(&m.to_json(), "x").unwrap();

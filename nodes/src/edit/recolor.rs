@@ -196,7 +196,11 @@ mod tests {
         assert!(ramp.windows(2).all(|p| p[1] <= p[0]), "{ramp:?}");
         assert!(ramp.iter().filter(|&&v| v > 0.0 && v < 1.0).count() >= 4, "{ramp:?}");
         // RGBA: alpha 0 pixels are not edited, alpha is kept.
-        img = Image { channels: 4, data: img.data.chunks_exact(3).flat_map(|p| [p[0], p[1], p[2], 0.0]).collect(), ..img };
+        img = Image {
+            channels: 4,
+            data: img.data.chunks_exact(3).flat_map(|p| [p[0], p[1], p[2], 0.0]).collect(),
+            ..img
+        };
         let (out, wt) = recolor(&img, &map, only0, &opts).unwrap();
         assert_eq!(out, img);
         assert!(wt.data.iter().all(|&v| v == 0.0));

@@ -173,4 +173,37 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn one_view_that_merges_two_parts_does_not_merge_them_in_the_scene() {
+        let s = PartsScene::new(3, 64);
+        let maps: Vec<LabelMap> = s
+            .cameras
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let mut m = render_labels(&s.splat, &s.truth, c, 0.5, &format!("v{i}")).unwrap();
+                if i == 3 {
+                    // Under-segmented: parts 1 and 2 are one part here.
+                    for l in m.data.iter_mut().filter(|l| **l == 2) {
+                        *l = 1;
+                    }
+                    m.count = 2;
+                }
+                m
+            })
+            .collect();
+        let views: Vec<LiftView> =
+            s.cameras.iter().zip(&maps).map(|(c, m)| LiftView { camera: c, labels: m, coverage: None }).collect();
+        let parts = scene_parts(&s.splat, &views, &ScenePartOptions::default()).unwrap();
+        assert!(parts.count >= 3, "{} scene parts", parts.count);
+        let purity = |k: u32| {
+            let m: Vec<u32> =
+                parts.labels.iter().zip(&s.truth.labels).filter(|(l, _)| **l == k).map(|(_, t)| *t).collect();
+            (0..3).map(|t| m.iter().filter(|&&x| x == t).count()).max().unwrap() as f64 / m.len().max(1) as f64
+        };
+        for k in 0..3 {
+            assert!(purity(k) > 0.9, "scene part {k}: purity {}", purity(k));
+        }
+    }
 }

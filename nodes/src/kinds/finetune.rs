@@ -189,7 +189,8 @@ mod tests {
     #[test]
     fn edited_only_moves_the_edited_part_and_keeps_every_other_gaussians_bytes() {
         let (s, views, parts) = edited([0.2, 0.3, 0.9]);
-        let out = run(serde_json::json!({"iters": 300, "lr_scale": 8.0, "edited_only": true}), &s, &views, Some(&parts));
+        let out =
+            run(serde_json::json!({"iters": 300, "lr_scale": 8.0, "edited_only": true}), &s, &views, Some(&parts));
         let Artifact::Splat(g) = &out.map["splat"] else { panic!() };
         let Artifact::Json(m) = &out.map["metrics"] else { panic!() };
         assert_eq!(m["rasterizer"], "cached");

@@ -93,10 +93,14 @@ take their colour from the `assignment` (the view's own entry first, then the sc
     fn run(p: &HsvRecolorParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
         let views_mode = inputs.raw("views").is_some() || inputs.raw("parts").is_some();
         match (inputs.raw("image").is_some(), views_mode) {
-            (true, false) => Ok(Outputs::new().with("image", recolor_image(p, inputs)?).with("views", Vec::<View>::new())),
+            (true, false) => {
+                Ok(Outputs::new().with("image", recolor_image(p, inputs)?).with("views", Vec::<View>::new()))
+            }
             (false, true) => recolor_views(p, inputs, ctx),
             (true, true) => bail!("link either `image` (image mode) or `views` and `parts` (views mode), not both"),
-            (false, false) => bail!("nothing to recolour: link `image` (image mode) or `views` and `parts` (views mode)"),
+            (false, false) => {
+                bail!("nothing to recolour: link `image` (image mode) or `views` and `parts` (views mode)")
+            }
         }
     }
 }
@@ -149,52 +153,52 @@ fn recolor_views(p: &HsvRecolorParams, inputs: &Inputs, ctx: &RunContext) -> Res
 }
 
 fn recolor_image(p: &HsvRecolorParams, inputs: &Inputs) -> Result<Image> {
-        ensure!(inputs.raw("assignment").is_none(), "input `assignment` belongs to views mode");
-        let img = inputs.get::<Image>("image")?;
-        ensure!(img.channels >= 3, "hsv_recolor needs an RGB or RGBA image, got {} channels", img.channels);
-        let mask = inputs.opt::<Image>("mask")?;
-        if let Some(m) = mask {
-            ensure!(
-                (m.width, m.height) == (img.width, img.height),
-                "mask is {}x{} but the image is {}x{}",
-                m.width,
-                m.height,
-                img.width,
-                img.height
-            );
+    ensure!(inputs.raw("assignment").is_none(), "input `assignment` belongs to views mode");
+    let img = inputs.get::<Image>("image")?;
+    ensure!(img.channels >= 3, "hsv_recolor needs an RGB or RGBA image, got {} channels", img.channels);
+    let mask = inputs.opt::<Image>("mask")?;
+    if let Some(m) = mask {
+        ensure!(
+            (m.width, m.height) == (img.width, img.height),
+            "mask is {}x{} but the image is {}x{}",
+            m.width,
+            m.height,
+            img.width,
+            img.height
+        );
+    }
+    let (hue, sat) = match (inputs.opt::<Image>("source")?, p.color) {
+        (Some(src), _) => {
+            let smask = inputs.opt::<Image>("source_mask")?;
+            if let Some(m) = smask {
+                ensure!((m.width, m.height) == (src.width, src.height), "source_mask size differs from source");
+            }
+            mean_hue_saturation((0..src.pixel_count()).map(|i| (rgb_at(src, i), channel_weight(smask, i))))
+                .context("source region is empty (source_mask is all zero)")?
         }
-        let (hue, sat) = match (inputs.opt::<Image>("source")?, p.color) {
-            (Some(src), _) => {
-                let smask = inputs.opt::<Image>("source_mask")?;
-                if let Some(m) = smask {
-                    ensure!((m.width, m.height) == (src.width, src.height), "source_mask size differs from source");
-                }
-                mean_hue_saturation((0..src.pixel_count()).map(|i| (rgb_at(src, i), channel_weight(smask, i))))
-                    .context("source region is empty (source_mask is all zero)")?
+        (None, Some(c)) => {
+            let [h, s, _] = rgb_to_hsv(c.0);
+            (h, s)
+        }
+        (None, None) => bail!("give a `color` param or link a `source` image"),
+    };
+    let mut out = img.clone();
+    let c = img.channels as usize;
+    out.data.par_chunks_mut(c * img.width as usize).enumerate().for_each(|(y, row)| {
+        for (x, px) in row.chunks_exact_mut(c).enumerate() {
+            let i = y * img.width as usize + x;
+            let w = channel_weight(mask, i) * p.strength;
+            if w <= 0.0 {
+                continue;
             }
-            (None, Some(c)) => {
-                let [h, s, _] = rgb_to_hsv(c.0);
-                (h, s)
+            let [_, _, v] = rgb_to_hsv([px[0], px[1], px[2]]);
+            let new = hsv_to_rgb([hue, sat, (v + p.value_shift).clamp(0.0, 1.0)]);
+            for k in 0..3 {
+                px[k] += w * (new[k] - px[k]);
             }
-            (None, None) => bail!("give a `color` param or link a `source` image"),
-        };
-        let mut out = img.clone();
-        let c = img.channels as usize;
-        out.data.par_chunks_mut(c * img.width as usize).enumerate().for_each(|(y, row)| {
-            for (x, px) in row.chunks_exact_mut(c).enumerate() {
-                let i = y * img.width as usize + x;
-                let w = channel_weight(mask, i) * p.strength;
-                if w <= 0.0 {
-                    continue;
-                }
-                let [_, _, v] = rgb_to_hsv([px[0], px[1], px[2]]);
-                let new = hsv_to_rgb([hue, sat, (v + p.value_shift).clamp(0.0, 1.0)]);
-                for k in 0..3 {
-                    px[k] += w * (new[k] - px[k]);
-                }
-            }
-        });
-        Ok(out)
+        }
+    });
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -264,7 +268,8 @@ mod tests {
                 }
                 let e = a.lookup(&v.name, l).unwrap();
                 let [h, s, _] = rgb_to_hsv([img.data[i * 4], img.data[i * 4 + 1], img.data[i * 4 + 2]]);
-                let d = ((h as f64 * 360.0 - e.hue).rem_euclid(360.0)).min((e.hue - h as f64 * 360.0).rem_euclid(360.0));
+                let d =
+                    ((h as f64 * 360.0 - e.hue).rem_euclid(360.0)).min((e.hue - h as f64 * 360.0).rem_euclid(360.0));
                 assert!(d < 0.5 && (s as f64 - e.saturation).abs() < 1e-3, "{} px {i}: {h} {s} vs {e:?}", v.name);
                 checked += 1;
             }

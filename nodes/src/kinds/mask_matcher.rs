@@ -109,7 +109,11 @@ struct SceneInput<'a> {
     coverage: Option<Vec<f32>>,
 }
 
-fn scene_inputs<'a>(views: &'a [View], labels: &'a [LabelMap], features: &'a [FeatureMap]) -> Result<Vec<SceneInput<'a>>> {
+fn scene_inputs<'a>(
+    views: &'a [View],
+    labels: &'a [LabelMap],
+    features: &'a [FeatureMap],
+) -> Result<Vec<SceneInput<'a>>> {
     ensure!(!views.is_empty(), "input 'views' holds no views");
     views
         .iter()
@@ -153,8 +157,7 @@ fn style_parts(
         "the style image is one flat colour: it has no parts whose colours could be matched"
     );
     let colors = matching::part_colors(image, labels)?;
-    let alpha: Option<Vec<f32>> =
-        (image.channels == 4).then(|| image.data.chunks_exact(4).map(|px| px[3]).collect());
+    let alpha: Option<Vec<f32>> = (image.channels == 4).then(|| image.data.chunks_exact(4).map(|px| px[3]).collect());
     let mut all = vec![PartStats::new(features.dim as usize); labels.count as usize];
     matching::accumulate(labels, features, alpha.as_deref(), p.normalize, |l| Some(l as usize), &mut all)?;
     let mut style = Style { stats: Vec::new(), colors: Vec::new(), ids: Vec::new() };
@@ -258,7 +261,14 @@ fn run_dino(
             s.features.dim
         );
         let mut stats = vec![PartStats::new(dim); s.labels.count as usize];
-        matching::accumulate(s.labels, s.features, s.coverage.as_deref(), p.normalize, |l| Some(l as usize), &mut stats)?;
+        matching::accumulate(
+            s.labels,
+            s.features,
+            s.coverage.as_deref(),
+            p.normalize,
+            |l| Some(l as usize),
+            &mut stats,
+        )?;
         let mut chosen = vec![NO_LABEL; stats.len()];
         for (part, st) in stats.iter().enumerate().filter(|(_, st)| st.pixels > 0.0) {
             let costs: Vec<f64> = style.stats.iter().map(|e| matching::cost(st, e, p.metric)).collect();
@@ -341,7 +351,8 @@ parts (the same Gaussians from every angle), renders those into every view and m
     }
     fn run(p: &MaskMatcherParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
         let views = inputs.get::<Vec<View>>("views")?;
-        let scene = scene_inputs(views, inputs.get::<Vec<LabelMap>>("labels")?, inputs.get::<Vec<FeatureMap>>("features")?)?;
+        let scene =
+            scene_inputs(views, inputs.get::<Vec<LabelMap>>("labels")?, inputs.get::<Vec<FeatureMap>>("features")?)?;
         let mut warnings = Vec::new();
         let style_img = inputs.get::<Image>("style")?;
         let style = style_parts(
@@ -351,7 +362,7 @@ parts (the same Gaussians from every angle), renders those into every view and m
             p,
             &mut warnings,
         )
-            .context("style image")?;
+        .context("style image")?;
         let splat = inputs.opt::<Gaussians>("splat")?;
         let (parts, gparts, entries) = match p.strategy {
             Strategy::Lift3d => {
@@ -480,7 +491,10 @@ pub(crate) mod tests {
         }
         // Parts: one map per view, named like it, the same scene part ids in every view.
         let Artifact::Labels(parts) = &m.out.map["parts"] else { panic!() };
-        assert_eq!(parts.iter().map(|p| p.name.as_str()).collect::<Vec<_>>(), ["v0", "v1", "v2", "v3", "v4", "v5", "v6", "v7"]);
+        assert_eq!(
+            parts.iter().map(|p| p.name.as_str()).collect::<Vec<_>>(),
+            ["v0", "v1", "v2", "v3", "v4", "v5", "v6", "v7"]
+        );
         let _ = PART_COLORS;
     }
 
