@@ -8,6 +8,9 @@
 //! give the same bits on any thread count), and a step is two sparse products.
 //! Only valid while the geometry does not move: the caller freezes it.
 
+// Index loops read like the per-channel math they implement.
+#![allow(clippy::needless_range_loop)]
+
 use anyhow::{Result, ensure};
 use rayon::prelude::*;
 

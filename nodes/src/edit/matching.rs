@@ -239,7 +239,7 @@ pub fn is_flat(image: &Image) -> bool {
             hi[k] = hi[k].max(v);
         }
     }
-    (0..3).all(|k| !(hi[k] - lo[k] > 2.0 / 255.0))
+    (0..3).all(|k| hi[k] - lo[k] <= 2.0 / 255.0)
 }
 
 /// One decision of the matcher: scene part `part` (of view `view`, or of the lifted scene

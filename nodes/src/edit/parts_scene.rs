@@ -1,6 +1,9 @@
 //! A small scene with known parts for the edit's tests: clusters of opaque Gaussians
 //! (part k = cluster k, each its own colour) seen by cameras on a circle.
 
+// Index loops read like the per-channel math they implement.
+#![allow(clippy::needless_range_loop)]
+
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 

@@ -5,6 +5,9 @@
 //! Union-find over those links gives the scene parts, and each Gaussian takes the scene
 //! part with the most weight summed over all views.
 
+// Index loops read like the per-channel math they implement.
+#![allow(clippy::needless_range_loop)]
+
 use anyhow::{Result, ensure};
 
 use crate::artifact::{GaussianLabels, NO_LABEL};

@@ -1,3 +1,6 @@
+// Index loops read like the per-channel math they implement.
+#![allow(clippy::needless_range_loop)]
+
 use anyhow::{Context, Result};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};

@@ -107,7 +107,7 @@ its Gaussians.";
         ]
     }
     fn check(p: &LiftMaskParams) -> Result<(), (String, String)> {
-        if !(p.background_bias >= 0.0) {
+        if p.background_bias.is_nan() || p.background_bias < 0.0 {
             return Err(("background_bias".into(), format!("background_bias {} must be >= 0", p.background_bias)));
         }
         if !(0.0..=1.0).contains(&p.min_coverage) {

@@ -341,7 +341,7 @@ parts (the same Gaussians from every angle), renders those into every view and m
         if !(0.5..=1.0).contains(&p.merge_overlap) {
             return Err(("merge_overlap".into(), format!("merge_overlap {} is outside 0.5..=1", p.merge_overlap)));
         }
-        if !(p.background_bias >= 0.0) {
+        if p.background_bias.is_nan() || p.background_bias < 0.0 {
             return Err(("background_bias".into(), format!("background_bias {} must be >= 0", p.background_bias)));
         }
         if !(0.0..=1.0).contains(&p.min_coverage) {
