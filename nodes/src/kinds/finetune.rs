@@ -72,8 +72,20 @@ pub struct Finetune;
 /// Recolour views, then fine-tune only the edited Gaussians.
 pub const EXAMPLE_GRAPH: &str = r#"(
   nodes: {
-    "tuned": (kind: "finetune", params: { iters: 200, edited_only: true }, inputs: {
-      splat: "scene.splat", views: "recolored.views", gaussian_parts: "lifted.gaussian_parts" }),
+    "scene": (kind: "demo_scene"),
+    "sampled": (kind: "view_sampler", inputs: { "splat": "scene.splat", "views": "scene.views" }),
+    "seg": (kind: "sam_segment", inputs: { "views": "sampled.views" }),
+    "emb": (kind: "dino_embed", inputs: { "views": "sampled.views" }),
+    "style_seg": (kind: "sam_segment", inputs: { "image": "scene.style" }),
+    "style_emb": (kind: "dino_embed", inputs: { "image": "scene.style" }),
+    "match": (kind: "mask_matcher", params: (strategy: "lift3d"), inputs: {
+      "splat": "scene.splat", "views": "sampled.views", "labels": "seg.labels", "features": "emb.features",
+      "style": "scene.style", "style_labels": "style_seg.labels", "style_features": "style_emb.features" }),
+    "recolored": (kind: "hsv_recolor", inputs: {
+      "views": "sampled.views", "parts": "match.parts", "assignment": "match.assignment" }),
+    "tuned": (kind: "finetune", params: (iters: 200, edited_only: true), inputs: {
+      "splat": "scene.splat", "views": "recolored.views",
+      "gaussian_parts": "match.gaussian_parts", "assignment": "match.assignment" }),
   },
 )"#;
 

@@ -34,15 +34,17 @@ fn half() -> f32 {
 pub struct LiftMask;
 
 /// Manual mode: a mask drawn on dataset frame 0 recoloured into the sampled views.
-pub const EXAMPLE_GRAPH: &str = r#"(
+pub const EXAMPLE_GRAPH: &str = r##"(
   nodes: {
     "scene": (kind: "demo_scene"),
-    "sampled": (kind: "view_sampler", inputs: { splat: "scene.splat", views: "scene.views" }),
-    "mask": (kind: "load_image", params: { path: "data/mask.png" }),
-    "lifted": (kind: "lift_mask", params: { view: "0" }, inputs: {
-      splat: "scene.splat", cameras: "scene.views", views: "sampled.views", mask: "mask.image" }),
+    "sampled": (kind: "view_sampler", inputs: { "splat": "scene.splat", "views": "scene.views" }),
+    "mask": (kind: "load_image", params: (path: "data/mask.png")),
+    "lifted": (kind: "lift_mask", params: (view: "0"), inputs: {
+      "splat": "scene.splat", "cameras": "scene.views", "views": "sampled.views", "mask": "mask.image" }),
+    "recolored": (kind: "hsv_recolor", params: (color: "#ff3020"), inputs: {
+      "views": "sampled.views", "parts": "lifted.parts" }),
   },
-)"#;
+)"##;
 
 /// The camera `key` names: a view name first, else an index.
 pub fn find_view<'a>(views: &'a [View], key: &str) -> Result<&'a View> {

@@ -77,14 +77,14 @@ pub struct MaskMatcher;
 pub const EXAMPLE_GRAPH: &str = r#"(
   nodes: {
     "scene": (kind: "demo_scene"),
-    "sampled": (kind: "view_sampler", inputs: { splat: "scene.splat", views: "scene.views" }),
-    "seg": (kind: "sam_segment", inputs: { views: "sampled.views" }),
-    "emb": (kind: "dino_embed", inputs: { views: "sampled.views" }),
-    "style_seg": (kind: "sam_segment", inputs: { image: "scene.style" }),
-    "style_emb": (kind: "dino_embed", inputs: { image: "scene.style" }),
-    "match": (kind: "mask_matcher", params: { strategy: "lift3d" }, inputs: {
-      splat: "scene.splat", views: "sampled.views", labels: "seg.labels", features: "emb.features",
-      style: "scene.style", style_labels: "style_seg.labels", style_features: "style_emb.features" }),
+    "sampled": (kind: "view_sampler", inputs: { "splat": "scene.splat", "views": "scene.views" }),
+    "seg": (kind: "sam_segment", inputs: { "views": "sampled.views" }),
+    "emb": (kind: "dino_embed", inputs: { "views": "sampled.views" }),
+    "style_seg": (kind: "sam_segment", inputs: { "image": "scene.style" }),
+    "style_emb": (kind: "dino_embed", inputs: { "image": "scene.style" }),
+    "match": (kind: "mask_matcher", params: (strategy: "lift3d"), inputs: {
+      "splat": "scene.splat", "views": "sampled.views", "labels": "seg.labels", "features": "emb.features",
+      "style": "scene.style", "style_labels": "style_seg.labels", "style_features": "style_emb.features" }),
   },
 )"#;
 

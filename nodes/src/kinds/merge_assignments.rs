@@ -16,7 +16,19 @@ pub struct MergeAssignments;
 /// Two style images matched to the same scene parts, the better match kept per part.
 pub const EXAMPLE_GRAPH: &str = r#"(
   nodes: {
-    "merged": (kind: "merge_assignments", inputs: { a: "match_a.assignment", b: "match_b.assignment" }),
+    "scene": (kind: "demo_scene"),
+    "sampled": (kind: "view_sampler", inputs: { "splat": "scene.splat", "views": "scene.views" }),
+    "seg": (kind: "sam_segment", inputs: { "views": "sampled.views" }),
+    "emb": (kind: "dino_embed", inputs: { "views": "sampled.views" }),
+    "style_seg": (kind: "sam_segment", inputs: { "image": "scene.style" }),
+    "style_emb": (kind: "dino_embed", inputs: { "image": "scene.style" }),
+    "match_a": (kind: "mask_matcher", params: (strategy: "lift3d"), inputs: {
+      "splat": "scene.splat", "views": "sampled.views", "labels": "seg.labels", "features": "emb.features",
+      "style": "scene.style", "style_labels": "style_seg.labels", "style_features": "style_emb.features" }),
+    "match_b": (kind: "mask_matcher", params: (strategy: "lift3d", metric: "cosine"), inputs: {
+      "splat": "scene.splat", "views": "sampled.views", "labels": "seg.labels", "features": "emb.features",
+      "style": "scene.style", "style_labels": "style_seg.labels", "style_features": "style_emb.features" }),
+    "merged": (kind: "merge_assignments", inputs: { "a": "match_a.assignment", "b": "match_b.assignment" }),
   },
 )"#;
 
