@@ -27,6 +27,10 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::demo_scene::DemoScene>::shared(),
         Kind::<kinds::metrics::Metrics>::shared(),
         Kind::<kinds::exporter::Exporter>::shared(),
+        Kind::<kinds::mask_matcher::MaskMatcher>::shared(),
+        Kind::<kinds::lift_mask::LiftMask>::shared(),
+        Kind::<kinds::merge_assignments::MergeAssignments>::shared(),
+        Kind::<kinds::finetune::Finetune>::shared(),
     ]
 }
 

@@ -2,6 +2,14 @@
 //! recolouring views, fine-tuning, measuring and reporting.
 
 pub mod demo_scene;
+pub mod finetune;
+pub mod finetune_cache;
+pub mod lift;
+pub mod matching;
 pub mod metrics;
 pub mod part_render;
+#[cfg(test)]
+pub mod parts_scene;
+pub mod recolor;
 pub mod report;
+pub mod scene_parts;

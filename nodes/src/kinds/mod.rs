@@ -3,10 +3,14 @@
 pub mod demo_scene;
 pub mod dino_embed;
 pub mod exporter;
+pub mod finetune;
 pub mod hsv_recolor;
+pub mod lift_mask;
 pub mod load_image;
 pub mod load_splat;
 pub mod load_views;
+pub mod mask_matcher;
+pub mod merge_assignments;
 pub mod metrics;
 pub mod orbit_views;
 pub mod render_views;
