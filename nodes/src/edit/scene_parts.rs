@@ -20,11 +20,15 @@ pub struct ScenePartOptions {
     /// Two (view, part) pairs of different views join when, over the Gaussians both views
     /// label, at least this fraction of each one's weight lies in the other (0.5..1).
     pub merge_overlap: f64,
+    /// Scene parts holding less than this fraction of all the assigned weight are fragments
+    /// (a leg's foot that one view's segmentation gave to the floor): their Gaussians go to
+    /// their next-best part instead, so every part left is one a matcher can name.
+    pub min_part_fraction: f64,
 }
 
 impl Default for ScenePartOptions {
     fn default() -> Self {
-        ScenePartOptions { assign: AssignOptions::default(), merge_overlap: 0.6 }
+        ScenePartOptions { assign: AssignOptions::default(), merge_overlap: 0.6, min_part_fraction: 0.02 }
     }
 }
 
@@ -116,14 +120,30 @@ pub fn scene_parts(g: &Gaussians<f32>, views: &[LiftView], opts: &ScenePartOptio
             out[comps] += row[c];
         }
     }
-    let raw = assign(&total, &opts.assign);
-    // Compact ids: scene parts that won Gaussians, by decreasing weight mass (ties by id).
-    let mut part_mass = vec![0.0f64; comps];
-    for (i, &l) in raw.labels.iter().enumerate() {
-        if l != NO_LABEL {
-            part_mass[l as usize] += total.row(i)[l as usize] as f64;
+    let mut raw = assign(&total, &opts.assign);
+    let mass_of = |raw: &GaussianLabels, total: &LabelWeights| {
+        let mut m = vec![0.0f64; comps];
+        for (i, &l) in raw.labels.iter().enumerate() {
+            if l != NO_LABEL {
+                m[l as usize] += total.row(i)[l as usize] as f64;
+            }
         }
+        m
+    };
+    let first_mass = mass_of(&raw, &total);
+    let all: f64 = first_mass.iter().sum();
+    let fragments: Vec<usize> =
+        (0..comps).filter(|&k| first_mass[k] > 0.0 && first_mass[k] < opts.min_part_fraction * all).collect();
+    if !fragments.is_empty() {
+        for i in 0..n {
+            for &k in &fragments {
+                total.data[i * stride + k] = 0.0;
+            }
+        }
+        raw = assign(&total, &opts.assign);
     }
+    // Compact ids: scene parts that won Gaussians, by decreasing weight mass (ties by id).
+    let part_mass = mass_of(&raw, &total);
     let mut order: Vec<usize> = (0..comps).filter(|&k| part_mass[k] > 0.0).collect();
     order.sort_by(|&x, &y| part_mass[y].total_cmp(&part_mass[x]).then(x.cmp(&y)));
     let mut new_id = vec![NO_LABEL; comps];

@@ -46,6 +46,11 @@ pub struct MaskMatcherParams {
     #[serde(default = "overlap")]
     #[schemars(range(min = 0.5, max = 1.0))]
     pub merge_overlap: f64,
+    /// lift3d: scene parts with less than this fraction of the lifted weight are fragments whose
+    /// Gaussians join their next-best part.
+    #[serde(default = "fragment")]
+    #[schemars(range(min = 0.0, max = 0.5))]
+    pub min_part_fraction: f64,
     /// Pixels where lifted parts cover less than this are left without a part.
     #[serde(default = "half")]
     #[schemars(range(min = 0.0, max = 1.0))]
@@ -63,6 +68,9 @@ fn yes() -> bool {
 }
 fn one() -> f32 {
     1.0
+}
+fn fragment() -> f64 {
+    0.02
 }
 fn overlap() -> f64 {
     0.6
@@ -208,6 +216,7 @@ fn run_lift3d(
     let opts = ScenePartOptions {
         assign: AssignOptions { background_bias: p.background_bias, ..Default::default() },
         merge_overlap: p.merge_overlap,
+        min_part_fraction: p.min_part_fraction,
     };
     let gparts = scene_parts(splat, &views, &opts)?;
     let count = gparts.count as usize;

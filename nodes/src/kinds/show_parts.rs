@@ -26,7 +26,8 @@ pub fn part_colour(label: u32) -> [f32; 3] {
     if label == NO_LABEL {
         return [0.0; 3];
     }
-    let hue = (label as f32 * 137.508) % 360.0;
+    // Golden-angle steps in turns (imaging::hsv takes hue in 0..1).
+    let hue = (label as f32 * 0.381_966).fract();
     let value = if label % 2 == 0 { 0.95 } else { 0.7 };
     crate::imaging::hsv::hsv_to_rgb([hue, 0.75, value])
 }
