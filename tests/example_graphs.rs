@@ -47,8 +47,14 @@ fn shipped_graphs_run_and_rerun_nothing() {
         assert!(stdout.lines().last().unwrap().contains("\"ran\":0"), "{graph} second run: {stdout}");
         ran_graphs += 1;
     }
-    assert!(ran_graphs >= 2, "expected demo.ron and render_splat.ron, ran {ran_graphs}");
-    for f in ["out/demo/tinted.png", "out/demo/styled.png", "out/render_splat/orbit_000.png"] {
+    assert!(ran_graphs >= 3, "expected demo.ron, manual_recolor.ron and render_splat.ron, ran {ran_graphs}");
+    for f in [
+        "out/demo/edited.ply",
+        "out/demo/report/contact_sheet.png",
+        "out/demo/report/report.html",
+        "out/manual_recolor/edited.ply",
+        "out/render_splat/orbit_000.png",
+    ] {
         assert!(tmp.path().join(f).is_file(), "{f} missing");
     }
 }

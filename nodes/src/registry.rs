@@ -19,6 +19,7 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::load_splat::LoadSplat>::shared(),
         Kind::<kinds::save_splat::SaveSplat>::shared(),
         Kind::<kinds::train::Train>::shared(),
+        Kind::<kinds::save_json::SaveJson>::shared(),
         Kind::<kinds::show_parts::ShowParts>::shared(),
         Kind::<kinds::show_features::ShowFeatures>::shared(),
         Kind::<kinds::sam_segment::SamSegment>::shared(),

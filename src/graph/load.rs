@@ -731,6 +731,10 @@ impl Loader {
                 let ValueKind::Str(s) = &mut item.kind else {
                     continue;
                 };
+                // "" names no file: it stays empty, and the kind says what none means.
+                if s.is_empty() {
+                    continue;
+                }
                 let base =
                     origins.get(&span).cloned().or_else(|| list_origin.clone()).unwrap_or_else(|| dir.to_path_buf());
                 let resolved = base.join(&*s);

@@ -9,7 +9,7 @@ use crate::artifact::{ArtifactType, GaussianLabels, View};
 use crate::edit::finetune::{FinetuneOptions, edited_gaussians, finetune};
 use crate::edit::matching::Assignment;
 use crate::imaging::color::Color;
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::splat::Gaussians;
 
 /// Params of `finetune`.
@@ -70,24 +70,25 @@ fn default_cache_mb() -> u64 {
 pub struct Finetune;
 
 /// Recolour views, then fine-tune only the edited Gaussians.
-pub const EXAMPLE_GRAPH: &str = r#"(
+pub const EXAMPLE_GRAPH: &str = r##"(
   nodes: {
-    "scene": (kind: "demo_scene"),
+    "scene": (kind: "demo_scene", params: (views: 12, width: 80, height: 60)),
     "sampled": (kind: "view_sampler", inputs: { "splat": "scene.splat", "views": "scene.views" }),
-    "seg": (kind: "sam_segment", inputs: { "views": "sampled.views" }),
-    "emb": (kind: "dino_embed", inputs: { "views": "sampled.views" }),
-    "style_seg": (kind: "sam_segment", inputs: { "image": "scene.style" }),
-    "style_emb": (kind: "dino_embed", inputs: { "image": "scene.style" }),
-    "match": (kind: "mask_matcher", params: (strategy: "lift3d"), inputs: {
+    "seg": (kind: "sam_segment", inputs: { "views": "sampled.views" }, params: (parts: 4)),
+    "emb": (kind: "dino_embed", inputs: { "views": "sampled.views", "labels": "seg.labels" }),
+    "style_seg": (kind: "sam_segment", inputs: { "image": "scene.style" }, params: (parts: 4)),
+    "style_emb": (kind: "dino_embed", inputs: { "image": "scene.style", "labels": "style_seg.labels" }),
+    "match": (kind: "mask_matcher", inputs: {
       "splat": "scene.splat", "views": "sampled.views", "labels": "seg.labels", "features": "emb.features",
       "style": "scene.style", "style_labels": "style_seg.labels", "style_features": "style_emb.features" }),
     "recolored": (kind: "hsv_recolor", inputs: {
       "views": "sampled.views", "parts": "match.parts", "assignment": "match.assignment" }),
-    "tuned": (kind: "finetune", params: (iters: 200, edited_only: true), inputs: {
+    "tuned": (kind: "finetune", params: (iters: 100, edited_only: true), inputs: {
       "splat": "scene.splat", "views": "recolored.views",
       "gaussian_parts": "match.gaussian_parts", "assignment": "match.assignment" }),
+    "save": (kind: "save_splat", inputs: { "splat": "tuned.splat" }, params: (path: "out/tuned.ply")),
   },
-)"#;
+)"##;
 
 impl Node for Finetune {
     type Params = FinetuneParams;
@@ -98,6 +99,13 @@ impl Node for Finetune {
 per-pixel blend weights never change, so each view is rasterised once and replayed (`cache`). `edited_only` \
 updates only the Gaussians of edited parts (their `gaussian_parts` label has a scene entry in `assignment`, or \
 any label without one); all others keep their exact bytes. View masks (edit weights) do not weight the loss.";
+
+    fn examples() -> Vec<Example> {
+        vec![Example {
+            description: "Fine-tune the demo scene on views recoloured by correspondence.",
+            graph: EXAMPLE_GRAPH,
+        }]
+    }
 
     fn inputs() -> Vec<Port> {
         vec![

@@ -4,7 +4,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::artifact::{ArtifactType, Image, LabelMap, View};
-use crate::edit::matching::Assignment;
+use crate::edit::matching::{Assignment, Entry};
 use crate::edit::recolor::{PartColor, RecolorOptions, recolor};
 use crate::imaging::color::Color;
 use crate::imaging::hsv::{hsv_to_rgb, mean_hue_saturation, rgb_to_hsv};
@@ -104,14 +104,20 @@ take their colour from the `assignment` (the view's own entry first, then the sc
         vec![
             Port::output("image", ArtifactType::Image, "recoloured image (views mode: the first view's)"),
             Port::output("views", ArtifactType::ViewSet, "views mode: recoloured views, mask = edit weight"),
+            Port::output(
+                "assignment",
+                ArtifactType::Json,
+                "views mode: the colours applied per part (the input assignment, or one entry per part for `color`)",
+            ),
         ]
     }
     fn run(p: &HsvRecolorParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
         let views_mode = inputs.raw("views").is_some() || inputs.raw("parts").is_some();
         match (inputs.raw("image").is_some(), views_mode) {
-            (true, false) => {
-                Ok(Outputs::new().with("image", recolor_image(p, inputs)?).with("views", Vec::<View>::new()))
-            }
+            (true, false) => Ok(Outputs::new()
+                .with("image", recolor_image(p, inputs)?)
+                .with("views", Vec::<View>::new())
+                .with("assignment", Assignment::default().to_json())),
             (false, true) => recolor_views(p, inputs, ctx),
             (true, true) => bail!("link either `image` (image mode) or `views` and `parts` (views mode), not both"),
             (false, false) => {
@@ -165,7 +171,27 @@ fn recolor_views(p: &HsvRecolorParams, inputs: &Inputs, ctx: &RunContext) -> Res
         ctx.progress.log("warning: no part of any view has a colour in the assignment; nothing was recoloured");
     }
     let first = out.first().and_then(|v| v.image.clone()).unwrap_or_else(|| Image::new(0, 0, 3));
-    Ok(Outputs::new().with("image", first).with("views", out))
+    // What was applied, as an assignment, so metrics can score a `color` edit like a matched one.
+    let applied = match (assignment, fixed) {
+        (Some(a), _) => a,
+        (None, Some(c)) => Assignment {
+            style: "color".into(),
+            entries: (0..parts.iter().map(|m| m.count).max().unwrap_or(0))
+                .map(|part| Entry {
+                    view: None,
+                    part,
+                    style_part: 0,
+                    cost: 0.0,
+                    hue: c.hue as f64 * 360.0,
+                    saturation: c.saturation as f64,
+                    source: None,
+                })
+                .collect(),
+            warnings: Vec::new(),
+        },
+        (None, None) => unreachable!("checked above: an assignment or a colour"),
+    };
+    Ok(Outputs::new().with("image", first).with("views", out).with("assignment", applied.to_json()))
 }
 
 fn recolor_image(p: &HsvRecolorParams, inputs: &Inputs) -> Result<Image> {

@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifact::{ArtifactType, Image, LabelMap, NO_LABEL, View};
 use crate::edit::lift::{self, AssignOptions, LiftView};
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::splat::Gaussians;
 
 /// Params of `lift_mask`.
@@ -36,13 +36,13 @@ pub struct LiftMask;
 /// Manual mode: a mask drawn on dataset frame 0 recoloured into the sampled views.
 pub const EXAMPLE_GRAPH: &str = r##"(
   nodes: {
-    "scene": (kind: "demo_scene"),
-    "sampled": (kind: "view_sampler", inputs: { "splat": "scene.splat", "views": "scene.views" }),
-    "mask": (kind: "load_image", params: (path: "data/mask.png")),
+    "scene": (kind: "load_splat", params: (path: "data/blobs.splat")),
+    "sampled": (kind: "view_sampler", inputs: { "splat": "scene.splat" }, params: (width: 128, up: (0.0, 0.0, 1.0))),
+    "mask": (kind: "load_image", params: (path: "data/blobs_mask.png")),
     "lifted": (kind: "lift_mask", params: (view: "0"), inputs: {
-      "splat": "scene.splat", "cameras": "scene.views", "views": "sampled.views", "mask": "mask.image" }),
-    "recolored": (kind: "hsv_recolor", params: (color: "#ff3020"), inputs: {
-      "views": "sampled.views", "parts": "lifted.parts" }),
+      "splat": "scene.splat", "cameras": "sampled.cameras", "views": "sampled.views", "mask": "mask.image" }),
+    "show": (kind: "show_parts", inputs: { "labels": "lifted.parts", "views": "sampled.views" }),
+    "save": (kind: "save_images", inputs: { "images": "show.images" }, params: (dir: "out/parts")),
   },
 )"##;
 
@@ -94,6 +94,13 @@ impl Node for LiftMask {
 splat's Gaussians and render it into the sampled views. Part 0 is the masked part; `gaussian_parts` marks \
 its Gaussians.";
 
+    fn examples() -> Vec<Example> {
+        vec![Example {
+            description: "Lift a mask drawn on one orbit view of a splat and recolour that part in the sampled views.",
+            graph: EXAMPLE_GRAPH,
+        }]
+    }
+
     fn inputs() -> Vec<Port> {
         vec![
             Port::required("splat", ArtifactType::Splat, "the scene"),
@@ -125,7 +132,8 @@ its Gaussians.";
         let view = find_view(cameras, &p.view).context("param `view`")?;
         let map = mask_labels(inputs.get::<Image>("mask")?, view)?;
         let w = lift::lift_view(splat, &LiftView { camera: &view.camera, labels: &map, coverage: None })?;
-        let gparts = lift::assign(&w, &AssignOptions { background_bias: p.background_bias, ..Default::default() });
+        let mut gparts = lift::assign(&w, &AssignOptions { background_bias: p.background_bias, ..Default::default() });
+        drop_occluded(splat, &w, views, &mut gparts)?;
         let n = gparts.labels.iter().filter(|&&l| l == 0).count();
         ensure!(n > 0, "no Gaussian lies under the mask on camera '{}'", view.name);
         ctx.progress.log(&format!("{n} Gaussians lifted into the part"));
@@ -135,6 +143,41 @@ its Gaussians.";
             .collect::<Result<Vec<_>>>()?;
         Ok(Outputs::new().with("parts", parts).with("gaussian_parts", gparts))
     }
+}
+
+/// A Gaussian hidden behind the masked surface on the drawn view gets all of its (small)
+/// weight there from masked pixels, so plain FlashSplat voting takes it into the part. Such a
+/// Gaussian is seen much better from some sampled view: keep it only if the drawn view sees at
+/// least `OCCLUSION_RATIO` of the blend weight its best view gives it.
+const OCCLUSION_RATIO: f32 = 0.25;
+
+fn drop_occluded(
+    splat: &Gaussians,
+    drawn: &lift::LabelWeights,
+    views: &[View],
+    parts: &mut crate::artifact::GaussianLabels,
+) -> Result<()> {
+    let mut best = vec![0.0f32; splat.len()];
+    for v in views {
+        let all = LabelMap {
+            name: v.name.clone(),
+            width: v.camera.width,
+            height: v.camera.height,
+            count: 1,
+            data: vec![0; v.camera.width as usize * v.camera.height as usize],
+        };
+        let w = lift::lift_view(splat, &LiftView { camera: &v.camera, labels: &all, coverage: None })?;
+        for (i, b) in best.iter_mut().enumerate() {
+            *b = b.max(w.row(i).iter().sum());
+        }
+    }
+    for (i, l) in parts.labels.iter_mut().enumerate() {
+        let here: f32 = drawn.row(i).iter().sum();
+        if *l == 0 && here < OCCLUSION_RATIO * best[i] {
+            *l = NO_LABEL;
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -13,7 +13,7 @@ use crate::params::InputPath;
 #[derive(Clone, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LoadViewsParams {
-    /// A transforms.json file, a folder containing one, or a COLMAP dataset folder (`sparse/0/`, `sparse/` or the model folder itself, images in `images/`). Give the folder (not the json) so the cache also notices changed images.
+    /// "" for none (an empty view set: view_sampler then orbits the splat). A transforms.json file, a folder containing one, or a COLMAP dataset folder (`sparse/0/`, `sparse/` or the model folder itself, images in `images/`). Give the folder (not the json) so the cache also notices changed images.
     pub path: InputPath,
     /// A json file inside the `path` folder to read instead of transforms.json (for example "transforms_present.json").
     #[serde(default)]
@@ -85,6 +85,10 @@ ignored (logged). Views keep the file's frame order (COLMAP: sorted by image nam
         Ok(())
     }
     fn run(p: &LoadViewsParams, _: &Inputs, ctx: &RunContext) -> Result<Outputs> {
+        if p.path.0.as_os_str().is_empty() {
+            ctx.progress.log("no dataset (path \"\"): an empty view set");
+            return Ok(Outputs::new().with("views", Vec::<crate::artifact::View>::new()));
+        }
         let target = match &p.transforms {
             Some(t) => p.path.0.join(t),
             None => p.path.0.clone(),

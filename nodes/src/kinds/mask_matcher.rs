@@ -6,7 +6,7 @@ use crate::artifact::{ArtifactType, FeatureMap, GaussianLabels, Image, LabelMap,
 use crate::edit::lift::{self, AssignOptions, LiftView};
 use crate::edit::matching::{self, Assignment, Entry, Metric, PartStats};
 use crate::edit::scene_parts::{ScenePartOptions, scene_parts};
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::splat::Gaussians;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -82,19 +82,21 @@ fn half() -> f32 {
 pub struct MaskMatcher;
 
 /// A graph that matches a demo scene's parts to its style image (for the examples test).
-pub const EXAMPLE_GRAPH: &str = r#"(
+pub const EXAMPLE_GRAPH: &str = r##"(
   nodes: {
-    "scene": (kind: "demo_scene"),
+    "scene": (kind: "demo_scene", params: (views: 12, width: 80, height: 60)),
     "sampled": (kind: "view_sampler", inputs: { "splat": "scene.splat", "views": "scene.views" }),
-    "seg": (kind: "sam_segment", inputs: { "views": "sampled.views" }),
-    "emb": (kind: "dino_embed", inputs: { "views": "sampled.views" }),
-    "style_seg": (kind: "sam_segment", inputs: { "image": "scene.style" }),
-    "style_emb": (kind: "dino_embed", inputs: { "image": "scene.style" }),
-    "match": (kind: "mask_matcher", params: (strategy: "lift3d"), inputs: {
+    "seg": (kind: "sam_segment", inputs: { "views": "sampled.views" }, params: (parts: 4)),
+    "emb": (kind: "dino_embed", inputs: { "views": "sampled.views", "labels": "seg.labels" }),
+    "style_seg": (kind: "sam_segment", inputs: { "image": "scene.style" }, params: (parts: 4)),
+    "style_emb": (kind: "dino_embed", inputs: { "image": "scene.style", "labels": "style_seg.labels" }),
+    "match": (kind: "mask_matcher", inputs: {
       "splat": "scene.splat", "views": "sampled.views", "labels": "seg.labels", "features": "emb.features",
       "style": "scene.style", "style_labels": "style_seg.labels", "style_features": "style_emb.features" }),
+    "show": (kind: "show_parts", inputs: { "labels": "match.parts", "views": "sampled.views" }),
+    "save": (kind: "save_images", inputs: { "images": "show.images" }, params: (dir: "out/parts")),
   },
-)"#;
+)"##;
 
 /// The coverage (alpha) of a view's RGBA image, h*w.
 pub fn coverage(view: &View) -> Option<Vec<f32>> {
@@ -323,6 +325,13 @@ features, and give each matched part the style part's colour (circular-mean hue,
 `lift3d` (default) lifts every view's parts onto the splat's Gaussians, joins them across views into scene \
 parts (the same Gaussians from every angle), renders those into every view and matches them one-to-one; \
 `dino` is the paper's per-view matching. Misses are warnings in the assignment.";
+
+    fn examples() -> Vec<Example> {
+        vec![Example {
+            description: "Match the demo scene's parts to its example image and draw them.",
+            graph: EXAMPLE_GRAPH,
+        }]
+    }
 
     fn inputs() -> Vec<Port> {
         vec![

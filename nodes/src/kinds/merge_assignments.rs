@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifact::ArtifactType;
 use crate::edit::matching::{Assignment, merge};
-use crate::node::{Inputs, Node, Outputs, Port, RunContext};
+use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 
 /// Params of `merge_assignments` (none).
 #[derive(Clone, Debug, Default, Serialize, Deserialize, JsonSchema)]
@@ -14,23 +14,24 @@ pub struct MergeAssignmentsParams {}
 pub struct MergeAssignments;
 
 /// Two style images matched to the same scene parts, the better match kept per part.
-pub const EXAMPLE_GRAPH: &str = r#"(
+pub const EXAMPLE_GRAPH: &str = r##"(
   nodes: {
-    "scene": (kind: "demo_scene"),
+    "scene": (kind: "demo_scene", params: (views: 12, width: 80, height: 60)),
     "sampled": (kind: "view_sampler", inputs: { "splat": "scene.splat", "views": "scene.views" }),
-    "seg": (kind: "sam_segment", inputs: { "views": "sampled.views" }),
-    "emb": (kind: "dino_embed", inputs: { "views": "sampled.views" }),
-    "style_seg": (kind: "sam_segment", inputs: { "image": "scene.style" }),
-    "style_emb": (kind: "dino_embed", inputs: { "image": "scene.style" }),
-    "match_a": (kind: "mask_matcher", params: (strategy: "lift3d"), inputs: {
+    "seg": (kind: "sam_segment", inputs: { "views": "sampled.views" }, params: (parts: 4)),
+    "emb": (kind: "dino_embed", inputs: { "views": "sampled.views", "labels": "seg.labels" }),
+    "style_seg": (kind: "sam_segment", inputs: { "image": "scene.style" }, params: (parts: 4)),
+    "style_emb": (kind: "dino_embed", inputs: { "image": "scene.style", "labels": "style_seg.labels" }),
+    "match": (kind: "mask_matcher", inputs: {
       "splat": "scene.splat", "views": "sampled.views", "labels": "seg.labels", "features": "emb.features",
       "style": "scene.style", "style_labels": "style_seg.labels", "style_features": "style_emb.features" }),
-    "match_b": (kind: "mask_matcher", params: (strategy: "lift3d", metric: "cosine"), inputs: {
+    "cosine": (kind: "mask_matcher", params: (metric: "cosine"), inputs: {
       "splat": "scene.splat", "views": "sampled.views", "labels": "seg.labels", "features": "emb.features",
       "style": "scene.style", "style_labels": "style_seg.labels", "style_features": "style_emb.features" }),
-    "merged": (kind: "merge_assignments", inputs: { "a": "match_a.assignment", "b": "match_b.assignment" }),
+    "merged": (kind: "merge_assignments", inputs: { "a": "match.assignment", "b": "cosine.assignment" }),
+    "save": (kind: "save_json", inputs: { "json": "merged.assignment" }, params: (path: "out/merged.json")),
   },
-)"#;
+)"##;
 
 impl Node for MergeAssignments {
     type Params = MergeAssignmentsParams;
@@ -38,6 +39,13 @@ impl Node for MergeAssignments {
     const VERSION: u32 = 1;
     const DOC: &'static str = "Merge two assignments over the same scene parts (two style images): for each \
 (view, part) keep the entry of lower cost. Each entry records in `source` which style it came from.";
+
+    fn examples() -> Vec<Example> {
+        vec![Example {
+            description: "Merge two matchings of the same scene parts, keeping the cheaper entry of each part.",
+            graph: EXAMPLE_GRAPH,
+        }]
+    }
 
     fn inputs() -> Vec<Port> {
         vec![

@@ -19,6 +19,7 @@ pub mod sam_segment;
 pub mod sample_views;
 pub mod save_image;
 pub mod save_images;
+pub mod save_json;
 pub mod save_splat;
 pub mod show_features;
 pub mod show_parts;

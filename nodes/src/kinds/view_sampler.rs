@@ -204,6 +204,11 @@ cameras with RGBA renders of the splat, for evaluation. `width` renders everythi
         vec![
             Port::output("views", ArtifactType::ViewSet, "the sampled views, in input order, with images"),
             Port::output("heldout", ArtifactType::ViewSet, "the other cameras, with RGBA renders of the splat"),
+            Port::output(
+                "cameras",
+                ArtifactType::ViewSet,
+                "every camera sampled from (the dataset's or the orbit's), unscaled, without images: where a mask was drawn",
+            ),
         ]
     }
     fn check(p: &ViewSamplerParams) -> Result<(), (String, String)> {
@@ -235,12 +240,12 @@ cameras with RGBA renders of the splat, for evaluation. `width` renders everythi
         ensure!(!splat.is_empty(), "input 'splat' has zero Gaussians: there is nothing to render or edit");
         splat.check_shapes().context("input 'splat' is malformed")?;
         let candidates: Vec<View> = match inputs.opt::<Vec<View>>("views")? {
-            Some(v) if v.is_empty() => bail!("input 'views' holds no cameras"),
-            Some(v) => v.clone(),
-            None if p.source == ViewSource::Dataset => {
+            Some(v) if !v.is_empty() => v.clone(),
+            // An empty dataset (load_views with path "") means no dataset, as if unlinked.
+            _ if p.source == ViewSource::Dataset => {
                 bail!("source `dataset` needs linked `views` with images; orbit cameras have none")
             }
-            None => orbit(p, splat)?,
+            _ => orbit(p, splat)?,
         };
         let n = candidates.len();
         let k = sample_count(n, p.fraction, p.min_views);
@@ -276,7 +281,9 @@ cameras with RGBA renders of the splat, for evaluation. `width` renders everythi
             if is_picked[i] { views.push(v) } else { heldout.push(v) }
         }
         ctx.progress.log(&format!("sampled {k} of {n} cameras; {} held out", heldout.len()));
-        Ok(Outputs::new().with("views", views).with("heldout", heldout))
+        let cameras: Vec<View> =
+            candidates.into_iter().map(|v| View { name: v.name, camera: v.camera, image: None, mask: None }).collect();
+        Ok(Outputs::new().with("views", views).with("heldout", heldout).with("cameras", cameras))
     }
 }
 
