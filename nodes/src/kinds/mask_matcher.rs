@@ -392,7 +392,9 @@ parts (the same Gaussians from every angle), renders those into every view and m
         for w in &warnings {
             ctx.progress.log(&format!("warning: {w}"));
         }
-        let a = Assignment { style: "style".into(), entries, warnings };
+        // The style's name is its label map's (sam_segment's `name`), so merges can tell styles apart.
+        let name = inputs.get::<Vec<LabelMap>>("style_labels")?.first().map_or("style", |m| m.name.as_str());
+        let a = Assignment { style: name.into(), entries, warnings };
         Ok(Outputs::new().with("parts", parts).with("gaussian_parts", gparts).with("assignment", a.to_json()))
     }
 }
