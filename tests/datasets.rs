@@ -713,7 +713,7 @@ fn sample(n: usize, params: SampleViewsParams) -> Vec<String> {
     let mut inputs = Inputs::default();
     inputs.insert("views", Arc::new(Artifact::ViewSet(views_of(n))));
     let dir = tempfile::tempdir().unwrap();
-    let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+    let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
     let out = SampleViews::run(&params, &inputs, &ctx).unwrap();
     match out.map.get("views") {
         Some(Artifact::ViewSet(v)) => v.iter().map(|v| v.name.clone()).collect(),

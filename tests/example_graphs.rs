@@ -57,4 +57,18 @@ fn shipped_graphs_run_and_rerun_nothing() {
     ] {
         assert!(tmp.path().join(f).is_file(), "{f} missing");
     }
+    // The edit graphs' metrics meet floors (the demo's are the acceptance numbers).
+    let metrics =
+        |f: &str| -> serde_json::Value { serde_json::from_slice(&std::fs::read(tmp.path().join(f)).unwrap()).unwrap() };
+    let demo = metrics("out/demo/report/metrics.json");
+    assert!(demo["containment_psnr_db"].as_f64().unwrap() >= 35.0, "{demo}");
+    assert!(demo["region_iou"].as_f64().unwrap() >= 0.9, "{demo}");
+    assert!(demo["hue_error_deg"].as_f64().unwrap() <= 5.0, "{demo}");
+    assert_eq!(demo["matched_correctly"], demo["parts"], "{demo}");
+    assert!(demo["seconds"]["finetune"].as_f64().unwrap() > 0.0, "per-node seconds: {demo}");
+    for f in ["out/manual_recolor/edited/metrics.json", "out/correspondence/edited/metrics.json"] {
+        let m = metrics(f);
+        assert!(m["containment_psnr_db"].as_f64().unwrap() >= 35.0, "{f}: {m}");
+        assert!(m["hue_error_deg"].as_f64().unwrap() <= 10.0, "{f}: {m}");
+    }
 }

@@ -94,7 +94,7 @@ fn orbit_views_frame_a_real_scene() {
     let mut inputs = Inputs::default();
     inputs.insert("splat", std::sync::Arc::new(Artifact::Splat(g)));
     let dir = tempfile::tempdir().unwrap();
-    let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+    let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
     let out = OrbitViews::run(&params, &inputs, &ctx).unwrap();
     let Some(Artifact::ViewSet(views)) = out.map.get("views") else { panic!("no views") };
     assert_eq!(views.len(), 8);

@@ -55,11 +55,24 @@ impl Progress for NoProgress {
     fn log(&self, _: &str) {}
 }
 
+/// How long a finished node took, as the engine measured it: for reports only (it never
+/// enters a cache key, and a result must not depend on it).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct NodeTiming {
+    pub node: String,
+    pub kind: String,
+    /// Seconds of its computation (for a cache hit: of the run that made the entry).
+    pub seconds: f64,
+    pub cached: bool,
+}
+
 /// What a node gets besides inputs and params.
 pub struct RunContext<'a> {
     pub progress: &'a dyn Progress,
     /// An empty folder private to this run of this node; removed afterwards.
     pub scratch: &'a Path,
+    /// Every node this one depends on (transitively), finished, in graph order.
+    pub upstream: &'a [NodeTiming],
 }
 
 /// Input artifacts by port name.

@@ -10,6 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Instant, SystemTime};
 
 use anyhow::{Context, Result, anyhow, bail};
+use iceg_nodes::node::NodeTiming;
 use iceg_nodes::{Artifact, Inputs, Outputs, RunContext};
 
 use crate::graph::model::{FlatGraph, NodeInstance};
@@ -48,6 +49,8 @@ struct Shared<'a> {
     loaded: Mutex<HashMap<String, Arc<Artifact>>>,
     has_consumers: Vec<bool>,
     tx: Sender<ExecEvent>,
+    /// Per node, once finished: what it took (handed to the nodes downstream of it).
+    timings: Mutex<Vec<Option<NodeTiming>>>,
 }
 
 /// Run `graph`. Node failures are counted in the summary (and reported as
@@ -73,6 +76,7 @@ pub fn execute(graph: &FlatGraph, cache: &Cache, opts: &RunOptions, tx: &Sender<
         loaded: Mutex::new(HashMap::new()),
         has_consumers: consumers.iter().map(|c| !c.is_empty()).collect(),
         tx: tx.clone(),
+        timings: Mutex::new(vec![None; n]),
     };
     let mut summary = Summary::default();
     let mut records: BTreeMap<String, NodeRecord> = BTreeMap::new();
@@ -119,6 +123,7 @@ pub fn execute(graph: &FlatGraph, cache: &Cache, opts: &RunOptions, tx: &Sender<
                 match resolver.lookup(graph, node, &rec) {
                     Lookup::Hit(entry) => {
                         cache.touch_entry(&rec.key);
+                        shared.finished(i, entry.seconds, true);
                         shared.outputs.lock().unwrap()[i] = Some(entry.outputs);
                         records.insert(node.id.clone(), rec);
                         summary.cached += 1;
@@ -158,6 +163,7 @@ pub fn execute(graph: &FlatGraph, cache: &Cache, opts: &RunOptions, tx: &Sender<
             let node = &graph.nodes[i];
             match result {
                 Ok(entry) => {
+                    shared.finished(i, entry.seconds, false);
                     shared.outputs.lock().unwrap()[i] = Some(entry.outputs);
                     records.insert(node.id.clone(), rec);
                     summary.ran += 1;
@@ -206,6 +212,25 @@ fn send_finished(
 }
 
 impl Shared<'_> {
+    fn finished(&self, i: usize, seconds: f64, cached: bool) {
+        let node = &self.graph.nodes[i];
+        self.timings.lock().unwrap()[i] =
+            Some(NodeTiming { node: node.id.clone(), kind: node.kind.name().to_string(), seconds, cached });
+    }
+
+    /// The timings of every node `i` depends on, in graph order.
+    fn upstream_of(&self, i: usize) -> Vec<NodeTiming> {
+        let mut seen = vec![false; self.graph.nodes.len()];
+        let mut stack: Vec<usize> = self.graph.nodes[i].inputs.iter().map(|l| l.from).collect();
+        while let Some(j) = stack.pop() {
+            if !std::mem::replace(&mut seen[j], true) {
+                stack.extend(self.graph.nodes[j].inputs.iter().map(|l| l.from));
+            }
+        }
+        let timings = self.timings.lock().unwrap();
+        (0..seen.len()).filter(|&j| seen[j]).filter_map(|j| timings[j].clone()).collect()
+    }
+
     /// Run node `i` (its upstream is resolved), store its outputs, write its entry.
     fn run_node(&self, i: usize, key: &str) -> Result<Entry> {
         let node = &self.graph.nodes[i];
@@ -253,7 +278,8 @@ impl Shared<'_> {
             .tempdir_in(self.cache.tmp_dir())
             .context("cannot create a scratch folder")?;
         let progress = NodeProgress { index: i, tx: self.tx.clone() };
-        let ctx = RunContext { progress: &progress, scratch: scratch.path() };
+        let upstream = self.upstream_of(i);
+        let ctx = RunContext { progress: &progress, scratch: scratch.path(), upstream: &upstream };
         let outputs = match catch_unwind(AssertUnwindSafe(|| node.kind.run(&node.params, &inputs, &ctx))) {
             Ok(r) => r?,
             Err(payload) => bail!("node panicked: {}", panic_message(payload.as_ref())),

@@ -181,7 +181,7 @@ mod tests {
 
     fn run(p: &DinoEmbedParams, inputs: Inputs) -> Result<Vec<FeatureMap>> {
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         match DinoEmbed::run(p, &inputs, &ctx)?.map.into_values().next().unwrap() {
             Artifact::Features(f) => Ok(f),
             _ => unreachable!(),

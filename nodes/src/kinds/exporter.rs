@@ -178,7 +178,15 @@ to a temp file and renamed.";
         original.check_shapes().context("input 'original' is malformed")?;
         let heldout = inputs.get::<Vec<View>>("heldout")?;
         ensure!(!heldout.is_empty(), "input 'heldout' holds no cameras to show");
-        let metrics = inputs.get::<serde_json::Value>("metrics")?;
+        let mut metrics = inputs.get::<serde_json::Value>("metrics")?.clone();
+        // Per-node seconds come from the engine (the nodes upstream of this one), so the metrics
+        // node's result stays a function of its inputs; this file is the report, not an artifact.
+        if let Some(obj) = metrics.as_object_mut() {
+            let seconds: serde_json::Map<String, serde_json::Value> =
+                ctx.upstream.iter().map(|t| (t.node.clone(), serde_json::json!(t.seconds))).collect();
+            obj.insert("seconds".into(), serde_json::Value::Object(seconds));
+        }
+        let metrics = &metrics;
         let dir = report_dir(p);
         let stems: Vec<String> = heldout.iter().map(|v| file_stem(&v.name)).collect();
         let mut unique = stems.clone();
@@ -299,7 +307,7 @@ mod tests {
     fn run(p: &ExporterParams, edited: Gaussians) -> Result<Vec<View>> {
         let s = build(&DemoOptions { views: 3, width: 32, height: 24, style_width: 16, style_height: 16, seed: 0 })?;
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let mut inputs = Inputs::default();
         inputs.insert("edited", Arc::new(Artifact::Splat(edited)));
         inputs.insert("original", Arc::new(Artifact::Splat(s.splat)));

@@ -205,7 +205,7 @@ mod tests {
             inputs.insert("gaussian_parts", Arc::new(Artifact::GaussianLabels(g.clone())));
         }
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         Finetune::run(&serde_json::from_value(p).unwrap(), &inputs, &ctx).unwrap()
     }
 
@@ -253,7 +253,7 @@ mod tests {
         inputs.insert("splat", Arc::new(Artifact::Splat(s.splat.clone())));
         inputs.insert("views", Arc::new(Artifact::ViewSet(views)));
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let p: FinetuneParams = serde_json::from_value(serde_json::json!({"edited_only": true})).unwrap();
         let err = Finetune::run(&p, &inputs, &ctx).unwrap_err().to_string();
         assert!(err.contains("gaussian_parts"), "{err}");

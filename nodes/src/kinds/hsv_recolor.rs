@@ -250,7 +250,7 @@ mod tests {
 
     fn run(p: HsvRecolorParams, inputs: Inputs) -> Image {
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let out = HsvRecolor::run(&p, &inputs, &ctx).unwrap();
         match out.map.into_iter().find(|(k, _)| k == "image").unwrap().1 {
             crate::Artifact::Image(i) => i,
@@ -285,7 +285,7 @@ mod tests {
         }
         let p = HsvRecolorParams { color: None, value_shift: 0.0, strength: 1.0, feather: 1 };
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let out = HsvRecolor::run(&p, &inputs, &ctx).unwrap();
         let crate::Artifact::ViewSet(views) = &out.map["views"] else { panic!() };
         let crate::Artifact::Labels(parts) = &m.out.map["parts"] else { panic!() };

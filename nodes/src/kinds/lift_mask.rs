@@ -197,7 +197,7 @@ mod tests {
         inputs.insert("views", Arc::new(Artifact::ViewSet(views)));
         inputs.insert("mask", Arc::new(Artifact::Image(mask)));
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         LiftMask::run(p, &inputs, &ctx)
     }
 

@@ -67,7 +67,7 @@ mod tests {
         };
         let path = dir.path().join("a.ply");
         splat::write(&path, &g, SplatFormat::Ply).unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let out = LoadSplat::run(&LoadSplatParams { path: InputPath(path) }, &Inputs::default(), &ctx).unwrap();
         assert_eq!(out.map["splat"], crate::Artifact::Splat(g));
 

@@ -145,7 +145,7 @@ mod tests {
             skip_missing: false,
             keep_alpha: false,
         };
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let out = LoadViews::run(&p, &Inputs::default(), &ctx).unwrap();
         let Some(Artifact::ViewSet(views)) = out.map.get("views") else { panic!("no views output") };
         assert_eq!(views.iter().map(|v| v.name.as_str()).collect::<Vec<_>>(), ["a", "b"]);

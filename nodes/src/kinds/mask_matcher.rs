@@ -481,7 +481,7 @@ pub(crate) mod tests {
         inputs.insert("style_features", Arc::new(Artifact::Features(vec![sfeat])));
         inputs.insert("splat", Arc::new(Artifact::Splat(scene.splat.clone())));
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let out = MaskMatcher::run(p, &inputs, &ctx)?;
         Ok(Matched { scene, views, out })
     }
@@ -556,7 +556,7 @@ pub(crate) mod tests {
         inputs.insert("style_features", Arc::new(Artifact::Features(vec![sfeat])));
         inputs.insert("splat", Arc::new(Artifact::Splat(scene.splat.clone())));
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let p = params(serde_json::json!({}));
         let err = format!("{:#}", MaskMatcher::run(&p, &inputs, &ctx).unwrap_err());
         assert!(err.contains("flat colour"), "{err}");

@@ -80,7 +80,7 @@ mod tests {
         inputs.insert("a", Arc::new(Artifact::Json(a)));
         inputs.insert("b", Arc::new(Artifact::Json(b)));
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let out = MergeAssignments::run(&MergeAssignmentsParams {}, &inputs, &ctx).unwrap();
         let Artifact::Json(m) = &out.map["assignment"] else { panic!() };
         assert_eq!(m["entries"][0]["hue"], 99.0);

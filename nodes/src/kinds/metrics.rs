@@ -109,7 +109,7 @@ mod tests {
             "cost": 0.0, "hue": 215.0, "saturation": 0.7}], "warnings": []});
         inputs.insert("assignment", Arc::new(Artifact::Json(a)));
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let p = MetricsParams { dilate: 2 };
         let out = Metrics::run(&p, &inputs, &ctx).unwrap();
         let Some(Artifact::Json(m)) = out.map.get("metrics") else { panic!("no metrics") };

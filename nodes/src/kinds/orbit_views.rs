@@ -182,7 +182,7 @@ mod tests {
         let mut inputs = Inputs::default();
         inputs.insert("splat", std::sync::Arc::new(Artifact::Splat(g.clone())));
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let out = OrbitViews::run(&params, &inputs, &ctx).unwrap();
         let Some(Artifact::ViewSet(views)) = out.map.get("views") else { panic!("no views") };
         assert_eq!(views.len(), 6);

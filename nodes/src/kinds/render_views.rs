@@ -129,7 +129,7 @@ mod tests {
 
     fn run(p: RenderViewsParams, splat: Gaussians, views: Vec<View>) -> Result<Vec<NamedImage>> {
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let mut inputs = Inputs::default();
         inputs.insert("splat", Arc::new(Artifact::Splat(splat)));
         inputs.insert("views", Arc::new(Artifact::ViewSet(views)));

@@ -260,7 +260,7 @@ mod tests {
 
     fn run(p: &SamSegmentParams, inputs: Inputs) -> Result<Vec<LabelMap>> {
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let out = SamSegment::run(p, &inputs, &ctx)?;
         match out.map.into_values().next().unwrap() {
             Artifact::Labels(l) => Ok(l),

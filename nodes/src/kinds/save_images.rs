@@ -123,7 +123,7 @@ mod tests {
         let mut inputs = Inputs::default();
         inputs.insert("images", std::sync::Arc::new(Artifact::ImageSet(set)));
         let p = SaveImagesParams { dir: OutputPath(out.clone()), format: ImageFileFormat::Png, sixteen_bit: false };
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         SaveImages::run(&p, &inputs, &ctx).unwrap();
         let back = crate::imaging::io::read_image(&out.join("r_0.png")).unwrap();
         assert_eq!((back.width, back.height), (3, 2));
@@ -145,7 +145,7 @@ mod tests {
             format: ImageFileFormat::Png,
             sixteen_bit: false,
         };
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let err = SaveImages::run(&p, &inputs, &ctx).unwrap_err().to_string();
         assert!(err.contains("same file name"), "{err}");
     }

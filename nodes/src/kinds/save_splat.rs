@@ -103,7 +103,7 @@ mod tests {
         };
         let mut inputs = Inputs::default();
         inputs.insert("splat", std::sync::Arc::new(crate::Artifact::Splat(g)));
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let path = dir.path().join("sub/out.bin");
         let p = SaveSplatParams { path: OutputPath(path.clone()), format: Some(SplatFormat::Splat) };
         SaveSplat::run(&p, &inputs, &ctx).unwrap();

@@ -243,7 +243,7 @@ mod tests {
         inputs.insert("splat", Arc::new(Artifact::Splat(start.clone())));
         inputs.insert("views", Arc::new(Artifact::ViewSet(views)));
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let p = params(serde_json::json!({"iters": 200, "freeze_geometry": true, "lr_scale": 8.0}));
         let out = run_with(&BlobRaster, &p, &inputs, &ctx).unwrap();
         let Artifact::Splat(g) = &out.map["splat"] else { panic!("splat output") };

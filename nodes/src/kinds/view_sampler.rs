@@ -312,7 +312,7 @@ mod tests {
 
     fn run(p: &ViewSamplerParams, splat: Gaussians, views: Option<Vec<View>>) -> Result<(Vec<View>, Vec<View>)> {
         let dir = tempfile::tempdir().unwrap();
-        let ctx = RunContext { progress: &NoProgress, scratch: dir.path() };
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
         let mut inputs = Inputs::default();
         inputs.insert("splat", Arc::new(Artifact::Splat(splat)));
         if let Some(v) = views {
