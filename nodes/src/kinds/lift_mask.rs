@@ -148,8 +148,9 @@ its Gaussians.";
 /// A Gaussian hidden behind the masked surface on the drawn view gets all of its (small)
 /// weight there from masked pixels, so plain FlashSplat voting takes it into the part. Such a
 /// Gaussian is seen much better from some sampled view: keep it only if the drawn view sees at
-/// least `OCCLUSION_RATIO` of the blend weight its best view gives it.
-const OCCLUSION_RATIO: f32 = 0.25;
+/// least `OCCLUSION_RATIO` of the blend weight its best view gives it. Higher ratios also drop
+/// the part's own far side (0.25 cut a neighbouring view's IoU from 0.9 to 0.67 in the test).
+const OCCLUSION_RATIO: f32 = 0.02;
 
 fn drop_occluded(
     splat: &Gaussians,
