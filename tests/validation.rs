@@ -545,3 +545,36 @@ fn ranges_that_kinds_no_longer_repeat_come_from_the_schema() {
         ]
     );
 }
+
+#[test]
+fn edit_kinds_declare_their_ranges_in_the_schema() {
+    // These kinds once repeated their ranges in `check`; the loader now refuses the values
+    // from the schema alone (the message the loader prints after "out of range: VALUE").
+    let cases: &[(&str, &str, f64, Option<&str>)] = &[
+        ("view_sampler", "fraction", 0.0, Some("must be greater than 0")),
+        ("view_sampler", "fraction", 1.0, None),
+        ("view_sampler", "fov", 171.0, Some("must be at most 170")),
+        ("view_sampler", "width", 7.0, Some("must be at least 8")),
+        ("view_sampler", "elevation", -90.0, Some("must be at least -89")),
+        ("finetune", "lr_scale", 0.0, Some("must be greater than 0")),
+        ("finetune", "iters", 0.0, Some("must be at least 1")),
+        ("finetune", "lambda", 1.5, Some("must be at most 1")),
+        ("mask_matcher", "merge_overlap", 0.4, Some("must be at least 0.5")),
+        ("mask_matcher", "background_bias", -1.0, Some("must be at least 0")),
+        ("lift_mask", "min_coverage", 1.5, Some("must be at most 1")),
+        ("exporter", "turntable_size", 15.0, Some("must be at least 16")),
+        ("exporter", "sheet_rows", 0.0, Some("must be at least 1")),
+        ("sam_segment", "parts", 65.0, Some("must be at most 64")),
+        ("sam_segment", "box_nms_thresh", -0.1, Some("must be at least 0")),
+        ("sam_segment", "hed_resolution", 31.0, Some("must be at least 32")),
+        ("dino_embed", "stride", 0.0, Some("must be at least 1")),
+        ("dino_embed", "resolution", 4097.0, Some("must be at most 4096")),
+    ];
+    for &(kind, field, x, want) in cases {
+        let k = iceg_nodes::registry::find(kind).unwrap_or_else(|| panic!("{kind} is not registered"));
+        let info = iceg::graph::schema::analyse(&k.params_schema());
+        let (_, range) =
+            info.ranges.iter().find(|(f, _)| f == field).unwrap_or_else(|| panic!("{kind}.{field} has no range"));
+        assert_eq!(range.violation(x).as_deref(), want, "{kind}.{field} = {x}");
+    }
+}

@@ -112,12 +112,6 @@ with `labels` each part's place, size and elongation in the silhouette, plus VGG
         if p.name.is_empty() {
             return Err(("name".into(), "name must not be empty".into()));
         }
-        if !(1..=64).contains(&p.stride) {
-            return Err(("stride".into(), format!("stride {} is out of range 1..=64", p.stride)));
-        }
-        if !(14..=4096).contains(&p.resolution) {
-            return Err(("resolution".into(), format!("resolution {} is out of range 14..=4096", p.resolution)));
-        }
         if p.backend == EmbedBackend::Onnx && p.model.is_none() {
             return Err(("model".into(), "backend onnx needs a DINO `model` file (.onnx); missing: model".into()));
         }

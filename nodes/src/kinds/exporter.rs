@@ -158,11 +158,9 @@ to a temp file and renamed.";
             Ok(SplatFormat::Ply) => {}
             _ => return Err(("out".into(), format!("out {} must be a .ply file", p.out.0.display()))),
         }
-        if p.sheet_rows == 0 || p.turntable_frames == 0 || p.turntable_size < 16 {
-            return Err(("sheet_rows".into(), "sheet_rows and turntable_frames must be positive".into()));
-        }
-        if p.turntable_elevation.is_nan() || p.turntable_elevation.abs() >= 90.0 {
-            return Err(("turntable_elevation".into(), "turntable_elevation must be within +-90 degrees".into()));
+        // Ranges come from the schema attributes (checked by the engine), which let NaN through.
+        if p.turntable_elevation.is_nan() {
+            return Err(("turntable_elevation".into(), "turntable_elevation must be a number, not NaN".into()));
         }
         if p.up.is_some_and(|u| u.iter().all(|v| *v == 0.0) || !u.iter().all(|v| v.is_finite())) {
             return Err(("up".into(), "up must be a finite non-zero vector".into()));

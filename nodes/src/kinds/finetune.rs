@@ -28,6 +28,7 @@ pub struct FinetuneParams {
     #[serde(default = "default_lambda")]
     pub lambda: f32,
     /// Multiplies every learning rate (INRIA defaults).
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
     #[serde(default = "one")]
     pub lr_scale: f64,
     /// Background behind the Gaussians; RGBA views are composited over it.
@@ -122,14 +123,13 @@ any label without one); all others keep their exact bytes. View masks (edit weig
         ]
     }
     fn check(p: &FinetuneParams) -> Result<(), (String, String)> {
-        if p.iters == 0 {
-            return Err(("iters".into(), "iters must be at least 1".into()));
+        // Ranges come from the schema attributes (checked by the engine); they have no upper
+        // bound for lr_scale (1e999 reads as infinity) and let NaN through.
+        if !p.lr_scale.is_finite() {
+            return Err(("lr_scale".into(), format!("lr_scale {} must be a finite number", p.lr_scale)));
         }
-        if !(p.lr_scale > 0.0 && p.lr_scale.is_finite()) {
-            return Err(("lr_scale".into(), format!("lr_scale {} must be a positive number", p.lr_scale)));
-        }
-        if !(0.0..=1.0).contains(&p.lambda) {
-            return Err(("lambda".into(), format!("lambda {} is outside 0..=1", p.lambda)));
+        if p.lambda.is_nan() {
+            return Err(("lambda".into(), "lambda must be a number, not NaN".into()));
         }
         Ok(())
     }

@@ -116,11 +116,11 @@ its Gaussians.";
         ]
     }
     fn check(p: &LiftMaskParams) -> Result<(), (String, String)> {
-        if p.background_bias.is_nan() || p.background_bias < 0.0 {
-            return Err(("background_bias".into(), format!("background_bias {} must be >= 0", p.background_bias)));
-        }
-        if !(0.0..=1.0).contains(&p.min_coverage) {
-            return Err(("min_coverage".into(), format!("min_coverage {} is outside 0..=1", p.min_coverage)));
+        // Ranges come from the schema attributes (checked by the engine), which let NaN through.
+        for (field, v) in [("background_bias", p.background_bias), ("min_coverage", p.min_coverage)] {
+            if v.is_nan() {
+                return Err((field.into(), format!("{field} must be a number, not NaN")));
+            }
         }
         Ok(())
     }

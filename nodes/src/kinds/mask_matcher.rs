@@ -356,14 +356,15 @@ parts (the same Gaussians from every angle), renders those into every view and m
         ]
     }
     fn check(p: &MaskMatcherParams) -> Result<(), (String, String)> {
-        if !(0.5..=1.0).contains(&p.merge_overlap) {
-            return Err(("merge_overlap".into(), format!("merge_overlap {} is outside 0.5..=1", p.merge_overlap)));
-        }
-        if p.background_bias.is_nan() || p.background_bias < 0.0 {
-            return Err(("background_bias".into(), format!("background_bias {} must be >= 0", p.background_bias)));
-        }
-        if !(0.0..=1.0).contains(&p.min_coverage) {
-            return Err(("min_coverage".into(), format!("min_coverage {} is outside 0..=1", p.min_coverage)));
+        // Ranges come from the schema attributes (checked by the engine), which let NaN through.
+        for (field, v) in [
+            ("merge_overlap", p.merge_overlap),
+            ("background_bias", p.background_bias.into()),
+            ("min_coverage", p.min_coverage.into()),
+        ] {
+            if v.is_nan() {
+                return Err((field.into(), format!("{field} must be a number, not NaN")));
+            }
         }
         Ok(())
     }

@@ -150,9 +150,7 @@ part ids run in decreasing area; a flat image gives a single part.";
         vec![Port::output("labels", ArtifactType::Labels, "one label map per view, or one for the image")]
     }
     fn check(p: &SamSegmentParams) -> Result<(), (String, String)> {
-        if !(1..=64).contains(&p.parts) {
-            return Err(("parts".into(), format!("parts {} is out of range 1..=64", p.parts)));
-        }
+        // Ranges come from the schema attributes (checked by the engine); these are the other rules.
         if p.name.is_empty() {
             return Err(("name".into(), "name must not be empty".into()));
         }
@@ -174,18 +172,12 @@ part ids run in decreasing area; a flat image gives a single part.";
             ("stability_score_thresh", p.stability_score_thresh),
             ("box_nms_thresh", p.box_nms_thresh),
         ] {
-            if !(0.0..=1.0).contains(&v) {
-                return Err((field.into(), format!("{field} {v} is out of range 0..=1")));
+            if v.is_nan() {
+                return Err((field.into(), format!("{field} must be a number, not NaN")));
             }
         }
         if !p.stability_score_offset.is_finite() {
             return Err(("stability_score_offset".into(), "stability_score_offset must be finite".into()));
-        }
-        if !(32..=2048).contains(&p.hed_resolution) {
-            return Err((
-                "hed_resolution".into(),
-                format!("hed_resolution {} is out of range 32..=2048", p.hed_resolution),
-            ));
         }
         Ok(())
     }
@@ -308,7 +300,12 @@ mod tests {
         assert!(e.contains("encoder") && e.contains("decoder"), "{e}");
         let e = params(serde_json::json!({"backend": "onnx", "encoder": "enc.onnx"})).unwrap_err();
         assert!(e.contains("missing: decoder"), "{e}");
-        assert!(params(serde_json::json!({"parts": 0})).is_err());
+        // Ranges are the schema's (the engine checks them at load, with positions).
+        let schema = schemars::schema_for!(SamSegmentParams);
+        let parts = &schema.as_value()["properties"]["parts"];
+        assert_eq!((parts["minimum"].as_f64(), parts["maximum"].as_f64()), (Some(1.0), Some(64.0)));
+        let e = params(serde_json::json!({"name": ""})).unwrap_err();
+        assert!(e.starts_with("name:"), "{e}");
         assert!(params(serde_json::json!({"colour": 1})).is_err());
         let hed = params(serde_json::json!({"hed": "/nonexistent/vgg16_hed.safetensors"})).unwrap();
         let mut inputs = Inputs::default();

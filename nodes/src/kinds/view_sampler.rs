@@ -28,7 +28,8 @@ pub enum ViewSource {
 #[serde(deny_unknown_fields)]
 pub struct ViewSamplerParams {
     /// Fraction of the cameras to sample, rounded (the paper edits 20% of the views).
-    #[schemars(range(min = 0.0, max = 1.0))]
+    #[schemars(range(max = 1.0))]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
     #[serde(default = "fifth")]
     pub fraction: f64,
     /// Sample at least this many (capped at the number of cameras).
@@ -212,23 +213,11 @@ cameras with RGBA renders of the splat, for evaluation. `width` renders everythi
         ]
     }
     fn check(p: &ViewSamplerParams) -> Result<(), (String, String)> {
-        if !(p.fraction > 0.0 && p.fraction <= 1.0) {
-            return Err(("fraction".into(), format!("fraction {} must be in (0, 1]", p.fraction)));
-        }
-        if p.min_views == 0 {
-            return Err(("min_views".into(), "min_views must be at least 1".into()));
-        }
-        if p.count == 0 {
-            return Err(("count".into(), "count must be at least 1".into()));
-        }
-        if p.width.is_some_and(|w| w < 8) {
-            return Err(("width".into(), "width must be at least 8 pixels".into()));
-        }
-        if p.elevation.is_nan() || p.elevation.abs() >= 90.0 {
-            return Err(("elevation".into(), "elevation must be within +-90 degrees".into()));
-        }
-        if !(1.0..=170.0).contains(&p.fov) {
-            return Err(("fov".into(), format!("fov {} must be in 1..=170 degrees", p.fov)));
+        // Ranges come from the schema attributes (checked by the engine), which let NaN through.
+        for (field, v) in [("fraction", p.fraction), ("elevation", p.elevation), ("fov", p.fov)] {
+            if v.is_nan() {
+                return Err((field.into(), format!("{field} must be a number, not NaN")));
+            }
         }
         if p.up.iter().all(|v| *v == 0.0) || !p.up.iter().all(|v| v.is_finite()) {
             return Err(("up".into(), "up must be a finite non-zero vector".into()));
