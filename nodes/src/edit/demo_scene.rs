@@ -325,6 +325,23 @@ fn quat_z_to(n: [f64; 3]) -> [f32; 4] {
     q.map(|v| (v / len) as f32)
 }
 
+// The scene is built from [f64; 3] points (the Gaussians' layout); these lend them glam's maths.
+fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    (DVec3::from_array(a) + DVec3::from_array(b)).to_array()
+}
+fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
+    (DVec3::from_array(a) * s).to_array()
+}
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    DVec3::from_array(a).dot(DVec3::from_array(b))
+}
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    DVec3::from_array(a).cross(DVec3::from_array(b)).to_array()
+}
+fn normalize(a: [f64; 3]) -> Option<[f64; 3]> {
+    crate::geometry::unit(DVec3::from_array(a)).map(|u| u.to_array())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -405,21 +422,4 @@ mod tests {
             }
         }
     }
-}
-
-// The scene is built from [f64; 3] points (the Gaussians' layout); these lend them glam's maths.
-fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    (DVec3::from_array(a) + DVec3::from_array(b)).to_array()
-}
-fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
-    (DVec3::from_array(a) * s).to_array()
-}
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    DVec3::from_array(a).dot(DVec3::from_array(b))
-}
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    DVec3::from_array(a).cross(DVec3::from_array(b)).to_array()
-}
-fn normalize(a: [f64; 3]) -> Option<[f64; 3]> {
-    crate::geometry::unit(DVec3::from_array(a)).map(|u| u.to_array())
 }

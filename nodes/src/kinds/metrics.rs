@@ -87,6 +87,29 @@ hue varies between views), `matched_correctly` of `parts` (with `truth`, `style_
     }
 }
 
+/// The kind's example graph (run by tests/node_examples.rs).
+pub const EXAMPLE_GRAPH: &str = r##"(
+  nodes: {
+    "scene": (kind: "demo_scene", params: (views: 12, width: 80, height: 60)),
+    "sampled": (kind: "view_sampler", inputs: { "splat": "scene.splat", "views": "scene.views" }),
+    "seg": (kind: "sam_segment", inputs: { "views": "sampled.views" }, params: (parts: 4)),
+    "emb": (kind: "dino_embed", inputs: { "views": "sampled.views", "labels": "seg.labels" }),
+    "style_seg": (kind: "sam_segment", inputs: { "image": "scene.style" }, params: (parts: 4)),
+    "style_emb": (kind: "dino_embed", inputs: { "image": "scene.style", "labels": "style_seg.labels" }),
+    "match": (kind: "mask_matcher", inputs: {
+      "splat": "scene.splat", "views": "sampled.views", "labels": "seg.labels", "features": "emb.features",
+      "style": "scene.style", "style_labels": "style_seg.labels", "style_features": "style_emb.features" }),
+    "recolored": (kind: "hsv_recolor", inputs: {
+      "views": "sampled.views", "parts": "match.parts", "assignment": "match.assignment" }),
+    "tuned": (kind: "finetune", params: (iters: 100), inputs: { "splat": "scene.splat", "views": "recolored.views" }),
+    "metrics": (kind: "metrics", inputs: {
+      "original": "scene.splat", "edited": "tuned.splat", "heldout": "sampled.heldout",
+      "gaussian_parts": "match.gaussian_parts", "assignment": "match.assignment", "truth": "scene.truth",
+      "style_truth": "scene.style_truth", "style_labels": "style_seg.labels" }),
+    "save": (kind: "save_json", inputs: { "json": "metrics.metrics" }, params: (path: "out/metrics.json")),
+  },
+)"##;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -122,26 +145,3 @@ mod tests {
         assert!(err.contains("style_labels"), "{err}");
     }
 }
-
-/// The kind's example graph (run by tests/node_examples.rs).
-pub const EXAMPLE_GRAPH: &str = r##"(
-  nodes: {
-    "scene": (kind: "demo_scene", params: (views: 12, width: 80, height: 60)),
-    "sampled": (kind: "view_sampler", inputs: { "splat": "scene.splat", "views": "scene.views" }),
-    "seg": (kind: "sam_segment", inputs: { "views": "sampled.views" }, params: (parts: 4)),
-    "emb": (kind: "dino_embed", inputs: { "views": "sampled.views", "labels": "seg.labels" }),
-    "style_seg": (kind: "sam_segment", inputs: { "image": "scene.style" }, params: (parts: 4)),
-    "style_emb": (kind: "dino_embed", inputs: { "image": "scene.style", "labels": "style_seg.labels" }),
-    "match": (kind: "mask_matcher", inputs: {
-      "splat": "scene.splat", "views": "sampled.views", "labels": "seg.labels", "features": "emb.features",
-      "style": "scene.style", "style_labels": "style_seg.labels", "style_features": "style_emb.features" }),
-    "recolored": (kind: "hsv_recolor", inputs: {
-      "views": "sampled.views", "parts": "match.parts", "assignment": "match.assignment" }),
-    "tuned": (kind: "finetune", params: (iters: 100), inputs: { "splat": "scene.splat", "views": "recolored.views" }),
-    "metrics": (kind: "metrics", inputs: {
-      "original": "scene.splat", "edited": "tuned.splat", "heldout": "sampled.heldout",
-      "gaussian_parts": "match.gaussian_parts", "assignment": "match.assignment", "truth": "scene.truth",
-      "style_truth": "scene.style_truth", "style_labels": "style_seg.labels" }),
-    "save": (kind: "save_json", inputs: { "json": "metrics.metrics" }, params: (path: "out/metrics.json")),
-  },
-)"##;

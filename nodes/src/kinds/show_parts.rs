@@ -28,7 +28,7 @@ pub fn part_colour(label: u32) -> [f32; 3] {
     }
     // Golden-angle steps in turns (imaging::hsv takes hue in 0..1).
     let hue = (label as f32 * 0.381_966).fract();
-    let value = if label % 2 == 0 { 0.95 } else { 0.7 };
+    let value = if label.is_multiple_of(2) { 0.95 } else { 0.7 };
     crate::imaging::hsv::hsv_to_rgb([hue, 0.75, value])
 }
 
