@@ -72,3 +72,36 @@ fn shipped_graphs_run_and_rerun_nothing() {
         assert!(m["hue_error_deg"].as_f64().unwrap() <= 10.0, "{f}: {m}");
     }
 }
+
+#[test]
+fn changing_the_colour_reruns_only_what_depends_on_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    copy_dir(&Path::new(ROOT).join("graphs"), &tmp.path().join("graphs"));
+    copy_dir(&Path::new(ROOT).join("examples/data"), &tmp.path().join("examples/data"));
+    let run = |extra: &[&str]| -> String {
+        let out = Command::new(env!("CARGO_BIN_EXE_iceg"))
+            .current_dir(tmp.path())
+            .args(["run", "graphs/manual_recolor.ron", "--json", "--set", "iters=200"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8(out.stdout).unwrap()
+    };
+    run(&[]);
+    let second = run(&["--set", "color=#00ff00"]);
+    let status = |node: &str| -> String {
+        let line = second
+            .lines()
+            .find(|l| l.contains("\"event\":\"node\"") && l.contains(&format!("\"node\":\"{node}\"")))
+            .unwrap_or_else(|| panic!("no event for {node}: {second}"));
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        v["status"].as_str().unwrap().to_string()
+    };
+    for node in ["scene", "sample", "mask", "lift"] {
+        assert_eq!(status(node), "cached", "{node} should not depend on the colour");
+    }
+    for node in ["recolor", "finetune", "metrics", "export"] {
+        assert_eq!(status(node), "ran", "{node} depends on the colour");
+    }
+}
