@@ -2,19 +2,11 @@
 //! lego view through the same OnnxModel the SAM and DINO backends use. Run with `--ignored`
 //! (.ci/run does); the models folder is `$ICEG_SHARED_DATA/../models`.
 
-use std::path::PathBuf;
-
 use iceg_nodes::imaging::io::read_image;
 use iceg_nodes::vision::onnx::{Dtype, OnnxModel, Port, TensorData};
 use iceg_nodes::vision::prep;
-
-fn data_dir() -> PathBuf {
-    let dir = std::env::var_os("ICEG_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data")));
-    assert!(dir.is_dir(), "shared data folder {} is missing (set ICEG_SHARED_DATA)", dir.display());
-    dir
-}
+mod support;
+use support::data_dir;
 
 #[test]
 #[ignore = "real data: needs ../shared (ICEG_SHARED_DATA)"]

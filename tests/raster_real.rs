@@ -1,18 +1,10 @@
 //! The rasteriser on real trained splats from ../shared/data (see its SOURCES.md).
 
-use std::path::PathBuf;
-
 use iceg_nodes::camera::{OrbitSpec, orbit_cameras};
 use iceg_nodes::raster::{CpuRasterizer, OutputGrads, Rasterizer, RenderSettings};
 use iceg_nodes::splat;
-
-fn data_dir() -> PathBuf {
-    let dir = std::env::var_os("ICEG_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data")));
-    assert!(dir.is_dir(), "shared data folder {} is missing (set ICEG_SHARED_DATA)", dir.display());
-    dir
-}
+mod support;
+use support::data_dir;
 
 #[test]
 #[ignore = "needs ../shared/data; run by .ci/run"]

@@ -4,18 +4,12 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use iceg_nodes::splat::{self, Gaussians, SplatFormat};
-
-fn data_dir() -> PathBuf {
-    let dir = std::env::var_os("ICEG_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data")));
-    assert!(dir.is_dir(), "shared data folder {} is missing (set ICEG_SHARED_DATA)", dir.display());
-    dir
-}
+mod support;
+use support::data_dir;
 
 fn load(rel: &str) -> (Gaussians, SplatFormat) {
     let path = data_dir().join(rel);

@@ -2,20 +2,12 @@
 //! labels (../shared/data/fruit_drops, see its SOURCES.md), rendered from orbit cameras.
 //! Floors are below the figures in docs/benchmarks.md ("Segmentation") by a margin.
 
-use std::path::PathBuf;
-
 use iceg_nodes::vision::embed::{EmbedOptions, embed};
 use iceg_nodes::vision::embed_eval::matching_accuracy;
 use iceg_nodes::vision::segment::{SegmentOptions, segment};
 use iceg_nodes::vision::segment_eval::{front_cameras, mean_best_iou, read_point_labels, render_labelled_views};
-
-fn data_dir() -> PathBuf {
-    let dir = std::env::var_os("ICEG_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data")));
-    assert!(dir.is_dir(), "shared data folder {} is missing (set ICEG_SHARED_DATA)", dir.display());
-    dir
-}
+mod support;
+use support::data_dir;
 
 fn fruit_drops_views() -> Vec<(iceg_nodes::artifact::Image, iceg_nodes::artifact::LabelMap)> {
     let dir = data_dir().join("fruit_drops");

@@ -1,7 +1,6 @@
 //! Training on the real datasets in ../shared/data (run by .ci/run with --ignored),
 //! and `iceg train` error handling (runs everywhere).
 
-use std::path::PathBuf;
 use std::process::Command;
 
 use iceg_nodes::camera::dataset::{DatasetOptions, open_dataset};
@@ -9,14 +8,8 @@ use iceg_nodes::node::NoProgress;
 use iceg_nodes::raster::cpu::CpuRasterizer;
 use iceg_nodes::splat::Gaussians;
 use iceg_nodes::train::session::{self, SessionOptions, Start};
-
-fn shared_data() -> PathBuf {
-    let dir = std::env::var_os("ICEG_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data")));
-    assert!(dir.is_dir(), "shared data folder {} is missing (set ICEG_SHARED_DATA)", dir.display());
-    dir
-}
+mod support;
+use support::data_dir as shared_data;
 
 fn iceg() -> Command {
     Command::new(env!("CARGO_BIN_EXE_iceg"))

@@ -125,3 +125,12 @@ pub fn two_branch_graph(small_params: &str) -> String {
 }
 
 pub const ALL_SIX: [&str; 6] = ["out", "photo", "small", "thumb", "thumb_out", "tinted"];
+
+/// The real-data folder (`../shared/data`, or `ICEG_SHARED_DATA`) for the `--ignored` checks.
+pub fn data_dir() -> PathBuf {
+    let dir = std::env::var_os("ICEG_SHARED_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data")));
+    assert!(dir.is_dir(), "shared data folder {} is missing (set ICEG_SHARED_DATA)", dir.display());
+    dir
+}
