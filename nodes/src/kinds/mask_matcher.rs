@@ -374,14 +374,10 @@ parts (the same Gaussians from every angle), renders those into every view and m
             scene_inputs(views, inputs.get::<Vec<LabelMap>>("labels")?, inputs.get::<Vec<FeatureMap>>("features")?)?;
         let mut warnings = Vec::new();
         let style_img = inputs.get::<Image>("style")?;
-        let style = style_parts(
-            style_img,
-            inputs.get::<Vec<LabelMap>>("style_labels")?,
-            inputs.get::<Vec<FeatureMap>>("style_features")?,
-            p,
-            &mut warnings,
-        )
-        .context("style image")?;
+        let style_labels = inputs.get::<Vec<LabelMap>>("style_labels")?;
+        let style =
+            style_parts(style_img, style_labels, inputs.get::<Vec<FeatureMap>>("style_features")?, p, &mut warnings)
+                .context("style image")?;
         let splat = inputs.opt::<Gaussians>("splat")?;
         let (parts, gparts, entries) = match p.strategy {
             Strategy::Lift3d => {
@@ -394,7 +390,7 @@ parts (the same Gaussians from every angle), renders those into every view and m
             ctx.progress.log(&format!("warning: {w}"));
         }
         // The style's name is its label map's (sam_segment's `name`), so merges can tell styles apart.
-        let name = inputs.get::<Vec<LabelMap>>("style_labels")?.first().map_or("style", |m| m.name.as_str());
+        let name = style_labels.first().map_or("style", |m| m.name.as_str());
         let a = Assignment { style: name.into(), entries, warnings };
         Ok(Outputs::new().with("parts", parts).with("gaussian_parts", gparts).with("assignment", a.to_json()))
     }
