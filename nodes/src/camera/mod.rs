@@ -15,6 +15,7 @@ pub mod orbit;
 pub mod points_ply;
 pub mod transforms_json;
 pub mod view_image;
+pub mod view_key;
 
 pub use dataset::{Dataset, DatasetOptions, Points3D, load_dataset, load_points, open_dataset};
 pub use orbit::{Bounds, OrbitSpec, orbit_cameras};

@@ -1,8 +1,9 @@
-use anyhow::{Context, Result, bail, ensure};
+use anyhow::{Context, Result, ensure};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::artifact::{ArtifactType, Image, LabelMap, NO_LABEL, View};
+use crate::camera::view_key::find_view;
 use crate::edit::lift::{self, AssignOptions, LiftView};
 use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::splat::Gaussians;
@@ -45,25 +46,6 @@ pub const EXAMPLE_GRAPH: &str = r##"(
     "save": (kind: "save_images", inputs: { "images": "show.images" }, params: (dir: "out/parts")),
   },
 )"##;
-
-/// The camera `key` names: a view name first, else an index.
-pub fn find_view<'a>(views: &'a [View], key: &str) -> Result<&'a View> {
-    if let Some(v) = views.iter().find(|v| v.name == key) {
-        return Ok(v);
-    }
-    if let Ok(i) = key.trim().parse::<usize>()
-        && let Some(v) = views.get(i)
-    {
-        return Ok(v);
-    }
-    let few: Vec<&str> = views.iter().take(5).map(|v| v.name.as_str()).collect();
-    bail!(
-        "view '{key}' names no camera: the cameras are named {}{} (or give an index 0..{})",
-        few.join(", "),
-        if views.len() > 5 { ", ..." } else { "" },
-        views.len()
-    )
-}
 
 /// White (first channel, or RGB mean, above 0.5) is the part.
 fn mask_labels(mask: &Image, view: &View) -> Result<LabelMap> {

@@ -71,8 +71,15 @@ fn seeded_index(seed: u64, n: usize) -> usize {
 /// two Euclidean distances. The first pick comes from `seed`, each next one is the camera
 /// farthest from every pick so far (ties: lowest index). Sequential f64: deterministic.
 pub fn spread_indices(cameras: &[&Camera], k: usize, seed: u64) -> Vec<usize> {
+    spread_indices_including(cameras, k, seed, &[])
+}
+
+/// [`spread_indices`] that starts from the cameras `include` (distinct indices below n)
+/// instead of a seeded pick: they are in the result and count toward `k` (which grows to
+/// hold them all), and the sampling continues from them.
+pub fn spread_indices_including(cameras: &[&Camera], k: usize, seed: u64, include: &[usize]) -> Vec<usize> {
     let n = cameras.len();
-    let k = k.min(n);
+    let k = k.max(include.len()).min(n);
     if k == 0 {
         return Vec::new();
     }
@@ -93,11 +100,19 @@ pub fn spread_indices(cameras: &[&Camera], k: usize, seed: u64) -> Vec<usize> {
             |x: [f64; 3], y: [f64; 3]| ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt();
         d(pa, pb) + d(da, db)
     };
-    let first = seeded_index(seed, n);
     let mut taken = vec![false; n];
-    taken[first] = true;
-    let mut picked = vec![first];
-    let mut nearest: Vec<f64> = (0..n).map(|i| dist(i, first)).collect();
+    let mut picked = Vec::with_capacity(k);
+    let mut nearest = vec![f64::INFINITY; n];
+    let firsts = if include.is_empty() { vec![seeded_index(seed, n)] } else { include.to_vec() };
+    for first in firsts {
+        if !taken[first] {
+            taken[first] = true;
+            picked.push(first);
+            for (i, d) in nearest.iter_mut().enumerate() {
+                *d = d.min(dist(i, first));
+            }
+        }
+    }
     while picked.len() < k {
         // Unpicked camera farthest from the picks; strict > keeps the lowest index on ties.
         let mut best = None;

@@ -9,7 +9,8 @@ use crate::camera::orbit::{Bounds, OrbitSpec, fit_distance, orbit_cameras};
 use crate::imaging::color::Color;
 use crate::imaging::resample::resize;
 use crate::kinds::render_views::render_view_rgba;
-use crate::kinds::sample_views::spread_indices;
+use crate::camera::view_key::view_index;
+use crate::kinds::sample_views::spread_indices_including;
 use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::raster::RenderSettings;
 use crate::splat::Gaussians;
@@ -50,6 +51,10 @@ pub struct ViewSamplerParams {
     #[schemars(range(min = 8, max = 16384))]
     #[serde(default)]
     pub width: Option<u32>,
+    /// Cameras always in the sample, by view name (a frame's file stem) or index, e.g. the
+    /// view a mask was drawn on. They count toward `fraction`; the sampling continues from them.
+    #[serde(default)]
+    pub include: Vec<String>,
     /// Orbit cameras (no linked `views`): how many.
     #[schemars(range(min = 1, max = 10000))]
     #[serde(default = "thirty")]
@@ -239,7 +244,15 @@ cameras with RGBA renders of the splat, for evaluation. `width` renders everythi
         let n = candidates.len();
         let k = sample_count(n, p.fraction, p.min_views);
         let cameras: Vec<&Camera> = candidates.iter().map(|v| &v.camera).collect();
-        let picked = spread_indices(&cameras, k, p.seed);
+        let mut include = Vec::with_capacity(p.include.len());
+        for key in &p.include {
+            let i = view_index(&candidates, key).context("param `include`")?;
+            if !include.contains(&i) {
+                include.push(i);
+            }
+        }
+        let picked = spread_indices_including(&cameras, k, p.seed, &include);
+        let k = picked.len();
         let mut is_picked = vec![false; n];
         for &i in &picked {
             is_picked[i] = true;
@@ -370,6 +383,31 @@ mod tests {
             other.iter().map(|v| &v.name).collect::<Vec<_>>(),
             views.iter().map(|v| &v.name).collect::<Vec<_>>()
         );
+    }
+
+    #[test]
+    fn included_cameras_are_always_sampled_and_count_toward_the_fraction() {
+        let scene = small_demo(20);
+        let names = |vs: &[View]| vs.iter().map(|v| v.name.clone()).collect::<Vec<_>>();
+        let base = params(r#"{"fraction": 0.25, "width": 16}"#);
+        let (plain, _) = run(&base, scene.splat.clone(), Some(scene.views.clone())).unwrap();
+        // A camera the plain sample leaves out, named by its view name, and one by index.
+        let out = scene.views.iter().position(|v| !names(&plain).contains(&v.name)).unwrap();
+        let key = scene.views[out].name.clone();
+        let p = params(&format!(r#"{{"fraction": 0.25, "width": 16, "include": ["{key}", "0", "{key}"]}}"#));
+        let (views, heldout) = run(&p, scene.splat.clone(), Some(scene.views.clone())).unwrap();
+        assert_eq!((views.len(), heldout.len()), (5, 15));
+        let got = names(&views);
+        assert!(got.contains(&key) && got.contains(&scene.views[0].name), "{got:?}");
+        assert_ne!(got, names(&plain));
+        // More includes than the fraction: all of them, nothing more.
+        let all: Vec<String> = (0..7).map(|i| i.to_string()).collect();
+        let p = ViewSamplerParams { include: all, ..base.clone() };
+        assert_eq!(run(&p, scene.splat.clone(), Some(scene.views.clone())).unwrap().0.len(), 7);
+        // An unknown key names the param and some cameras.
+        let p = ViewSamplerParams { include: vec!["front".into()], ..base };
+        let err = format!("{:#}", run(&p, scene.splat, Some(scene.views)).unwrap_err());
+        assert!(err.contains("include") && err.contains("'front' names no camera"), "{err}");
     }
 
     #[test]
