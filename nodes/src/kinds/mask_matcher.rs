@@ -6,6 +6,7 @@ use crate::artifact::{ArtifactType, FeatureMap, GaussianLabels, Image, LabelMap,
 use crate::edit::lift::{self, AssignOptions, LiftView};
 use crate::edit::matching::{self, Assignment, Entry, Metric, PartStats};
 use crate::edit::scene_parts::{ScenePartOptions, scene_parts};
+use crate::edit::view_inputs::{SceneInput, cheapest, lift_view_maps, scene_inputs};
 use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::splat::Gaussians;
 
@@ -98,52 +99,6 @@ pub const EXAMPLE_GRAPH: &str = r##"(
   },
 )"##;
 
-/// The coverage (alpha) of a view's RGBA image, h*w.
-pub fn coverage(view: &View) -> Option<Vec<f32>> {
-    let img = view.image.as_ref()?;
-    (img.channels == 4).then(|| img.data.chunks_exact(4).map(|p| p[3]).collect())
-}
-
-fn by_name<'a, T>(items: &'a [T], name: &str, what: &str, name_of: impl Fn(&T) -> &str) -> Result<&'a T> {
-    items.iter().find(|m| name_of(m) == name).with_context(|| {
-        let have: Vec<&str> = items.iter().take(5).map(&name_of).collect();
-        format!("no {what} named '{name}' (it has {}: {})", items.len(), have.join(", "))
-    })
-}
-
-/// The sampled views with their part and feature maps, checked against each other.
-struct SceneInput<'a> {
-    view: &'a View,
-    labels: &'a LabelMap,
-    features: &'a FeatureMap,
-    coverage: Option<Vec<f32>>,
-}
-
-fn scene_inputs<'a>(
-    views: &'a [View],
-    labels: &'a [LabelMap],
-    features: &'a [FeatureMap],
-) -> Result<Vec<SceneInput<'a>>> {
-    ensure!(!views.is_empty(), "input 'views' holds no views");
-    views
-        .iter()
-        .map(|v| {
-            let l = by_name(labels, &v.name, "label map in 'labels'", |m| &m.name)?;
-            let f = by_name(features, &v.name, "feature map in 'features'", |m| &m.name)?;
-            let (w, h) = (v.camera.width, v.camera.height);
-            ensure!(
-                (l.width, l.height) == (w, h),
-                "label map '{}' is {}x{} but view '{}' is {w}x{h}",
-                l.name,
-                l.width,
-                l.height,
-                v.name
-            );
-            Ok(SceneInput { view: v, labels: l, features: f, coverage: coverage(v) })
-        })
-        .collect()
-}
-
 /// Style parts: their descriptors and colours; warnings for what cannot take part.
 struct Style {
     stats: Vec<PartStats>,
@@ -200,10 +155,6 @@ fn entry(view: Option<&str>, part: u32, style: &Style, k: usize, cost: f64) -> E
     }
 }
 
-fn best(costs: &[f64]) -> usize {
-    (0..costs.len()).fold(0, |b, k| if costs[k] < costs[b] { k } else { b })
-}
-
 fn run_lift3d(
     p: &MaskMatcherParams,
     splat: &Gaussians,
@@ -248,7 +199,7 @@ fn run_lift3d(
     let chosen = if p.one_to_one { matching::assign_one_to_one(&costs) } else { vec![None; visible.len()] };
     let mut entries = Vec::new();
     for (r, &k) in visible.iter().enumerate() {
-        let col = chosen[r].unwrap_or_else(|| best(&costs[r]));
+        let col = chosen[r].unwrap_or_else(|| cheapest(&costs[r]));
         entries.push(entry(None, k as u32, style, col, costs[r][col]));
     }
     Ok((maps, gparts, entries))
@@ -271,19 +222,11 @@ fn run_dino(
             s.features.name,
             s.features.dim
         );
-        let mut stats = vec![PartStats::new(dim); s.labels.count as usize];
-        matching::accumulate(
-            s.labels,
-            s.features,
-            s.coverage.as_deref(),
-            p.normalize,
-            |l| Some(l as usize),
-            &mut stats,
-        )?;
+        let stats = s.part_stats(p.normalize)?;
         let mut chosen = vec![NO_LABEL; stats.len()];
         for (part, st) in stats.iter().enumerate().filter(|(_, st)| st.pixels > 0.0) {
             let costs: Vec<f64> = style.stats.iter().map(|e| matching::cost(st, e, p.metric)).collect();
-            let k = best(&costs);
+            let k = cheapest(&costs);
             chosen[part] = style.ids[k];
             entries.push(entry(Some(&s.view.name), part as u32, style, k, costs[k]));
         }
@@ -299,15 +242,7 @@ fn run_dino(
     }
     // Per Gaussian, the style part its pixels took (so a fine-tune can tell edited Gaussians).
     let gparts = match splat {
-        Some(g) => {
-            let views: Vec<LiftView> = scene
-                .iter()
-                .zip(&style_maps)
-                .map(|(s, m)| LiftView { camera: &s.view.camera, labels: m, coverage: s.coverage.as_deref() })
-                .collect();
-            let w = lift::lift(g, &views)?;
-            lift::assign(&w, &AssignOptions { background_bias: p.background_bias, ..Default::default() })
-        }
+        Some(g) => lift_view_maps(g, scene, &style_maps, p.background_bias)?,
         None => {
             warnings.push("no splat linked: gaussian_parts is empty".into());
             GaussianLabels::default()
