@@ -17,8 +17,16 @@ fn copy_dir(from: &Path, to: &Path) {
 }
 
 fn run_json(dir: &Path, graph: &str) -> (i32, String, String) {
-    let out =
-        Command::new(env!("CARGO_BIN_EXE_iceg")).current_dir(dir).args(["run", graph, "--json"]).output().unwrap();
+    run_json_with(dir, graph, &[])
+}
+
+fn run_json_with(dir: &Path, graph: &str, extra: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_iceg"))
+        .current_dir(dir)
+        .args(["run", graph, "--json"])
+        .args(extra)
+        .output()
+        .unwrap();
     (
         out.status.code().unwrap(),
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -71,6 +79,19 @@ fn shipped_graphs_run_and_rerun_nothing() {
         assert!(m["containment_psnr_db"].as_f64().unwrap() >= 35.0, "{f}: {m}");
         assert!(m["hue_error_deg"].as_f64().unwrap() <= 10.0, "{f}: {m}");
     }
+    // The manual recolour by feature matching (the paper's mode) reuses the sampled, segmented
+    // and embedded views. Its floor is looser: with built-in descriptors the other round blob
+    // of blobs.splat is taken for the masked one in some views (docs/benchmarks.md).
+    let dino = ["--set", "strategy=dino", "--set", "out=out/manual_recolor_dino/edited.ply"];
+    let (code, stdout, stderr) = run_json_with(tmp.path(), "graphs/manual_recolor.ron", &dino);
+    assert_eq!(code, 0, "dino: {stderr}");
+    for node in ["\"sample\"", "\"seg\"", "\"emb\""] {
+        let line = stdout.lines().find(|l| l.contains(&format!("\"node\":{node}"))).unwrap();
+        assert!(line.contains("\"cached\""), "dino run: {line}");
+    }
+    let m = metrics("out/manual_recolor_dino/edited/metrics.json");
+    assert!(m["containment_psnr_db"].as_f64().unwrap() >= 35.0, "dino: {m}");
+    assert!(m["hue_error_deg"].as_f64().unwrap() <= 25.0, "dino: {m}");
 }
 
 #[test]
@@ -98,7 +119,7 @@ fn changing_the_colour_reruns_only_what_depends_on_it() {
         let v: serde_json::Value = serde_json::from_str(line).unwrap();
         v["status"].as_str().unwrap().to_string()
     };
-    for node in ["scene", "sample", "mask", "lift"] {
+    for node in ["scene", "sample", "seg", "emb", "mask", "lift"] {
         assert_eq!(status(node), "cached", "{node} should not depend on the colour");
     }
     for node in ["recolor", "finetune", "metrics", "export"] {
