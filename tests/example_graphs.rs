@@ -79,6 +79,14 @@ fn shipped_graphs_run_and_rerun_nothing() {
         assert!(m["containment_psnr_db"].as_f64().unwrap() >= 35.0, "{f}: {m}");
         assert!(m["hue_error_deg"].as_f64().unwrap() <= 10.0, "{f}: {m}");
     }
+    // A report file the exporter derived from `out` (not a param) is tracked: deleting it
+    // re-runs the exporter alone.
+    std::fs::remove_file(tmp.path().join("out/manual_recolor/edited/report.html")).unwrap();
+    let (code, stdout, _) = run_json(tmp.path(), "graphs/manual_recolor.ron");
+    assert_eq!(code, 0);
+    let ran: Vec<&str> = stdout.lines().filter(|l| l.contains("\"status\":\"ran\"")).collect();
+    assert!(ran.len() == 1 && ran[0].contains("\"node\":\"export\""), "{stdout}");
+    assert!(tmp.path().join("out/manual_recolor/edited/report.html").is_file());
     // The manual recolour by feature matching (the paper's mode) reuses the sampled, segmented
     // and embedded views. Its floor is looser: with built-in descriptors the other round blob
     // of blobs.splat is taken for the masked one in some views (docs/benchmarks.md).

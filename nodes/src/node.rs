@@ -5,7 +5,7 @@
 use std::any::Any;
 use std::collections::BTreeMap;
 use std::marker::PhantomData;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
@@ -106,10 +106,14 @@ impl Inputs {
     }
 }
 
-/// Output artifacts by port name.
+/// Output artifacts by port name, and the files the node wrote beyond its output-path params.
 #[derive(Default, Debug)]
 pub struct Outputs {
     pub map: BTreeMap<String, Artifact>,
+    /// Files (or folders) the node wrote at paths it derived itself (a report folder next to
+    /// its output, extra formats): the engine records their hashes like output-path params',
+    /// so a cache hit whose file is gone or changed re-runs the node.
+    pub written: Vec<PathBuf>,
 }
 
 impl Outputs {
@@ -118,6 +122,11 @@ impl Outputs {
     }
     pub fn with(mut self, port: &str, a: impl ArtifactKind) -> Self {
         self.map.insert(port.to_string(), a.into_artifact());
+        self
+    }
+    /// Reports a file the node wrote (see [`Outputs::written`]).
+    pub fn wrote(mut self, path: impl Into<PathBuf>) -> Self {
+        self.written.push(path.into());
         self
     }
 }

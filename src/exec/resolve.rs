@@ -109,6 +109,16 @@ impl<'a> Resolver<'a> {
                 Some(_) => {}
             }
         }
+        // The files the node reported writing itself: recorded under their stable (absolute) paths.
+        for (name, recorded) in &entry.output_files {
+            match self.hasher.hash_path(Path::new(name)) {
+                None => return Lookup::Miss(vec![Reason::OutputFileMissing { path: name.clone() }]),
+                Some(h) if &h != recorded => {
+                    return Lookup::Miss(vec![Reason::OutputFileChanged { path: name.clone() }]);
+                }
+                Some(_) => {}
+            }
+        }
         Lookup::Hit(entry)
     }
 }

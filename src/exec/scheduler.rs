@@ -237,6 +237,7 @@ impl Shared<'_> {
         let started = Instant::now();
         let outputs = self.compute(i)?;
         let mut refs = BTreeMap::new();
+        let written = outputs.written;
         for (port, artifact) in outputs.map {
             let r = self.cache.put_object(&artifact).with_context(|| format!("cannot store output {port}"))?;
             if self.has_consumers[i] {
@@ -245,7 +246,8 @@ impl Shared<'_> {
             refs.insert(port, r);
         }
         let mut output_files = BTreeMap::new();
-        for path in &node.output_files {
+        // Output-path params and the files the node reports deriving itself, checked on every hit.
+        for path in node.output_files.iter().chain(&written) {
             let hash = self
                 .resolver
                 .hasher

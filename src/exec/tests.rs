@@ -316,3 +316,52 @@ fn progress_reaches_the_event_channel_and_scratch_is_removed() {
     assert!(matches!(events.last().unwrap(), ExecEvent::Finished(n) if n.status == Status::Ran));
     assert_eq!(std::fs::read_dir(cache.tmp_dir()).unwrap().count(), 0, "scratch folder removed");
 }
+
+/// A kind that writes a file at a path it derives (not an output-path param) and reports it.
+struct WritesBeside;
+#[derive(serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+struct BesideParams {
+    dir: String,
+}
+impl Node for WritesBeside {
+    type Params = BesideParams;
+    const NAME: &'static str = "test_writes_beside";
+    const VERSION: u32 = 1;
+    const DOC: &'static str = "writes DIR/derived.txt";
+    fn inputs() -> Vec<Port> {
+        vec![Port::required("image", ArtifactType::Image, "anything")]
+    }
+    fn outputs() -> Vec<Port> {
+        vec![]
+    }
+    fn run(p: &BesideParams, _: &Inputs, _: &RunContext) -> anyhow::Result<Outputs> {
+        let path = Path::new(&p.dir).join("derived.txt");
+        std::fs::create_dir_all(&p.dir)?;
+        std::fs::write(&path, b"derived")?;
+        Ok(Outputs::new().wrote(path))
+    }
+}
+
+#[test]
+fn a_file_the_node_reports_writing_is_tracked_like_an_output_path() {
+    let (dir, cache) = setup();
+    let mut g = chain(dir.path(), width(4));
+    let derived_dir = dir.path().join("report");
+    g.nodes.push(node("writer", Kind::<WritesBeside>::shared(), map(&[("dir", s(derived_dir.to_str().unwrap()))]), &[("image", 2)]));
+    let derived = derived_dir.join("derived.txt");
+    assert_eq!(run(&g, &cache, RunOptions::default()).summary.ran, 5);
+    assert_eq!(run(&g, &cache, RunOptions::default()).summary.ran, 0);
+    // Deleted: only the writer runs again, and says why.
+    std::fs::remove_file(&derived).unwrap();
+    let r = run(&g, &cache, RunOptions::default());
+    assert_eq!(r.with(Status::Ran), ["writer"]);
+    let why = &r.events.iter().find(|e| e.id == "writer").unwrap().reasons;
+    assert!(why.iter().any(|w| w.to_string().contains("derived.txt is missing")), "{why:?}");
+    assert_eq!(std::fs::read(&derived).unwrap(), b"derived");
+    // Edited by hand: the same.
+    std::fs::write(&derived, b"changed").unwrap();
+    let r = run(&g, &cache, RunOptions::default());
+    assert_eq!(r.with(Status::Ran), ["writer"]);
+    assert_eq!(std::fs::read(&derived).unwrap(), b"derived");
+    assert_eq!(run(&g, &cache, RunOptions::default()).summary.ran, 0);
+}

@@ -218,10 +218,14 @@ to a temp file and renamed.";
 
         // The report first, the splat last: a splat at `out` means the export finished.
         let mut views = Vec::with_capacity(heldout.len());
+        // Every file but `out` (an output-path param the engine tracks already), reported so
+        // a deleted or edited report file re-runs the export.
+        let mut written = Vec::new();
         for ((v, stem), (before, after)) in heldout.iter().zip(&stems).zip(&pairs) {
             let (b, a) = (format!("before/{stem}.png"), format!("after/{stem}.png"));
             write_image(before, &dir.join(&b), false)?;
             write_image(after, &dir.join(&a), false)?;
+            written.extend([dir.join(&b), dir.join(&a)]);
             views.push((v.name.clone(), b, a));
         }
         let rows = p.sheet_rows.min(pairs.len());
@@ -244,16 +248,19 @@ to a temp file and renamed.";
         };
         let html = report_html(metrics, &files);
         write_atomic(&dir.join("report.html"), |w| Ok(w.write_all(html.as_bytes())?))?;
+        written.extend(["contact_sheet.png", "turntable.gif", "metrics.json", "report.html"].map(|f| dir.join(f)));
         for f in &p.formats {
             let format = match f {
                 ExtraFormat::Splat => SplatFormat::Splat,
                 ExtraFormat::Spz => SplatFormat::Spz,
             };
-            splat::write(&extra_path(&p.out.0, *f), edited, format)?;
+            let path = extra_path(&p.out.0, *f);
+            splat::write(&path, edited, format)?;
+            written.push(path);
         }
         splat::write(&p.out.0, edited, SplatFormat::Ply)?;
         ctx.progress.log(&format!("wrote {} and the report in {}", p.out.0.display(), dir.display()));
-        Ok(Outputs::new())
+        Ok(written.into_iter().fold(Outputs::new(), Outputs::wrote))
     }
 }
 
