@@ -347,7 +347,12 @@ fn a_file_the_node_reports_writing_is_tracked_like_an_output_path() {
     let (dir, cache) = setup();
     let mut g = chain(dir.path(), width(4));
     let derived_dir = dir.path().join("report");
-    g.nodes.push(node("writer", Kind::<WritesBeside>::shared(), map(&[("dir", s(derived_dir.to_str().unwrap()))]), &[("image", 2)]));
+    g.nodes.push(node(
+        "writer",
+        Kind::<WritesBeside>::shared(),
+        map(&[("dir", s(derived_dir.to_str().unwrap()))]),
+        &[("image", 2)],
+    ));
     let derived = derived_dir.join("derived.txt");
     assert_eq!(run(&g, &cache, RunOptions::default()).summary.ran, 5);
     assert_eq!(run(&g, &cache, RunOptions::default()).summary.ran, 0);

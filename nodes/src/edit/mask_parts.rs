@@ -83,8 +83,7 @@ pub fn match_segments(
         .iter()
         .enumerate()
         .filter(|(k, st)| {
-            *k == 0
-                || (st.pixels >= LEFTOVER_MIN * whole[k - 1].pixels && st.pixels >= LEFTOVER_MIN_OF_VIEW * view_px)
+            *k == 0 || (st.pixels >= LEFTOVER_MIN * whole[k - 1].pixels && st.pixels >= LEFTOVER_MIN_OF_VIEW * view_px)
         })
         .map(|(_, st)| st)
         .collect();
@@ -107,8 +106,7 @@ pub fn match_segments(
                 .iter()
                 .map(|st| {
                     st.pixels > 0.0
-                        && cheapest(&candidates.iter().map(|c| matching::cost(st, c, metric)).collect::<Vec<_>>())
-                            == 0
+                        && cheapest(&candidates.iter().map(|c| matching::cost(st, c, metric)).collect::<Vec<_>>()) == 0
                 })
                 .collect();
             let mut m = LabelMap::new(s.view.name.clone(), s.labels.width, s.labels.height, 1);

@@ -178,7 +178,9 @@ its Gaussians.";
             }
             LiftStrategy::Dino => {
                 let (Some(labels), Some(features)) = (labels, inputs.opt::<Vec<FeatureMap>>("features")?) else {
-                    bail!("strategy dino needs the `labels` and `features` inputs linked (segments and descriptors of the sampled views)")
+                    bail!(
+                        "strategy dino needs the `labels` and `features` inputs linked (segments and descriptors of the sampled views)"
+                    )
                 };
                 let scene = scene_inputs(views, labels, features)?;
                 let drawn = scene.iter().position(|s| s.view.name == view.name).with_context(|| {
@@ -236,13 +238,11 @@ fn lift3d_part(
         })
         .collect::<Result<Vec<_>>>()?;
     let mut all = vec![LiftView { camera: &view.camera, labels: map, coverage: None }];
-    all.extend(
-        views
-            .iter()
-            .zip(&grown)
-            .zip(&coverages)
-            .map(|((v, g), c)| LiftView { camera: &v.camera, labels: g, coverage: c.as_deref() }),
-    );
+    all.extend(views.iter().zip(&grown).zip(&coverages).map(|((v, g), c)| LiftView {
+        camera: &v.camera,
+        labels: g,
+        coverage: c.as_deref(),
+    }));
     let grown_parts = lift::assign(&lift::lift(splat, &all)?, &assign);
     let after = grown_parts.labels.iter().filter(|&&l| l == 0).count();
     ctx.progress.log(&format!("growth through {} views' segments: {before} -> {after} Gaussians", views.len()));
@@ -301,7 +301,13 @@ mod tests {
 
     /// Sampled views `sampled`; with `segments`, each view's true parts split in a left and a
     /// right half (ids shuffled per view) as `labels`, and one-hot true-part `features`.
-    fn run_with(p: &LiftMaskParams, scene: &PartsScene, mask: Image, sampled: &[usize], segments: bool) -> Result<Outputs> {
+    fn run_with(
+        p: &LiftMaskParams,
+        scene: &PartsScene,
+        mask: Image,
+        sampled: &[usize],
+        segments: bool,
+    ) -> Result<Outputs> {
         let all = scene.views(&scene.splat);
         let views: Vec<View> = sampled.iter().map(|&i| all[i].clone()).collect();
         let mut inputs = Inputs::default();
@@ -403,7 +409,9 @@ mod tests {
         let grown = run_with(&p, &s, mask_of_part(&s, 2), &sampled, true).unwrap();
         let (found0, false0, iou0) = gaussian_scores(&s, &one_view);
         let (found1, false1, iou1) = gaussian_scores(&s, &grown);
-        eprintln!("one view: found {found0:.3} false {false0:.3} IoU {iou0:.3}; grown: {found1:.3} {false1:.3} {iou1:.3}");
+        eprintln!(
+            "one view: found {found0:.3} false {false0:.3} IoU {iou0:.3}; grown: {found1:.3} {false1:.3} {iou1:.3}"
+        );
         assert!(found1 > found0 + 0.1, "growth finds more: {found0} -> {found1}");
         assert!(false1 < 0.05, "few false Gaussians: {false1}");
         assert!(iou1 > 0.8 && iou1 > iou0, "IoU {iou0} -> {iou1}");
