@@ -83,10 +83,55 @@ fn blobs() -> Gaussians {
     g
 }
 
+/// A small texture for `texture_reformer`: irregular pebbles (nearest of jittered seeds)
+/// in warm greys with dark grout and grain; not tileable, so a naive tiling shows its seams.
+fn pebbles(size: u32) -> Image {
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut rand = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f32 / (1u64 << 53) as f32
+    };
+    let cell = 16.0;
+    let n = (size as f32 / cell).ceil() as usize + 2;
+    let seeds: Vec<([f32; 2], [f32; 3])> = (0..n * n)
+        .map(|k| {
+            let (i, j) = ((k % n) as f32 - 1.0, (k / n) as f32 - 1.0);
+            let p = [(i + 0.15 + 0.7 * rand()) * cell, (j + 0.15 + 0.7 * rand()) * cell];
+            (p, [0.06 + 0.05 * rand(), 0.25 + 0.25 * rand(), 0.45 + 0.35 * rand()])
+        })
+        .collect();
+    let mut img = Image::new(size, size, 3);
+    for y in 0..size {
+        for x in 0..size {
+            let q = [x as f32 + 0.5, y as f32 + 0.5];
+            let (mut d1, mut d2, mut best) = (f32::MAX, f32::MAX, 0);
+            for (k, (p, _)) in seeds.iter().enumerate() {
+                let d = ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2)).sqrt();
+                if d < d1 {
+                    (d2, d1, best) = (d1, d, k);
+                } else if d < d2 {
+                    d2 = d;
+                }
+            }
+            let [h, s, v] = seeds[best].1;
+            let edge = ((d2 - d1) / 3.0).clamp(0.0, 1.0);
+            let grain = 0.08 * (rand() - 0.5);
+            let rim = 1.0 - 0.25 * (d1 / cell).min(1.0);
+            let rgb = hsv_to_rgb([h, s * edge, ((v * rim + grain) * (0.25 + 0.75 * edge)).clamp(0.0, 1.0)]);
+            let i = (y * size + x) as usize * 3;
+            img.data[i..i + 3].copy_from_slice(&rgb);
+        }
+    }
+    img
+}
+
 fn main() -> anyhow::Result<()> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/data");
     write_image(&photo(320, 240), &dir.join("photo.png"), false)?;
     write_image(&palette(64, 64), &dir.join("palette.png"), false)?;
+    write_image(&pebbles(96), &dir.join("texture.png"), false)?;
     iceg_nodes::splat::write(&dir.join("blobs.splat"), &blobs(), SplatFormat::Splat)?;
     println!("wrote {}", dir.display());
     Ok(())

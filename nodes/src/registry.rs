@@ -32,6 +32,7 @@ pub fn all() -> Vec<Arc<dyn NodeKind>> {
         Kind::<kinds::lift_mask::LiftMask>::shared(),
         Kind::<kinds::merge_assignments::MergeAssignments>::shared(),
         Kind::<kinds::finetune::Finetune>::shared(),
+        Kind::<kinds::texture_reformer::TextureReformer>::shared(),
     ]
 }
 

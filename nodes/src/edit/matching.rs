@@ -255,6 +255,10 @@ pub struct Entry {
     /// The style image the entry came from (set by merges).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<String>,
+    /// The texture the part takes (a name in `texture_reformer`'s `textures`); the entry's
+    /// hue and saturation are then the texture's mean, and colour-only steps leave it alone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub texture: Option<String>,
 }
 
 /// The assignment JSON of docs/edit-pipeline.md.
@@ -364,7 +368,7 @@ mod tests {
 
     #[test]
     fn merge_keeps_the_cheaper_entry_and_records_its_style() {
-        let e = |part, cost, hue| Entry { view: None, part, style_part: 0, cost, hue, saturation: 0.5, source: None };
+        let e = |part, cost, hue| Entry { view: None, part, style_part: 0, cost, hue, saturation: 0.5, source: None, texture: None };
         let a = Assignment {
             style: "a".into(),
             entries: vec![e(0, 0.1, 10.0), e(1, 0.9, 20.0)],
@@ -395,6 +399,7 @@ mod tests {
             hue,
             saturation: 1.0,
             source: None,
+            texture: None,
         };
         let a = Assignment { style: "s".into(), entries: vec![mk(None, 1.0), mk(Some("v2"), 2.0)], warnings: vec![] };
         assert_eq!(a.lookup("v2", 1).unwrap().hue, 2.0);

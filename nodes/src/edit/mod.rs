@@ -13,3 +13,4 @@ pub mod parts_scene;
 pub mod recolor;
 pub mod report;
 pub mod scene_parts;
+pub mod texture;

@@ -185,6 +185,7 @@ fn recolor_views(p: &HsvRecolorParams, inputs: &Inputs, ctx: &RunContext) -> Res
                     hue: c.hue as f64 * 360.0,
                     saturation: c.saturation as f64,
                     source: None,
+                    texture: None,
                 })
                 .collect(),
             warnings: Vec::new(),

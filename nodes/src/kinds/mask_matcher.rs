@@ -197,6 +197,7 @@ fn entry(view: Option<&str>, part: u32, style: &Style, k: usize, cost: f64) -> E
         hue: style.colors[k].0,
         saturation: style.colors[k].1,
         source: None,
+        texture: None,
     }
 }
 

@@ -23,5 +23,6 @@ pub mod save_json;
 pub mod save_splat;
 pub mod show_features;
 pub mod show_parts;
+pub mod texture_reformer;
 pub mod train;
 pub mod view_sampler;

@@ -1,0 +1,10 @@
+//! The texture edit's 2D half: texture sources (a texture image, or a part of a style
+//! image), their expansion onto a canvas (image quilting today, a trait for others),
+//! how visible the joins are, and pasting canvases into the parts of each view.
+
+pub mod backend;
+pub mod cut;
+pub mod paste;
+pub mod quilt;
+pub mod seam;
+pub mod source;

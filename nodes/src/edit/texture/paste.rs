@@ -1,0 +1,172 @@
+//! Pasting synthesised canvases into the parts of a view. Each textured part shows its
+//! canvas from the canvas origin at its bounding box's corner (`scale` canvas pixels per
+//! view pixel, bilinear), optionally shaded like the view; part edges are feathered as in
+//! `recolor`: the weight and the weighted colour are tent-blurred, so the edit fades out
+//! within twice the feather radius of the part and adjacent textures blend.
+
+use anyhow::{Result, ensure};
+use rayon::prelude::*;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::artifact::{Image, LabelMap, NO_LABEL};
+use crate::edit::recolor::tent_blur;
+use crate::imaging::hsv::{hsv_to_rgb, rgb_to_hsv};
+
+/// How the view's own shading enters the pasted texture.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Shading {
+    /// The texture as synthesised.
+    #[default]
+    None,
+    /// The texture's value times the view's smoothed value relative to the part's mean.
+    Relative,
+    /// The view's smoothed value, times the texture's value relative to its mean; hue and
+    /// saturation (and so the texture's pattern) from the canvas.
+    Value,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PasteOptions {
+    /// Canvas pixels per view pixel.
+    pub scale: f32,
+    pub feather: u32,
+    pub strength: f32,
+    pub shading: Shading,
+    /// Blur radius (view pixels) of the shading taken from the view.
+    pub shading_radius: u32,
+}
+
+/// Bounding box (x0, y0, x1, y1), exclusive, of each label's pixels; None for absent labels.
+pub fn part_boxes(labels: &LabelMap) -> Vec<Option<[u32; 4]>> {
+    let mut boxes: Vec<Option<[u32; 4]>> = vec![None; labels.count as usize];
+    for (i, &l) in labels.data.iter().enumerate() {
+        if l == NO_LABEL || l >= labels.count {
+            continue;
+        }
+        let (x, y) = (i as u32 % labels.width, i as u32 / labels.width);
+        let b = boxes[l as usize].get_or_insert([x, y, x + 1, y + 1]);
+        *b = [b[0].min(x), b[1].min(y), b[2].max(x + 1), b[3].max(y + 1)];
+    }
+    boxes
+}
+
+/// The canvas size that covers a part box of `w` x `h` view pixels at `scale` (one spare
+/// pixel for the bilinear footprint).
+pub fn canvas_for(w: u32, h: u32, scale: f32) -> (usize, usize) {
+    ((w as f32 * scale).ceil() as usize + 1, (h as f32 * scale).ceil() as usize + 1)
+}
+
+fn bilinear(img: &Image, u: f32, v: f32) -> [f32; 3] {
+    let (w, h) = (img.width as usize, img.height as usize);
+    let u = u.clamp(0.0, (w - 1) as f32);
+    let v = v.clamp(0.0, (h - 1) as f32);
+    let (x0, y0) = (u.floor() as usize, v.floor() as usize);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (fx, fy) = (u - x0 as f32, v - y0 as f32);
+    let at = |x: usize, y: usize| {
+        let i = (y * w + x) * 3;
+        [img.data[i], img.data[i + 1], img.data[i + 2]]
+    };
+    let (a, b, c, d) = (at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1));
+    std::array::from_fn(|k| {
+        let top = a[k] + fx * (b[k] - a[k]);
+        let bot = c[k] + fx * (d[k] - c[k]);
+        top + fy * (bot - top)
+    })
+}
+
+/// Pastes `canvases[texture_of(label)]` into each textured part of `image` (RGB or RGBA;
+/// alpha kept, and scaling the edit). Returns the image and the edit weight (1 channel).
+pub fn paste(
+    image: &Image,
+    labels: &LabelMap,
+    texture_of: impl Fn(u32) -> Option<usize>,
+    canvases: &[Image],
+    opts: &PasteOptions,
+) -> Result<(Image, Image)> {
+    ensure!(image.channels >= 3, "pasting a texture needs an RGB or RGBA view, got {} channels", image.channels);
+    ensure!(
+        (labels.width, labels.height) == (image.width, image.height),
+        "part map '{}' is {}x{} but its image is {}x{}",
+        labels.name,
+        labels.width,
+        labels.height,
+        image.width,
+        image.height
+    );
+    let (w, h) = (image.width as usize, image.height as usize);
+    let ch = image.channels as usize;
+    let boxes = part_boxes(labels);
+    let tex: Vec<Option<usize>> = (0..labels.count).map(&texture_of).collect();
+    let tex_at = |i: usize| {
+        let l = labels.data[i];
+        if l == NO_LABEL || l >= labels.count { None } else { tex[l as usize].map(|k| (l, k)) }
+    };
+    let value: Vec<f32> =
+        image.data.chunks_exact(ch).map(|p| rgb_to_hsv([p[0], p[1], p[2]])[2]).collect();
+    // Shading: the view's value blurred within textured pixels, and each part's mean value.
+    let (smooth, part_mean, canvas_mean) = if opts.shading == Shading::None {
+        (Vec::new(), Vec::new(), Vec::new())
+    } else {
+        let mut f = vec![0f32; w * h * 2];
+        let mut sums = vec![(0f64, 0f64); labels.count as usize];
+        for i in 0..w * h {
+            if let Some((l, _)) = tex_at(i) {
+                f[i * 2] = value[i];
+                f[i * 2 + 1] = 1.0;
+                sums[l as usize].0 += value[i] as f64;
+                sums[l as usize].1 += 1.0;
+            }
+        }
+        let b = tent_blur(&f, w, h, 2, opts.shading_radius as usize);
+        let smooth: Vec<f32> = b.chunks_exact(2).map(|p| if p[1] > 1e-6 { p[0] / p[1] } else { 0.0 }).collect();
+        let means: Vec<f32> = sums.iter().map(|&(s, n)| if n > 0.0 { (s / n) as f32 } else { 0.0 }).collect();
+        let cmeans: Vec<f32> = canvases
+            .iter()
+            .map(|c| {
+                let s: f64 = c.data.chunks_exact(3).map(|p| rgb_to_hsv([p[0], p[1], p[2]])[2] as f64).sum();
+                (s / c.pixel_count().max(1) as f64) as f32
+            })
+            .collect();
+        (smooth, means, cmeans)
+    };
+    let mut field = vec![0f32; w * h * 4];
+    field.par_chunks_mut(4).enumerate().for_each(|(i, f)| {
+        let Some((l, k)) = tex_at(i) else { return };
+        let b = boxes[l as usize].expect("a labelled pixel has a box");
+        let (x, y) = ((i % w) as u32, (i / w) as u32);
+        let u = (x - b[0]) as f32 * opts.scale;
+        let v = (y - b[1]) as f32 * opts.scale;
+        let mut rgb = bilinear(&canvases[k], u, v);
+        if opts.shading != Shading::None {
+            let [th, ts, tv] = rgb_to_hsv(rgb);
+            let pm = part_mean[l as usize].max(1e-4);
+            let nv = match opts.shading {
+                Shading::Relative => tv * smooth[i] / pm,
+                Shading::Value => smooth[i] * tv / canvas_mean[k].max(1e-4),
+                Shading::None => tv,
+            };
+            rgb = hsv_to_rgb([th, ts, nv.clamp(0.0, 1.0)]);
+        }
+        f.copy_from_slice(&[1.0, rgb[0], rgb[1], rgb[2]]);
+    });
+    let field = tent_blur(&field, w, h, 4, opts.feather as usize);
+    let mut out = image.clone();
+    let mut weight = Image::new(image.width, image.height, 1);
+    out.data.par_chunks_mut(ch).zip(weight.data.par_iter_mut()).zip(field.par_chunks(4)).for_each(|((px, wt), f)| {
+        let coverage = if ch == 4 { px[3].clamp(0.0, 1.0) } else { 1.0 };
+        let k = (f[0].clamp(0.0, 1.0) * coverage * opts.strength).clamp(0.0, 1.0);
+        *wt = k;
+        if k <= 0.0 || f[0] <= 1e-6 {
+            *wt = 0.0;
+            return;
+        }
+        for c in 0..3 {
+            let t = f[c + 1] / f[0];
+            px[c] += k * (t - px[c]);
+        }
+    });
+    Ok((out, weight))
+}
