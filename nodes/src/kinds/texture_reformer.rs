@@ -418,3 +418,241 @@ fn blake3_seed(name: &str) -> u64 {
     let h = blake3::hash(name.as_bytes());
     u64::from_le_bytes(h.as_bytes()[..8].try_into().expect("8 bytes"))
 }
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use super::*;
+    use crate::Artifact;
+    use crate::camera::Camera;
+    use crate::edit::texture::quilt::tests::blobs_texture;
+    use crate::node::NoProgress;
+
+    const W: u32 = 48;
+    const H: u32 = 40;
+
+    /// Two grey views; part 0 a rectangle placed differently in each, part 1 the rest.
+    fn scene() -> (Vec<View>, Vec<LabelMap>) {
+        let cam = Camera::look_at([0.0, -3.0, 1.0], [0.0; 3], [0.0, 0.0, 1.0], W, H, 0.9).unwrap();
+        let mut views = Vec::new();
+        let mut maps = Vec::new();
+        for (k, (x0, y0)) in [(8u32, 6u32), (14, 12)].into_iter().enumerate() {
+            let name = format!("v{k}");
+            let mut img = Image::new(W, H, 3);
+            let mut map = LabelMap::new(&name, W, H, 2);
+            for y in 0..H {
+                for x in 0..W {
+                    let i = (y * W + x) as usize;
+                    img.data[i * 3..i * 3 + 3].fill(0.3 + 0.01 * x as f32);
+                    map.data[i] = if (x0..x0 + 24).contains(&x) && (y0..y0 + 20).contains(&y) { 0 } else { 1 };
+                }
+            }
+            views.push(View { name: name.clone(), camera: cam.clone(), image: Some(img), mask: None });
+            maps.push(map);
+        }
+        (views, maps)
+    }
+
+    fn params(v: serde_json::Value) -> TextureReformerParams {
+        let mut base = serde_json::json!({ "patch": 12 });
+        base.as_object_mut().unwrap().extend(v.as_object().unwrap().clone());
+        serde_json::from_value(base).unwrap()
+    }
+
+    fn run(p: &TextureReformerParams, ports: Vec<(&str, Artifact)>) -> Result<Outputs> {
+        let (views, parts) = scene();
+        let mut inputs = Inputs::default();
+        inputs.insert("views", Arc::new(Artifact::ViewSet(views)));
+        inputs.insert("parts", Arc::new(Artifact::Labels(parts)));
+        for (k, a) in ports {
+            inputs.insert(k, Arc::new(a));
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
+        TextureReformer::run(p, &inputs, &ctx)
+    }
+
+    fn is_magenta(p: &[f32]) -> bool {
+        p[0] > 0.9 && p[1] < 0.1 && p[2] > 0.9
+    }
+
+    /// RGBA blobs inside a disc; outside fully transparent and magenta.
+    fn disc_texture() -> Image {
+        let rgb = blobs_texture(64, 4);
+        let mut img = Image::new(64, 64, 4);
+        for (i, px) in img.data.chunks_exact_mut(4).enumerate() {
+            let (x, y) = ((i % 64) as f32 - 31.5, (i / 64) as f32 - 31.5);
+            if x * x + y * y < 31.0f32.powi(2) {
+                px.copy_from_slice(&[rgb.data[i * 3], rgb.data[i * 3 + 1], rgb.data[i * 3 + 2], 1.0]);
+            } else {
+                px.copy_from_slice(&[1.0, 0.0, 1.0, 0.0]);
+            }
+        }
+        img
+    }
+
+    fn views_of(out: &Outputs) -> &Vec<View> {
+        let Artifact::ViewSet(v) = &out.map["views"] else { panic!("views") };
+        v
+    }
+
+    #[test]
+    fn manual_mode_pastes_only_source_pixels_into_the_part_feathered_and_repeatably() {
+        let p = params(serde_json::json!({ "feather": 2, "seed": 3 }));
+        let out = run(&p, vec![("texture", Artifact::Image(disc_texture()))]).unwrap();
+        let (_, maps) = scene();
+        let reach = 2 * p.feather as i64;
+        let mut inside_full = 0;
+        for (v, map) in views_of(&out).iter().zip(&maps) {
+            let img = v.image.as_ref().unwrap();
+            let wt = v.mask.as_ref().unwrap();
+            for (i, px) in img.data.chunks_exact(3).enumerate() {
+                assert!(!is_magenta(px), "{} pixel {i} shows the texture's outside", v.name);
+                // Chebyshev distance to part 0, capped.
+                let (x, y) = ((i as u32 % W) as i64, (i as u32 / W) as i64);
+                let near = |r: i64| {
+                    (-r..=r).any(|dy| {
+                        (-r..=r).any(|dx| {
+                            let (u, q) = (x + dx, y + dy);
+                            u >= 0 && q >= 0 && u < W as i64 && q < H as i64 && map.data[(q * W as i64 + u) as usize] == 0
+                        })
+                    })
+                };
+                if !near(reach) {
+                    assert_eq!(wt.data[i], 0.0, "{} pixel ({x}, {y}) is edited beyond the feather", v.name);
+                    assert_eq!(px, &scene().0[0].image.as_ref().unwrap().data[i * 3..i * 3 + 3]);
+                }
+                let deep = (-reach..=reach).all(|dy| {
+                    (-reach..=reach).all(|dx| {
+                        let (u, q) = (x + dx, y + dy);
+                        u >= 0 && q >= 0 && u < W as i64 && q < H as i64 && map.data[(q * W as i64 + u) as usize] == 0
+                    })
+                });
+                if deep {
+                    assert!((wt.data[i] - 1.0).abs() < 1e-6, "{} ({x}, {y}) weight {}", v.name, wt.data[i]);
+                    inside_full += 1;
+                }
+            }
+        }
+        assert!(inside_full > 300, "{inside_full}");
+        // Textures: the source with alpha = its mask; the canvas never shows the outside.
+        let Artifact::ImageSet(tex) = &out.map["textures"] else { panic!() };
+        assert_eq!(tex.len(), 1);
+        assert_eq!(tex[0].name, "texture");
+        let opaque = tex[0].image.data.chunks_exact(4).filter(|p| p[3] == 1.0).count();
+        assert_eq!(opaque, disc_texture().data.chunks_exact(4).filter(|p| p[3] == 1.0).count());
+        let Artifact::ImageSet(canv) = &out.map["canvases"] else { panic!() };
+        assert!(canv[0].image.data.chunks_exact(3).all(|p| !is_magenta(p)));
+        assert!(canv[0].image.width >= 25 && canv[0].image.height >= 21, "{}", canv[0].image.width);
+        // The assignment names the part and its texture.
+        let Artifact::Json(a) = &out.map["assignment"] else { panic!() };
+        let a = Assignment::from_json(a, "a").unwrap();
+        assert_eq!(a.entries.len(), 1);
+        assert_eq!((a.entries[0].part, a.entries[0].texture.as_deref()), (0, Some("texture")));
+        // Same seed, same views; another seed, other views.
+        let again = run(&p, vec![("texture", Artifact::Image(disc_texture()))]).unwrap();
+        assert_eq!(views_of(&again), views_of(&out));
+        let other = run(&params(serde_json::json!({ "feather": 2, "seed": 4 })), vec![(
+            "texture",
+            Artifact::Image(disc_texture()),
+        )])
+        .unwrap();
+        assert_ne!(views_of(&other), views_of(&out));
+    }
+
+    #[test]
+    fn shading_keeps_the_views_brightness_ramp() {
+        // The views brighten to the right; with `value` shading the pasted part does too.
+        let p = params(serde_json::json!({ "shading": "value", "shading_radius": 1, "feather": 0 }));
+        let out = run(&p, vec![("texture", Artifact::Image(disc_texture()))]).unwrap();
+        let v = &views_of(&out)[0];
+        let img = v.image.as_ref().unwrap();
+        let mean_v = |x0: u32, x1: u32| {
+            let mut s = 0.0;
+            let mut n = 0.0;
+            for y in 8..24 {
+                for x in x0..x1 {
+                    let i = ((y * W + x) * 3) as usize;
+                    s += crate::imaging::hsv::rgb_to_hsv([img.data[i], img.data[i + 1], img.data[i + 2]])[2];
+                    n += 1.0;
+                }
+            }
+            s / n
+        };
+        assert!(mean_v(26, 32) > mean_v(8, 14) + 0.05, "{} {}", mean_v(26, 32), mean_v(8, 14));
+    }
+
+    #[test]
+    fn correspondence_mode_textures_textured_style_parts_and_leaves_colours() {
+        // Style: left half textured (part 0), right half flat magenta (part 1).
+        let blobs = blobs_texture(48, 2);
+        let mut style = Image::new(64, 48, 3);
+        let mut labels = LabelMap::new("style", 64, 48, 2);
+        for y in 0..48usize {
+            for x in 0..64usize {
+                let i = y * 64 + x;
+                if x < 32 {
+                    style.data[i * 3..i * 3 + 3].copy_from_slice(&blobs.data[(y * 48 + x) * 3..(y * 48 + x) * 3 + 3]);
+                    labels.data[i] = 0;
+                } else {
+                    style.data[i * 3..i * 3 + 3].copy_from_slice(&[1.0, 0.0, 1.0]);
+                    labels.data[i] = 1;
+                }
+            }
+        }
+        let entry = |part, style_part| Entry {
+            view: None,
+            part,
+            style_part,
+            cost: 0.1,
+            hue: 300.0,
+            saturation: 1.0,
+            source: None,
+            texture: None,
+        };
+        let a = Assignment { style: "style".into(), entries: vec![entry(0, 0), entry(1, 1)], warnings: vec![] };
+        let p = params(serde_json::json!({}));
+        let out = run(&p, vec![
+            ("style", Artifact::Image(style.clone())),
+            ("style_labels", Artifact::Labels(vec![labels.clone()])),
+            ("assignment", Artifact::Json(a.to_json())),
+        ])
+        .unwrap();
+        let Artifact::Json(got) = &out.map["assignment"] else { panic!() };
+        let got = Assignment::from_json(got, "a").unwrap();
+        let tex: Vec<Option<&str>> = got.entries.iter().map(|e| e.texture.as_deref()).collect();
+        assert_eq!(tex, vec![Some("style_part_0"), None]);
+        let Artifact::ImageSet(t) = &out.map["textures"] else { panic!() };
+        assert_eq!(t.iter().map(|n| n.name.as_str()).collect::<Vec<_>>(), vec!["style_part_0"]);
+        assert_eq!((t[0].image.width, t[0].image.height), (32, 48));
+        for v in views_of(&out) {
+            let img = v.image.as_ref().unwrap();
+            assert!(img.data.chunks_exact(3).all(|p| !is_magenta(p)), "{}", v.name);
+            assert!(v.mask.as_ref().unwrap().data.iter().any(|&w| w > 0.99));
+        }
+        // Half the modes linked: an error naming what is missing.
+        let err = run(&p, vec![("style", Artifact::Image(style))]).unwrap_err().to_string();
+        assert!(err.contains("`style_labels`"), "{err}");
+    }
+
+    #[test]
+    fn bad_textures_and_parts_are_refused_by_name() {
+        let p = params(serde_json::json!({ "patch": 32 }));
+        let small = blobs_texture(20, 1);
+        let err = run(&p, vec![("texture", Artifact::Image(small))]).unwrap_err().to_string();
+        assert!(err.contains("texture 'texture' (20x20") && err.contains("smaller than the 32x32 synthesis patch"), "{err}");
+        let mut clear = disc_texture();
+        clear.data.chunks_exact_mut(4).for_each(|p| p[3] = 0.0);
+        let err = run(&p, vec![("texture", Artifact::Image(clear))]).unwrap_err().to_string();
+        assert!(err.contains("'texture' has no texture pixels") && err.contains("transparent"), "{err}");
+        let p = params(serde_json::json!({ "part": 7 }));
+        let err = run(&p, vec![("texture", Artifact::Image(disc_texture()))]).unwrap_err().to_string();
+        assert!(err.contains("part 7 is in no view's part map") && err.contains("parts 0, 1"), "{err}");
+        let err = run(&p, vec![]).unwrap_err().to_string();
+        assert!(err.contains("nothing to texture"), "{err}");
+        // The params check refuses an overlap under a pixel.
+        let tiny = params(serde_json::json!({ "patch": 4, "overlap": 0.05 }));
+        assert!(TextureReformer::check(&tiny).is_err());
+    }
+}

@@ -271,3 +271,95 @@ pub fn naive_tiling(src: &TextureSource, width: usize, height: usize) -> Result<
     }
     Ok(Synthesis { image, origin })
 }
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::edit::texture::seam::seam_stats;
+
+    /// A non-tileable test texture: smooth random blobs of colour plus grain, `size` square.
+    pub fn blobs_texture(size: usize, seed: u64) -> Image {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
+        let centres: Vec<([f32; 2], [f32; 3])> = (0..size * size / 60)
+            .map(|_| {
+                let p = [rng.random::<f32>() * size as f32, rng.random::<f32>() * size as f32];
+                (p, [rng.random::<f32>(), rng.random::<f32>() * 0.6, 0.3 + 0.5 * rng.random::<f32>()])
+            })
+            .collect();
+        let mut img = Image::new(size as u32, size as u32, 3);
+        for y in 0..size {
+            for x in 0..size {
+                let q = [x as f32, y as f32];
+                let near = centres
+                    .iter()
+                    .min_by(|a, b| {
+                        let da = (a.0[0] - q[0]).powi(2) + (a.0[1] - q[1]).powi(2);
+                        let db = (b.0[0] - q[0]).powi(2) + (b.0[1] - q[1]).powi(2);
+                        da.total_cmp(&db)
+                    })
+                    .unwrap();
+                let g = 0.05 * (rng.random::<f32>() - 0.5);
+                let i = (y * size + x) * 3;
+                for c in 0..3 {
+                    img.data[i + c] = (near.1[c] + g).clamp(0.0, 1.0);
+                }
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn every_canvas_pixel_is_a_masked_source_pixel_and_seeds_repeat() {
+        // Texture inside a disc, magenta outside: magenta must never reach the canvas.
+        let mut img = blobs_texture(64, 3);
+        let mut magenta = 0;
+        for y in 0..64 {
+            for x in 0..64 {
+                if (x as f32 - 31.5).powi(2) + (y as f32 - 31.5).powi(2) > 30.0f32.powi(2) {
+                    let i = (y * 64 + x) * 3;
+                    img.data[i..i + 3].copy_from_slice(&[1.0, 0.0, 1.0]);
+                    magenta += 1;
+                }
+            }
+        }
+        assert!(magenta > 500);
+        let is_magenta = |p: &[f32]| p[0] > 0.99 && p[1] < 0.01 && p[2] > 0.99;
+        let src = TextureSource::from_image("disc", &img, |i| !is_magenta(&img.data[i * 3..i * 3 + 3])).unwrap();
+        let opts = QuiltOptions { patch: 16, overlap: 4, seed: 5, ..QuiltOptions::default() };
+        let a = quilt(&src, 90, 70, &opts).unwrap();
+        assert_eq!((a.image.width, a.image.height), (90, 70));
+        for (i, px) in a.image.data.chunks_exact(3).enumerate() {
+            let o = a.origin[i] as usize;
+            assert!(src.mask[o], "pixel {i} copies unmasked source pixel {o}");
+            assert_eq!(px, &src.rgb[o * 3..o * 3 + 3]);
+            assert!(!is_magenta(px));
+        }
+        // Same seed, same bytes; another seed, another canvas.
+        assert_eq!(quilt(&src, 90, 70, &opts).unwrap(), a);
+        assert_ne!(quilt(&src, 90, 70, &QuiltOptions { seed: 6, ..opts }).unwrap().image, a.image);
+        // The thread count does not change the result.
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        assert_eq!(pool.install(|| quilt(&src, 90, 70, &opts).unwrap()), a);
+    }
+
+    #[test]
+    fn quilting_seams_are_fainter_than_tiling_and_random_patches() {
+        let src = TextureSource::from_texture("blobs", &blobs_texture(64, 9)).unwrap();
+        let opts = QuiltOptions { patch: 16, overlap: 4, seed: 1, ..QuiltOptions::default() };
+        let quilted = seam_stats(&src, &quilt(&src, 160, 160, &opts).unwrap());
+        let tiled = seam_stats(&src, &naive_tiling(&src, 160, 160).unwrap());
+        let random = QuiltOptions { tolerance: f32::INFINITY, cut: false, ..opts };
+        let random = seam_stats(&src, &quilt(&src, 160, 160, &random).unwrap());
+        assert!(quilted.ratio < 0.8 * tiled.ratio, "{quilted:?} vs tiled {tiled:?}");
+        assert!(quilted.ratio < 0.8 * random.ratio, "{quilted:?} vs random {random:?}");
+        assert!(tiled.seam_pairs > 0 && quilted.seam_pairs > 0);
+    }
+
+    #[test]
+    fn a_source_smaller_than_the_patch_is_refused_by_name() {
+        let src = TextureSource::from_texture("tiny", &blobs_texture(12, 1)).unwrap();
+        let err = quilt(&src, 40, 40, &QuiltOptions::default()).unwrap_err().to_string();
+        assert!(err.contains("'tiny'") && err.contains("smaller than the 32x32 synthesis patch"), "{err}");
+        assert!(err.contains("largest is 12x12"), "{err}");
+    }
+}
