@@ -204,9 +204,9 @@ pub fn quilt(src: &TextureSource, width: usize, height: usize, opts: &QuiltOptio
                 }
                 top_cut = vertical_cut(&surface, p, o, &mut dp);
             }
-            for r in 0..p {
-                for c in 0..p {
-                    if c < left_cut[r] || r < top_cut[c] {
+            for (r, &lc) in left_cut.iter().enumerate() {
+                for (c, &tc) in top_cut.iter().enumerate() {
+                    if c < lc || r < tc {
                         continue;
                     }
                     let s = (sy + r) * sw + sx + c;
