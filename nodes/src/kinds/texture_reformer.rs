@@ -215,7 +215,7 @@ entries, textured ones carrying `texture`: the name in `textures`).";
         let corr = ["style", "style_labels", "assignment"].map(|k| inputs.raw(k).is_some());
         let plan = match (manual, corr) {
             (true, [false, false, false]) => manual_plan(p, inputs.get::<Image>("texture")?, views, parts)?,
-            (false, [true, true, true]) => correspondence_plan(p, inputs, views, parts)?,
+            (false, [true, true, true]) => correspondence_plan(p, inputs)?,
             (true, _) => bail!(
                 "link either `texture` (manual mode) or `style`, `style_labels` and `assignment` (correspondence mode), not both"
             ),
@@ -287,13 +287,12 @@ fn manual_plan(p: &TextureReformerParams, texture: &Image, views: &[View], parts
     })
 }
 
-fn correspondence_plan(p: &TextureReformerParams, inputs: &Inputs, views: &[View], parts: &[LabelMap]) -> Result<Plan> {
+fn correspondence_plan(p: &TextureReformerParams, inputs: &Inputs) -> Result<Plan> {
     let style = inputs.get::<Image>("style")?;
     let labels = inputs.get::<Vec<LabelMap>>("style_labels")?;
     let labels = labels.first().context("`style_labels` holds no part map")?;
     ensure!(style.channels >= 3, "the style image has {} channels, needs RGB or RGBA", style.channels);
     let mut assignment = Assignment::from_json(inputs.get::<serde_json::Value>("assignment")?, "input 'assignment'")?;
-    let _ = (views, parts);
     let mut style_parts: Vec<u32> = assignment.entries.iter().map(|e| e.style_part).collect();
     style_parts.sort_unstable();
     style_parts.dedup();
