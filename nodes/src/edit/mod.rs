@@ -14,4 +14,5 @@ pub mod parts_scene;
 pub mod recolor;
 pub mod report;
 pub mod scene_parts;
+pub mod texture;
 pub mod view_inputs;
