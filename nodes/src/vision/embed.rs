@@ -268,7 +268,7 @@ fn sample_normalised(t: &super::vgg::Tensor, gw: usize, gh: usize) -> Vec<f32> {
 
 fn add_vgg_channels(net: &Vgg16, img: &Image, data: &mut [f32], gw: usize, gh: usize, dim: usize) -> Result<()> {
     ensure!(img.width >= 16 && img.height >= 16, "VGG features need an image of at least 16x16 pixels");
-    let acts = net.forward(&Vgg16::preprocess(img), "relu4_3")?;
+    let acts = net.forward(&net.preprocess(img), "relu4_3")?;
     let r3 = sample_normalised(acts.get("relu3_3").expect("ran to relu4_3"), gw, gh);
     let r4 = sample_normalised(acts.get("relu4_3").expect("ran to relu4_3"), gw, gh);
     let proj = vgg_projection();

@@ -47,7 +47,7 @@ impl Hed {
         let (rw, rh) = (((w as f32 * scale).round() as u32).max(16), ((h as f32 * scale).round() as u32).max(16));
         let small =
             if (rw, rh) == (w, h) { img.clone() } else { resize(img, rw, rh, image::imageops::FilterType::Triangle)? };
-        let acts = self.vgg.forward(&Vgg16::preprocess(&small), "relu5_3")?;
+        let acts = self.vgg.forward(&self.vgg.preprocess(&small), "relu5_3")?;
         let (rw, rh) = (rw as usize, rh as usize);
         let mut fused = vec![self.fuse.1; rw * rh];
         for (k, &(layer, _)) in SIDES.iter().enumerate() {

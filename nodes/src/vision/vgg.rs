@@ -1,53 +1,23 @@
 //! VGG16's convolution stack (torchvision `vgg16().features` layout) on the CPU, from a
-//! safetensors file such as `vgg16_hed.safetensors` (see /work/shared/models/README.md).
+//! safetensors file such as `vgg16_hed.safetensors` (see /work/shared/models/README.md),
+//! forward with saved activations and backward to the input image (the NNFM texture loss
+//! needs dL/d(image) through relu3_x; no weight gradients). Kernels: [`super::conv`].
 //!
-//! A 3x3 convolution is im2col + one matrix product per block of output rows, through the
-//! `gemm` crate (packed SIMD kernels, the fastest portable f32 GEMM we have; a direct
-//! convolution would redo the packing per tap). Blocks are independent rayon tasks with
-//! single-threaded GEMMs, so each output value is summed in the same order whatever the
-//! thread count: bit-identical results.
-//!
-//! Built for a backward pass to come (the NNFM loss needs dL/d(image) through relu3_x):
-//! [`Vgg16::forward`] keeps every layer's post-ReLU activation in [`Activations`] (the
-//! ReLU mask and max-pool argmax can be read back from them), weights are kept as
-//! [out, in*9] matrices whose transpose gives the input gradient by the same im2col/GEMM
-//! route (col2im of W^T * dY), and the preprocessing is a plain affine map of the image.
+//! Input convention ([`InputConvention`]): the HED file wants Caffe input (BGR, 0..255, minus
+//! the ImageNet BGR mean); torchvision's VGG16 wants RGB 0..1 normalised by the ImageNet mean
+//! and std. A file says which in its safetensors metadata (`"input": "caffe_bgr"` or
+//! `"torchvision_rgb"`); without that key, a file holding HED's side outputs (`fuse.weight`) is
+//! Caffe and any other file torchvision (what docs/texture.md's one-line export writes).
+//! Both are per-channel affine maps of the image, so their gradient is a per-channel scale.
 
 use std::path::Path;
 
 use anyhow::{Context, Result, bail, ensure};
-use rayon::prelude::*;
 
+pub use super::conv::{Conv3x3, Tensor};
+use super::conv::{backward_weights, conv3x3_relu, conv3x3_relu_backward, max_pool2, max_pool2_backward};
 use crate::artifact::Image;
 use crate::vision::lab::rgb_of;
-
-/// A CHW f32 tensor of one image.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Tensor {
-    pub channels: usize,
-    pub height: usize,
-    pub width: usize,
-    pub data: Vec<f32>,
-}
-
-impl Tensor {
-    pub fn zeros(channels: usize, height: usize, width: usize) -> Tensor {
-        Tensor { channels, height, width, data: vec![0.0; channels * height * width] }
-    }
-    pub fn plane(&self, c: usize) -> &[f32] {
-        let hw = self.height * self.width;
-        &self.data[c * hw..(c + 1) * hw]
-    }
-}
-
-/// One 3x3 same-padded convolution: weights [out, in*9] row-major (OIHW flattened).
-pub struct Conv3x3 {
-    pub name: &'static str,
-    pub inputs: usize,
-    pub outputs: usize,
-    pub weight: Vec<f32>,
-    pub bias: Vec<f32>,
-}
 
 /// Layer names after ReLU, in order, with their torchvision `features` index; `pool` marks
 /// a 2x2 max-pool after the layer.
@@ -69,6 +39,52 @@ pub const LAYERS: [(&str, usize, bool); 13] = [
 
 /// Caffe-style input of the HED weights: BGR, 0..255, minus these means (B, G, R).
 pub const BGR_MEAN: [f32; 3] = [104.006_99, 116.668_77, 122.678_92];
+/// torchvision's ImageNet normalisation (R, G, B) of 0..1 input.
+pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
+
+/// How an RGB 0..1 image becomes the network input.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InputConvention {
+    /// Caffe / HED: BGR, 0..255, minus [`BGR_MEAN`].
+    CaffeBgr,
+    /// torchvision: RGB, (v - [`IMAGENET_MEAN`]) / [`IMAGENET_STD`].
+    TorchvisionRgb,
+}
+
+impl InputConvention {
+    /// For network channel c: (source RGB channel, scale, offset): input = scale * rgb + offset.
+    pub fn affine(self) -> InputAffine {
+        match self {
+            InputConvention::CaffeBgr => [2usize, 1, 0].map(|src| (src, 255.0, -BGR_MEAN[2 - src])),
+            InputConvention::TorchvisionRgb => {
+                [0usize, 1, 2].map(|c| (c, 1.0 / IMAGENET_STD[c], -IMAGENET_MEAN[c] / IMAGENET_STD[c]))
+            }
+        }
+    }
+
+    /// The metadata value naming this convention.
+    pub fn key(self) -> &'static str {
+        match self {
+            InputConvention::CaffeBgr => "caffe_bgr",
+            InputConvention::TorchvisionRgb => "torchvision_rgb",
+        }
+    }
+
+    /// What `file` declares or implies (see the module doc).
+    fn of_file(st: &safetensors::SafeTensors, metadata: Option<&str>, file: &Path) -> Result<InputConvention> {
+        match metadata {
+            Some("caffe_bgr") => Ok(InputConvention::CaffeBgr),
+            Some("torchvision_rgb") => Ok(InputConvention::TorchvisionRgb),
+            Some(other) => bail!(
+                "{}: metadata \"input\" is '{other}', expected \"caffe_bgr\" or \"torchvision_rgb\"",
+                file.display()
+            ),
+            None if st.tensor("fuse.weight").is_ok() => Ok(InputConvention::CaffeBgr),
+            None => Ok(InputConvention::TorchvisionRgb),
+        }
+    }
+}
 
 /// Post-ReLU activations of the layers run, in [`LAYERS`] order.
 pub struct Activations {
@@ -83,6 +99,7 @@ impl Activations {
 
 pub struct Vgg16 {
     pub convs: Vec<Conv3x3>,
+    pub input: InputConvention,
 }
 
 /// Reads a named f32 tensor of the expected shape from a safetensors file.
@@ -101,16 +118,36 @@ pub fn read_f32(st: &safetensors::SafeTensors, file: &Path, name: &str, shape: &
 impl Vgg16 {
     /// Loads the 13 convolutions (`features.{i}.weight` OIHW, `features.{i}.bias`).
     pub fn load(path: &Path) -> Result<Vgg16> {
+        Vgg16::load_to(path, "relu5_3")
+    }
+
+    /// Loads the convolutions up to layer `last` (the file needs only those).
+    pub fn load_to(path: &Path, last: &str) -> Result<Vgg16> {
         let bytes = std::fs::read(path).with_context(|| format!("cannot read VGG16 weights {}", path.display()))?;
         let st = safetensors::SafeTensors::deserialize(&bytes)
             .map_err(|e| anyhow::anyhow!("{} is not a safetensors file: {e}", path.display()))?;
-        Vgg16::from_safetensors(&st, path)
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
+            .map_err(|e| anyhow::anyhow!("{} is not a safetensors file: {e}", path.display()))?;
+        let declared = meta.metadata().as_ref().and_then(|m| m.get("input")).map(String::as_str);
+        let input = InputConvention::of_file(&st, declared, path)?;
+        Vgg16::from_safetensors_to(&st, path, input, last)
     }
 
+    /// All 13 convolutions of an opened file, with the convention it implies.
     pub fn from_safetensors(st: &safetensors::SafeTensors, path: &Path) -> Result<Vgg16> {
-        let mut convs = Vec::with_capacity(LAYERS.len());
+        Vgg16::from_safetensors_to(st, path, InputConvention::of_file(st, None, path)?, "relu5_3")
+    }
+
+    pub fn from_safetensors_to(
+        st: &safetensors::SafeTensors,
+        path: &Path,
+        input: InputConvention,
+        last: &str,
+    ) -> Result<Vgg16> {
+        let stop = layer_index(last)?;
+        let mut convs = Vec::with_capacity(stop + 1);
         let mut inputs = 3;
-        for (k, &(name, index, _)) in LAYERS.iter().enumerate() {
+        for (k, &(name, index, pool)) in LAYERS.iter().enumerate().take(stop + 1) {
             let outputs = match k {
                 0 | 1 => 64,
                 2 | 3 => 128,
@@ -119,189 +156,114 @@ impl Vgg16 {
             };
             let weight = read_f32(st, path, &format!("features.{index}.weight"), &[outputs, inputs, 3, 3])?;
             let bias = read_f32(st, path, &format!("features.{index}.bias"), &[outputs])?;
-            convs.push(Conv3x3 { name, inputs, outputs, weight, bias });
+            convs.push(Conv3x3 { name, inputs, outputs, weight, bias, pool });
             inputs = outputs;
         }
-        Ok(Vgg16 { convs })
+        Ok(Vgg16 { convs, input })
     }
 
-    /// The network input for `img` (RGB display values 0..1): Caffe BGR 0..255 minus mean.
-    pub fn preprocess(img: &Image) -> Tensor {
-        let (w, h) = (img.width as usize, img.height as usize);
-        let mut t = Tensor::zeros(3, h, w);
-        for i in 0..w * h {
-            let rgb = rgb_of(img, i);
-            for (c, &src) in [2usize, 1, 0].iter().enumerate() {
-                t.data[c * w * h + i] = rgb[src].clamp(0.0, 1.0) * 255.0 - BGR_MEAN[c];
-            }
-        }
-        t
+    /// The network input for `img` (RGB display values, clamped to 0..1).
+    pub fn preprocess(&self, img: &Image) -> Tensor {
+        preprocess(img, self.input.affine())
     }
 
     /// Runs the stack up to and including layer `last` (a [`LAYERS`] name), keeping every
     /// post-ReLU activation (before pooling).
     pub fn forward(&self, input: &Tensor, last: &str) -> Result<Activations> {
-        let Some(stop) = LAYERS.iter().position(|l| l.0 == last) else {
-            bail!("VGG16 has no layer '{last}' (layers: {})", LAYERS.map(|l| l.0).join(", "))
-        };
+        let stop = layer_index(last)?;
+        ensure!(
+            stop < self.convs.len(),
+            "these VGG16 weights were loaded only up to {}",
+            LAYERS[self.convs.len() - 1].0
+        );
         ensure!(input.channels == 3, "VGG16 input has {} channels, expected 3", input.channels);
-        let mut layers = Vec::with_capacity(stop + 1);
-        let mut x = input.clone();
-        for (k, conv) in self.convs.iter().enumerate().take(stop + 1) {
-            let y = conv3x3_relu(&x, conv);
-            x = if LAYERS[k].2 && k < stop { max_pool2(&y) } else { y.clone() };
-            layers.push((conv.name, y));
-        }
-        Ok(Activations { layers })
+        Ok(Activations { layers: forward_stack(&self.convs[..=stop], input) })
     }
 }
 
-/// Output rows per GEMM block: about this many output pixels each.
-const BLOCK_PIXELS: usize = 2048;
-
-/// Same-padded 3x3 convolution followed by ReLU.
-pub fn conv3x3_relu(x: &Tensor, conv: &Conv3x3) -> Tensor {
-    assert_eq!(x.channels, conv.inputs, "{}: input channels", conv.name);
-    let (h, w, cin, cout) = (x.height, x.width, x.channels, conv.outputs);
-    let k = cin * 9;
-    let rows_per_block = (BLOCK_PIXELS / w.max(1)).max(1);
-    let blocks: Vec<(usize, usize)> =
-        (0..h).step_by(rows_per_block).map(|y0| (y0, (y0 + rows_per_block).min(h))).collect();
-    // Each block computes its [cout, rows*w] slab; slabs are then scattered into CHW.
-    let slabs: Vec<Vec<f32>> = blocks
-        .par_iter()
-        .map(|&(y0, y1)| {
-            let n = (y1 - y0) * w;
-            let mut col = vec![0.0f32; k * n];
-            for c in 0..cin {
-                let plane = x.plane(c);
-                for ky in 0..3 {
-                    for kx in 0..3 {
-                        let row = &mut col[((c * 9) + ky * 3 + kx) * n..][..n];
-                        for (yy, y) in (y0..y1).enumerate() {
-                            let sy = y as isize + ky as isize - 1;
-                            let dst = &mut row[yy * w..(yy + 1) * w];
-                            if sy < 0 || sy >= h as isize {
-                                continue;
-                            }
-                            let src = &plane[sy as usize * w..(sy as usize + 1) * w];
-                            match kx {
-                                0 => dst[1..].copy_from_slice(&src[..w - 1]),
-                                1 => dst.copy_from_slice(src),
-                                _ => dst[..w - 1].copy_from_slice(&src[1..]),
-                            }
-                        }
-                    }
-                }
-            }
-            let mut out = vec![0.0f32; cout * n];
-            // SAFETY: out is cout x n, weight cout x k, col k x n, all row-major and in bounds.
-            unsafe {
-                gemm::gemm(
-                    cout,
-                    n,
-                    k,
-                    out.as_mut_ptr(),
-                    1,
-                    n as isize,
-                    false,
-                    conv.weight.as_ptr(),
-                    1,
-                    k as isize,
-                    col.as_ptr(),
-                    1,
-                    n as isize,
-                    0.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                );
-            }
-            out
-        })
-        .collect();
-    let mut y = Tensor::zeros(cout, h, w);
-    for (&(y0, y1), slab) in blocks.iter().zip(&slabs) {
-        let n = (y1 - y0) * w;
-        for o in 0..cout {
-            let dst = &mut y.data[o * h * w + y0 * w..o * h * w + y1 * w];
-            let b = conv.bias[o];
-            for (d, s) in dst.iter_mut().zip(&slab[o * n..(o + 1) * n]) {
-                *d = (s + b).max(0.0);
-            }
-        }
+fn layer_index(name: &str) -> Result<usize> {
+    match LAYERS.iter().position(|l| l.0 == name) {
+        Some(k) => Ok(k),
+        None => bail!("VGG16 has no layer '{name}' (layers: {})", LAYERS.map(|l| l.0).join(", ")),
     }
-    y
 }
 
-/// 2x2 max-pool, stride 2, floor (torchvision's default: an odd last row/column is dropped).
-pub fn max_pool2(x: &Tensor) -> Tensor {
-    let (h, w) = (x.height / 2, x.width / 2);
-    let mut y = Tensor::zeros(x.channels, h, w);
-    for c in 0..x.channels {
-        let src = x.plane(c);
-        let dst = &mut y.data[c * h * w..(c + 1) * h * w];
-        for yy in 0..h {
-            for xx in 0..w {
-                let i = 2 * yy * x.width + 2 * xx;
-                dst[yy * w + xx] = src[i].max(src[i + 1]).max(src[i + x.width]).max(src[i + x.width + 1]);
-            }
+/// Per network input channel: (source RGB channel, scale, offset), see
+/// [`InputConvention::affine`].
+pub type InputAffine = [(usize, f32, f32); 3];
+
+/// The network input for `img` (RGB clamped to 0..1) under `affine`.
+pub fn preprocess(img: &Image, affine: InputAffine) -> Tensor {
+    let (w, h) = (img.width as usize, img.height as usize);
+    let mut t = Tensor::zeros(3, h, w);
+    for i in 0..w * h {
+        let rgb = rgb_of(img, i);
+        for (c, &(src, scale, offset)) in affine.iter().enumerate() {
+            t.data[c * w * h + i] = rgb[src].clamp(0.0, 1.0) * scale + offset;
         }
     }
-    y
+    t
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Direct (naive) convolution for checking the im2col path.
-    fn naive(x: &Tensor, conv: &Conv3x3) -> Tensor {
-        let mut y = Tensor::zeros(conv.outputs, x.height, x.width);
-        for o in 0..conv.outputs {
-            for yy in 0..x.height {
-                for xx in 0..x.width {
-                    let mut s = conv.bias[o] as f64;
-                    for c in 0..conv.inputs {
-                        for ky in 0..3 {
-                            for kx in 0..3 {
-                                let (sy, sx) = (yy as isize + ky - 1, xx as isize + kx - 1);
-                                if sy < 0 || sx < 0 || sy >= x.height as isize || sx >= x.width as isize {
-                                    continue;
-                                }
-                                let wv = conv.weight[((o * conv.inputs + c) * 3 + ky as usize) * 3 + kx as usize];
-                                s += wv as f64 * x.plane(c)[sy as usize * x.width + sx as usize] as f64;
-                            }
-                        }
-                    }
-                    y.data[(o * x.height + yy) * x.width + xx] = s.max(0.0) as f32;
-                }
+/// dL/d(rgb), interleaved h*w*3, from dL/d(network input): the affine map's scale, and no
+/// gradient where the clamp to 0..1 was active.
+pub fn preprocess_backward(img: &Image, affine: InputAffine, d_input: &Tensor) -> Vec<f32> {
+    let hw = img.pixel_count();
+    assert_eq!(d_input.data.len(), 3 * hw, "preprocess gradient shape");
+    let mut d = vec![0.0f32; hw * 3];
+    for i in 0..hw {
+        let rgb = rgb_of(img, i);
+        for (c, &(src, scale, _)) in affine.iter().enumerate() {
+            if (0.0..=1.0).contains(&rgb[src]) {
+                d[i * 3 + src] = scale * d_input.data[c * hw + i];
             }
         }
-        y
     }
+    d
+}
 
-    #[test]
-    fn im2col_gemm_matches_direct_convolution() {
-        let (cin, cout, h, w) = (5, 7, 9, 11);
-        let val = |i: usize| ((i * 2_654_435_761) % 1000) as f32 / 500.0 - 1.0;
-        let x = Tensor { channels: cin, height: h, width: w, data: (0..cin * h * w).map(val).collect() };
-        let conv = Conv3x3 {
-            name: "t",
-            inputs: cin,
-            outputs: cout,
-            weight: (0..cout * cin * 9).map(|i| val(i + 17)).collect(),
-            bias: (0..cout).map(|i| val(i + 3) * 0.1).collect(),
+/// Runs conv+ReLU layers in order (a 2x2 max-pool between a layer with `pool` and the next),
+/// returning every layer's post-ReLU output (before its pool).
+pub fn forward_stack(convs: &[Conv3x3], input: &Tensor) -> Vec<(&'static str, Tensor)> {
+    let mut layers: Vec<(&'static str, Tensor)> = Vec::with_capacity(convs.len());
+    for (k, conv) in convs.iter().enumerate() {
+        let y = match layers.last() {
+            None => conv3x3_relu(input, conv),
+            Some((_, prev)) if convs[k - 1].pool => conv3x3_relu(&max_pool2(prev), conv),
+            Some((_, prev)) => conv3x3_relu(prev, conv),
         };
-        let fast = conv3x3_relu(&x, &conv);
-        let slow = naive(&x, &conv);
-        for (a, b) in fast.data.iter().zip(&slow.data) {
-            assert!((a - b).abs() < 1e-4, "{a} vs {b}");
-        }
-        let p = max_pool2(&fast);
-        assert_eq!((p.height, p.width), (4, 5));
-        assert_eq!(p.data[0], fast.data[0].max(fast.data[1]).max(fast.data[w]).max(fast.data[w + 1]));
+        layers.push((conv.name, y));
     }
+    layers
+}
+
+/// dL/d(input) of [`forward_stack`] given its saved `layers` and dL/d(output) of some of
+/// them (`grads[k]` for layer k; `None` = no loss term there). No weight gradients.
+pub fn backward_stack(convs: &[Conv3x3], layers: &[&Tensor], grads: &[Option<Tensor>]) -> Result<Tensor> {
+    ensure!(layers.len() == convs.len() && grads.len() == convs.len(), "backward: one gradient slot per layer");
+    let Some(top) = grads.iter().rposition(Option::is_some) else { bail!("backward: no layer has a gradient") };
+    let mut dy = grads[top].clone().expect("checked");
+    for k in (0..=top).rev() {
+        let (name, y) = (convs[k].name, layers[k]);
+        ensure!(
+            dy.same_shape(y),
+            "backward: gradient of {name} is {}x{}x{}, the layer is {}x{}x{}",
+            dy.channels,
+            dy.height,
+            dy.width,
+            y.channels,
+            y.height,
+            y.width
+        );
+        let dx = conv3x3_relu_backward(y, &dy, &convs[k], &backward_weights(&convs[k]));
+        if k == 0 {
+            return Ok(dx);
+        }
+        dy = if convs[k - 1].pool { max_pool2_backward(layers[k - 1], &dx) } else { dx };
+        if let Some(g) = &grads[k - 1] {
+            ensure!(g.same_shape(&dy), "backward: gradient of {} has the wrong shape", convs[k - 1].name);
+            dy.data.iter_mut().zip(&g.data).for_each(|(a, b)| *a += b);
+        }
+    }
+    unreachable!("the loop returns at layer 0")
 }
