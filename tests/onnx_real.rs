@@ -1,10 +1,13 @@
 //! Real-data check of the ort code path: the VGG16 (HED) ONNX file in ../shared/models run on a
-//! lego view through the same OnnxModel the SAM and DINO backends use. Run with `--ignored`
-//! (.ci/run does); the models folder is `$ICEG_SHARED_DATA/../models`.
+//! lego view through the same OnnxModel the SAM and DINO backends use, and the built-in VGG16
+//! (vision::vgg from the safetensors twin, as the NNFM texture loss uses it) checked against it.
+//! Run with `--ignored` (.ci/run does); the models folder is `$ICEG_SHARED_DATA/../models`.
 
+use iceg_nodes::artifact::Image;
 use iceg_nodes::imaging::io::read_image;
 use iceg_nodes::vision::onnx::{Dtype, OnnxModel, Port, TensorData};
 use iceg_nodes::vision::prep;
+use iceg_nodes::vision::texture_net::{TextureNet, vgg16_texture_net};
 mod support;
 use support::data_dir;
 
@@ -32,11 +35,26 @@ fn vgg16_hed_onnx_runs_on_a_lego_view() {
     let small = prep::rgb_resized(&rgb, w as u32, h as u32);
     let planar = prep::normalised_planar(&small, w, h, 1.0, [0.0; 3], [1.0; 3], (w, h));
     let input = TensorData::F32(vec![1, 3, h as i64, w as i64], planar);
-    let out = vgg.run(vec![("image", input)], &["relu3_1", "relu4_1"]).unwrap();
+    let all = vgg.run(vec![("image", input)], &["relu3_1", "relu4_1", "relu3_2", "relu3_3"]).unwrap();
+    let (out, relu3_rest) = all.split_at(2);
     assert_eq!(out[0].shape, vec![1, 256, 64, 64]);
     assert_eq!(out[1].shape, vec![1, 512, 32, 32]);
 
-    for o in &out {
+    // The built-in VGG16 on the same pixels: relu3_x within 1e-5 of the largest activation
+    // (onnxruntime itself matches PyTorch to 1.7e-4 at activations up to ~790; here the two
+    // differ only in f32 summation order; measured 4e-7 to 5e-7).
+    let net = vgg16_texture_net(&data.join("../models/vgg16_hed.safetensors")).unwrap();
+    assert!(net.label().contains("caffe_bgr"), "{}", net.label());
+    let ours = net.features(&Image { width: w as u32, height: h as u32, channels: 3, data: small.clone() }).unwrap();
+    for (layer, theirs) in ours.layers.iter().zip([&out[0], &relu3_rest[0], &relu3_rest[1]]) {
+        assert_eq!(theirs.shape, vec![1, layer.channels, layer.height, layer.width], "{}", theirs.name);
+        let max = theirs.data.iter().fold(0.0f32, |a, &b| a.max(b));
+        let worst = layer.data.iter().zip(&theirs.data).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        eprintln!("{}: built-in vs onnxruntime max |difference| {worst:.2e}, max activation {max:.1}", theirs.name);
+        assert!(worst <= 1e-5 * max, "{}: max |difference| {worst} at max activation {max}", theirs.name);
+    }
+
+    for o in out {
         assert!(o.data.iter().all(|v| v.is_finite() && *v >= 0.0), "{}: a negative or non-finite value", o.name);
         let nonzero = o.data.iter().filter(|&&v| v > 0.0).count() as f64 / o.data.len() as f64;
         let max = o.data.iter().fold(0.0f32, |a, &b| a.max(b));

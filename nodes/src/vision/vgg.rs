@@ -5,8 +5,8 @@
 //!
 //! Input convention ([`InputConvention`]): the HED file wants Caffe input (BGR, 0..255, minus
 //! the ImageNet BGR mean); torchvision's VGG16 wants RGB 0..1 normalised by the ImageNet mean
-//! and std. A file says which in its safetensors metadata (`"input": "caffe_bgr"` or
-//! `"torchvision_rgb"`); without that key, a file holding HED's side outputs (`fuse.weight`) is
+//! and std. A file says which in its safetensors metadata (`"input": "caffe_bgr"` (or
+//! `"caffe_bgr_0_255_minus_mean"`, as the HED file says) or `"torchvision_rgb"`); without that key, a file holding HED's side outputs (`fuse.weight`) is
 //! Caffe and any other file torchvision (what docs/texture.md's one-line export writes).
 //! Both are per-channel affine maps of the image, so their gradient is a per-channel scale.
 
@@ -74,7 +74,8 @@ impl InputConvention {
     /// What `file` declares or implies (see the module doc).
     fn of_file(st: &safetensors::SafeTensors, metadata: Option<&str>, file: &Path) -> Result<InputConvention> {
         match metadata {
-            Some("caffe_bgr") => Ok(InputConvention::CaffeBgr),
+            // The second spelling is what vgg16_hed.safetensors carries.
+            Some("caffe_bgr" | "caffe_bgr_0_255_minus_mean") => Ok(InputConvention::CaffeBgr),
             Some("torchvision_rgb") => Ok(InputConvention::TorchvisionRgb),
             Some(other) => bail!(
                 "{}: metadata \"input\" is '{other}', expected \"caffe_bgr\" or \"torchvision_rgb\"",
@@ -266,4 +267,90 @@ pub fn backward_stack(convs: &[Conv3x3], layers: &[&Tensor], grads: &[Option<Ten
         }
     }
     unreachable!("the loop returns at layer 0")
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::HashMap;
+
+    use super::*;
+
+    /// A safetensors file of zero f32 tensors with these names and shapes.
+    fn write_file(dir: &Path, tensors: &[(&str, Vec<usize>)], input: Option<&str>) -> std::path::PathBuf {
+        let bytes: Vec<Vec<u8>> = tensors.iter().map(|(_, s)| vec![0u8; s.iter().product::<usize>() * 4]).collect();
+        let views: Vec<(String, safetensors::tensor::TensorView)> = tensors
+            .iter()
+            .zip(&bytes)
+            .map(|((n, s), b)| {
+                (n.to_string(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).unwrap())
+            })
+            .collect();
+        let meta = input.map(|v| HashMap::from([("input".to_string(), v.to_string())]));
+        let path = dir.join("vgg.safetensors");
+        std::fs::write(&path, safetensors::tensor::serialize(views, meta).unwrap()).unwrap();
+        path
+    }
+
+    fn to_relu1_2(second_weight: Vec<usize>) -> Vec<(&'static str, Vec<usize>)> {
+        vec![
+            ("features.0.weight", vec![64, 3, 3, 3]),
+            ("features.0.bias", vec![64]),
+            ("features.2.weight", second_weight),
+            ("features.2.bias", vec![64]),
+        ]
+    }
+
+    #[test]
+    fn missing_and_misshapen_tensors_are_named_with_both_shapes() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut tensors = to_relu1_2(vec![64, 64, 3, 3]);
+        tensors.remove(2);
+        let path = write_file(dir.path(), &tensors, None);
+        let e = Vgg16::load_to(&path, "relu1_2").err().unwrap().to_string();
+        assert!(e.contains("vgg.safetensors") && e.contains("no tensor 'features.2.weight'"), "{e}");
+
+        let path = write_file(dir.path(), &to_relu1_2(vec![64, 64, 3, 1]), None);
+        let e = Vgg16::load_to(&path, "relu1_2").err().unwrap().to_string();
+        assert!(
+            e.contains("'features.2.weight'") && e.contains("[64, 64, 3, 1]") && e.contains("expected [64, 64, 3, 3]"),
+            "{e}"
+        );
+        // Only the layers asked for are needed; the full stack then names the first one missing.
+        let path = write_file(dir.path(), &to_relu1_2(vec![64, 64, 3, 3]), None);
+        assert_eq!(Vgg16::load_to(&path, "relu1_2").unwrap().convs.len(), 2);
+        let e = Vgg16::load(&path).err().unwrap().to_string();
+        assert!(e.contains("'features.5.weight'"), "{e}");
+        let e = Vgg16::load_to(&path, "relu9_9").err().unwrap().to_string();
+        assert!(e.contains("no layer 'relu9_9'"), "{e}");
+        std::fs::write(&path, b"not a safetensors file").unwrap();
+        assert!(Vgg16::load(&path).err().unwrap().to_string().contains("is not a safetensors file"));
+    }
+
+    #[test]
+    fn the_input_convention_comes_from_metadata_or_the_hed_side_outputs() {
+        let dir = tempfile::tempdir().unwrap();
+        let load = |tensors: &[(&str, Vec<usize>)], input| {
+            Vgg16::load_to(&write_file(dir.path(), tensors, input), "relu1_2").map(|v| v.input)
+        };
+        let plain = to_relu1_2(vec![64, 64, 3, 3]);
+        assert_eq!(load(&plain, None).unwrap(), InputConvention::TorchvisionRgb);
+        let mut hed = plain.clone();
+        hed.push(("fuse.weight", vec![1, 5, 1, 1]));
+        assert_eq!(load(&hed, None).unwrap(), InputConvention::CaffeBgr);
+        assert_eq!(load(&hed, Some("torchvision_rgb")).unwrap(), InputConvention::TorchvisionRgb);
+        assert_eq!(load(&plain, Some("caffe_bgr_0_255_minus_mean")).unwrap(), InputConvention::CaffeBgr);
+        let e = load(&plain, Some("bgr")).unwrap_err().to_string();
+        assert!(e.contains("'bgr'") && e.contains("torchvision_rgb"), "{e}");
+    }
+
+    #[test]
+    fn preprocessing_follows_each_convention() {
+        let img = Image { width: 1, height: 1, channels: 3, data: vec![1.0, 0.5, 0.0] };
+        let caffe = preprocess(&img, InputConvention::CaffeBgr.affine());
+        assert_eq!(caffe.data, vec![-BGR_MEAN[0], 127.5 - BGR_MEAN[1], 255.0 - BGR_MEAN[2]]);
+        let tv = preprocess(&img, InputConvention::TorchvisionRgb.affine());
+        for (c, (v, rgb)) in tv.data.iter().zip([1.0f32, 0.5, 0.0]).enumerate() {
+            assert!((v - (rgb - IMAGENET_MEAN[c]) / IMAGENET_STD[c]).abs() < 1e-6);
+        }
+    }
 }
