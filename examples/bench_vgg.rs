@@ -14,7 +14,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use iceg_nodes::artifact::Image;
 use iceg_nodes::imaging::resample::resize;
-use iceg_nodes::vision::conv::Tensor;
+use iceg_nodes::vision::conv::{Conv3x3, Tensor, backward_weights, conv3x3_relu, conv3x3_relu_backward};
 use iceg_nodes::vision::nn_search::{nearest_gemm, nearest_naive};
 use iceg_nodes::vision::nnfm::{NnfmTarget, nnfm_loss_grad};
 use iceg_nodes::vision::random_bank::random_bank;
@@ -114,6 +114,29 @@ fn main() -> Result<()> {
     let sizes: Vec<u32> =
         arg("--sizes", "128,256").split(',').map(|s| s.parse().context("--sizes")).collect::<Result<_>>()?;
     println!("rayon threads: {}", rayon::current_num_threads());
+    // Single layers, the shapes /tmp's candle probe timed (docs/texture.md): conv+ReLU forward,
+    // and forward + backward to the input.
+    for (cin, cout, side) in [(64usize, 64usize, 128usize), (128, 256, 64), (256, 256, 64)] {
+        let val = |i: usize| ((i * 2_654_435_761) % 1000) as f32 / 500.0 - 1.0;
+        let conv = Conv3x3 {
+            name: "probe",
+            inputs: cin,
+            outputs: cout,
+            weight: (0..cout * cin * 9).map(|i| val(i) * 0.05).collect(),
+            bias: vec![0.0; cout],
+            pool: false,
+        };
+        let x = Tensor { channels: cin, height: side, width: side, data: (0..cin * side * side).map(val).collect() };
+        let (f, _) = time(reps, || {
+            conv3x3_relu(&x, &conv);
+        });
+        let (fb, _) = time(reps, || {
+            let y = conv3x3_relu(&x, &conv);
+            let dy = Tensor { data: vec![1.0; y.data.len()], ..y.clone() };
+            conv3x3_relu_backward(&y, &dy, &conv, &backward_weights(&conv));
+        });
+        println!("conv3x3 {cin}->{cout} at {side}x{side}: forward {f:.1} ms, forward+backward {fb:.1} ms");
+    }
     let weights = data_dir().join("../models/vgg16_hed.safetensors");
     let vgg = vgg16_texture_net(&weights)?;
     bench_net(&vgg, "VGG16 relu3_3", &sizes, reps)?;
@@ -132,9 +155,14 @@ fn main() -> Result<()> {
         let (v_min, v_med) = time(reps.min(3), || {
             nearest_naive(&q, &t, c);
         });
-        let same = nearest_gemm(&q, &t, c).iter().zip(nearest_naive(&q, &t, c)).filter(|(a, b)| a.0 == b.0).count();
+        // Choices may differ between equally near targets (flat background), so compare similarities.
+        let worst = nearest_gemm(&q, &t, c)
+            .iter()
+            .zip(nearest_naive(&q, &t, c))
+            .map(|(a, b)| (a.1 - b.1).abs())
+            .fold(0.0f32, f32::max);
         println!(
-            "NN search {n} x {m} x {c} ({size}x{size} render and texture): naive {v_min:.1} ms (median {v_med:.1}), GEMM {g_min:.1} ms (median {g_med:.1}), same choice {same}/{n}"
+            "NN search {n} x {m} x {c} ({size}x{size} render and texture): naive {v_min:.1} ms (median {v_med:.1}), GEMM {g_min:.1} ms (median {g_med:.1}), max |similarity difference| {worst:.1e}"
         );
     }
     Ok(())

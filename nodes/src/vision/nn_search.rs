@@ -53,7 +53,10 @@ pub fn nearest_gemm(queries: &[f32], targets: &[f32], c: usize) -> Vec<(usize, f
 
 /// The same answer by the direct double loop (O(n m c) scalar work, no blocking).
 pub fn nearest_naive(queries: &[f32], targets: &[f32], c: usize) -> Vec<(usize, f32)> {
-    assert!(!targets.is_empty() && queries.len() % c == 0 && targets.len() % c == 0, "nearest: row shapes");
+    assert!(
+        !targets.is_empty() && queries.len().is_multiple_of(c) && targets.len().is_multiple_of(c),
+        "nearest: row shapes"
+    );
     queries
         .chunks_exact(c)
         .map(|q| {

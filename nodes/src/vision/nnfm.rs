@@ -222,8 +222,8 @@ fn fill_outside(img: &Image, inside: &[f32]) -> Result<Image> {
     }
     let mean = mean.map(|s| (s / count as f64) as f32);
     let mut out = Image::new(img.width, img.height, 3);
-    for i in 0..n {
-        let rgb = if inside[i] > 0.0 { rgb_of(img, i) } else { mean };
+    for (i, &w) in inside.iter().enumerate() {
+        let rgb = if w > 0.0 { rgb_of(img, i) } else { mean };
         out.data[i * 3..i * 3 + 3].copy_from_slice(&rgb);
     }
     Ok(out)
