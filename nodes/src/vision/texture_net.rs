@@ -309,6 +309,23 @@ pub(crate) mod tests {
         check_gradient(&reference, &grad, &image, 1e-6, 1e-3);
     }
 
+    /// Same bytes with 1 and 3 threads (GEMM blocks depend only on the image size).
+    #[test]
+    fn nnfm_loss_and_gradient_do_not_depend_on_the_thread_count() {
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let net = random_vgg(InputConvention::TorchvisionRgb);
+                let target = NnfmTarget::new(&net, &pattern(40, 36, 1)).unwrap();
+                nnfm_loss_grad(&net, &target, &pattern(44, 40, 2), None).unwrap()
+            })
+        };
+        let (a, b) = (run(1), run(3));
+        assert!(a.0 > 0.0);
+        assert_eq!(a.0.to_bits(), b.0.to_bits());
+        assert!(a.1.iter().zip(&b.1).all(|(x, y)| x.to_bits() == y.to_bits()), "gradients differ");
+    }
+
     #[test]
     fn nnfm_gradient_matches_finite_differences_through_the_random_bank() {
         nnfm_gradient_matches_finite_differences(&random_bank(2));
