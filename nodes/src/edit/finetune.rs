@@ -57,17 +57,7 @@ impl<R: Rasterizer<f32>> Rasterizer<f32> for Masked<'_, R> {
     ) -> GaussianGrads<f32> {
         let mut out = self.inner.backward(g, c, s, f, saved, grads);
         if let Some(t) = self.trainable {
-            let p = &mut out.params;
-            let k = p.coeffs_per_channel() * 3;
-            for (i, _) in t.iter().enumerate().filter(|(_, t)| !**t) {
-                p.means[i] = [0.0; 3];
-                p.log_scales[i] = [0.0; 3];
-                p.rotations[i] = [0.0; 4];
-                p.opacity_logits[i] = 0.0;
-                p.sh[i * k..(i + 1) * k].fill(0.0);
-                out.mean2d_norm[i] = 0.0;
-                out.mean2d[i] = [0.0; 2];
-            }
+            crate::train::trainer::keep_trainable(&mut out, t);
         }
         out
     }

@@ -190,11 +190,9 @@ fn render_rgb(g: &Gaussians, view: &View) -> (Vec<f32>, Vec<f32>) {
 pub fn compute(m: &MetricsInput) -> Result<EditMetrics> {
     let n = m.original.len();
     ensure!(n > 0, "input 'original' has zero Gaussians");
-    ensure!(
-        m.edited.len() == n,
-        "input 'edited' has {} Gaussians, 'original' {n}: metrics need the same Gaussians (geometry frozen)",
-        m.edited.len()
-    );
+    // The edited splat may hold more Gaussians (a densified texture stage): every area is the
+    // original's, so only its renders are needed.
+    ensure!(!m.edited.is_empty(), "input 'edited' has zero Gaussians");
     ensure!(
         m.gaussian_parts.labels.len() == n,
         "input 'gaussian_parts' has {} labels for {n} Gaussians",

@@ -4,6 +4,7 @@
 pub mod demo_scene;
 pub mod finetune;
 pub mod finetune_cache;
+pub mod hs_correct;
 pub mod lift;
 pub mod matching;
 pub mod metrics;

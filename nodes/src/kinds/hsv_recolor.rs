@@ -163,7 +163,23 @@ fn recolor_views(p: &HsvRecolorParams, inputs: &Inputs, ctx: &RunContext) -> Res
                 None => fixed,
             };
             edited_parts += (0..map.count).filter(|&l| color_of(l).is_some()).count();
-            let (image, mask) = recolor(img, map, color_of, &opts).with_context(|| format!("view '{}'", v.name))?;
+            let (image, mut mask) = recolor(img, map, color_of, &opts).with_context(|| format!("view '{}'", v.name))?;
+            // An earlier edit's weights (texture_reformer's) stay: the mask is the union.
+            if let Some(prev) = &v.mask {
+                ensure!(
+                    prev.pixel_count() == mask.pixel_count(),
+                    "view '{}': its mask is {}x{} but its image is {}x{}",
+                    v.name,
+                    prev.width,
+                    prev.height,
+                    img.width,
+                    img.height
+                );
+                let c = prev.channels as usize;
+                for (i, m) in mask.data.iter_mut().enumerate() {
+                    *m = m.max(prev.data[i * c].clamp(0.0, 1.0));
+                }
+            }
             Ok(View { name: v.name.clone(), camera: v.camera.clone(), image: Some(image), mask: Some(mask) })
         })
         .collect::<Result<_>>()?;

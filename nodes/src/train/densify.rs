@@ -174,10 +174,32 @@ pub fn densify_and_prune(
     prune_large: bool,
     rng: &mut impl Rng,
 ) -> DensifyReport {
+    densify_and_prune_in(g, adam, stats, cfg, extent, prune_large, rng, None)
+}
+
+/// [`densify_and_prune`] restricted to `region` (one flag per Gaussian, None: everywhere):
+/// only Gaussians in it are cloned, split or pruned; the flags follow the Gaussians, and
+/// clones and children are in the region.
+#[allow(clippy::too_many_arguments)]
+pub fn densify_and_prune_in(
+    g: &mut Gaussians<f32>,
+    adam: &mut Adam,
+    stats: &mut DensifyStats,
+    cfg: &DensifyConfig,
+    extent: f64,
+    prune_large: bool,
+    rng: &mut impl Rng,
+    mut region: Option<&mut Vec<bool>>,
+) -> DensifyReport {
     let n = g.len();
     assert_eq!(stats.count.len(), n, "densification statistics are out of step with the Gaussians");
+    if let Some(r) = &region {
+        assert_eq!(r.len(), n, "the density-control region is out of step with the Gaussians");
+    }
+    let inside = |r: &Option<&mut Vec<bool>>, i: usize| r.as_ref().is_none_or(|r| r[i]);
     // Candidates by descending gradient (index breaks ties), so a capped budget goes to the worst.
-    let mut cand: Vec<usize> = (0..n).filter(|&i| stats.mean_grad(i) >= cfg.grad_threshold).collect();
+    let mut cand: Vec<usize> =
+        (0..n).filter(|&i| inside(&region, i) && stats.mean_grad(i) >= cfg.grad_threshold).collect();
     cand.sort_by(|&a, &b| stats.mean_grad(b).total_cmp(&stats.mean_grad(a)).then(a.cmp(&b)));
     cand.truncate(cfg.max_gaussians.saturating_sub(n));
     let big = cfg.percent_dense * extent;
@@ -197,6 +219,10 @@ pub fn densify_and_prune(
     let radius: Vec<f32> =
         idx.iter().enumerate().map(|(j, &i)| if j < first_child { stats.max_radius[i] } else { 0.0 }).collect();
     apply(g, adam, &idx, kept);
+    if let Some(r) = region.as_mut() {
+        let gathered: Vec<bool> = idx.iter().map(|&i| r[i]).collect();
+        **r = gathered;
+    }
     // Children: positions sampled from the parent's Gaussian, scales shrunk.
     let shrink = SPLIT_SCALE_DIVISOR.ln() as f32;
     for j in first_child..g.len() {
@@ -212,6 +238,9 @@ pub fn densify_and_prune(
 
     let keep: Vec<usize> = (0..g.len())
         .filter(|&i| {
+            if !inside(&region, i) {
+                return true;
+            }
             let transparent = sigmoid(f64::from(g.opacity_logits[i])) < cfg.min_opacity;
             let large = prune_large
                 && (radius[i] as f64 > cfg.max_screen_radius || max_scale(g, i) > cfg.max_world_scale * extent);
@@ -221,6 +250,10 @@ pub fn densify_and_prune(
     let pruned = g.len() - keep.len();
     if pruned > 0 {
         apply(g, adam, &keep, keep.len());
+        if let Some(r) = region.as_mut() {
+            let kept: Vec<bool> = keep.iter().map(|&i| r[i]).collect();
+            **r = kept;
+        }
     }
     *stats = DensifyStats::new(g.len());
     DensifyReport { cloned: clones.len(), split: splits.len(), pruned }
@@ -228,9 +261,17 @@ pub fn densify_and_prune(
 
 /// Sets every opacity to min(opacity, `max`) and zeroes its Adam moments (INRIA).
 pub fn reset_opacity(g: &mut Gaussians<f32>, adam: &mut Adam, max: f64) {
+    reset_opacity_in(g, adam, max, None);
+}
+
+/// [`reset_opacity`] for the Gaussians of `region` only (None: all). Moments of the others
+/// are zero anyway when they never train.
+pub fn reset_opacity_in(g: &mut Gaussians<f32>, adam: &mut Adam, max: f64, region: Option<&[bool]>) {
     let cap = (max / (1.0 - max)).ln() as f32;
-    for o in &mut g.opacity_logits {
-        *o = o.min(cap);
+    for (i, o) in g.opacity_logits.iter_mut().enumerate() {
+        if region.is_none_or(|r| r[i]) {
+            *o = o.min(cap);
+        }
     }
     adam.reset_opacity_state();
 }
@@ -309,6 +350,32 @@ mod tests {
             assert!((g.means[j][0] - 1.0).abs() < 0.5 * 5.0, "children stay near the parent");
         }
         assert_ne!(g.means[3], g.means[4]);
+    }
+
+    #[test]
+    fn a_region_limits_clone_split_and_prune_and_follows_the_gaussians() {
+        // As above, but Gaussian 0 (would be cloned) and 3 (would be pruned) lie outside the region.
+        let ln = |v: f32| v.ln();
+        let mut g = scene(&[ln(0.05), ln(0.5), ln(0.05), ln(0.05)], &[0.0, 1.0, 2.0, -8.0]);
+        let before = g.clone();
+        let mut adam = adam_with_state(&g);
+        let mut stats = DensifyStats::new(4);
+        stats.grad_sum = vec![3e-4 * 2.0, 5e-4, 1e-4, 1e-4];
+        stats.count = vec![2, 1, 1, 1];
+        let mut region = vec![false, true, true, false];
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
+        let cfg = DensifyConfig::default();
+        let rep = densify_and_prune_in(&mut g, &mut adam, &mut stats, &cfg, 10.0, false, &mut rng, Some(&mut region));
+        assert_eq!(rep, DensifyReport { cloned: 0, split: 1, pruned: 0 });
+        // Kept 0, 2, 3 (1 split away), then 1's two children, which are in the region.
+        assert_eq!(g.len(), 5);
+        assert_eq!(region, vec![false, true, false, true, true]);
+        assert_eq!(g.means[0], before.means[0]);
+        assert_eq!(g.opacity_logits[2], before.opacity_logits[3], "the transparent Gaussian outside stays");
+        // Opacity reset caps only the region.
+        reset_opacity_in(&mut g, &mut adam, 0.01, Some(&region));
+        assert_eq!(g.opacity_logits[0], 0.0);
+        assert!(g.opacity_logits[1] < -4.0 && g.opacity_logits[3] < -4.0);
     }
 
     #[test]

@@ -8,7 +8,7 @@ use rand::{Rng, SeedableRng};
 use crate::artifact::Image;
 use crate::camera::Camera;
 use crate::node::Progress;
-use crate::raster::{OutputGrads, Rasterizer, RenderSettings};
+use crate::raster::{GaussianGrads, OutputGrads, Rasterizer, RenderSettings};
 use crate::splat::Gaussians;
 use crate::train::adam::{Adam, AdamConfig};
 use crate::train::densify::{self, DensifyConfig, DensifyReport, DensifyStats};
@@ -46,6 +46,10 @@ pub struct TrainConfig {
     /// Weight of an L1 penalty on the mean opacity (3DGS-MCMC's regulariser): Gaussians
     /// the data hardly supports fade out and are pruned. 0 turns it off.
     pub opacity_reg: f64,
+    /// Only these Gaussians train (None: all). The others keep their exact bytes (zero
+    /// gradients, so Adam moves nothing), and density control clones, splits and prunes
+    /// only inside the set; Gaussians made from trainable ones are trainable.
+    pub trainable: Option<Vec<bool>>,
 }
 
 impl TrainConfig {
@@ -61,6 +65,7 @@ impl TrainConfig {
             extent,
             random_background: false,
             opacity_reg: 0.0,
+            trainable: None,
         }
     }
 }
@@ -142,6 +147,36 @@ pub fn density_stop(d: &DensifyConfig, iters: u64) -> u64 {
     d.until_step.min(iters.saturating_sub((iters / 10).max(d.interval)))
 }
 
+/// A loss that may depend on the view being trained (index into the `views` given to
+/// [`train_views`]): the texture stage adds NNFM terms on each view's edited parts.
+pub trait ViewLoss: Send + Sync {
+    fn eval(&self, view: usize, rendered: &[f32], target: &Image, mask: Option<&Image>) -> Result<(f64, Vec<f32>)>;
+}
+
+/// The same image loss for every view.
+struct EveryView<'a>(&'a dyn ImageLoss);
+
+impl ViewLoss for EveryView<'_> {
+    fn eval(&self, _: usize, rendered: &[f32], target: &Image, mask: Option<&Image>) -> Result<(f64, Vec<f32>)> {
+        self.0.eval(rendered, target, mask)
+    }
+}
+
+/// Zeroes every gradient of the Gaussians `trainable` leaves out.
+pub fn keep_trainable(grads: &mut GaussianGrads<f32>, trainable: &[bool]) {
+    let p = &mut grads.params;
+    let k = p.coeffs_per_channel() * 3;
+    for (i, _) in trainable.iter().enumerate().filter(|(_, t)| !**t) {
+        p.means[i] = [0.0; 3];
+        p.log_scales[i] = [0.0; 3];
+        p.rotations[i] = [0.0; 4];
+        p.opacity_logits[i] = 0.0;
+        p.sh[i * k..(i + 1) * k].fill(0.0);
+        grads.mean2d_norm[i] = 0.0;
+        grads.mean2d[i] = [0.0; 2];
+    }
+}
+
 /// Trains `gaussians` in place. Deterministic for a given seed (with a deterministic rasteriser).
 pub fn train<R: Rasterizer<f32>>(
     raster: &R,
@@ -151,9 +186,26 @@ pub fn train<R: Rasterizer<f32>>(
     cfg: &TrainConfig,
     progress: &dyn Progress,
 ) -> Result<TrainSummary> {
+    train_views(raster, gaussians, views, &EveryView(loss), cfg, progress).map(|(s, _)| s)
+}
+
+/// [`train`] with a per-view loss; also returns the trainable set after density control
+/// (None when `cfg.trainable` is None).
+pub fn train_views<R: Rasterizer<f32>>(
+    raster: &R,
+    gaussians: &mut Gaussians<f32>,
+    views: &[TrainView],
+    loss: &dyn ViewLoss,
+    cfg: &TrainConfig,
+    progress: &dyn Progress,
+) -> Result<(TrainSummary, Option<Vec<bool>>)> {
     check_views(views)?;
     gaussians.check_shapes()?;
     ensure!(cfg.extent > 0.0 && cfg.extent.is_finite(), "scene extent {} must be positive", cfg.extent);
+    let mut trainable = cfg.trainable.clone();
+    if let Some(t) = &trainable {
+        ensure!(t.len() == gaussians.len(), "{} trainable flags for {} Gaussians", t.len(), gaussians.len());
+    }
     let mut rng = rand_pcg::Pcg64::seed_from_u64(cfg.seed);
     // Its own stream, so turning random backgrounds on leaves the view order alone.
     let mut background_rng = rand_pcg::Pcg64::seed_from_u64(cfg.seed ^ 0xb6c0_u64);
@@ -172,7 +224,8 @@ pub fn train<R: Rasterizer<f32>>(
             order.extend(0..views.len());
             order.shuffle(&mut rng);
         }
-        let view = views[order.pop().expect("refilled above")];
+        let view_index = order.pop().expect("refilled above");
+        let view = views[view_index];
         let mut rs = settings(cfg, gaussians, step);
         let target = match view.alpha {
             Some(alpha) if cfg.random_background => {
@@ -184,7 +237,7 @@ pub fn train<R: Rasterizer<f32>>(
             _ => view.target,
         };
         let (rendered, saved) = raster.forward(gaussians, view.camera, &rs, None);
-        let (value, grad) = loss.eval(&rendered.color, target, view.mask)?;
+        let (value, grad) = loss.eval(view_index, &rendered.color, target, view.mask)?;
         if !value.is_finite() {
             bail!("training diverged at step {}: loss is {value}", step + 1);
         }
@@ -196,6 +249,9 @@ pub fn train<R: Rasterizer<f32>>(
         ema = if step == 0 { value } else { 0.4 * value + 0.6 * ema };
         let out = OutputGrads { color: &grad, alpha: None, features: None };
         let mut grads = raster.backward(gaussians, view.camera, &rs, None, &saved, &out);
+        if let Some(t) = &trainable {
+            keep_trainable(&mut grads, t);
+        }
         if cfg.opacity_reg > 0.0 {
             add_opacity_penalty(&mut grads.params.opacity_logits, &gaussians.opacity_logits, cfg.opacity_reg);
         }
@@ -211,19 +267,27 @@ pub fn train<R: Rasterizer<f32>>(
         {
             if d.densifies_at(s) {
                 let prune_large = s > d.opacity_reset_interval;
-                let r =
-                    densify::densify_and_prune(gaussians, &mut adam, &mut stats, d, cfg.extent, prune_large, &mut rng);
+                let r = densify::densify_and_prune_in(
+                    gaussians,
+                    &mut adam,
+                    &mut stats,
+                    d,
+                    cfg.extent,
+                    prune_large,
+                    &mut rng,
+                    trainable.as_mut(),
+                );
                 totals.cloned += r.cloned;
                 totals.split += r.split;
                 totals.pruned += r.pruned;
             }
             if d.resets_opacity_at(s) || (white && s == d.from_step) {
-                densify::reset_opacity(gaussians, &mut adam, d.reset_opacity);
+                densify::reset_opacity_in(gaussians, &mut adam, d.reset_opacity, trainable.as_deref());
             }
         }
         progress.step(s, &format!("loss {ema:.4}  psnr {:.2}  gaussians {}", view_psnr, gaussians.len()));
     }
-    Ok(TrainSummary {
+    let summary = TrainSummary {
         steps: cfg.iters,
         loss_ema: ema,
         train_psnr: recent_psnr.iter().sum::<f64>() / recent_psnr.len().max(1) as f64,
@@ -231,7 +295,8 @@ pub fn train<R: Rasterizer<f32>>(
         cloned: totals.cloned,
         split: totals.split,
         pruned: totals.pruned,
-    })
+    };
+    Ok((summary, trainable))
 }
 
 /// Adds the gradient of `weight * mean(sigmoid(logit))` to `grad`.
@@ -475,6 +540,43 @@ pub(crate) mod tests {
             .unwrap();
         assert_eq!(g2, g3);
         assert_ne!(g2, g4);
+    }
+
+    #[test]
+    fn only_trainable_gaussians_move_and_a_view_loss_sees_its_view() {
+        let truth = random_scene(6, 1);
+        let cams: Vec<Camera> = (0..3).map(|i| camera_looking_at_origin(i as f64, 16)).collect();
+        let target = Image { width: 16, height: 16, channels: 3, data: vec![0.8; 16 * 16 * 3] };
+        let views: Vec<TrainView> =
+            cams.iter().map(|c| TrainView { camera: c, target: &target, mask: None, alpha: None }).collect();
+        struct Counting(std::sync::Mutex<Vec<usize>>);
+        impl ViewLoss for Counting {
+            fn eval(&self, view: usize, r: &[f32], t: &Image, m: Option<&Image>) -> Result<(f64, Vec<f32>)> {
+                self.0.lock().unwrap().push(view);
+                GsLoss::default().eval(r, t, m)
+            }
+        }
+        let loss = Counting(Default::default());
+        let mut cfg = TrainConfig::new(9, 3, 1.0);
+        cfg.trainable = Some(vec![true, false, true, false, false, false]);
+        let mut g = truth.clone();
+        let (_, t) = train_views(&BlobRaster, &mut g, &views, &loss, &cfg, &NoProgress).unwrap();
+        assert_eq!(t, cfg.trainable);
+        for i in 0..6 {
+            let same = g.sh[i * 3..i * 3 + 3] == truth.sh[i * 3..i * 3 + 3]
+                && g.opacity_logits[i].to_bits() == truth.opacity_logits[i].to_bits();
+            assert_eq!(same, i != 0 && i != 2, "Gaussian {i}");
+        }
+        // Every view three times (one shuffled pass per three steps).
+        let mut seen = loss.0.into_inner().unwrap();
+        seen.sort_unstable();
+        assert_eq!(seen, vec![0, 0, 0, 1, 1, 1, 2, 2, 2]);
+        cfg.trainable = Some(vec![true]);
+        assert!(train_views(&BlobRaster, &mut g, &views, &loss_plain(), &cfg, &NoProgress).is_err());
+    }
+
+    fn loss_plain() -> EveryView<'static> {
+        EveryView(&GsLoss { lambda: 0.2 })
     }
 
     #[test]
