@@ -87,6 +87,8 @@ fn main() -> anyhow::Result<()> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/data");
     write_image(&photo(320, 240), &dir.join("photo.png"), false)?;
     write_image(&palette(64, 64), &dir.join("palette.png"), false)?;
+    // A texture for graphs/manual_retexture.ron.
+    write_image(&iceg_nodes::imaging::procedural::bricks(96, 96, 24, 12, 7), &dir.join("bricks.png"), false)?;
     iceg_nodes::splat::write(&dir.join("blobs.splat"), &blobs(), SplatFormat::Splat)?;
     println!("wrote {}", dir.display());
     Ok(())

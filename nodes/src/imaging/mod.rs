@@ -3,4 +3,5 @@
 pub mod color;
 pub mod hsv;
 pub mod io;
+pub mod procedural;
 pub mod resample;
