@@ -132,8 +132,6 @@ fn main() -> anyhow::Result<()> {
     write_image(&photo(320, 240), &dir.join("photo.png"), false)?;
     write_image(&palette(64, 64), &dir.join("palette.png"), false)?;
     write_image(&pebbles(96), &dir.join("texture.png"), false)?;
-    // A texture for graphs/manual_retexture.ron.
-    write_image(&iceg_nodes::imaging::procedural::bricks(96, 96, 24, 12, 7), &dir.join("bricks.png"), false)?;
     iceg_nodes::splat::write(&dir.join("blobs.splat"), &blobs(), SplatFormat::Splat)?;
     println!("wrote {}", dir.display());
     Ok(())

@@ -60,7 +60,9 @@ survive. Image mode (link `image`): the whole image or the region `mask` selects
 the circular-mean hue and mean saturation of a `source` image (within `source_mask`); output `image`, and \
 `views` is empty. Views mode (link `views` and `parts`): each view's parts (the part map named like the view) \
 take their colour from the `assignment` (the view's own entry first, then the scene's), or all of them the \
-`color` param; part edges are feathered. Output `views` (image recoloured, mask = edit weight 0..1), and \
+`color` param; entries carrying a `texture` (texture_reformer's) are skipped, so only colour entries apply; part \
+edges are feathered. Output `views` (image recoloured, mask = edit weight 0..1, joined with the view's own mask \
+where it has one, such as texture_reformer's), and \
 `image` is the first recoloured view.";
 
     fn examples() -> Vec<Example> {
@@ -156,7 +158,8 @@ fn recolor_views(p: &HsvRecolorParams, inputs: &Inputs, ctx: &RunContext) -> Res
                 format!("no part map named '{}' in `parts` (it has {})", v.name, few.join(", "))
             })?;
             let color_of = |l: u32| match &assignment {
-                Some(a) => a.lookup(&v.name, l).map(|e| PartColor {
+                // A textured part (texture_reformer's entry) is not recoloured.
+                Some(a) => a.lookup(&v.name, l).filter(|e| e.texture.is_none()).map(|e| PartColor {
                     hue: (e.hue / 360.0).rem_euclid(1.0) as f32,
                     saturation: e.saturation.clamp(0.0, 1.0) as f32,
                 }),
@@ -289,6 +292,43 @@ mod tests {
         // Grey pixel becomes pure red at the same value; unmasked pixel untouched.
         assert!((out.data[0] - 0.8).abs() < 1e-6 && out.data[1].abs() < 1e-6 && out.data[2].abs() < 1e-6);
         assert_eq!(&out.data[3..], &img.data[3..]);
+    }
+
+    #[test]
+    fn textured_entries_are_skipped_and_an_incoming_mask_is_kept() {
+        use crate::artifact::LabelMap;
+        let (w, h) = (12u32, 6u32);
+        let mut img = Image::new(w, h, 3);
+        img.data.fill(0.5);
+        let labels: Vec<u32> = (0..w * h).map(|i| if i % w < w / 2 { 0 } else { 1 }).collect();
+        let mut prev = Image::new(w, h, 1);
+        prev.data = labels.iter().map(|&l| l as f32).collect();
+        let camera = crate::train::trainer::tests::camera_looking_at_origin(0.0, w);
+        let camera = crate::camera::Camera { height: h, ..camera };
+        let view = View { name: "v".into(), camera, image: Some(img.clone()), mask: Some(prev) };
+        let map = LabelMap { name: "v".into(), width: w, height: h, count: 2, data: labels.clone() };
+        let a = serde_json::json!({"style": "s", "warnings": [], "entries": [
+            {"view": null, "part": 0, "style_part": 0, "cost": 0.0, "hue": 220.0, "saturation": 0.8},
+            {"view": null, "part": 1, "style_part": 1, "cost": 0.0, "hue": 20.0, "saturation": 0.8, "texture": "t"}]});
+        let mut inputs = Inputs::default();
+        inputs.insert("views", std::sync::Arc::new(crate::Artifact::ViewSet(vec![view])));
+        inputs.insert("parts", std::sync::Arc::new(crate::Artifact::Labels(vec![map])));
+        inputs.insert("assignment", std::sync::Arc::new(crate::Artifact::Json(a)));
+        let p = HsvRecolorParams { color: None, value_shift: 0.0, strength: 1.0, feather: 0 };
+        let dir = tempfile::tempdir().unwrap();
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
+        let out = HsvRecolor::run(&p, &inputs, &ctx).unwrap();
+        let crate::Artifact::ViewSet(views) = &out.map["views"] else { panic!() };
+        let (got, mask) = (views[0].image.as_ref().unwrap(), views[0].mask.as_ref().unwrap());
+        for (i, &l) in labels.iter().enumerate() {
+            let px = &got.data[i * 3..i * 3 + 3];
+            if l == 0 {
+                assert!(px[2] > px[0] + 0.2, "part 0 recoloured blue at {i}: {px:?}");
+            } else {
+                assert_eq!(px, &img.data[i * 3..i * 3 + 3], "textured part 1 untouched at {i}");
+            }
+            assert_eq!(mask.data[i], 1.0, "both parts edited at {i}");
+        }
     }
 
     #[test]
