@@ -2,7 +2,9 @@ use anyhow::Result;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::artifact::ArtifactType;
+use crate::artifact::{ArtifactType, Image};
+use crate::edit::part_render::render_parts;
+use crate::imaging::procedural::bricks;
 use crate::edit::demo_scene::{DemoOptions, build};
 use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 
@@ -33,6 +35,21 @@ pub struct DemoSceneParams {
     /// Seed of the Gaussians' jitter and the painting's noise.
     #[serde(default)]
     pub seed: u64,
+    /// Side of the built-in texture image (`texture`: procedural bricks).
+    #[schemars(range(min = 16, max = 1024))]
+    #[serde(default = "ninety_six")]
+    pub texture_size: u32,
+    /// The part whose mask in the first view is the `mask` output (0 floor, 1 table, 2 box, 3 ball).
+    #[schemars(range(min = 0, max = 3))]
+    #[serde(default = "table")]
+    pub mask_part: u32,
+}
+
+fn ninety_six() -> u32 {
+    96
+}
+fn table() -> u32 {
+    crate::edit::demo_scene::TABLE
 }
 
 fn thirty_two() -> usize {
@@ -61,7 +78,9 @@ impl Node for DemoScene {
 a box and a ball (part ids 0 to 3), each a few hundred to a few thousand textured, shaded Gaussians in near-grey \
 colours, with a ring of dataset cameras (RGBA renders as images), the ground-truth part of every Gaussian, a style \
 image painting a different table scene with the same parts in clearly different hues (green floor, red table, blue \
-box, yellow ball; RGBA, transparent around it), and that image's true parts. Deterministic.";
+box, yellow ball; RGBA, transparent around it), and that image's true parts. For texture edits also a built-in \
+procedural texture (`texture`: bricks) and `mask`: where part `mask_part` shows in the first view (view_000), as a \
+mask drawn on it would be. Deterministic.";
 
     fn examples() -> Vec<Example> {
         vec![Example { description: "Generate the built-in demo scene and save its renders.", graph: EXAMPLE_GRAPH }]
@@ -77,6 +96,8 @@ box, yellow ball; RGBA, transparent around it), and that image's true parts. Det
             Port::output("truth", ArtifactType::GaussianLabels, "each Gaussian's part (floor, table, box, ball)"),
             Port::output("style", ArtifactType::Image, "the example image whose parts lend their colours"),
             Port::output("style_truth", ArtifactType::Labels, "the style image's true parts, one map named \"style\""),
+            Port::output("texture", ArtifactType::Image, "a procedural brick texture (RGB, texture_size square)"),
+            Port::output("mask", ArtifactType::Image, "part `mask_part` in view_000 (one channel, 0 or 1)"),
         ]
     }
     fn run(p: &DemoSceneParams, _: &Inputs, ctx: &RunContext) -> Result<Outputs> {
@@ -89,12 +110,23 @@ box, yellow ball; RGBA, transparent around it), and that image's true parts. Det
             seed: p.seed,
         })?;
         ctx.progress.log(&format!("{} Gaussians, {} views", s.splat.len(), s.views.len()));
+        let first = &s.views[0].camera;
+        let owner = render_parts(&s.splat, &s.truth.labels, s.truth.count, first).dominant(0.5);
+        let mask = Image {
+            width: first.width,
+            height: first.height,
+            channels: 1,
+            data: owner.iter().map(|&o| if o == p.mask_part { 1.0 } else { 0.0 }).collect(),
+        };
+        let texture = bricks(p.texture_size, p.texture_size, p.texture_size / 4, p.texture_size / 8, p.seed ^ 7);
         Ok(Outputs::new()
             .with("splat", s.splat)
             .with("views", s.views)
             .with("truth", s.truth)
             .with("style", s.style)
-            .with("style_truth", vec![s.style_truth]))
+            .with("style_truth", vec![s.style_truth])
+            .with("texture", texture)
+            .with("mask", mask))
     }
 }
 

@@ -5,9 +5,12 @@ use anyhow::{Context, Result};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::artifact::{ArtifactType, GaussianLabels, View};
+use crate::artifact::{ArtifactType, GaussianLabels, LabelMap, NamedImage, View};
 use crate::edit::finetune::{FinetuneOptions, edited_gaussians, finetune};
 use crate::edit::matching::Assignment;
+use crate::edit::texture_finetune::{TextureEdit, TextureOptions, finetune_textured};
+use crate::params::InputPath;
+use crate::vision::texture_net::texture_net;
 use crate::imaging::color::Color;
 use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::splat::Gaussians;
@@ -47,6 +50,52 @@ pub struct FinetuneParams {
     /// Above this many MB of cached weights, rasterise every step instead.
     #[serde(default = "default_cache_mb")]
     pub cache_limit_mb: u64,
+    /// With `textures` linked: steps of the texture stage (L_NNFM + texture_gs_weight * L_GS on
+    /// the reformed views) before the `iters` steps of the colour stage. 0 skips it.
+    #[schemars(range(min = 0, max = 1000000))]
+    #[serde(default = "default_texture_iters")]
+    pub texture_iters: u64,
+    /// Weight of L_GS in the texture stage (the paper: 0.5).
+    #[schemars(range(min = 0.0, max = 100.0))]
+    #[serde(default = "half")]
+    pub texture_gs_weight: f64,
+    /// Weight of L_NNFM in the texture stage.
+    #[schemars(range(min = 0.0, max = 100.0))]
+    #[serde(default = "one")]
+    pub nnfm_weight: f64,
+    /// Texture stage: let the edited parts' geometry train and grow (INRIA clone/split/prune
+    /// inside the edited parts only, no opacity reset) for finer texture detail. Needs
+    /// `gaussian_parts`.
+    #[serde(default)]
+    pub densify_texture: bool,
+    /// At most this many Gaussians added by `densify_texture`.
+    #[schemars(range(min = 0, max = 10000000))]
+    #[serde(default = "default_new_gaussians")]
+    pub max_new_gaussians: u64,
+    /// Pixels of context around each textured part's box in the NNFM crop.
+    #[schemars(range(min = 0, max = 256))]
+    #[serde(default = "four")]
+    pub crop_margin: u32,
+    /// VGG16 weights (safetensors, torchvision names) for the NNFM features; without a file (or
+    /// "") a seeded random multi-scale conv bank stands in (weight-free, labelled as such).
+    #[serde(default)]
+    pub vgg: Option<InputPath>,
+    /// Seed of the random conv bank (without `vgg`).
+    #[serde(default)]
+    pub net_seed: u64,
+}
+
+fn default_texture_iters() -> u64 {
+    3000
+}
+fn half() -> f64 {
+    0.5
+}
+fn default_new_gaussians() -> u64 {
+    100_000
+}
+fn four() -> u32 {
+    4
 }
 
 fn default_iters() -> u64 {
@@ -95,11 +144,16 @@ impl Node for Finetune {
     type Params = FinetuneParams;
     const NAME: &'static str = "finetune";
     const VERSION: u32 = 1;
-    const DOC: &'static str = "The edit's colour stage: fine-tune a splat on edited views with L_GS (0.8 L1 + \
-0.2 D-SSIM by default) and Adam, geometry frozen by default, so only colours move. With geometry frozen the \
-per-pixel blend weights never change, so each view is rasterised once and replayed (`cache`). `edited_only` \
+    const DOC: &'static str = "The edit's fine-tune. Colour stage: fine-tune a splat on edited views with L_GS \
+(0.8 L1 + 0.2 D-SSIM by default) and Adam, geometry frozen by default, so only colours move. With geometry frozen \
+the per-pixel blend weights never change, so each view is rasterised once and replayed (`cache`). `edited_only` \
 updates only the Gaussians of edited parts (their `gaussian_parts` label has a scene entry in `assignment`, or \
-any label without one); all others keep their exact bytes. View masks (edit weights) do not weight the loss.";
+any label without one); all others keep their exact bytes. View masks (edit weights) do not weight the loss. \
+With `textures` (texture_reformer) linked, also `parts` and `assignment`: first a texture stage (`texture_iters` \
+steps of L_NNFM on each textured part's box against its texture + 0.5 L_GS on the reformed views, optionally \
+densifying inside the edited parts), then the colour stage on the texture stage's renders with each textured \
+part's hue and saturation moved onto the reformed views'; pixels outside the edit (view mask 0) are pinned to \
+the original splat's renders in both. Without `textures` the result is the colour stage alone, as before.";
 
     fn examples() -> Vec<Example> {
         vec![Example {
@@ -113,7 +167,9 @@ any label without one); all others keep their exact bytes. View masks (edit weig
             Port::required("splat", ArtifactType::Splat, "the splat to edit"),
             Port::required("views", ArtifactType::ViewSet, "edited views (hsv_recolor)"),
             Port::optional("gaussian_parts", ArtifactType::GaussianLabels, "part per Gaussian (for edited_only)"),
-            Port::optional("assignment", ArtifactType::Json, "which parts are edited (for edited_only)"),
+            Port::optional("assignment", ArtifactType::Json, "which parts are edited (and textured, for textures)"),
+            Port::optional("textures", ArtifactType::ImageSet, "texture stage: textures by name (texture_reformer)"),
+            Port::optional("parts", ArtifactType::Labels, "texture stage: part map per view, named like it"),
         ]
     }
     fn outputs() -> Vec<Port> {
@@ -131,11 +187,21 @@ any label without one); all others keep their exact bytes. View masks (edit weig
         if p.lambda.is_nan() {
             return Err(("lambda".into(), "lambda must be a number, not NaN".into()));
         }
+        for (name, v) in [("texture_gs_weight", p.texture_gs_weight), ("nnfm_weight", p.nnfm_weight)] {
+            if !v.is_finite() {
+                return Err((name.into(), format!("{name} must be a finite number")));
+            }
+        }
         Ok(())
     }
     fn run(p: &FinetuneParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
         let splat = inputs.get::<Gaussians>("splat")?;
         let views = inputs.get::<Vec<View>>("views")?;
+        match inputs.opt::<Vec<NamedImage>>("textures")? {
+            Some(t) if !t.is_empty() => return run_textured(p, inputs, ctx),
+            Some(_) => ctx.progress.log("`textures` is empty (no part was textured): the colour stage alone"),
+            None => {}
+        }
         let trainable = if p.edited_only {
             let parts = inputs
                 .opt::<GaussianLabels>("gaussian_parts")?
@@ -152,23 +218,69 @@ any label without one); all others keep their exact bytes. View masks (edit weig
         } else {
             None
         };
-        let opts = FinetuneOptions {
-            iters: p.iters,
-            seed: p.seed,
-            lambda: p.lambda,
-            lr_scale: p.lr_scale,
-            background: p.background.0,
-            freeze_geometry: p.freeze_geometry,
-            cache: p.cache,
-            cache_limit_bytes: (p.cache_limit_mb as usize).saturating_mul(1 << 20),
-        };
-        let r = finetune(splat, views, trainable.as_deref(), &opts, ctx.progress)?;
+        let r = finetune(splat, views, trainable.as_deref(), &options(p), ctx.progress)?;
         ctx.progress.log(&format!(
             "{} steps, train PSNR {:.2} dB, {} Gaussians updated",
             r.metrics["steps"], r.metrics["train_psnr"], r.metrics["gaussians_updated"]
         ));
         Ok(Outputs::new().with("splat", r.splat).with("metrics", r.metrics))
     }
+}
+
+/// A `vgg` param as a path: absent or "" means the random conv bank.
+pub fn vgg_path(vgg: &Option<InputPath>) -> Option<&std::path::Path> {
+    vgg.as_ref().map(|v| v.0.as_path()).filter(|p| !p.as_os_str().is_empty())
+}
+
+fn options(p: &FinetuneParams) -> FinetuneOptions {
+    FinetuneOptions {
+        iters: p.iters,
+        seed: p.seed,
+        lambda: p.lambda,
+        lr_scale: p.lr_scale,
+        background: p.background.0,
+        freeze_geometry: p.freeze_geometry,
+        cache: p.cache,
+        cache_limit_bytes: (p.cache_limit_mb as usize).saturating_mul(1 << 20),
+    }
+}
+
+fn run_textured(p: &FinetuneParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
+    let splat = inputs.get::<Gaussians>("splat")?;
+    let views = inputs.get::<Vec<View>>("views")?;
+    let textures = inputs.get::<Vec<NamedImage>>("textures")?;
+    let parts = inputs.opt::<Vec<LabelMap>>("parts")?.context("the texture stage needs the `parts` input linked")?;
+    let assignment = inputs
+        .opt::<serde_json::Value>("assignment")?
+        .context("the texture stage needs the `assignment` input linked (which part has which texture)")?;
+    let assignment = Assignment::from_json(assignment, "input 'assignment'")?;
+    let edited = match inputs.opt::<GaussianLabels>("gaussian_parts")? {
+        Some(g) => Some(edited_gaussians(g, Some(&assignment))),
+        None if p.edited_only => anyhow::bail!("edited_only needs the `gaussian_parts` input linked"),
+        None => None,
+    };
+    let net = texture_net(vgg_path(&p.vgg), p.net_seed)?;
+    ctx.progress.log(&format!("texture features: {}", net.label()));
+    let edit = TextureEdit { textures, parts, assignment: &assignment, net };
+    let tex = TextureOptions {
+        texture_iters: p.texture_iters,
+        gs_weight: p.texture_gs_weight,
+        nnfm_weight: p.nnfm_weight,
+        densify: p.densify_texture,
+        max_new_gaussians: p.max_new_gaussians as usize,
+        crop_margin: p.crop_margin,
+    };
+    let r = finetune_textured(splat, views, edited.as_deref(), p.edited_only, &options(p), &tex, &edit, ctx.progress)?;
+    ctx.progress.log(&format!(
+        "texture stage {} steps ({} s), colour stage {} steps ({} s), {} -> {} Gaussians",
+        r.metrics["texture_stage"]["steps"],
+        r.metrics["texture_stage"]["seconds"],
+        r.metrics["color_stage"]["steps"],
+        r.metrics["color_stage"]["seconds"],
+        r.metrics["gaussians"],
+        r.metrics["gaussians_after"]
+    ));
+    Ok(Outputs::new().with("splat", r.splat).with("metrics", r.metrics))
 }
 
 #[cfg(test)]

@@ -1,9 +1,13 @@
-use anyhow::Result;
+use anyhow::{Context, Result};
+use serde_json::Value;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::artifact::{ArtifactType, GaussianLabels, LabelMap, View};
+use crate::artifact::{ArtifactType, GaussianLabels, LabelMap, NamedImage, View};
 use crate::edit::metrics::{MetricsInput, compute, parse_assignment, pick_map};
+use crate::edit::texture_metrics::texture_scores;
+use crate::params::InputPath;
+use crate::vision::texture_net::texture_net;
 use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::splat::Gaussians;
 
@@ -15,6 +19,21 @@ pub struct MetricsParams {
     #[schemars(range(max = 64))]
     #[serde(default = "two")]
     pub dilate: u32,
+    /// With `textures`: VGG16 weights for the texture scores (as finetune's `vgg`); without, the
+    /// seeded random conv bank.
+    #[serde(default)]
+    pub vgg: Option<InputPath>,
+    /// Seed of the random conv bank (without `vgg`); use finetune's to score with its features.
+    #[serde(default)]
+    pub net_seed: u64,
+    /// Pixels of context around each textured part's box.
+    #[schemars(range(max = 256))]
+    #[serde(default = "four")]
+    pub texture_margin: u32,
+}
+
+fn four() -> u32 {
+    4
 }
 
 fn two() -> u32 {
@@ -31,7 +50,12 @@ impl Node for Metrics {
 edited splat's renders against the original's), `region_iou` (edited area against the ground-truth parts, with \
 `truth`), `hue_error_deg` (edited pixels' hue against the target hue), `hue_spread_deg` (how much a part's mean \
 hue varies between views), `matched_correctly` of `parts` (with `truth`, `style_truth` and `style_labels`), and \
-`seconds` (per-node times; an empty object, the engine owns the clock). Definitions: nodes/src/edit/metrics.rs.";
+`seconds` (per-node times; an empty object, the engine owns the clock). With `textures` linked (texture_reformer's; \
+parts textured by the assignment's `texture` entries) also `texture_nnfm_before`, `texture_nnfm_after` (NNFM distance \
+of each textured part's held-out renders, cropped to its box, to its texture; lower is closer), `texture_gram_after` \
+(relu3 Gram distance), `texture_views` and `texture_net`. The edited splat may have more Gaussians than the original \
+(densified texture stage): areas come from the original's parts. Definitions: nodes/src/edit/metrics.rs, \
+nodes/src/edit/texture_metrics.rs.";
 
     fn examples() -> Vec<Example> {
         vec![Example {
@@ -43,13 +67,14 @@ hue varies between views), `matched_correctly` of `parts` (with `truth`, `style_
     fn inputs() -> Vec<Port> {
         vec![
             Port::required("original", ArtifactType::Splat, "the splat before the edit"),
-            Port::required("edited", ArtifactType::Splat, "the splat after it (same Gaussians)"),
+            Port::required("edited", ArtifactType::Splat, "the splat after it (the same Gaussians, or more after densifying)"),
             Port::required("heldout", ArtifactType::ViewSet, "cameras nobody edited (view_sampler.heldout)"),
             Port::required("gaussian_parts", ArtifactType::GaussianLabels, "lifted parts of the original's Gaussians"),
             Port::required("assignment", ArtifactType::Json, "which parts were edited, to which hue"),
             Port::optional("truth", ArtifactType::GaussianLabels, "ground-truth part of every Gaussian"),
             Port::optional("style_truth", ArtifactType::Labels, "true parts of the style image (same ids as truth)"),
             Port::optional("style_labels", ArtifactType::Labels, "the style image's segmentation the matcher used"),
+            Port::optional("textures", ArtifactType::ImageSet, "textures by name (texture_reformer), for texture scores"),
         ]
     }
     fn outputs() -> Vec<Port> {
@@ -81,10 +106,50 @@ hue varies between views), `matched_correctly` of `parts` (with `truth`, `style_
         })?;
         // Per-node seconds belong to the engine, which times every node; this node hands on an
         // empty object for it to fill (see the report).
-        let json = m.to_json(serde_json::json!({}));
+        let mut json = m.to_json(serde_json::json!({}));
+        if let Some(textures) = inputs.opt::<Vec<NamedImage>>("textures")? {
+            let textured = textured_parts(assignment, textures)?;
+            if textured.is_empty() {
+                ctx.progress.log("no assignment entry carries a texture: texture scores are null");
+            }
+            let net = texture_net(crate::kinds::finetune::vgg_path(&p.vgg), p.net_seed)?;
+            let t = texture_scores(
+                inputs.get::<Gaussians>("original")?,
+                inputs.get::<Gaussians>("edited")?,
+                inputs.get::<Vec<View>>("heldout")?,
+                inputs.get::<GaussianLabels>("gaussian_parts")?,
+                &textured,
+                textures,
+                net.as_ref(),
+                p.texture_margin,
+            )?;
+            if let (Some(obj), Value::Object(more)) = (json.as_object_mut(), t.to_json()) {
+                obj.extend(more);
+            }
+        }
         ctx.progress.log(&serde_json::to_string(&json)?);
         Ok(Outputs::new().with("metrics", json))
     }
+}
+
+/// (part, index into `textures`) of each scene-wide entry carrying a `texture`.
+fn textured_parts(assignment: &Value, textures: &[NamedImage]) -> Result<Vec<(u32, usize)>> {
+    let mut out: Vec<(u32, usize)> = Vec::new();
+    for e in assignment.get("entries").and_then(Value::as_array).into_iter().flatten() {
+        let (Some(name), Some(part)) = (e.get("texture").and_then(Value::as_str), e.get("part").and_then(Value::as_u64))
+        else {
+            continue;
+        };
+        if e.get("view").is_some_and(|v| !v.is_null()) || out.iter().any(|o| o.0 == part as u32) {
+            continue;
+        }
+        let t = textures.iter().position(|t| t.name == name).with_context(|| {
+            let have: Vec<&str> = textures.iter().map(|t| t.name.as_str()).collect();
+            format!("the assignment gives part {part} texture '{name}', which `textures` lacks (it has {})", have.join(", "))
+        })?;
+        out.push((part as u32, t));
+    }
+    Ok(out)
 }
 
 /// The kind's example graph (run by tests/node_examples.rs).
@@ -133,7 +198,7 @@ mod tests {
         inputs.insert("assignment", Arc::new(Artifact::Json(a)));
         let dir = tempfile::tempdir().unwrap();
         let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
-        let p = MetricsParams { dilate: 2 };
+        let p: MetricsParams = serde_json::from_value(serde_json::json!({})).unwrap();
         let out = Metrics::run(&p, &inputs, &ctx).unwrap();
         let Some(Artifact::Json(m)) = out.map.get("metrics") else { panic!("no metrics") };
         assert_eq!(m["containment_psnr_db"], 100.0);
