@@ -16,9 +16,24 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
+/// Small sizes for the graphs whose defaults train for minutes (the texture stage).
+fn small(graph: &str) -> &'static [&'static str] {
+    match graph {
+        "graphs/demo_texture.ron" => &["--set", "texture_iters=150", "--set", "iters=50"],
+        // The shipped mask is drawn at 128 px.
+        "graphs/manual_retexture.ron" => &["--set", "texture_iters=60", "--set", "iters=30"],
+        "graphs/texture_correspondence.ron" => &["--set", "width=64", "--set", "texture_iters=60", "--set", "iters=30"],
+        _ => &[],
+    }
+}
+
 fn run_json(dir: &Path, graph: &str) -> (i32, String, String) {
-    let out =
-        Command::new(env!("CARGO_BIN_EXE_iceg")).current_dir(dir).args(["run", graph, "--json"]).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_iceg"))
+        .current_dir(dir)
+        .args(["run", graph, "--json"])
+        .args(small(graph))
+        .output()
+        .unwrap();
     (
         out.status.code().unwrap(),
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -70,6 +85,18 @@ fn shipped_graphs_run_and_rerun_nothing() {
         let m = metrics(f);
         assert!(m["containment_psnr_db"].as_f64().unwrap() >= 35.0, "{f}: {m}");
         assert!(m["hue_error_deg"].as_f64().unwrap() <= 10.0, "{f}: {m}");
+    }
+    // Texture edits: the textured part's held-out renders move toward the texture, the rest stays.
+    for f in [
+        "out/demo_texture/report/metrics.json",
+        "out/manual_retexture/edited/metrics.json",
+        "out/texture_correspondence/edited/metrics.json",
+    ] {
+        let m = metrics(f);
+        assert!(m["containment_psnr_db"].as_f64().unwrap() >= 35.0, "{f}: {m}");
+        let (before, after) = (m["texture_nnfm_before"].as_f64().unwrap(), m["texture_nnfm_after"].as_f64().unwrap());
+        assert!(after < before, "{f}: NNFM {before} -> {after}");
+        assert!(m["texture_gram_after"].as_f64().is_some() && m["texture_views"].as_u64().unwrap() > 0, "{f}: {m}");
     }
 }
 

@@ -368,7 +368,16 @@ mod tests {
 
     #[test]
     fn merge_keeps_the_cheaper_entry_and_records_its_style() {
-        let e = |part, cost, hue| Entry { view: None, part, style_part: 0, cost, hue, saturation: 0.5, source: None, texture: None };
+        let e = |part, cost, hue| Entry {
+            view: None,
+            part,
+            style_part: 0,
+            cost,
+            hue,
+            saturation: 0.5,
+            source: None,
+            texture: None,
+        };
         let a = Assignment {
             style: "a".into(),
             entries: vec![e(0, 0.1, 10.0), e(1, 0.9, 20.0)],

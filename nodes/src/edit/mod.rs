@@ -14,6 +14,6 @@ pub mod parts_scene;
 pub mod recolor;
 pub mod report;
 pub mod scene_parts;
+pub mod texture;
 pub mod texture_finetune;
 pub mod texture_metrics;
-pub mod texture;

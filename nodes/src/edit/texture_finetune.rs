@@ -81,7 +81,10 @@ impl TextureEdit<'_> {
         };
         let i = self.textures.iter().position(|t| t.name == name).with_context(|| {
             let have: Vec<&str> = self.textures.iter().map(|t| t.name.as_str()).collect();
-            format!("the assignment gives part {part} texture '{name}', which `textures` lacks (it has {})", have.join(", "))
+            format!(
+                "the assignment gives part {part} texture '{name}', which `textures` lacks (it has {})",
+                have.join(", ")
+            )
         })?;
         Ok(Some(i))
     }
@@ -115,7 +118,8 @@ impl TextureEdit<'_> {
                 continue; // not in this view
             }
             let m = margin as usize;
-            let (x0, y0, x1, y1) = (x0.saturating_sub(m), y0.saturating_sub(m), (x1 + m).min(w - 1), (y1 + m).min(h - 1));
+            let (x0, y0, x1, y1) =
+                (x0.saturating_sub(m), y0.saturating_sub(m), (x1 + m).min(w - 1), (y1 + m).min(h - 1));
             let (cw, ch) = (x1 - x0 + 1, y1 - y0 + 1);
             let mut mask = vec![0.0f32; cw * ch];
             for y in 0..ch {
@@ -520,8 +524,9 @@ mod tests {
         for v in &s.views {
             let rgb = render_rgb(g, &v.camera, [0.0; 3]);
             let c = &edit.crops(&v.name, 4).unwrap()[0];
-            sum += nnfm_distance(edit.net.as_ref(), &target, &crop_rgb(&rgb, v.camera.width as usize, c), Some(&c.mask))
-                .unwrap();
+            sum +=
+                nnfm_distance(edit.net.as_ref(), &target, &crop_rgb(&rgb, v.camera.width as usize, c), Some(&c.mask))
+                    .unwrap();
         }
         sum / s.views.len() as f64
     }
@@ -535,9 +540,17 @@ mod tests {
             assignment: &s.assignment,
             net: Arc::new(random_bank(0)),
         };
-        let r =
-            finetune_textured(&s.splat, &s.views, Some(&s.edited), true, &opts(20), &tex_opts(80, false), &edit, &NoProgress)
-                .unwrap();
+        let r = finetune_textured(
+            &s.splat,
+            &s.views,
+            Some(&s.edited),
+            true,
+            &opts(20),
+            &tex_opts(80, false),
+            &edit,
+            &NoProgress,
+        )
+        .unwrap();
         let (before, after) = (table_nnfm(&s, &edit, &s.splat), table_nnfm(&s, &edit, &r.splat));
         assert!(after < before - 0.02, "NNFM {before:.4} -> {after:.4}");
         // Unedited Gaussians keep their bytes (edited_only), so their renders stay.
@@ -551,9 +564,17 @@ mod tests {
         assert_eq!(m["texture_stage"]["crops"], s.views.len());
         assert_eq!(m["gaussians_after"], s.splat.len());
         // Deterministic.
-        let again =
-            finetune_textured(&s.splat, &s.views, Some(&s.edited), true, &opts(20), &tex_opts(80, false), &edit, &NoProgress)
-                .unwrap();
+        let again = finetune_textured(
+            &s.splat,
+            &s.views,
+            Some(&s.edited),
+            true,
+            &opts(20),
+            &tex_opts(80, false),
+            &edit,
+            &NoProgress,
+        )
+        .unwrap();
         assert_eq!(again.splat, r.splat);
     }
 
@@ -594,7 +615,8 @@ mod tests {
         let s = setup();
         let mut a = s.assignment.clone();
         a.entries[0].texture = Some("wood".into());
-        let edit = TextureEdit { textures: &s.textures, parts: &s.parts, assignment: &a, net: Arc::new(random_bank(0)) };
+        let edit =
+            TextureEdit { textures: &s.textures, parts: &s.parts, assignment: &a, net: Arc::new(random_bank(0)) };
         let err = finetune_textured(&s.splat, &s.views, None, false, &opts(1), &tex_opts(1, false), &edit, &NoProgress)
             .err()
             .unwrap()

@@ -68,7 +68,8 @@ pub fn texture_scores(
             break;
         }
         let (w, h) = (view.camera.width as usize, view.camera.height as usize);
-        let owner = render_parts(original, &gaussian_parts.labels, gaussian_parts.count, &view.camera).dominant(MIN_ALPHA);
+        let owner =
+            render_parts(original, &gaussian_parts.labels, gaussian_parts.count, &view.camera).dominant(MIN_ALPHA);
         let rb = CpuRasterizer.forward(original, &view.camera, &rs, None).0.color;
         let ra = CpuRasterizer.forward(edited, &view.camera, &rs, None).0.color;
         for &(part, t) in textured {
@@ -84,9 +85,8 @@ pub fn texture_scores(
             let (x0, y0) = (x0.saturating_sub(m), y0.saturating_sub(m));
             let (x1, y1) = ((x1 + m).min(w - 1), (y1 + m).min(h - 1));
             let (cw, ch) = (x1 - x0 + 1, y1 - y0 + 1);
-            let mask: Vec<f32> = (0..cw * ch)
-                .map(|j| if owner[(y0 + j / cw) * w + x0 + j % cw] == part { 1.0 } else { 0.0 })
-                .collect();
+            let mask: Vec<f32> =
+                (0..cw * ch).map(|j| if owner[(y0 + j / cw) * w + x0 + j % cw] == part { 1.0 } else { 0.0 }).collect();
             let crop = Crop { x0, y0, w: cw, h: ch, mask, texture: t, part };
             let (ib, ia) = (crop_rgb(&rb, w, &crop), crop_rgb(&ra, w, &crop));
             // Too small for one feature cell: not scored.

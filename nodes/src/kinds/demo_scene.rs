@@ -3,9 +3,9 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::artifact::{ArtifactType, Image};
+use crate::edit::demo_scene::{DemoOptions, build};
 use crate::edit::part_render::render_parts;
 use crate::imaging::procedural::bricks;
-use crate::edit::demo_scene::{DemoOptions, build};
 use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 
 /// Params of `demo_scene`.

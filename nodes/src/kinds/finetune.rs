@@ -9,11 +9,11 @@ use crate::artifact::{ArtifactType, GaussianLabels, LabelMap, NamedImage, View};
 use crate::edit::finetune::{FinetuneOptions, edited_gaussians, finetune};
 use crate::edit::matching::Assignment;
 use crate::edit::texture_finetune::{TextureEdit, TextureOptions, finetune_textured};
-use crate::params::InputPath;
-use crate::vision::texture_net::texture_net;
 use crate::imaging::color::Color;
 use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
+use crate::params::InputPath;
 use crate::splat::Gaussians;
+use crate::vision::texture_net::texture_net;
 
 /// Params of `finetune`.
 #[derive(Clone, Debug, Serialize, Deserialize, JsonSchema)]

@@ -1,15 +1,15 @@
 use anyhow::{Context, Result};
-use serde_json::Value;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
+use serde_json::Value;
 
 use crate::artifact::{ArtifactType, GaussianLabels, LabelMap, NamedImage, View};
 use crate::edit::metrics::{MetricsInput, compute, parse_assignment, pick_map};
 use crate::edit::texture_metrics::texture_scores;
-use crate::params::InputPath;
-use crate::vision::texture_net::texture_net;
 use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
+use crate::params::InputPath;
 use crate::splat::Gaussians;
+use crate::vision::texture_net::texture_net;
 
 /// Params of `metrics`.
 #[derive(Serialize, Deserialize, JsonSchema, Clone, Debug)]
@@ -67,14 +67,22 @@ nodes/src/edit/texture_metrics.rs.";
     fn inputs() -> Vec<Port> {
         vec![
             Port::required("original", ArtifactType::Splat, "the splat before the edit"),
-            Port::required("edited", ArtifactType::Splat, "the splat after it (the same Gaussians, or more after densifying)"),
+            Port::required(
+                "edited",
+                ArtifactType::Splat,
+                "the splat after it (the same Gaussians, or more after densifying)",
+            ),
             Port::required("heldout", ArtifactType::ViewSet, "cameras nobody edited (view_sampler.heldout)"),
             Port::required("gaussian_parts", ArtifactType::GaussianLabels, "lifted parts of the original's Gaussians"),
             Port::required("assignment", ArtifactType::Json, "which parts were edited, to which hue"),
             Port::optional("truth", ArtifactType::GaussianLabels, "ground-truth part of every Gaussian"),
             Port::optional("style_truth", ArtifactType::Labels, "true parts of the style image (same ids as truth)"),
             Port::optional("style_labels", ArtifactType::Labels, "the style image's segmentation the matcher used"),
-            Port::optional("textures", ArtifactType::ImageSet, "textures by name (texture_reformer), for texture scores"),
+            Port::optional(
+                "textures",
+                ArtifactType::ImageSet,
+                "textures by name (texture_reformer), for texture scores",
+            ),
         ]
     }
     fn outputs() -> Vec<Port> {
@@ -136,7 +144,8 @@ nodes/src/edit/texture_metrics.rs.";
 fn textured_parts(assignment: &Value, textures: &[NamedImage]) -> Result<Vec<(u32, usize)>> {
     let mut out: Vec<(u32, usize)> = Vec::new();
     for e in assignment.get("entries").and_then(Value::as_array).into_iter().flatten() {
-        let (Some(name), Some(part)) = (e.get("texture").and_then(Value::as_str), e.get("part").and_then(Value::as_u64))
+        let (Some(name), Some(part)) =
+            (e.get("texture").and_then(Value::as_str), e.get("part").and_then(Value::as_u64))
         else {
             continue;
         };
@@ -145,7 +154,10 @@ fn textured_parts(assignment: &Value, textures: &[NamedImage]) -> Result<Vec<(u3
         }
         let t = textures.iter().position(|t| t.name == name).with_context(|| {
             let have: Vec<&str> = textures.iter().map(|t| t.name.as_str()).collect();
-            format!("the assignment gives part {part} texture '{name}', which `textures` lacks (it has {})", have.join(", "))
+            format!(
+                "the assignment gives part {part} texture '{name}', which `textures` lacks (it has {})",
+                have.join(", ")
+            )
         })?;
         out.push((part as u32, t));
     }

@@ -169,7 +169,11 @@ entries, textured ones carrying `texture`: the name in `textures`).";
             Port::required("parts", ArtifactType::Labels, "part map per view, named like it"),
             Port::optional("texture", ArtifactType::Image, "manual mode: the texture image for part `part`"),
             Port::optional("style", ArtifactType::Image, "correspondence mode: the style image"),
-            Port::optional("style_labels", ArtifactType::Labels, "correspondence mode: the style image's part map (one)"),
+            Port::optional(
+                "style_labels",
+                ArtifactType::Labels,
+                "correspondence mode: the style image's part map (one)",
+            ),
             Port::optional(
                 "assignment",
                 ArtifactType::Json,
@@ -197,7 +201,10 @@ entries, textured ones carrying `texture`: the name in `textures`).";
             }
         }
         if (p.patch as f32 * p.overlap).round() < 1.0 {
-            return Err(("overlap".into(), format!("overlap {} of a {}-px patch is under one pixel", p.overlap, p.patch)));
+            return Err((
+                "overlap".into(),
+                format!("overlap {} of a {}-px patch is under one pixel", p.overlap, p.patch),
+            ));
         }
         Ok(())
     }
@@ -209,7 +216,9 @@ entries, textured ones carrying `texture`: the name in `textures`).";
         let plan = match (manual, corr) {
             (true, [false, false, false]) => manual_plan(p, inputs.get::<Image>("texture")?, views, parts)?,
             (false, [true, true, true]) => correspondence_plan(p, inputs, views, parts)?,
-            (true, _) => bail!("link either `texture` (manual mode) or `style`, `style_labels` and `assignment` (correspondence mode), not both"),
+            (true, _) => bail!(
+                "link either `texture` (manual mode) or `style`, `style_labels` and `assignment` (correspondence mode), not both"
+            ),
             (false, [false, false, false]) => bail!(
                 "nothing to texture with: link `texture` (manual mode) or `style`, `style_labels` and `assignment` (correspondence mode)"
             ),
@@ -272,7 +281,10 @@ fn manual_plan(p: &TextureReformerParams, texture: &Image, views: &[View], parts
         source: None,
         texture: Some(src.name.clone()),
     };
-    Ok(Plan { sources: vec![src], assignment: Assignment { style: "texture".into(), entries: vec![entry], warnings: vec![] } })
+    Ok(Plan {
+        sources: vec![src],
+        assignment: Assignment { style: "texture".into(), entries: vec![entry], warnings: vec![] },
+    })
 }
 
 fn correspondence_plan(p: &TextureReformerParams, inputs: &Inputs, views: &[View], parts: &[LabelMap]) -> Result<Plan> {
@@ -321,7 +333,13 @@ fn correspondence_plan(p: &TextureReformerParams, inputs: &Inputs, views: &[View
     Ok(Plan { sources, assignment })
 }
 
-fn reform(p: &TextureReformerParams, plan: Plan, views: &[View], parts: &[LabelMap], ctx: &RunContext) -> Result<Outputs> {
+fn reform(
+    p: &TextureReformerParams,
+    plan: Plan,
+    views: &[View],
+    parts: &[LabelMap],
+    ctx: &RunContext,
+) -> Result<Outputs> {
     let Plan { sources, assignment } = plan;
     // Per view: its part map and, per label, the index of its texture source.
     let mut per_view: Vec<(&LabelMap, Vec<Option<usize>>)> = Vec::with_capacity(views.len());
@@ -353,7 +371,8 @@ fn reform(p: &TextureReformerParams, plan: Plan, views: &[View], parts: &[LabelM
     let mut canvases = Vec::with_capacity(sources.len());
     for (k, (src, &(w, h))) in sources.iter().zip(&sizes).enumerate() {
         if w == 0 {
-            ctx.progress.log(&format!("texture '{}' is assigned to no part of any view; nothing to synthesise", src.name));
+            ctx.progress
+                .log(&format!("texture '{}' is assigned to no part of any view; nothing to synthesise", src.name));
             canvases.push(Image::new(1, 1, 3));
             continue;
         }

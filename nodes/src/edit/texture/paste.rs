@@ -104,8 +104,7 @@ pub fn paste(
         let l = labels.data[i];
         if l == NO_LABEL || l >= labels.count { None } else { tex[l as usize].map(|k| (l, k)) }
     };
-    let value: Vec<f32> =
-        image.data.chunks_exact(ch).map(|p| rgb_to_hsv([p[0], p[1], p[2]])[2]).collect();
+    let value: Vec<f32> = image.data.chunks_exact(ch).map(|p| rgb_to_hsv([p[0], p[1], p[2]])[2]).collect();
     // Shading: the view's value blurred within textured pixels, and each part's mean value.
     let (smooth, part_mean, canvas_mean) = if opts.shading == Shading::None {
         (Vec::new(), Vec::new(), Vec::new())

@@ -45,7 +45,9 @@ impl TextureSource {
             }
         }
         if x0 == usize::MAX {
-            bail!("texture '{name}' has no texture pixels: all {w}x{h} are transparent (alpha < 0.5) or outside its mask");
+            bail!(
+                "texture '{name}' has no texture pixels: all {w}x{h} are transparent (alpha < 0.5) or outside its mask"
+            );
         }
         let (sw, sh) = (x1 - x0, y1 - y0);
         let mut rgb = Vec::with_capacity(sw * sh * 3);
