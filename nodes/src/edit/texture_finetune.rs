@@ -239,6 +239,7 @@ pub struct TexturedResult {
     pub metrics: serde_json::Value,
 }
 
+#[allow(clippy::too_many_arguments)]
 /// Both stages. `edited`: the Gaussians of edited parts (trained alone when `trainable` is
 /// on, and the region density control may grow).
 pub fn finetune_textured(
@@ -593,7 +594,8 @@ mod tests {
             Some(&s.edited),
             true,
             &opts(10),
-            &tex_opts(300, true),
+            // One density-control step, at 100 (the last 100 steps settle).
+            &tex_opts(200, true),
             &edit,
             &NoProgress,
         )
