@@ -4,6 +4,7 @@
 pub mod demo_scene;
 pub mod finetune;
 pub mod finetune_cache;
+pub mod hs_correct;
 pub mod lift;
 pub mod mask_parts;
 pub mod matching;
@@ -15,4 +16,6 @@ pub mod recolor;
 pub mod report;
 pub mod scene_parts;
 pub mod texture;
+pub mod texture_finetune;
+pub mod texture_metrics;
 pub mod view_inputs;
