@@ -1,5 +1,10 @@
-//! Tile binning: for each 16x16 tile, the Gaussians whose screen radius box
-//! overlaps it, sorted front to back by camera depth (ties by index).
+//! Tile binning, sorted once. Splats are radix-sorted front to back on an order-preserving
+//! integer image of their depth (ties by scene index), then every (tile, splat) overlap is
+//! placed by a stable counting sort on the tile id. Together that is one LSD radix sort of
+//! the (tile, depth, index) key, as GPU rasterisers do, except that the depth digits are
+//! sorted before the splats are duplicated per tile (fewer items per pass): tile lists come
+//! out sorted and no per-tile sort runs. Counting and filling run in parallel over chunks
+//! of items; a stable sort has exactly one answer, so nothing depends on the thread count.
 
 use rayon::prelude::*;
 
@@ -8,17 +13,30 @@ use super::consts::TILE_SIZE;
 use super::project::Splat2d;
 
 /// Per-tile Gaussian lists in one flat array; tile t owns `ids[offsets[t]..offsets[t + 1]]`.
+/// Also the transpose the backward reduction needs: where each splat's pairs sit.
 #[derive(Clone, Debug, Default)]
 pub struct TileBins {
     pub tiles_x: u32,
     pub tiles_y: u32,
     pub offsets: Vec<usize>,
     pub ids: Vec<u32>,
+    /// Splat index -> its rank front to back (the order its pairs were emitted in).
+    rank_of: Vec<u32>,
+    /// Rank r's pair positions are `pair_pos[rank_offsets[r]..rank_offsets[r + 1]]`.
+    rank_offsets: Vec<usize>,
+    /// Positions in `ids` of each splat's pairs, in ascending tile order.
+    pair_pos: Vec<u32>,
 }
 
 impl TileBins {
     pub fn tile(&self, t: usize) -> &[u32] {
         &self.ids[self.offsets[t]..self.offsets[t + 1]]
+    }
+
+    /// Positions in `ids` of splat `splat`'s (tile, splat) pairs, tiles ascending.
+    pub fn pairs_of(&self, splat: usize) -> &[u32] {
+        let r = self.rank_of[splat] as usize;
+        &self.pair_pos[self.rank_offsets[r]..self.rank_offsets[r + 1]]
     }
 }
 
@@ -38,51 +56,41 @@ pub fn tile_rect<T: Real>(s: &Splat2d<T>, tiles_x: u32, tiles_y: u32) -> [u32; 4
     ]
 }
 
+/// Unsigned integer whose order is the float order of `d` (-0 and +0 map together).
+pub fn depth_key(d: f64) -> u64 {
+    let bits = (d + 0.0).to_bits();
+    if bits >> 63 == 1 { !bits } else { bits | 1 << 63 }
+}
+
 /// Bins `splats` (all visible); `orig_ids[i]` is splat i's index in the scene, the depth tie-break.
+/// Each tile list is ordered by (depth, orig_ids), the order of the former per-tile sort.
 pub fn bin<T: Real>(splats: &[Splat2d<T>], orig_ids: &[u32], width: u32, height: u32) -> TileBins {
+    assert_eq!(splats.len(), orig_ids.len(), "one scene index per splat");
     let tiles_x = width.div_ceil(TILE_SIZE);
     let tiles_y = height.div_ceil(TILE_SIZE);
     let n_tiles = (tiles_x * tiles_y) as usize;
-    let rects: Vec<[u32; 4]> = splats.par_iter().map(|s| tile_rect(s, tiles_x, tiles_y)).collect();
-    let mut offsets = vec![0usize; n_tiles + 1];
-    for r in &rects {
-        for ty in r[2]..r[3] {
-            for tx in r[0]..r[1] {
-                offsets[(ty * tiles_x + tx) as usize + 1] += 1;
-            }
-        }
+    // Low 32 bits: the tie-break; above them the depth.
+    let keys: Vec<u128> = splats
+        .par_iter()
+        .zip(orig_ids.par_iter())
+        .map(|(s, &id)| (depth_key(s.depth.to_f64().unwrap_or(f64::NAN)) as u128) << 32 | id as u128)
+        .collect();
+    let order = radix_sort_indices(&keys);
+    let rects: Vec<[u32; 4]> = order.par_iter().map(|&i| tile_rect(&splats[i as usize], tiles_x, tiles_y)).collect();
+    let placed = bucket_sort(&rects, &order, tiles_x, n_tiles, true);
+    let mut rank_of = vec![0u32; splats.len()];
+    for (r, &i) in order.iter().enumerate() {
+        rank_of[i as usize] = r as u32;
     }
-    for t in 0..n_tiles {
-        offsets[t + 1] += offsets[t];
+    TileBins {
+        tiles_x,
+        tiles_y,
+        offsets: placed.offsets,
+        ids: placed.values,
+        rank_of,
+        rank_offsets: placed.item_offsets,
+        pair_pos: placed.positions,
     }
-    let mut cursor = offsets.clone();
-    let mut ids = vec![0u32; offsets[n_tiles]];
-    for (i, r) in rects.iter().enumerate() {
-        for ty in r[2]..r[3] {
-            for tx in r[0]..r[1] {
-                let t = (ty * tiles_x + tx) as usize;
-                ids[cursor[t]] = i as u32;
-                cursor[t] += 1;
-            }
-        }
-    }
-    // Split the flat array into per-tile slices and sort each by (depth, index).
-    let mut slices: Vec<&mut [u32]> = Vec::with_capacity(n_tiles);
-    let mut rest: &mut [u32] = &mut ids;
-    for t in 0..n_tiles {
-        let (head, tail) = rest.split_at_mut(offsets[t + 1] - offsets[t]);
-        slices.push(head);
-        rest = tail;
-    }
-    slices.into_par_iter().for_each(|list| {
-        list.sort_unstable_by(|&a, &b| {
-            let (da, db) = (splats[a as usize].depth, splats[b as usize].depth);
-            da.partial_cmp(&db)
-                .unwrap_or(std::cmp::Ordering::Equal)
-                .then(orig_ids[a as usize].cmp(&orig_ids[b as usize]))
-        })
-    });
-    TileBins { tiles_x, tiles_y, offsets, ids }
 }
 
 /// Visible Gaussians in the order of the tile holding their centre (then by index): tile
@@ -92,26 +100,280 @@ pub fn spatial_order<T: Real>(projected: &[Option<Splat2d<T>>], width: u32, heig
     let tiles_x = width.div_ceil(TILE_SIZE);
     let tiles_y = height.div_ceil(TILE_SIZE);
     let ts = TILE_SIZE as f64;
-    let key = |s: &Splat2d<T>| {
-        let tx = (s.mean[0].to_f64().unwrap_or(0.0) / ts).floor().clamp(0.0, (tiles_x - 1) as f64) as usize;
-        let ty = (s.mean[1].to_f64().unwrap_or(0.0) / ts).floor().clamp(0.0, (tiles_y - 1) as f64) as usize;
-        ty * tiles_x as usize + tx
+    let centre_tile = |s: &Splat2d<T>| {
+        let tx = (s.mean[0].to_f64().unwrap_or(0.0) / ts).floor().clamp(0.0, (tiles_x - 1) as f64) as u32;
+        let ty = (s.mean[1].to_f64().unwrap_or(0.0) / ts).floor().clamp(0.0, (tiles_y - 1) as f64) as u32;
+        [tx, tx + 1, ty, ty + 1]
     };
-    let keys: Vec<usize> = projected.par_iter().map(|p| p.as_ref().map_or(usize::MAX, key)).collect();
-    let n_tiles = (tiles_x * tiles_y) as usize;
-    let mut start = vec![0usize; n_tiles + 1];
-    for &k in keys.iter().filter(|&&k| k != usize::MAX) {
-        start[k + 1] += 1;
+    let rects: Vec<[u32; 4]> = projected.par_iter().map(|p| p.as_ref().map_or([0; 4], centre_tile)).collect();
+    let scene: Vec<u32> = (0..projected.len() as u32).collect();
+    bucket_sort(&rects, &scene, tiles_x, (tiles_x * tiles_y) as usize, false).values
+}
+
+/// Indices 0..keys.len() in ascending key order, ties by index: LSD radix sort with
+/// 11-bit digits, skipping the digits on which all keys agree.
+pub fn radix_sort_indices(keys: &[u128]) -> Vec<u32> {
+    const BITS: u32 = 11;
+    const RADIX: usize = 1 << BITS;
+    assert!(keys.len() <= u32::MAX as usize, "radix sort of more than 2^32 items");
+    let varying = keys.first().map_or(0, |&k0| keys.par_iter().map(|&k| k ^ k0).reduce(|| 0, |a, b| a | b));
+    let shifts: Vec<u32> = (0..128).step_by(BITS as usize).filter(|&s| (varying >> s) & (RADIX as u128 - 1) != 0).collect();
+    let mut items: Vec<(u128, u32)> = keys.iter().enumerate().map(|(i, &k)| (k, i as u32)).collect();
+    let mut spare = vec![(0u128, 0u32); items.len()];
+    for shift in shifts {
+        let digit = |k: u128| ((k >> shift) as usize) & (RADIX - 1);
+        let mut start = vec![0usize; RADIX];
+        for &(k, _) in &items {
+            start[digit(k)] += 1;
+        }
+        let mut sum = 0;
+        for s in &mut start {
+            (*s, sum) = (sum, sum + *s);
+        }
+        for &item in &items {
+            let d = digit(item.0);
+            spare[start[d]] = item;
+            start[d] += 1;
+        }
+        std::mem::swap(&mut items, &mut spare);
     }
-    for t in 0..n_tiles {
-        start[t + 1] += start[t];
+    items.into_iter().map(|(_, i)| i).collect()
+}
+
+/// Result of [`bucket_sort`].
+struct Bucketed {
+    /// Bucket b holds `values[offsets[b]..offsets[b + 1]]`.
+    offsets: Vec<usize>,
+    values: Vec<u32>,
+    /// Item k's entry positions in `values` are `positions[item_offsets[k]..item_offsets[k + 1]]`.
+    item_offsets: Vec<usize>,
+    positions: Vec<u32>,
+}
+
+/// Stable parallel counting sort: item k (in slice order) enters, with `values[k]`, every
+/// bucket `ty * tiles_x + tx` of its rectangle `rects[k]` = [x0, x1, y0, y1), row by row.
+/// Each chunk of items counts and fills its own buckets; the chunks' pieces are then
+/// gathered per bucket in chunk order, which keeps item order within every bucket.
+fn bucket_sort(rects: &[[u32; 4]], values: &[u32], tiles_x: u32, n_buckets: usize, want_positions: bool) -> Bucketed {
+    let area = |r: &[u32; 4]| (r[1] - r[0]) as usize * (r[3] - r[2]) as usize;
+    let buckets = |r: [u32; 4]| (r[2]..r[3]).flat_map(move |ty| (r[0]..r[1]).map(move |tx| (ty * tiles_x + tx) as usize));
+    // More chunks than threads so uneven chunks balance; few enough that per-chunk counts stay small.
+    let chunk = rects.len().div_ceil(64).max(2048);
+    struct Piece {
+        /// Per bucket: this chunk's entries, then (after the gather) its first global position.
+        count: Vec<u32>,
+        start: Vec<u32>,
+        values: Vec<u32>,
     }
-    let mut order = vec![0u32; start[n_tiles]];
-    for (i, &k) in keys.iter().enumerate() {
-        if k != usize::MAX {
-            order[start[k]] = i as u32;
-            start[k] += 1;
+    let mut pieces: Vec<Piece> = rects
+        .par_chunks(chunk)
+        .zip(values.par_chunks(chunk))
+        .map(|(rects, values)| {
+            let mut count = vec![0u32; n_buckets];
+            for &r in rects {
+                for b in buckets(r) {
+                    count[b] += 1;
+                }
+            }
+            let mut start = vec![0u32; n_buckets + 1];
+            for b in 0..n_buckets {
+                start[b + 1] = start[b] + count[b];
+            }
+            let mut cursor = start.clone();
+            let mut out = vec![0u32; start[n_buckets] as usize];
+            for (&r, &v) in rects.iter().zip(values) {
+                for b in buckets(r) {
+                    out[cursor[b] as usize] = v;
+                    cursor[b] += 1;
+                }
+            }
+            Piece { count, start, values: out }
+        })
+        .collect();
+    let mut offsets = vec![0usize; n_buckets + 1];
+    for b in 0..n_buckets {
+        offsets[b + 1] = offsets[b] + pieces.iter().map(|p| p.count[b] as usize).sum::<usize>();
+    }
+    assert!(offsets[n_buckets] <= u32::MAX as usize, "more than 2^32 (tile, Gaussian) pairs");
+    let mut values_out = vec![0u32; offsets[n_buckets]];
+    split_lengths(&mut values_out, (0..n_buckets).map(|b| offsets[b + 1] - offsets[b]))
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(b, dst)| {
+            let mut at = 0;
+            for p in &pieces {
+                let src = &p.values[p.start[b] as usize..p.start[b + 1] as usize];
+                dst[at..at + src.len()].copy_from_slice(src);
+                at += src.len();
+            }
+        });
+    let mut item_offsets = Vec::new();
+    let mut positions = Vec::new();
+    if want_positions {
+        item_offsets = Vec::with_capacity(rects.len() + 1);
+        item_offsets.push(0);
+        for r in rects {
+            item_offsets.push(item_offsets.last().unwrap() + area(r));
+        }
+        // Each chunk's first global position per bucket: the bucket start plus earlier chunks.
+        for b in 0..n_buckets {
+            let mut at = offsets[b] as u32;
+            for p in pieces.iter_mut() {
+                (p.count[b], at) = (at, at + p.count[b]);
+            }
+        }
+        positions = vec![0u32; offsets[n_buckets]];
+        let per_chunk = rects.chunks(chunk).map(|c| c.iter().map(area).sum::<usize>());
+        split_lengths(&mut positions, per_chunk)
+            .into_par_iter()
+            .zip(rects.par_chunks(chunk))
+            .zip(pieces.par_iter_mut())
+            .for_each(|((dst, rects), p)| {
+                let cursor = &mut p.count;
+                let mut e = 0;
+                for &r in rects {
+                    for b in buckets(r) {
+                        dst[e] = cursor[b];
+                        cursor[b] += 1;
+                        e += 1;
+                    }
+                }
+            });
+    }
+    Bucketed { offsets, values: values_out, item_offsets, positions }
+}
+
+/// Splits `v` into consecutive chunks of the given lengths.
+pub fn split_lengths<U>(mut v: &mut [U], lengths: impl Iterator<Item = usize>) -> Vec<&mut [U]> {
+    let mut out = Vec::new();
+    for n in lengths {
+        let (head, tail) = v.split_at_mut(n);
+        out.push(head);
+        v = tail;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64;
+
+    use super::*;
+
+    /// The binning this module replaced (per-tile comparison sort), kept as the reference.
+    fn bin_by_tile_sort(splats: &[Splat2d<f32>], orig_ids: &[u32], width: u32, height: u32) -> (Vec<usize>, Vec<u32>) {
+        let tiles_x = width.div_ceil(TILE_SIZE);
+        let tiles_y = height.div_ceil(TILE_SIZE);
+        let n_tiles = (tiles_x * tiles_y) as usize;
+        let mut lists = vec![Vec::new(); n_tiles];
+        for (i, s) in splats.iter().enumerate() {
+            let r = tile_rect(s, tiles_x, tiles_y);
+            for ty in r[2]..r[3] {
+                for tx in r[0]..r[1] {
+                    lists[(ty * tiles_x + tx) as usize].push(i as u32);
+                }
+            }
+        }
+        for list in &mut lists {
+            list.sort_unstable_by(|&a, &b| {
+                let (da, db) = (splats[a as usize].depth, splats[b as usize].depth);
+                da.partial_cmp(&db).unwrap_or(std::cmp::Ordering::Equal).then(orig_ids[a as usize].cmp(&orig_ids[b as usize]))
+            });
+        }
+        let mut offsets = vec![0];
+        for l in &lists {
+            offsets.push(offsets.last().unwrap() + l.len());
+        }
+        (offsets, lists.concat())
+    }
+
+    /// Splats with few distinct depths (many ties) and scene indices in shuffled order.
+    fn splats(n: usize, width: u32, height: u32, seed: u64) -> (Vec<Splat2d<f32>>, Vec<u32>) {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let mut ids: Vec<u32> = (0..n as u32).map(|i| i * 3 + 1).collect();
+        for i in (1..n).rev() {
+            ids.swap(i, rng.random_range(0..=i));
+        }
+        let s = (0..n)
+            .map(|_| Splat2d {
+                mean: [rng.random_range(-40.0..width as f32 + 40.0), rng.random_range(-40.0..height as f32 + 40.0)],
+                depth: rng.random_range(0..6) as f32 * 0.5 + 0.25,
+                radius: rng.random_range(0..48),
+                ..Default::default()
+            })
+            .collect();
+        (s, ids)
+    }
+
+    fn pool(threads: usize) -> rayon::ThreadPool {
+        rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap()
+    }
+
+    #[test]
+    fn tile_lists_equal_the_per_tile_sort_including_ties_for_any_thread_count() {
+        for (n, w, h, seed) in [(0, 40, 40, 1), (1, 16, 16, 2), (3000, 200, 120, 3), (20_000, 333, 97, 4)] {
+            let (s, ids) = splats(n, w, h, seed);
+            let (offsets, want) = bin_by_tile_sort(&s, &ids, w, h);
+            for threads in [1, 2, 3] {
+                let got = pool(threads).install(|| bin(&s, &ids, w, h));
+                assert_eq!(got.offsets, offsets, "n {n}, {threads} threads");
+                assert_eq!(got.ids, want, "n {n}, {threads} threads");
+            }
         }
     }
-    order
+
+    #[test]
+    fn pairs_of_lists_every_pair_of_a_splat_in_tile_order() {
+        let (w, h) = (150, 90);
+        let (s, ids) = splats(5000, w, h, 9);
+        let b = bin(&s, &ids, w, h);
+        let mut seen = vec![false; b.ids.len()];
+        for i in 0..s.len() {
+            let r = tile_rect(&s[i], b.tiles_x, b.tiles_y);
+            let pos = b.pairs_of(i);
+            assert_eq!(pos.len(), ((r[1] - r[0]) * (r[3] - r[2])) as usize);
+            let tile_of = |p: usize| b.offsets.partition_point(|&o| o <= p) - 1;
+            for k in 0..pos.len() {
+                let p = pos[k] as usize;
+                assert_eq!(b.ids[p], i as u32);
+                assert!(!std::mem::replace(&mut seen[p], true));
+                if k > 0 {
+                    assert!(tile_of(pos[k - 1] as usize) < tile_of(p));
+                }
+            }
+        }
+        assert!(seen.iter().all(|&v| v), "every pair belongs to one splat");
+    }
+
+    #[test]
+    fn spatial_order_groups_by_centre_tile_then_scene_index() {
+        let (w, h) = (120, 70);
+        let (s, _) = splats(4000, w, h, 5);
+        let projected: Vec<Option<Splat2d<f32>>> = s.iter().enumerate().map(|(i, s)| (i % 7 != 3).then_some(*s)).collect();
+        let tile = |s: &Splat2d<f32>| {
+            let tx = (s.mean[0] as f64 / 16.0).floor().clamp(0.0, (w.div_ceil(16) - 1) as f64) as u32;
+            let ty = (s.mean[1] as f64 / 16.0).floor().clamp(0.0, (h.div_ceil(16) - 1) as f64) as u32;
+            ty * w.div_ceil(16) + tx
+        };
+        let mut want: Vec<u32> = (0..s.len() as u32).filter(|&i| projected[i as usize].is_some()).collect();
+        want.sort_by_key(|&i| (tile(&s[i as usize]), i));
+        for threads in [1, 2, 3] {
+            assert_eq!(pool(threads).install(|| spatial_order(&projected, w, h)), want);
+        }
+    }
+
+    #[test]
+    fn radix_sort_matches_a_stable_comparison_sort() {
+        let mut rng = Pcg64::seed_from_u64(11);
+        let depths = [-3.5f64, -0.0, 0.0, 1e-30, 0.01, 2.0, 2.0000001, 5.9, f64::INFINITY];
+        let keys: Vec<u128> = (0..50_000)
+            .map(|_| (depth_key(depths[rng.random_range(0..depths.len())]) as u128) << 32 | rng.random_range(0..300u128))
+            .collect();
+        let mut want: Vec<u32> = (0..keys.len() as u32).collect();
+        want.sort_by_key(|&i| keys[i as usize]);
+        assert_eq!(radix_sort_indices(&keys), want);
+        assert!(depth_key(-0.0) == depth_key(0.0) && depth_key(-3.5) < depth_key(-0.0) && depth_key(2.0) < depth_key(2.0000001));
+        assert!(radix_sort_indices(&[]).is_empty());
+    }
 }

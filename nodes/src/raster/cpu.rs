@@ -1,10 +1,14 @@
-//! The CPU reference rasteriser: projection in parallel over Gaussians, tile binning,
-//! compositing in parallel over rows of tiles, and a backward pass whose reduction
-//! runs in a fixed order so results are bit-identical run to run.
+//! The CPU reference rasteriser: projection in parallel over Gaussians, tile lists sorted
+//! once (bin.rs), compositing and the per-tile backward as one work item per tile (rayon
+//! balances them dynamically), and a backward reduction in parallel over Gaussians that
+//! sums each one's per-tile partials in fixed tile order, so results are bit-identical
+//! for any thread count.
+
+use std::time::Instant;
 
 use rayon::prelude::*;
 
-use super::bin::{TileBins, bin, spatial_order};
+use super::bin::{TileBins, bin, spatial_order, split_lengths};
 use super::composite::{PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, backward_tile, forward_tile};
 use super::consts::TILE_SIZE;
 use super::project::{Cam, Grad2d, Splat2d, backward as project_backward, project};
@@ -30,6 +34,32 @@ pub struct CpuSaved<T> {
     /// Per pixel, how many entries of its tile list were walked up to the last contributor.
     pub last: Vec<u32>,
     pub degree: u32,
+    /// Wall time of this forward's stages.
+    pub times: ForwardTimes,
+    /// Per scene Gaussian: its index in `splats`, u32::MAX when culled.
+    splat_of_scene: Vec<u32>,
+}
+
+/// Wall seconds of the forward's stages (the benchmark's per-stage split).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ForwardTimes {
+    /// Projection and SH colour of every Gaussian.
+    pub project: f64,
+    /// Spatial order, depth sort and tile lists.
+    pub sort: f64,
+    /// Per-tile compositing, writing the images.
+    pub composite: f64,
+}
+
+/// Wall seconds of the backward's stages.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BackwardTimes {
+    /// Per-tile back-to-front walks writing per-(tile, Gaussian) partial gradients.
+    pub tiles: f64,
+    /// Summing each Gaussian's partials in tile order.
+    pub reduce: f64,
+    /// Chain rule back through the projection and SH.
+    pub project: f64,
 }
 
 impl<T: Real> CpuSaved<T> {
@@ -53,106 +83,203 @@ fn check_inputs<T>(g: &Gaussians<T>, camera: &Camera, features: Option<(&[T], us
     assert!(camera.width > 0 && camera.height > 0, "camera has an empty image");
 }
 
-fn tile_rect(camera: &Camera, tx: u32, ty: u32) -> TileRect {
+fn tile_rect(camera: &Camera, t: usize, tiles_x: u32) -> TileRect {
+    let (tx, ty) = (t as u32 % tiles_x, t as u32 / tiles_x);
     let (x0, y0) = (tx * TILE_SIZE, ty * TILE_SIZE);
     TileRect { x0, y0, w: TILE_SIZE.min(camera.width - x0), h: TILE_SIZE.min(camera.height - y0) }
 }
 
-/// Splits `v` into consecutive chunks of the given lengths.
-fn split_lengths<U>(mut v: &mut [U], lengths: impl Iterator<Item = usize>) -> Vec<&mut [U]> {
-    let mut out = Vec::new();
-    for n in lengths {
-        let (head, tail) = v.split_at_mut(n);
-        out.push(head);
-        v = tail;
-    }
-    out
+/// Features gathered into the order of `scene_ids`.
+fn gather_features<T: Real>(features: Option<(&[T], usize)>, scene_ids: &[u32]) -> Option<(Vec<T>, usize)> {
+    features.map(|(f, c)| {
+        let mut out = vec![T::zero(); scene_ids.len() * c];
+        if c > 0 {
+            out.par_chunks_mut(c).zip(scene_ids.par_iter()).for_each(|(dst, &i)| {
+                dst.copy_from_slice(&f[i as usize * c..(i as usize + 1) * c]);
+            });
+        }
+        (out, c)
+    })
 }
 
-impl<T: Real> Rasterizer<T> for CpuRasterizer {
-    type Saved = CpuSaved<T>;
+/// A row-major per-pixel buffer that tile jobs fill at the same time: tiles own disjoint
+/// pixels, and each tile is handled by exactly one job.
+struct PixelSink<'a, U> {
+    ptr: *mut U,
+    len: usize,
+    width: usize,
+    channels: usize,
+    _buffer: std::marker::PhantomData<&'a mut [U]>,
+}
 
-    fn forward(
-        &self,
-        gaussians: &Gaussians<T>,
-        camera: &Camera,
-        settings: &RenderSettings,
-        features: Option<(&[T], usize)>,
-    ) -> (Rendered<T>, CpuSaved<T>) {
-        check_inputs(gaussians, camera, features);
-        let cam = Cam::<T>::new(camera);
-        let degree = active_degree(gaussians, settings);
-        let projected: Vec<Option<Splat2d<T>>> =
-            (0..gaussians.len()).into_par_iter().map(|i| project(gaussians, i, &cam, degree)).collect();
-        let visible: Vec<bool> = projected.iter().map(Option::is_some).collect();
-        let scene_ids = spatial_order(&projected, camera.width, camera.height);
-        let splats: Vec<Splat2d<T>> = scene_ids.iter().map(|&i| projected[i as usize].unwrap_or_default()).collect();
-        drop(projected);
-        let bins = bin(&splats, &scene_ids, camera.width, camera.height);
-        // Features gathered into the same order as `splats`.
-        let ordered_features: Option<(Vec<T>, usize)> = features.map(|(f, c)| {
-            (scene_ids.iter().flat_map(|&i| f[i as usize * c..(i as usize + 1) * c].iter().copied()).collect(), c)
-        });
-        let features = ordered_features.as_ref().map(|(f, c)| (&f[..], *c));
+// SAFETY: the sink only hands out slices of pixels the caller owns (see `row`).
+unsafe impl<U: Send> Sync for PixelSink<'_, U> {}
 
-        let (w, h) = (camera.width as usize, camera.height as usize);
-        let ch = features.map_or(0, |(_, c)| c);
-        let ts = TILE_SIZE as usize;
-        let mut color = vec![T::zero(); w * h * 3];
-        let mut alpha = vec![T::zero(); w * h];
-        let mut depth = vec![T::zero(); w * h];
-        let mut feats = vec![T::zero(); w * h * ch];
-        let mut final_trans = vec![T::one(); w * h];
-        let mut last = vec![0u32; w * h];
-        let band_rows = |b: usize| ts.min(h - b * ts);
-        let bands = bins.tiles_y as usize;
-        let rows = || (0..bands).map(band_rows);
-        let jobs: Vec<_> = split_lengths(&mut color, rows().map(|r| r * w * 3))
-            .into_iter()
-            .zip(split_lengths(&mut alpha, rows().map(|r| r * w)))
-            .zip(split_lengths(&mut depth, rows().map(|r| r * w)))
-            .zip(split_lengths(&mut feats, rows().map(|r| r * w * ch)))
-            .zip(split_lengths(&mut final_trans, rows().map(|r| r * w)))
-            .zip(split_lengths(&mut last, rows().map(|r| r * w)))
-            .enumerate()
-            .collect();
-        let bg: [T; 3] = settings.background.map(lit);
-        jobs.into_par_iter().for_each(|(ty, (((((col, al), de), fe), tr), la))| {
-            let mut sc = TileScratch::<T>::new(ch);
-            for tx in 0..bins.tiles_x {
-                let r = tile_rect(camera, tx, ty as u32);
-                let t = ty * bins.tiles_x as usize + tx as usize;
-                forward_tile(r, bins.tile(t), &splats, features, &mut sc);
-                for ly in 0..r.h as usize {
-                    for lx in 0..r.w as usize {
-                        let p = ly * ts + lx;
-                        let q = ly * w + r.x0 as usize + lx;
-                        let tf = sc.trans[p];
-                        for c in 0..3 {
-                            col[q * 3 + c] = sc.color[p * 3 + c] + tf * bg[c];
-                        }
-                        al[q] = T::one() - tf;
-                        de[q] = sc.depth[p];
-                        fe[q * ch..(q + 1) * ch].copy_from_slice(&sc.features[p * ch..(p + 1) * ch]);
-                        tr[q] = tf;
-                        la[q] = sc.last[p];
-                    }
-                }
-            }
-        });
-        let rendered = Rendered {
-            width: camera.width,
-            height: camera.height,
-            color,
-            alpha,
-            depth,
-            features: features.map(|_| feats),
-            feature_channels: ch,
-        };
-        (rendered, CpuSaved { splats, scene_ids, visible, bins, final_trans, last, degree })
+impl<'a, U> PixelSink<'a, U> {
+    fn new(buffer: &'a mut [U], width: usize, channels: usize) -> Self {
+        PixelSink { ptr: buffer.as_mut_ptr(), len: buffer.len(), width, channels, _buffer: std::marker::PhantomData }
     }
 
-    fn backward(
+    /// The values of pixels x0..x0 + w of row y.
+    ///
+    /// # Safety
+    /// No other live slice from this sink may cover any of these pixels: only the job that
+    /// owns the tile holding them may ask, and it must drop the slice before asking again.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn row(&self, x0: usize, y: usize, w: usize) -> &mut [U] {
+        let (start, n) = ((y * self.width + x0) * self.channels, w * self.channels);
+        assert!(start + n <= self.len, "pixel row outside the image");
+        // SAFETY: in bounds (checked above), and exclusive by the caller's contract.
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(start), n) }
+    }
+}
+
+/// The forward's outputs, written tile by tile.
+struct ForwardSinks<'a, T> {
+    color: PixelSink<'a, T>,
+    alpha: PixelSink<'a, T>,
+    depth: PixelSink<'a, T>,
+    features: PixelSink<'a, T>,
+    final_trans: PixelSink<'a, T>,
+    last: PixelSink<'a, u32>,
+}
+
+impl<T: Real> ForwardSinks<'_, T> {
+    /// Copies a composited tile into the images, background behind it.
+    ///
+    /// # Safety
+    /// The caller is the only job handling the tile at `r`.
+    unsafe fn store(&self, r: TileRect, sc: &TileScratch<T>, background: [T; 3]) {
+        let ts = TILE_SIZE as usize;
+        let ch = self.features.channels;
+        let (x0, w) = (r.x0 as usize, r.w as usize);
+        for ly in 0..r.h as usize {
+            let y = r.y0 as usize + ly;
+            // SAFETY: row y, columns x0..x0 + w belong to this tile, which only this job handles.
+            let (col, al, de, fe, tr, la) = unsafe {
+                (
+                    self.color.row(x0, y, w),
+                    self.alpha.row(x0, y, w),
+                    self.depth.row(x0, y, w),
+                    self.features.row(x0, y, w),
+                    self.final_trans.row(x0, y, w),
+                    self.last.row(x0, y, w),
+                )
+            };
+            for lx in 0..w {
+                let p = ly * ts + lx;
+                let tf = sc.trans[p];
+                for c in 0..3 {
+                    col[lx * 3 + c] = sc.color[p * 3 + c] + tf * background[c];
+                }
+                al[lx] = T::one() - tf;
+                de[lx] = sc.depth[p];
+                fe[lx * ch..(lx + 1) * ch].copy_from_slice(&sc.features[p * ch..(p + 1) * ch]);
+                tr[lx] = tf;
+                la[lx] = sc.last[p];
+            }
+        }
+    }
+}
+
+/// Reused per-thread buffers of the per-tile backward.
+struct BackwardScratch<T> {
+    tile: TileScratch<T>,
+    final_trans: Vec<T>,
+    last: Vec<u32>,
+    v_color: Vec<T>,
+    v_alpha: Vec<T>,
+    v_features: Vec<T>,
+}
+
+impl<T: Real> BackwardScratch<T> {
+    fn new(channels: usize) -> Self {
+        BackwardScratch {
+            tile: TileScratch::new(channels),
+            final_trans: vec![T::one(); TILE_PIXELS],
+            last: vec![0; TILE_PIXELS],
+            v_color: vec![T::zero(); TILE_PIXELS * 3],
+            v_alpha: vec![T::zero(); TILE_PIXELS],
+            v_features: vec![T::zero(); TILE_PIXELS * channels],
+        }
+    }
+
+    /// Loads tile `r`'s saved state and upstream gradients into tile-local layout; pixels
+    /// outside a clipped tile get transmittance 1, nothing walked and zero gradients.
+    fn load(&mut self, r: TileRect, width: usize, saved: &CpuSaved<T>, grads: &OutputGrads<T>, v_features: Option<&[T]>) {
+        let ts = TILE_SIZE as usize;
+        let ch = self.v_features.len() / TILE_PIXELS;
+        if r.w < TILE_SIZE || r.h < TILE_SIZE {
+            self.final_trans.fill(T::one());
+            self.last.fill(0);
+            self.v_color.fill(T::zero());
+            self.v_alpha.fill(T::zero());
+            self.v_features.fill(T::zero());
+        }
+        let w = r.w as usize;
+        for ly in 0..r.h as usize {
+            let (p, q) = (ly * ts, (r.y0 as usize + ly) * width + r.x0 as usize);
+            self.final_trans[p..p + w].copy_from_slice(&saved.final_trans[q..q + w]);
+            self.last[p..p + w].copy_from_slice(&saved.last[q..q + w]);
+            self.v_color[p * 3..(p + w) * 3].copy_from_slice(&grads.color[q * 3..(q + w) * 3]);
+            if let Some(a) = grads.alpha {
+                self.v_alpha[p..p + w].copy_from_slice(&a[q..q + w]);
+            }
+            if let Some(f) = v_features {
+                self.v_features[p * ch..(p + w) * ch].copy_from_slice(&f[q * ch..(q + w) * ch]);
+            }
+        }
+    }
+}
+
+/// Adds one (tile, Gaussian) partial-gradient record to a Gaussian's sums.
+#[inline(always)]
+fn add_record<T: Real>(d: &mut Grad2d<T>, features: &mut [T], rec: &[T]) {
+    d.mean[0] = d.mean[0] + rec[0];
+    d.mean[1] = d.mean[1] + rec[1];
+    for k in 0..3 {
+        d.conic[k] = d.conic[k] + rec[2 + k];
+        d.color[k] = d.color[k] + rec[6 + k];
+    }
+    d.opacity = d.opacity + rec[5];
+    for (f, &r) in features.iter_mut().zip(&rec[PAIR_GRAD_FIXED..]) {
+        *f = *f + r;
+    }
+}
+
+/// Per scene Gaussian, the sum of its per-(tile, Gaussian) records (stride
+/// PAIR_GRAD_FIXED + channels, laid out like `bins.ids`) in ascending tile order: the same
+/// additions in the same order as one sequential pass over the pairs, so the same bits.
+fn reduce_pairs<T: Real>(
+    bins: &TileBins,
+    splat_of_scene: &[u32],
+    pair_grads: &[T],
+    channels: usize,
+) -> (Vec<Grad2d<T>>, Vec<T>) {
+    let n = splat_of_scene.len();
+    let stride = PAIR_GRAD_FIXED + channels;
+    let mut g2 = vec![Grad2d::<T>::default(); n];
+    let mut feature_grads = vec![T::zero(); n * channels];
+    let sum = |s: usize, d: &mut Grad2d<T>, f: &mut [T]| {
+        let i = splat_of_scene[s];
+        if i != u32::MAX {
+            for &pos in bins.pairs_of(i as usize) {
+                let at = pos as usize * stride;
+                add_record(d, f, &pair_grads[at..at + stride]);
+            }
+        }
+    };
+    if channels == 0 {
+        g2.par_iter_mut().enumerate().for_each(|(s, d)| sum(s, d, &mut []));
+    } else {
+        g2.par_iter_mut().zip(feature_grads.par_chunks_mut(channels)).enumerate().for_each(|(s, (d, f))| sum(s, d, f));
+    }
+    (g2, feature_grads)
+}
+
+impl CpuRasterizer {
+    /// [`Rasterizer::backward`], also returning the wall time of each stage.
+    pub fn backward_timed<T: Real>(
         &self,
         gaussians: &Gaussians<T>,
         camera: &Camera,
@@ -160,7 +287,7 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         features: Option<(&[T], usize)>,
         saved: &CpuSaved<T>,
         grads: &OutputGrads<T>,
-    ) -> GaussianGrads<T> {
+    ) -> (GaussianGrads<T>, BackwardTimes) {
         check_inputs(gaussians, camera, features);
         let (w, h) = (camera.width as usize, camera.height as usize);
         let ch = features.map_or(0, |(_, c)| c);
@@ -171,87 +298,43 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         if let Some(f) = grads.features {
             assert_eq!(f.len(), w * h * ch, "feature gradient has the wrong size");
         }
+        let t_start = Instant::now();
         let cam = Cam::<T>::new(camera);
         let bins = &saved.bins;
-        let ordered_features: Option<(Vec<T>, usize)> = features.map(|(f, c)| {
-            let ids = &saved.scene_ids;
-            (ids.iter().flat_map(|&i| f[i as usize * c..(i as usize + 1) * c].iter().copied()).collect(), c)
-        });
+        let ordered_features = gather_features(features, &saved.scene_ids);
         let ordered = ordered_features.as_ref().map(|(f, c)| (&f[..], *c));
-        let ts = TILE_SIZE as usize;
         let stride = PAIR_GRAD_FIXED + ch;
+        let n_tiles = bins.offsets.len() - 1;
         let mut pair_grads = vec![T::zero(); bins.ids.len() * stride];
-        let tx_n = bins.tiles_x as usize;
-        let band_pairs = |b: usize| bins.offsets[(b + 1) * tx_n] - bins.offsets[b * tx_n];
-        let jobs: Vec<_> = split_lengths(&mut pair_grads, (0..bins.tiles_y as usize).map(|b| band_pairs(b) * stride))
-            .into_iter()
-            .enumerate()
-            .collect();
         let bg: [T; 3] = settings.background.map(lit);
         let feature_grads = grads.features.filter(|_| ch > 0);
-        jobs.into_par_iter().for_each(|(ty, out)| {
-            let mut sc = TileScratch::<T>::new(ch);
-            let mut final_trans = vec![T::one(); TILE_PIXELS];
-            let mut last = vec![0u32; TILE_PIXELS];
-            let mut v_color = vec![T::zero(); TILE_PIXELS * 3];
-            let mut v_alpha = [T::zero(); TILE_PIXELS];
-            let mut v_feat = vec![T::zero(); TILE_PIXELS * ch];
-            let band_start = bins.offsets[ty * tx_n];
-            for tx in 0..bins.tiles_x {
-                let r = tile_rect(camera, tx, ty as u32);
-                let t = ty * tx_n + tx as usize;
-                final_trans.fill(T::one());
-                last.fill(0);
-                for ly in 0..r.h as usize {
-                    for lx in 0..r.w as usize {
-                        let p = ly * ts + lx;
-                        let q = (r.y0 as usize + ly) * w + r.x0 as usize + lx;
-                        final_trans[p] = saved.final_trans[q];
-                        last[p] = saved.last[q];
-                        v_color[p * 3..p * 3 + 3].copy_from_slice(&grads.color[q * 3..q * 3 + 3]);
-                        if let Some(a) = grads.alpha {
-                            v_alpha[p] = a[q];
-                        }
-                        if let Some(f) = feature_grads {
-                            v_feat[p * ch..(p + 1) * ch].copy_from_slice(&f[q * ch..(q + 1) * ch]);
-                        }
-                    }
-                }
-                let gin = TileGradIn {
-                    final_trans: &final_trans,
-                    last: &last,
-                    v_color: &v_color,
-                    v_alpha: grads.alpha.map(|_| &v_alpha[..]),
-                    v_features: feature_grads.map(|_| &v_feat[..]),
-                    background: bg,
-                };
-                let lo = (bins.offsets[t] - band_start) * stride;
-                let hi = (bins.offsets[t + 1] - band_start) * stride;
-                backward_tile(r, bins.tile(t), &saved.splats, ordered, &gin, &mut sc, &mut out[lo..hi]);
-            }
-        });
+        split_lengths(&mut pair_grads, (0..n_tiles).map(|t| (bins.offsets[t + 1] - bins.offsets[t]) * stride))
+            .into_par_iter()
+            .enumerate()
+            .filter(|(t, _)| !bins.tile(*t).is_empty())
+            .for_each_init(
+                || BackwardScratch::<T>::new(ch),
+                |bs, (t, out)| {
+                    let r = tile_rect(camera, t, bins.tiles_x);
+                    bs.load(r, w, saved, grads, feature_grads);
+                    let gin = TileGradIn {
+                        final_trans: &bs.final_trans,
+                        last: &bs.last,
+                        v_color: &bs.v_color,
+                        v_alpha: grads.alpha.map(|_| &bs.v_alpha[..]),
+                        v_features: feature_grads.map(|_| &bs.v_features[..]),
+                        background: bg,
+                    };
+                    backward_tile(r, bins.tile(t), &saved.splats, ordered, &gin, &mut bs.tile, out);
+                },
+            );
+        let t_tiles = Instant::now();
 
-        // Fixed-order reduction: pairs in tile order, each tile front to back.
+        let (g2, feat_grads) = reduce_pairs(bins, &saved.splat_of_scene, &pair_grads, ch);
+        drop(pair_grads);
+        let t_reduce = Instant::now();
+
         let n = gaussians.len();
-        let mut g2 = vec![Grad2d::<T>::default(); n];
-        let mut feat_grads = vec![T::zero(); n * ch];
-        for (pair, &id) in bins.ids.iter().enumerate() {
-            let rec = &pair_grads[pair * stride..(pair + 1) * stride];
-            let id = saved.scene_ids[id as usize];
-            let d = &mut g2[id as usize];
-            d.mean[0] = d.mean[0] + rec[0];
-            d.mean[1] = d.mean[1] + rec[1];
-            for k in 0..3 {
-                d.conic[k] = d.conic[k] + rec[2 + k];
-                d.color[k] = d.color[k] + rec[6 + k];
-            }
-            d.opacity = d.opacity + rec[5];
-            let fg = &mut feat_grads[id as usize * ch..(id as usize + 1) * ch];
-            for k in 0..ch {
-                fg[k] = fg[k] + rec[PAIR_GRAD_FIXED + k];
-            }
-        }
-
         let k_all = gaussians.coeffs_per_channel();
         let mut out = GaussianGrads {
             params: Gaussians {
@@ -262,16 +345,14 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
                 opacity_logits: vec![T::zero(); n],
                 sh: vec![T::zero(); n * k_all * 3],
             },
-            mean2d_norm: g2.iter().map(|d| d.mean[0].hypot(d.mean[1])).collect(),
-            mean2d: g2.iter().map(|d| d.mean).collect(),
+            mean2d_norm: g2.par_iter().map(|d| d.mean[0].hypot(d.mean[1])).collect(),
+            mean2d: g2.par_iter().map(|d| d.mean).collect(),
             visible: saved.visible.clone(),
-            radius: {
-                let mut r = vec![T::zero(); n];
-                for (s, &i) in saved.splats.iter().zip(&saved.scene_ids) {
-                    r[i as usize] = lit(s.radius as f64);
-                }
-                r
-            },
+            radius: saved
+                .splat_of_scene
+                .par_iter()
+                .map(|&i| if i == u32::MAX { T::zero() } else { lit(saved.splats[i as usize].radius as f64) })
+                .collect(),
             features: features.map(|_| feat_grads),
         };
         let p = &mut out.params;
@@ -291,6 +372,184 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
                 *rotation = raw.rotation;
                 *logit = raw.opacity_logit;
             });
-        out
+        let t_end = Instant::now();
+        let times = BackwardTimes {
+            tiles: (t_tiles - t_start).as_secs_f64(),
+            reduce: (t_reduce - t_tiles).as_secs_f64(),
+            project: (t_end - t_reduce).as_secs_f64(),
+        };
+        (out, times)
+    }
+}
+
+impl<T: Real> Rasterizer<T> for CpuRasterizer {
+    type Saved = CpuSaved<T>;
+
+    fn forward(
+        &self,
+        gaussians: &Gaussians<T>,
+        camera: &Camera,
+        settings: &RenderSettings,
+        features: Option<(&[T], usize)>,
+    ) -> (Rendered<T>, CpuSaved<T>) {
+        check_inputs(gaussians, camera, features);
+        let t_start = Instant::now();
+        let cam = Cam::<T>::new(camera);
+        let degree = active_degree(gaussians, settings);
+        let projected: Vec<Option<Splat2d<T>>> =
+            (0..gaussians.len()).into_par_iter().map(|i| project(gaussians, i, &cam, degree)).collect();
+        let t_project = Instant::now();
+        let visible: Vec<bool> = projected.par_iter().map(Option::is_some).collect();
+        let scene_ids = spatial_order(&projected, camera.width, camera.height);
+        let splats: Vec<Splat2d<T>> = scene_ids.par_iter().map(|&i| projected[i as usize].unwrap_or_default()).collect();
+        drop(projected);
+        let mut splat_of_scene = vec![u32::MAX; gaussians.len()];
+        for (i, &s) in scene_ids.iter().enumerate() {
+            splat_of_scene[s as usize] = i as u32;
+        }
+        let bins = bin(&splats, &scene_ids, camera.width, camera.height);
+        let t_sort = Instant::now();
+        let ordered_features = gather_features(features, &scene_ids);
+        let features = ordered_features.as_ref().map(|(f, c)| (&f[..], *c));
+
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let ch = features.map_or(0, |(_, c)| c);
+        let mut color = vec![T::zero(); w * h * 3];
+        let mut alpha = vec![T::zero(); w * h];
+        let mut depth = vec![T::zero(); w * h];
+        let mut feats = vec![T::zero(); w * h * ch];
+        let mut final_trans = vec![T::one(); w * h];
+        let mut last = vec![0u32; w * h];
+        let sinks = ForwardSinks {
+            color: PixelSink::new(&mut color, w, 3),
+            alpha: PixelSink::new(&mut alpha, w, 1),
+            depth: PixelSink::new(&mut depth, w, 1),
+            features: PixelSink::new(&mut feats, w, ch),
+            final_trans: PixelSink::new(&mut final_trans, w, 1),
+            last: PixelSink::new(&mut last, w, 1),
+        };
+        let bg: [T; 3] = settings.background.map(lit);
+        (0..bins.offsets.len() - 1).into_par_iter().for_each_init(
+            || TileScratch::<T>::new(ch),
+            |sc, t| {
+                let r = tile_rect(camera, t, bins.tiles_x);
+                forward_tile(r, bins.tile(t), &splats, features, sc);
+                // SAFETY: rayon hands each tile index to one call only, and tiles own disjoint pixels.
+                unsafe { sinks.store(r, sc, bg) };
+            },
+        );
+        drop(sinks);
+        let t_composite = Instant::now();
+        let times = ForwardTimes {
+            project: (t_project - t_start).as_secs_f64(),
+            sort: (t_sort - t_project).as_secs_f64(),
+            composite: (t_composite - t_sort).as_secs_f64(),
+        };
+        let rendered = Rendered {
+            width: camera.width,
+            height: camera.height,
+            color,
+            alpha,
+            depth,
+            features: features.map(|_| feats),
+            feature_channels: ch,
+        };
+        (rendered, CpuSaved { splats, scene_ids, visible, bins, final_trans, last, degree, times, splat_of_scene })
+    }
+
+    fn backward(
+        &self,
+        gaussians: &Gaussians<T>,
+        camera: &Camera,
+        settings: &RenderSettings,
+        features: Option<(&[T], usize)>,
+        saved: &CpuSaved<T>,
+        grads: &OutputGrads<T>,
+    ) -> GaussianGrads<T> {
+        self.backward_timed(gaussians, camera, settings, features, saved, grads).0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64;
+
+    use super::*;
+    use crate::raster::scene::{SceneSpec, camera, random_gaussians};
+
+    /// The reduction this module replaced: one sequential pass over all pairs in tile order.
+    fn reduce_sequentially(saved: &CpuSaved<f32>, n: usize, pair_grads: &[f32], ch: usize) -> (Vec<Grad2d<f32>>, Vec<f32>) {
+        let stride = PAIR_GRAD_FIXED + ch;
+        let mut g2 = vec![Grad2d::<f32>::default(); n];
+        let mut feats = vec![0.0f32; n * ch];
+        for (pair, &id) in saved.bins.ids.iter().enumerate() {
+            let id = saved.scene_ids[id as usize] as usize;
+            add_record(&mut g2[id], &mut feats[id * ch..(id + 1) * ch], &pair_grads[pair * stride..(pair + 1) * stride]);
+        }
+        (g2, feats)
+    }
+
+    fn bits(g: &[Grad2d<f32>]) -> Vec<u32> {
+        g.iter()
+            .flat_map(|d| d.mean.into_iter().chain(d.conic).chain([d.opacity]).chain(d.color))
+            .map(f32::to_bits)
+            .collect()
+    }
+
+    fn scene(n: usize) -> (Camera, Gaussians<f32>) {
+        let cam = camera(100, 70, 80.0);
+        (cam.clone(), random_gaussians(&cam, &SceneSpec::covering(&cam, n, 12.0, 2), 3).map(|v| v as f32))
+    }
+
+    #[test]
+    fn parallel_reduction_has_the_bits_of_the_sequential_one() {
+        let (cam, g) = scene(1500);
+        let (_, saved) = CpuRasterizer.forward(&g, &cam, &RenderSettings::default(), None);
+        let ch = 2;
+        let mut rng = Pcg64::seed_from_u64(5);
+        // Values of mixed magnitude so that a different summation order would show.
+        let pair_grads: Vec<f32> =
+            (0..saved.pair_count() * (PAIR_GRAD_FIXED + ch)).map(|_| rng.random_range(-1.0f32..1.0) * 10f32.powi(rng.random_range(-6..4))).collect();
+        assert!(saved.pair_count() > 2 * saved.splats.len(), "Gaussians should span several tiles");
+        let (want, want_f) = reduce_sequentially(&saved, g.len(), &pair_grads, ch);
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let (got, got_f) = pool.install(|| reduce_pairs(&saved.bins, &saved.splat_of_scene, &pair_grads, ch));
+            assert_eq!(bits(&got), bits(&want), "{threads} threads");
+            assert_eq!(got_f.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), want_f.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        }
+    }
+
+    #[test]
+    fn forward_and_backward_are_bit_identical_for_1_2_and_3_threads() {
+        let (cam, g) = scene(2500);
+        let ch = 3;
+        let feats: Vec<f32> = (0..g.len() * ch).map(|i| ((i * 37) % 11) as f32 / 11.0).collect();
+        let px = (cam.width * cam.height) as usize;
+        let v_color: Vec<f32> = (0..px * 3).map(|i| ((i * 7919) % 13) as f32 / 13.0 - 0.5).collect();
+        let v_alpha: Vec<f32> = (0..px).map(|i| ((i * 31) % 5) as f32 * 0.1 - 0.2).collect();
+        let v_feat: Vec<f32> = (0..px * ch).map(|i| ((i * 17) % 7) as f32 * 0.05 - 0.15).collect();
+        let s = RenderSettings { background: [0.2, 0.4, 0.6], active_sh_degree: None };
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let (img, saved) = CpuRasterizer.forward(&g, &cam, &s, Some((&feats, ch)));
+                let grads = OutputGrads { color: &v_color, alpha: Some(&v_alpha), features: Some(&v_feat) };
+                let out = CpuRasterizer.backward(&g, &cam, &s, Some((&feats, ch)), &saved, &grads);
+                let mut all: Vec<f32> = img.color.clone();
+                all.extend(&img.alpha);
+                all.extend(&img.depth);
+                all.extend(img.features.as_ref().unwrap());
+                let p = &out.params;
+                all.extend(p.means.iter().flatten().chain(p.log_scales.iter().flatten()).chain(p.rotations.iter().flatten()));
+                all.extend(p.opacity_logits.iter().chain(&p.sh).chain(&out.mean2d_norm).chain(out.features.as_ref().unwrap()));
+                (all.into_iter().map(f32::to_bits).collect::<Vec<_>>(), saved.last)
+            })
+        };
+        let one = run(1);
+        assert!(one.1.iter().any(|&l| l > 0), "the scene should cover pixels");
+        assert_eq!(run(2), one, "2 threads");
+        assert_eq!(run(3), one, "3 threads");
     }
 }
