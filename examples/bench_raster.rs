@@ -1,26 +1,40 @@
 //! Raster benchmark: forward and forward+backward milliseconds per view for random
-//! scene-like Gaussians, and the blend evaluations per second that means.
+//! scene-like Gaussians, the blends per second that means, a per-stage split and the
+//! fraction of the two-core floating-point peak reached.
 //!
-//!   cargo run --release --example bench_raster -- [--quick] [--reps N] [--threads N]
+//!   cargo run --release --example bench_raster -- [--quick] [--reps N] [--threads N] [--ghz F]
 //!
 //! "walked" counts, per pixel, the tile-list entries visited up to its last contributor
 //! (the work a GPU rasteriser does); "evaluated" counts the (pixel, Gaussian) pairs inside
-//! the Gaussian's alpha >= 1/255 box, which is what the CPU loop actually computes.
+//! the Gaussian's alpha >= 1/255 box until the pixel saturates, which is what the CPU loop
+//! computes a falloff for; "blended" the evaluated pairs that contributed to the pixel.
+//! Every time is the minimum over the repetitions (the machine may be shared).
 
 use std::time::Instant;
 
 use iceg_nodes::raster::composite::eval_alpha;
 use iceg_nodes::raster::consts::TRANSMITTANCE_MIN;
+use iceg_nodes::raster::cpu::{BackwardTimes, ForwardTimes};
 use iceg_nodes::raster::scene::{SceneSpec, camera, random_gaussians};
 use iceg_nodes::raster::{CpuRasterizer, CpuSaved, OutputGrads, Rasterizer, RenderSettings};
 
-const OVERDRAW: f64 = 20.0;
+/// Floating-point adds, subtractions and multiplications (min, max, compares, selects and
+/// bit tricks not counted) of `composite.rs`, counted by hand from the code:
+/// the falloff of one (pixel, Gaussian) pair: power = -(0.5 (a dx^2 + c dy^2)) - b dx dy is
+/// 1 (dx) + 9, exp_fast 20 (2 range reduction, 1 round, 4 remainder, 12 polynomial,
+/// 1 scale), times opacity 1.
+const FLOPS_FALLOFF: f64 = 30.0;
+/// A blend: next = t (1 - alpha) 2, w = alpha t 1, colour 3 x 2, depth 2.
+const FLOPS_BLEND: f64 = 11.0;
+/// The backward of a blend (besides its falloff): 1 - alpha, t / (1 - alpha), w, per colour
+/// channel 11 (w vc, behind = C + T bg, vc (c t - behind / (1 - alpha)), C += w c), dx 1,
+/// then g_exp 1, opacity 2, v_power 1, mean 2 x 5, conic 4 + 3 + 4.
+const FLOPS_BLEND_BACKWARD: f64 = 3.0 + 33.0 + 1.0 + 1.0 + 2.0 + 1.0 + 10.0 + 11.0;
 
-/// (pixel, Gaussian) evaluations the forward performs: the same walk as
-/// `composite::forward_tile`, counting the pairs inside each Gaussian's pixel box.
-fn evaluated(saved: &CpuSaved<f32>, width: u32, height: u32) -> u64 {
+/// Pairs walked, evaluated and blended by the forward (the walk of `composite::forward_tile`).
+fn work(saved: &CpuSaved<f32>, width: u32, height: u32) -> (u64, u64, u64) {
     let bins = &saved.bins;
-    let mut total = 0u64;
+    let (mut evaluated, mut blended) = (0u64, 0u64);
     for ty in 0..bins.tiles_y {
         for tx in 0..bins.tiles_x {
             let list = bins.tile((ty * bins.tiles_x + tx) as usize);
@@ -33,12 +47,13 @@ fn evaluated(saved: &CpuSaved<f32>, width: u32, height: u32) -> u64 {
                         if !((b[0]..=b[1]).contains(&(x as i32)) && (b[2]..=b[3]).contains(&(y as i32))) {
                             continue;
                         }
-                        total += 1;
+                        evaluated += 1;
                         if let Some((alpha, ..)) = eval_alpha(s, x as f32 + 0.5, y as f32 + 0.5) {
                             let next = t * (1.0 - alpha);
                             if next < TRANSMITTANCE_MIN as f32 {
                                 break;
                             }
+                            blended += 1;
                             t = next;
                         }
                     }
@@ -46,74 +61,125 @@ fn evaluated(saved: &CpuSaved<f32>, width: u32, height: u32) -> u64 {
             }
         }
     }
-    total
+    (saved.last.iter().map(|&l| l as u64).sum(), evaluated, blended)
 }
 
-/// Process CPU time (all threads) in ms, from /proc/self/stat (10 ms ticks): on a shared
-/// machine this is the honest figure, wall time includes waiting for a core.
+/// CPU time of this process (all threads) in ms: the sum of the threads' run times from
+/// /proc/self/task/*/schedstat (ns). On a shared machine this is the honest figure; wall
+/// time includes waiting for a core.
 fn cpu_ms() -> f64 {
-    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-    let after = stat.rsplit_once(')').map_or("", |(_, r)| r);
-    let f: Vec<f64> = after.split_whitespace().map(|v| v.parse().unwrap_or(0.0)).collect();
-    if f.len() < 13 { f64::NAN } else { (f[11] + f[12]) * 10.0 }
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else { return f64::NAN };
+    tasks
+        .filter_map(|t| std::fs::read_to_string(t.ok()?.path().join("schedstat")).ok())
+        .filter_map(|s| s.split_whitespace().next()?.parse::<f64>().ok())
+        .sum::<f64>()
+        / 1e6
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+fn min(v: impl IntoIterator<Item = f64>) -> f64 {
+    v.into_iter().fold(f64::INFINITY, f64::min)
+}
+
+struct Row {
+    label: String,
+    size: u32,
+    count: usize,
+    overdraw: f64,
 }
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let value = |flag: &str| {
-        args.iter().position(|a| a == flag).and_then(|i| args.get(i + 1)).map(|s| s.parse::<usize>().expect("a number"))
-    };
+    let value = |flag: &str| args.iter().position(|a| a == flag).and_then(|i| args.get(i + 1));
     let quick = args.iter().any(|a| a == "--quick");
-    let reps = value("--reps").unwrap_or(if quick { 1 } else { 3 });
+    let reps: usize = value("--reps").map_or(if quick { 1 } else { 3 }, |s| s.parse().expect("--reps N"));
     if let Some(t) = value("--threads") {
-        rayon::ThreadPoolBuilder::new().num_threads(t).build_global().unwrap();
+        rayon::ThreadPoolBuilder::new().num_threads(t.parse().expect("--threads N")).build_global().unwrap();
     }
-    let sizes: &[u32] = if quick { &[256] } else { &[256, 800] };
-    let counts: &[usize] = if quick { &[10_000, 100_000] } else { &[10_000, 100_000, 1_000_000] };
-    println!("threads {}, overdraw {OVERDRAW}, SH degree 3, median of {reps}", rayon::current_num_threads());
-    println!(
-        "| image | Gaussians | fwd wall ms | fwd+bwd wall ms | fwd CPU ms | fwd+bwd CPU ms | pairs | walked M | evaluated M | fwd Meval/CPU-s (walked) | (evaluated) |"
-    );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
-    let settings = RenderSettings { background: [0.0; 3], active_sh_degree: None };
-    for &size in sizes {
-        let cam = camera(size, size, size as f64 * 0.9);
-        for &n in counts {
-            let g = random_gaussians(&cam, &SceneSpec::covering(&cam, n, OVERDRAW, 3), 1).map(|v| v as f32);
-            let v_color: Vec<f32> = (0..(size * size * 3) as usize).map(|i| ((i % 7) as f32 - 3.0) * 1e-3).collect();
-            let (mut fwd, mut both, mut fwd_cpu, mut both_cpu) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-            let mut stats = None;
-            for _ in 0..reps {
-                let (t0, c0) = (Instant::now(), cpu_ms());
-                let (img, saved) = CpuRasterizer.forward(&g, &cam, &settings, None);
-                let (t1, c1) = (Instant::now(), cpu_ms());
-                let grads = OutputGrads { color: &v_color, alpha: None, features: None };
-                let out = CpuRasterizer.backward(&g, &cam, &settings, None, &saved, &grads);
-                let (t2, c2) = (Instant::now(), cpu_ms());
-                fwd_cpu.push(c1 - c0);
-                both_cpu.push(c2 - c0);
-                std::hint::black_box((&img.color, &out.params.means));
-                fwd.push((t1 - t0).as_secs_f64() * 1e3);
-                both.push((t2 - t0).as_secs_f64() * 1e3);
-                stats.get_or_insert_with(|| {
-                    let walked: u64 = saved.last.iter().map(|&l| l as u64).sum();
-                    (saved.pair_count(), walked, evaluated(&saved, size, size))
-                });
-            }
-            let (pairs, walked, eval) = stats.unwrap();
-            let (f, b, fc, bc) = (median(fwd), median(both), median(fwd_cpu), median(both_cpu));
-            println!(
-                "| {size}x{size} | {n} | {f:.1} | {b:.1} | {fc:.0} | {bc:.0} | {pairs} | {:.1} | {:.1} | {:.0} | {:.0} |",
-                walked as f64 / 1e6,
-                eval as f64 / 1e6,
-                walked as f64 / fc / 1e3,
-                eval as f64 / fc / 1e3
-            );
+    // Nominal clock of this machine's cores (/proc/cpuinfo), for the peak.
+    let ghz: f64 = value("--ghz").map_or(2.6, |s| s.parse().expect("--ghz F"));
+    let threads = rayon::current_num_threads();
+    // Baseline x86-64 build: SSE, 4 f32 lanes, one add and one multiply issued per cycle (no FMA).
+    let peak_gflops = threads as f64 * ghz * 4.0 * 2.0;
+    let mut rows = Vec::new();
+    for &size in if quick { &[256][..] } else { &[256, 800][..] } {
+        for &count in if quick { &[10_000, 100_000][..] } else { &[10_000, 100_000, 1_000_000][..] } {
+            rows.push(Row { label: String::new(), size, count, overdraw: 20.0 });
         }
+    }
+    if !quick {
+        rows.push(Row { label: " dense".into(), size: 800, count: 200_000, overdraw: 100.0 });
+    }
+    println!(
+        "threads {threads}, SH degree 3, minimum of {reps}; peak {peak_gflops:.1} GFLOP/s ({threads} cores x {ghz} GHz x 4 lanes x 2)"
+    );
+    let mut stage_lines = Vec::new();
+    println!(
+        "| image | Gaussians | overdraw | fwd ms | fwd+bwd ms | fwd CPU ms | fwd+bwd CPU ms | pairs | walked M | evaluated M | blended M | evaluated M/s | walked M/s | evaluated M/CPU-s | fwd % of peak | fwd+bwd % of peak |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let settings = RenderSettings { background: [0.0; 3], active_sh_degree: None };
+    for row in &rows {
+        let (size, n) = (row.size, row.count);
+        let cam = camera(size, size, size as f64 * 0.9);
+        let g = random_gaussians(&cam, &SceneSpec::covering(&cam, n, row.overdraw, 3), 1).map(|v| v as f32);
+        let v_color: Vec<f32> = (0..(size * size * 3) as usize).map(|i| ((i % 7) as f32 - 3.0) * 1e-3).collect();
+        let (mut fwd, mut both, mut fwd_cpu, mut both_cpu) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut ftimes, mut btimes): (Vec<ForwardTimes>, Vec<BackwardTimes>) = (Vec::new(), Vec::new());
+        let mut stats = None;
+        for _ in 0..reps {
+            let (t0, c0) = (Instant::now(), cpu_ms());
+            let (img, saved) = CpuRasterizer.forward(&g, &cam, &settings, None);
+            let (t1, c1) = (Instant::now(), cpu_ms());
+            let grads = OutputGrads { color: &v_color, alpha: None, features: None };
+            let (out, bt) = CpuRasterizer.backward_timed(&g, &cam, &settings, None, &saved, &grads);
+            let (t2, c2) = (Instant::now(), cpu_ms());
+            std::hint::black_box((&img.color, &out.params.means));
+            fwd_cpu.push(c1 - c0);
+            both_cpu.push(c2 - c0);
+            fwd.push((t1 - t0).as_secs_f64() * 1e3);
+            both.push((t2 - t0).as_secs_f64() * 1e3);
+            ftimes.push(saved.times);
+            btimes.push(bt);
+            stats.get_or_insert_with(|| (saved.pair_count(), work(&saved, size, size)));
+        }
+        let (pairs, (walked, eval, blended)) = stats.unwrap();
+        let (f, b, fc, bc) = (min(fwd), min(both), min(fwd_cpu), min(both_cpu));
+        let fwd_flops = eval as f64 * FLOPS_FALLOFF + blended as f64 * FLOPS_BLEND;
+        let bwd_flops = eval as f64 * FLOPS_FALLOFF + blended as f64 * FLOPS_BLEND_BACKWARD;
+        // Per core: CPU time, against the peak of one core (robust to waiting for a core).
+        let core_peak = peak_gflops / threads as f64 * 1e9;
+        println!(
+            "| {size}x{size}{} | {n} | {} | {f:.1} | {b:.1} | {fc:.0} | {bc:.0} | {pairs} | {:.1} | {:.1} | {:.1} | {:.0} | {:.0} | {:.0} | {:.1} | {:.1} |",
+            row.label,
+            row.overdraw,
+            walked as f64 / 1e6,
+            eval as f64 / 1e6,
+            blended as f64 / 1e6,
+            eval as f64 / f / 1e3,
+            walked as f64 / f / 1e3,
+            eval as f64 / fc / 1e3,
+            100.0 * fwd_flops / (fc / 1e3) / core_peak,
+            100.0 * (fwd_flops + bwd_flops) / (bc / 1e3) / core_peak,
+        );
+        let ms = |v: f64| v * 1e3;
+        stage_lines.push(format!(
+            "| {size}x{size}{} | {n} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2} |",
+            row.label,
+            ms(min(ftimes.iter().map(|t| t.project))),
+            ms(min(ftimes.iter().map(|t| t.sort))),
+            ms(min(ftimes.iter().map(|t| t.composite))),
+            ms(min(btimes.iter().map(|t| t.tiles))),
+            ms(min(btimes.iter().map(|t| t.reduce))),
+            ms(min(btimes.iter().map(|t| t.project))),
+            b / f,
+        ));
+    }
+    println!("\nPer stage, wall ms (minimum of {reps} each):\n");
+    println!(
+        "| image | Gaussians | project | bin/sort | composite | backward per tile | reduction | backward projection | fwd+bwd / fwd |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for l in stage_lines {
+        println!("{l}");
     }
 }

@@ -69,14 +69,13 @@ pub fn bin<T: Real>(splats: &[Splat2d<T>], orig_ids: &[u32], width: u32, height:
     let tiles_x = width.div_ceil(TILE_SIZE);
     let tiles_y = height.div_ceil(TILE_SIZE);
     let n_tiles = (tiles_x * tiles_y) as usize;
-    // Low 32 bits: the tie-break; above them the depth.
-    let keys: Vec<u128> = splats
-        .par_iter()
-        .zip(orig_ids.par_iter())
-        .map(|(s, &id)| (depth_key(s.depth.to_f64().unwrap_or(f64::NAN)) as u128) << 32 | id as u128)
-        .collect();
-    let order = radix_sort_indices(&keys);
-    let rects: Vec<[u32; 4]> = order.par_iter().map(|&i| tile_rect(&splats[i as usize], tiles_x, tiles_y)).collect();
+    // Rects in splat order (sequential reads), carried through the sort as payload so that
+    // nothing is fetched from the splat array in depth order (random, cache and TLB misses).
+    let items: Vec<(u32, [u32; 4])> =
+        splats.par_iter().enumerate().map(|(i, s)| (i as u32, tile_rect(s, tiles_x, tiles_y))).collect();
+    let depths: Vec<u64> = splats.par_iter().map(|s| depth_key(s.depth.to_f64().unwrap_or(f64::NAN))).collect();
+    let (order, rects): (Vec<u32>, Vec<[u32; 4]>) =
+        front_to_back(&depths, &items, |&(i, _)| orig_ids[i as usize]).into_par_iter().unzip();
     let placed = bucket_sort(&rects, &order, tiles_x, n_tiles, true);
     let mut rank_of = vec![0u32; splats.len()];
     for (r, &i) in order.iter().enumerate() {
@@ -91,6 +90,32 @@ pub fn bin<T: Real>(splats: &[Splat2d<T>], orig_ids: &[u32], width: u32, height:
         rank_offsets: placed.item_offsets,
         pair_pos: placed.positions,
     }
+}
+
+/// `items` ordered by (depth key, tie): a radix sort on the depths (stable, so equal depths
+/// keep slice order), then each run of equal depths is sorted by its ties (runs are rare
+/// and short, and this keeps the scene-index tie-break without sorting on it).
+pub fn front_to_back<V: Copy + Send + Sync>(depths: &[u64], items: &[V], tie: impl Fn(&V) -> u32) -> Vec<V> {
+    assert_eq!(depths.len(), items.len(), "one depth per item");
+    let varying = depths.first().map_or(0, |&k0| depths.par_iter().map(|&k| k ^ k0).reduce(|| 0, |a, b| a | b));
+    let low = varying.trailing_zeros().min(63);
+    // Depth keys whose varying bits fit 32 sort as u32 (f32 depths in any sane range do).
+    let span = if varying == 0 { 0 } else { 64 - varying.leading_zeros() - low };
+    if span <= 32 {
+        let keyed = depths.par_iter().zip(items).map(|(&d, &v)| ((d >> low) as u32, v)).collect();
+        break_ties(radix_sort(keyed), tie)
+    } else {
+        break_ties(radix_sort(depths.par_iter().copied().zip(items.par_iter().copied()).collect()), tie)
+    }
+}
+
+fn break_ties<K: RadixKey, V>(mut sorted: Vec<(K, V)>, tie: impl Fn(&V) -> u32) -> Vec<V> {
+    for run in sorted.chunk_by_mut(|a, b| a.0 == b.0) {
+        if run.len() > 1 {
+            run.sort_by_key(|(_, v)| tie(v));
+        }
+    }
+    sorted.into_iter().map(|(_, v)| v).collect()
 }
 
 /// Visible Gaussians in the order of the tile holding their centre (then by index): tile
@@ -110,18 +135,32 @@ pub fn spatial_order<T: Real>(projected: &[Option<Splat2d<T>>], width: u32, heig
     bucket_sort(&rects, &scene, tiles_x, (tiles_x * tiles_y) as usize, false).values
 }
 
-/// Indices 0..keys.len() in ascending key order, ties by index: LSD radix sort with
-/// 11-bit digits, skipping the digits on which all keys agree.
-pub fn radix_sort_indices(keys: &[u128]) -> Vec<u32> {
+/// A radix-sortable unsigned key.
+pub trait RadixKey: Copy + Eq + Send + Sync {
+    fn bits(self) -> u64;
+}
+impl RadixKey for u32 {
+    fn bits(self) -> u64 {
+        self as u64
+    }
+}
+impl RadixKey for u64 {
+    fn bits(self) -> u64 {
+        self
+    }
+}
+
+/// Stable LSD radix sort on the key, 11-bit digits, skipping digits on which all keys agree.
+pub fn radix_sort<K: RadixKey, V: Copy + Send + Sync>(mut items: Vec<(K, V)>) -> Vec<(K, V)> {
     const BITS: u32 = 11;
     const RADIX: usize = 1 << BITS;
-    assert!(keys.len() <= u32::MAX as usize, "radix sort of more than 2^32 items");
-    let varying = keys.first().map_or(0, |&k0| keys.par_iter().map(|&k| k ^ k0).reduce(|| 0, |a, b| a | b));
-    let shifts: Vec<u32> = (0..128).step_by(BITS as usize).filter(|&s| (varying >> s) & (RADIX as u128 - 1) != 0).collect();
-    let mut items: Vec<(u128, u32)> = keys.iter().enumerate().map(|(i, &k)| (k, i as u32)).collect();
-    let mut spare = vec![(0u128, 0u32); items.len()];
+    let Some(&(k0, _)) = items.first() else { return items };
+    let varying = items.par_iter().map(|&(k, _)| k.bits() ^ k0.bits()).reduce(|| 0, |a, b| a | b);
+    let shifts: Vec<u32> =
+        (0..64).step_by(BITS as usize).filter(|&s| (varying >> s) & (RADIX as u64 - 1) != 0).collect();
+    let mut spare = items.clone();
     for shift in shifts {
-        let digit = |k: u128| ((k >> shift) as usize) & (RADIX - 1);
+        let digit = |k: K| ((k.bits() >> shift) as usize) & (RADIX - 1);
         let mut start = vec![0usize; RADIX];
         for &(k, _) in &items {
             start[digit(k)] += 1;
@@ -137,7 +176,7 @@ pub fn radix_sort_indices(keys: &[u128]) -> Vec<u32> {
         }
         std::mem::swap(&mut items, &mut spare);
     }
-    items.into_iter().map(|(_, i)| i).collect()
+    items
 }
 
 /// Result of [`bucket_sort`].
@@ -156,7 +195,8 @@ struct Bucketed {
 /// gathered per bucket in chunk order, which keeps item order within every bucket.
 fn bucket_sort(rects: &[[u32; 4]], values: &[u32], tiles_x: u32, n_buckets: usize, want_positions: bool) -> Bucketed {
     let area = |r: &[u32; 4]| (r[1] - r[0]) as usize * (r[3] - r[2]) as usize;
-    let buckets = |r: [u32; 4]| (r[2]..r[3]).flat_map(move |ty| (r[0]..r[1]).map(move |tx| (ty * tiles_x + tx) as usize));
+    let buckets =
+        |r: [u32; 4]| (r[2]..r[3]).flat_map(move |ty| (r[0]..r[1]).map(move |tx| (ty * tiles_x + tx) as usize));
     // More chunks than threads so uneven chunks balance; few enough that per-chunk counts stay small.
     let chunk = rects.len().div_ceil(64).max(2048);
     struct Piece {
@@ -278,7 +318,9 @@ mod tests {
         for list in &mut lists {
             list.sort_unstable_by(|&a, &b| {
                 let (da, db) = (splats[a as usize].depth, splats[b as usize].depth);
-                da.partial_cmp(&db).unwrap_or(std::cmp::Ordering::Equal).then(orig_ids[a as usize].cmp(&orig_ids[b as usize]))
+                da.partial_cmp(&db)
+                    .unwrap_or(std::cmp::Ordering::Equal)
+                    .then(orig_ids[a as usize].cmp(&orig_ids[b as usize]))
             });
         }
         let mut offsets = vec![0];
@@ -350,7 +392,8 @@ mod tests {
     fn spatial_order_groups_by_centre_tile_then_scene_index() {
         let (w, h) = (120, 70);
         let (s, _) = splats(4000, w, h, 5);
-        let projected: Vec<Option<Splat2d<f32>>> = s.iter().enumerate().map(|(i, s)| (i % 7 != 3).then_some(*s)).collect();
+        let projected: Vec<Option<Splat2d<f32>>> =
+            s.iter().enumerate().map(|(i, s)| (i % 7 != 3).then_some(*s)).collect();
         let tile = |s: &Splat2d<f32>| {
             let tx = (s.mean[0] as f64 / 16.0).floor().clamp(0.0, (w.div_ceil(16) - 1) as f64) as u32;
             let ty = (s.mean[1] as f64 / 16.0).floor().clamp(0.0, (h.div_ceil(16) - 1) as f64) as u32;
@@ -364,16 +407,39 @@ mod tests {
     }
 
     #[test]
-    fn radix_sort_matches_a_stable_comparison_sort() {
+    fn front_to_back_matches_a_stable_comparison_sort_with_or_without_distinct_ties() {
         let mut rng = Pcg64::seed_from_u64(11);
-        let depths = [-3.5f64, -0.0, 0.0, 1e-30, 0.01, 2.0, 2.0000001, 5.9, f64::INFINITY];
-        let keys: Vec<u128> = (0..50_000)
-            .map(|_| (depth_key(depths[rng.random_range(0..depths.len())]) as u128) << 32 | rng.random_range(0..300u128))
-            .collect();
-        let mut want: Vec<u32> = (0..keys.len() as u32).collect();
-        want.sort_by_key(|&i| keys[i as usize]);
-        assert_eq!(radix_sort_indices(&keys), want);
-        assert!(depth_key(-0.0) == depth_key(0.0) && depth_key(-3.5) < depth_key(-0.0) && depth_key(2.0) < depth_key(2.0000001));
-        assert!(radix_sort_indices(&[]).is_empty());
+        let depths = [-3.5f64, -0.0, 0.0, 1e-30, 0.01, 2.0, 2.0000001, 5.9, 1e300, f64::INFINITY];
+        for (n, few_depths, tie_range) in [(50_000, true, 300), (20_000, false, 1 << 30), (0, true, 1), (1, true, 1)] {
+            let keys: Vec<u64> = (0..n)
+                .map(|_| {
+                    let d = if few_depths {
+                        depths[rng.random_range(0..depths.len())]
+                    } else {
+                        rng.random_range(0.01..7.0f32) as f64
+                    };
+                    depth_key(d)
+                })
+                .collect();
+            let distinct: Vec<u32> = {
+                let mut v: Vec<u32> = (0..n as u32).collect();
+                for i in (1..v.len()).rev() {
+                    v.swap(i, rng.random_range(0..=i));
+                }
+                v
+            };
+            let repeated: Vec<u32> = (0..n).map(|_| rng.random_range(0..tie_range)).collect();
+            let items: Vec<u32> = (0..n as u32).collect();
+            for ties in [&distinct, &repeated] {
+                let mut want = items.clone();
+                want.sort_by_key(|&i| (keys[i as usize], ties[i as usize]));
+                assert_eq!(front_to_back(&keys, &items, |&i| ties[i as usize]), want, "n {n}");
+            }
+        }
+        assert!(
+            depth_key(-0.0) == depth_key(0.0)
+                && depth_key(-3.5) < depth_key(-0.0)
+                && depth_key(2.0) < depth_key(2.0000001)
+        );
     }
 }

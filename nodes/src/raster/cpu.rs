@@ -206,7 +206,14 @@ impl<T: Real> BackwardScratch<T> {
 
     /// Loads tile `r`'s saved state and upstream gradients into tile-local layout; pixels
     /// outside a clipped tile get transmittance 1, nothing walked and zero gradients.
-    fn load(&mut self, r: TileRect, width: usize, saved: &CpuSaved<T>, grads: &OutputGrads<T>, v_features: Option<&[T]>) {
+    fn load(
+        &mut self,
+        r: TileRect,
+        width: usize,
+        saved: &CpuSaved<T>,
+        grads: &OutputGrads<T>,
+        v_features: Option<&[T]>,
+    ) {
         let ts = TILE_SIZE as usize;
         let ch = self.v_features.len() / TILE_PIXELS;
         if r.w < TILE_SIZE || r.h < TILE_SIZE {
@@ -247,32 +254,29 @@ fn add_record<T: Real>(d: &mut Grad2d<T>, features: &mut [T], rec: &[T]) {
     }
 }
 
-/// Per scene Gaussian, the sum of its per-(tile, Gaussian) records (stride
-/// PAIR_GRAD_FIXED + channels, laid out like `bins.ids`) in ascending tile order: the same
-/// additions in the same order as one sequential pass over the pairs, so the same bits.
+/// Per splat (the order of `saved.splats`), the sum of its per-(tile, Gaussian) records
+/// (stride PAIR_GRAD_FIXED + channels, laid out like `bins.ids`) in ascending tile order: the
+/// same additions in the same order as one sequential pass over the pairs, so the same bits.
+/// Splat order keeps the reads local: neighbouring splats share tiles.
 fn reduce_pairs<T: Real>(
     bins: &TileBins,
-    splat_of_scene: &[u32],
+    n_splats: usize,
     pair_grads: &[T],
     channels: usize,
 ) -> (Vec<Grad2d<T>>, Vec<T>) {
-    let n = splat_of_scene.len();
     let stride = PAIR_GRAD_FIXED + channels;
-    let mut g2 = vec![Grad2d::<T>::default(); n];
-    let mut feature_grads = vec![T::zero(); n * channels];
-    let sum = |s: usize, d: &mut Grad2d<T>, f: &mut [T]| {
-        let i = splat_of_scene[s];
-        if i != u32::MAX {
-            for &pos in bins.pairs_of(i as usize) {
-                let at = pos as usize * stride;
-                add_record(d, f, &pair_grads[at..at + stride]);
-            }
+    let mut g2 = vec![Grad2d::<T>::default(); n_splats];
+    let mut feature_grads = vec![T::zero(); n_splats * channels];
+    let sum = |i: usize, d: &mut Grad2d<T>, f: &mut [T]| {
+        for &pos in bins.pairs_of(i) {
+            let at = pos as usize * stride;
+            add_record(d, f, &pair_grads[at..at + stride]);
         }
     };
     if channels == 0 {
-        g2.par_iter_mut().enumerate().for_each(|(s, d)| sum(s, d, &mut []));
+        g2.par_iter_mut().enumerate().for_each(|(i, d)| sum(i, d, &mut []));
     } else {
-        g2.par_iter_mut().zip(feature_grads.par_chunks_mut(channels)).enumerate().for_each(|(s, (d, f))| sum(s, d, f));
+        g2.par_iter_mut().zip(feature_grads.par_chunks_mut(channels)).enumerate().for_each(|(i, (d, f))| sum(i, d, f));
     }
     (g2, feature_grads)
 }
@@ -330,8 +334,20 @@ impl CpuRasterizer {
             );
         let t_tiles = Instant::now();
 
-        let (g2, feat_grads) = reduce_pairs(bins, &saved.splat_of_scene, &pair_grads, ch);
+        let (g2_splat, feat_splat) = reduce_pairs(bins, saved.splats.len(), &pair_grads, ch);
         drop(pair_grads);
+        // Back to scene order (zero for culled Gaussians).
+        let zero = Grad2d::<T>::default();
+        let g2: Vec<Grad2d<T>> =
+            saved.splat_of_scene.par_iter().map(|&i| if i == u32::MAX { zero } else { g2_splat[i as usize] }).collect();
+        let mut feat_grads = vec![T::zero(); gaussians.len() * ch];
+        if ch > 0 {
+            feat_grads.par_chunks_mut(ch).zip(saved.splat_of_scene.par_iter()).for_each(|(dst, &i)| {
+                if i != u32::MAX {
+                    dst.copy_from_slice(&feat_splat[i as usize * ch..(i as usize + 1) * ch]);
+                }
+            });
+        }
         let t_reduce = Instant::now();
 
         let n = gaussians.len();
@@ -401,7 +417,8 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         let t_project = Instant::now();
         let visible: Vec<bool> = projected.par_iter().map(Option::is_some).collect();
         let scene_ids = spatial_order(&projected, camera.width, camera.height);
-        let splats: Vec<Splat2d<T>> = scene_ids.par_iter().map(|&i| projected[i as usize].unwrap_or_default()).collect();
+        let splats: Vec<Splat2d<T>> =
+            scene_ids.par_iter().map(|&i| projected[i as usize].unwrap_or_default()).collect();
         drop(projected);
         let mut splat_of_scene = vec![u32::MAX; gaussians.len()];
         for (i, &s) in scene_ids.iter().enumerate() {
@@ -479,13 +496,18 @@ mod tests {
     use crate::raster::scene::{SceneSpec, camera, random_gaussians};
 
     /// The reduction this module replaced: one sequential pass over all pairs in tile order.
-    fn reduce_sequentially(saved: &CpuSaved<f32>, n: usize, pair_grads: &[f32], ch: usize) -> (Vec<Grad2d<f32>>, Vec<f32>) {
+    fn reduce_sequentially(saved: &CpuSaved<f32>, pair_grads: &[f32], ch: usize) -> (Vec<Grad2d<f32>>, Vec<f32>) {
+        let n = saved.splats.len();
         let stride = PAIR_GRAD_FIXED + ch;
         let mut g2 = vec![Grad2d::<f32>::default(); n];
         let mut feats = vec![0.0f32; n * ch];
         for (pair, &id) in saved.bins.ids.iter().enumerate() {
-            let id = saved.scene_ids[id as usize] as usize;
-            add_record(&mut g2[id], &mut feats[id * ch..(id + 1) * ch], &pair_grads[pair * stride..(pair + 1) * stride]);
+            let id = id as usize;
+            add_record(
+                &mut g2[id],
+                &mut feats[id * ch..(id + 1) * ch],
+                &pair_grads[pair * stride..(pair + 1) * stride],
+            );
         }
         (g2, feats)
     }
@@ -509,15 +531,17 @@ mod tests {
         let ch = 2;
         let mut rng = Pcg64::seed_from_u64(5);
         // Values of mixed magnitude so that a different summation order would show.
-        let pair_grads: Vec<f32> =
-            (0..saved.pair_count() * (PAIR_GRAD_FIXED + ch)).map(|_| rng.random_range(-1.0f32..1.0) * 10f32.powi(rng.random_range(-6..4))).collect();
+        let pair_grads: Vec<f32> = (0..saved.pair_count() * (PAIR_GRAD_FIXED + ch))
+            .map(|_| rng.random_range(-1.0f32..1.0) * 10f32.powi(rng.random_range(-6..4)))
+            .collect();
         assert!(saved.pair_count() > 2 * saved.splats.len(), "Gaussians should span several tiles");
-        let (want, want_f) = reduce_sequentially(&saved, g.len(), &pair_grads, ch);
+        let (want, want_f) = reduce_sequentially(&saved, &pair_grads, ch);
         for threads in [1, 2, 3] {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            let (got, got_f) = pool.install(|| reduce_pairs(&saved.bins, &saved.splat_of_scene, &pair_grads, ch));
+            let (got, got_f) = pool.install(|| reduce_pairs(&saved.bins, saved.splats.len(), &pair_grads, ch));
             assert_eq!(bits(&got), bits(&want), "{threads} threads");
-            assert_eq!(got_f.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), want_f.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+            let fbits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(fbits(&got_f), fbits(&want_f), "{threads} threads");
         }
     }
 
@@ -542,8 +566,12 @@ mod tests {
                 all.extend(&img.depth);
                 all.extend(img.features.as_ref().unwrap());
                 let p = &out.params;
-                all.extend(p.means.iter().flatten().chain(p.log_scales.iter().flatten()).chain(p.rotations.iter().flatten()));
-                all.extend(p.opacity_logits.iter().chain(&p.sh).chain(&out.mean2d_norm).chain(out.features.as_ref().unwrap()));
+                all.extend(
+                    p.means.iter().flatten().chain(p.log_scales.iter().flatten()).chain(p.rotations.iter().flatten()),
+                );
+                all.extend(
+                    p.opacity_logits.iter().chain(&p.sh).chain(&out.mean2d_norm).chain(out.features.as_ref().unwrap()),
+                );
                 (all.into_iter().map(f32::to_bits).collect::<Vec<_>>(), saved.last)
             })
         };
