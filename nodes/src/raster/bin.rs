@@ -256,8 +256,8 @@ fn bucket_sort(rects: &[[u32; 4]], values: &[u32], tiles_x: u32, n_buckets: usiz
             item_offsets.push(item_offsets.last().unwrap() + area(r));
         }
         // Each chunk's first global position per bucket: the bucket start plus earlier chunks.
-        for b in 0..n_buckets {
-            let mut at = offsets[b] as u32;
+        for (b, &start) in offsets[..n_buckets].iter().enumerate() {
+            let mut at = start as u32;
             for p in pieces.iter_mut() {
                 (p.count[b], at) = (at, at + p.count[b]);
             }
@@ -371,8 +371,8 @@ mod tests {
         let (s, ids) = splats(5000, w, h, 9);
         let b = bin(&s, &ids, w, h);
         let mut seen = vec![false; b.ids.len()];
-        for i in 0..s.len() {
-            let r = tile_rect(&s[i], b.tiles_x, b.tiles_y);
+        for (i, splat) in s.iter().enumerate() {
+            let r = tile_rect(splat, b.tiles_x, b.tiles_y);
             let pos = b.pairs_of(i);
             assert_eq!(pos.len(), ((r[1] - r[0]) * (r[3] - r[2])) as usize);
             let tile_of = |p: usize| b.offsets.partition_point(|&o| o <= p) - 1;

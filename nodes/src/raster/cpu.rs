@@ -455,7 +455,6 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
                 unsafe { sinks.store(r, sc, bg) };
             },
         );
-        drop(sinks);
         let t_composite = Instant::now();
         let times = ForwardTimes {
             project: (t_project - t_start).as_secs_f64(),
