@@ -138,6 +138,20 @@ pub struct LabelMap {
 }
 
 impl LabelMap {
+    /// An error naming the map unless it is the size of `image`.
+    pub fn ensure_size_of(&self, image: &Image) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            (self.width, self.height) == (image.width, image.height),
+            "part map '{}' is {}x{} but its image is {}x{}",
+            self.name,
+            self.width,
+            self.height,
+            image.width,
+            image.height
+        );
+        Ok(())
+    }
+
     pub fn new(name: impl Into<String>, width: u32, height: u32, count: u32) -> Self {
         LabelMap { name: name.into(), width, height, count, data: vec![NO_LABEL; width as usize * height as usize] }
     }

@@ -95,15 +95,7 @@ pub fn recolor(
     opts: &RecolorOptions,
 ) -> Result<(Image, Image)> {
     ensure!(image.channels >= 3, "recolour needs an RGB or RGBA image, got {} channels", image.channels);
-    ensure!(
-        (labels.width, labels.height) == (image.width, image.height),
-        "part map '{}' is {}x{} but its image is {}x{}",
-        labels.name,
-        labels.width,
-        labels.height,
-        image.width,
-        image.height
-    );
+    labels.ensure_size_of(image)?;
     let (w, h) = (image.width as usize, image.height as usize);
     let colors: Vec<Option<PartColor>> = (0..labels.count).map(&color_of).collect();
     // Field per pixel: weight, s cos(hue), s sin(hue), s (all times the weight).

@@ -87,15 +87,7 @@ pub fn paste(
     opts: &PasteOptions,
 ) -> Result<(Image, Image)> {
     ensure!(image.channels >= 3, "pasting a texture needs an RGB or RGBA view, got {} channels", image.channels);
-    ensure!(
-        (labels.width, labels.height) == (image.width, image.height),
-        "part map '{}' is {}x{} but its image is {}x{}",
-        labels.name,
-        labels.width,
-        labels.height,
-        image.width,
-        image.height
-    );
+    labels.ensure_size_of(image)?;
     let (w, h) = (image.width as usize, image.height as usize);
     let ch = image.channels as usize;
     let boxes = part_boxes(labels);
