@@ -541,17 +541,20 @@ mod tests {
             assignment: &s.assignment,
             net: Arc::new(random_bank(0)),
         };
-        let r = finetune_textured(
-            &s.splat,
-            &s.views,
-            Some(&s.edited),
-            true,
-            &opts(20),
-            &tex_opts(80, false),
-            &edit,
-            &NoProgress,
-        )
-        .unwrap();
+        let run = || {
+            finetune_textured(
+                &s.splat,
+                &s.views,
+                Some(&s.edited),
+                true,
+                &opts(20),
+                &tex_opts(80, false),
+                &edit,
+                &NoProgress,
+            )
+            .unwrap()
+        };
+        let r = run();
         let (before, after) = (table_nnfm(&s, &edit, &s.splat), table_nnfm(&s, &edit, &r.splat));
         assert!(after < before - 0.02, "NNFM {before:.4} -> {after:.4}");
         // Unedited Gaussians keep their bytes (edited_only), so their renders stay.
@@ -565,17 +568,7 @@ mod tests {
         assert_eq!(m["texture_stage"]["crops"], s.views.len());
         assert_eq!(m["gaussians_after"], s.splat.len());
         // Deterministic.
-        let again = finetune_textured(
-            &s.splat,
-            &s.views,
-            Some(&s.edited),
-            true,
-            &opts(20),
-            &tex_opts(80, false),
-            &edit,
-            &NoProgress,
-        )
-        .unwrap();
+        let again = run();
         assert_eq!(again.splat, r.splat);
     }
 
