@@ -20,8 +20,18 @@ fn covered(coverage: Option<&[f32]>, p: usize) -> bool {
     coverage.is_none_or(|c| c[p] >= COVERAGE_MIN)
 }
 
-/// Part 0 of a one-part map: the segments of `segments` with at least `overlap` of their
-/// covered pixels inside part 0 of `rendered` (the lifted part rendered into this view).
+/// Label of [`grow`]'s pixels that neither join nor leave the part.
+pub const ABSTAIN: u32 = 1;
+
+/// Below this share of a segment's pixels inside the part, the part only bleeds onto it.
+pub const STRADDLE_MIN: f64 = 0.02;
+
+/// A two-label map: part 0 = the segments of `segments` with at least `overlap` of their
+/// covered pixels inside part 0 of `rendered` (the lifted part rendered into this view);
+/// [`ABSTAIN`] = the segments that straddle the part (at least [`STRADDLE_MIN`] inside,
+/// less than `overlap`); the rest is background. A straddling segment is the part seen
+/// only in part from the drawn view: voting its pixels background would strip the lift of
+/// what the drawn view hid, and voting them part could take in a neighbour.
 pub fn grow(segments: &LabelMap, rendered: &LabelMap, coverage: Option<&[f32]>, overlap: f64) -> LabelMap {
     let n = segments.count as usize;
     let (mut inside, mut total) = (vec![0u64; n], vec![0u64; n]);
@@ -31,11 +41,20 @@ pub fn grow(segments: &LabelMap, rendered: &LabelMap, coverage: Option<&[f32]>, 
             inside[s as usize] += (r == 0) as u64;
         }
     }
-    let joins: Vec<bool> = (0..n).map(|k| total[k] > 0 && inside[k] as f64 >= overlap * total[k] as f64).collect();
-    let mut out = LabelMap::new(segments.name.clone(), segments.width, segments.height, 1);
-    for (o, &s) in out.data.iter_mut().zip(&segments.data) {
-        if s != NO_LABEL && joins[s as usize] {
+    let share = |k: usize| if total[k] > 0 { inside[k] as f64 / total[k] as f64 } else { 0.0 };
+    let mut out = LabelMap::new(segments.name.clone(), segments.width, segments.height, 2);
+    for ((o, &s), &r) in out.data.iter_mut().zip(&segments.data).zip(&rendered.data) {
+        if s == NO_LABEL {
+            if r == 0 {
+                *o = ABSTAIN;
+            }
+            continue;
+        }
+        let f = share(s as usize);
+        if f >= overlap {
             *o = 0;
+        } else if f >= STRADDLE_MIN {
+            *o = ABSTAIN;
         }
     }
     out

@@ -48,6 +48,32 @@ pub struct TextureOptions {
     pub max_new_gaussians: usize,
     /// Pixels added around each part's box before cropping (context for the features).
     pub crop_margin: u32,
+    /// What NNFM sees and moves.
+    pub nnfm_color: NnfmColor,
+}
+
+/// What the texture stage's NNFM term sees of the render and the texture.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum NnfmColor {
+    /// Luminance only, its gradient applied equally to R, G and B: NNFM shapes the pattern's
+    /// light and dark and never the hue, which L_GS takes from the reformed views. Nearest
+    /// features pulled from anywhere in the texture otherwise scatter its colours as confetti.
+    #[default]
+    Luma,
+    /// The RGB render, as ARF does.
+    Rgb,
+}
+
+/// Rec. 601 luma of an RGB(A) image, as a grey RGB(A) image (alpha kept).
+pub fn luma_image(img: &Image) -> Image {
+    let ch = img.channels as usize;
+    let mut out = img.clone();
+    for px in out.data.chunks_exact_mut(ch) {
+        let y = 0.299 * px[0] + 0.587 * px[1] + 0.114 * px[2];
+        px[..3].fill(y);
+    }
+    out
 }
 
 /// A textured part of one view: its box and the part's pixel weights inside it.
@@ -154,6 +180,7 @@ struct TextureLoss<'a> {
     widths: Vec<usize>,
     net: &'a dyn TextureNet,
     targets: &'a [NnfmTarget],
+    color: NnfmColor,
 }
 
 impl ViewLoss for TextureLoss<'_> {
@@ -165,7 +192,18 @@ impl ViewLoss for TextureLoss<'_> {
         let width = self.widths[view];
         for c in &self.crops[view] {
             let img = crop_rgb(rendered, width, c);
-            let (l, g) = nnfm_loss_grad(self.net, &self.targets[c.texture], &img, Some(&c.mask))?;
+            let (l, mut g) = match self.color {
+                NnfmColor::Rgb => nnfm_loss_grad(self.net, &self.targets[c.texture], &img, Some(&c.mask))?,
+                NnfmColor::Luma => {
+                    nnfm_loss_grad(self.net, &self.targets[c.texture], &luma_image(&img), Some(&c.mask))?
+                }
+            };
+            if self.color == NnfmColor::Luma {
+                // dL/dY = the sum over the grey input's channels, spread evenly over R, G, B.
+                for px in g.chunks_exact_mut(3) {
+                    px.fill((px[0] + px[1] + px[2]) / 3.0);
+                }
+            }
             loss += self.nnfm_weight * l;
             let kn = self.nnfm_weight as f32;
             for y in 0..c.h {
@@ -268,7 +306,13 @@ pub fn finetune_textured(
     let targets: Vec<NnfmTarget> = edit
         .textures
         .iter()
-        .map(|t| NnfmTarget::new(net, &t.image).with_context(|| format!("texture '{}'", t.name)))
+        .map(|t| {
+            let image = match tex_opts.nnfm_color {
+                NnfmColor::Luma => luma_image(&t.image),
+                NnfmColor::Rgb => t.image.clone(),
+            };
+            NnfmTarget::new(net, &image).with_context(|| format!("texture '{}'", t.name))
+        })
         .collect::<Result<_>>()?;
     let crops: Vec<Vec<Crop>> =
         views.iter().map(|v| edit.crops(&v.name, tex_opts.crop_margin)).collect::<Result<_>>()?;
@@ -320,6 +364,7 @@ pub fn finetune_textured(
         widths: views.iter().map(|v| v.camera.width as usize).collect(),
         net,
         targets: &targets,
+        color: tex_opts.nnfm_color,
     };
     let cams: Vec<&Camera> = views.iter().map(|v| &v.camera).collect();
     let (tex_summary, grown, tex_s, tex_how) = if tex_opts.texture_iters == 0 {
@@ -397,6 +442,7 @@ pub fn finetune_textured(
     tex_json["crops"] = json!(crop_count);
     tex_json["densify"] = json!(tex_opts.densify);
     tex_json["net"] = json!(net.label());
+    tex_json["nnfm_color"] = json!(tex_opts.nnfm_color);
     let mut col_json = stage_json(&col_summary, col_s, col_how);
     col_json["setup_seconds"] = json!(color_setup);
     let metrics = json!({
@@ -515,6 +561,7 @@ mod tests {
             densify,
             max_new_gaussians: 2000,
             crop_margin: 4,
+            nnfm_color: NnfmColor::default(),
         }
     }
 

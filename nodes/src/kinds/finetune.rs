@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::artifact::{ArtifactType, GaussianLabels, LabelMap, NamedImage, View};
 use crate::edit::finetune::{FinetuneOptions, edited_gaussians, finetune};
 use crate::edit::matching::Assignment;
-use crate::edit::texture_finetune::{TextureEdit, TextureOptions, finetune_textured};
+use crate::edit::texture_finetune::{NnfmColor, TextureEdit, TextureOptions, finetune_textured};
 use crate::imaging::color::Color;
 use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::params::InputPath;
@@ -59,9 +59,12 @@ pub struct FinetuneParams {
     #[schemars(range(min = 0.0, max = 100.0))]
     #[serde(default = "half")]
     pub texture_gs_weight: f64,
-    /// Weight of L_NNFM in the texture stage.
+    /// Weight of L_NNFM in the texture stage. The paper's 1 pulls each pixel to whatever
+    /// texture feature is nearest, against per-view pasted targets; with surface-placed
+    /// targets (texture_reformer given the splat) L_GS already carries the pattern and a
+    /// lighter NNFM sharpens it (demo: hue error 3.2 deg at 0.2, 7.2 deg at 1).
     #[schemars(range(min = 0.0, max = 100.0))]
-    #[serde(default = "one")]
+    #[serde(default = "default_nnfm_weight")]
     pub nnfm_weight: f64,
     /// Texture stage: let the edited parts' geometry train and grow (INRIA clone/split/prune
     /// inside the edited parts only, no opacity reset) for finer texture detail. Needs
@@ -72,6 +75,10 @@ pub struct FinetuneParams {
     #[schemars(range(min = 0, max = 10000000))]
     #[serde(default = "default_new_gaussians")]
     pub max_new_gaussians: u64,
+    /// What the texture stage's NNFM sees: `luma` (brightness only, its gradient moves R, G, B
+    /// alike, so the hue comes from L_GS and the reformed views) or `rgb` (ARF's colour NNFM).
+    #[serde(default)]
+    pub nnfm_color: NnfmColor,
     /// Pixels of context around each textured part's box in the NNFM crop.
     #[schemars(range(min = 0, max = 256))]
     #[serde(default = "four")]
@@ -83,6 +90,10 @@ pub struct FinetuneParams {
     /// Seed of the random conv bank (without `vgg`).
     #[serde(default)]
     pub net_seed: u64,
+}
+
+fn default_nnfm_weight() -> f64 {
+    0.2
 }
 
 fn default_texture_iters() -> u64 {
@@ -269,6 +280,7 @@ fn run_textured(p: &FinetuneParams, inputs: &Inputs, ctx: &RunContext) -> Result
         densify: p.densify_texture,
         max_new_gaussians: p.max_new_gaussians as usize,
         crop_margin: p.crop_margin,
+        nnfm_color: p.nnfm_color,
     };
     let r = finetune_textured(splat, views, edited.as_deref(), p.edited_only, &options(p), &tex, &edit, ctx.progress)?;
     ctx.progress.log(&format!(

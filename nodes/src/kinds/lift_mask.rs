@@ -228,26 +228,49 @@ fn lift3d_part(
     let Some(labels) = labels.filter(|_| p.grow) else { return Ok(gparts) };
     let before = gparts.labels.iter().filter(|&&l| l == 0).count();
     let coverages: Vec<Option<Vec<f32>>> = views.iter().map(coverage).collect();
-    let grown = views
-        .iter()
-        .zip(&coverages)
-        .map(|(v, c)| {
-            let segments = labels_of(v, labels)?;
-            let rendered = lift::render_labels(splat, &gparts, &v.camera, p.min_coverage, &v.name)?;
-            Ok(mask_parts::grow(segments, &rendered, c.as_deref(), p.grow_overlap))
-        })
-        .collect::<Result<Vec<_>>>()?;
-    let mut all = vec![LiftView { camera: &view.camera, labels: map, coverage: None }];
-    all.extend(views.iter().zip(&grown).zip(&coverages).map(|((v, g), c)| LiftView {
-        camera: &v.camera,
-        labels: g,
-        coverage: c.as_deref(),
-    }));
-    let grown_parts = lift::assign(&lift::lift(splat, &all)?, &assign);
-    let after = grown_parts.labels.iter().filter(|&&l| l == 0).count();
-    ctx.progress.log(&format!("growth through {} views' segments: {before} -> {after} Gaussians", views.len()));
-    Ok(grown_parts)
+    // The drawn mask with the growth maps' label count (it has no abstaining pixels).
+    let drawn = LabelMap { count: 2, ..map.clone() };
+    // Each round a segment that now lies mostly inside the part joins it; stop when the
+    // part no longer changes (a part seen edge-on from the drawn view needs a few rounds).
+    for round in 1..=GROW_ROUNDS {
+        let grown = views
+            .iter()
+            .zip(&coverages)
+            .map(|(v, c)| {
+                let segments = labels_of(v, labels)?;
+                let rendered = lift::render_labels(splat, &gparts, &v.camera, p.min_coverage, &v.name)?;
+                Ok(mask_parts::grow(segments, &rendered, c.as_deref(), p.grow_overlap))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let mut all = vec![LiftView { camera: &view.camera, labels: &drawn, coverage: None }];
+        all.extend(views.iter().zip(&grown).zip(&coverages).map(|((v, g), c)| LiftView {
+            camera: &v.camera,
+            labels: g,
+            coverage: c.as_deref(),
+        }));
+        let votes = lift::lift(splat, &all)?;
+        // Abstaining weight counts for neither the part nor the background.
+        let part_or_background =
+            lift::LabelWeights { count: 1, data: votes.data.chunks_exact(3).flat_map(|r| [r[0], r[2]]).collect() };
+        let next = lift::assign(&part_or_background, &assign);
+        let changed = next.labels.iter().zip(&gparts.labels).filter(|(a, b)| a != b).count();
+        gparts = next;
+        let after = gparts.labels.iter().filter(|&&l| l == 0).count();
+        ctx.progress.log(&format!(
+            "growth round {round} through {} views' segments: {before} -> {after} Gaussians",
+            views.len()
+        ));
+        if changed == 0 || (changed as f64) < CONVERGED_SHARE * after as f64 {
+            break;
+        }
+    }
+    Ok(gparts)
 }
+
+/// At most this many growth rounds.
+const GROW_ROUNDS: usize = 4;
+/// Growth has converged when fewer than this share of the part's Gaussians change.
+const CONVERGED_SHARE: f64 = 0.01;
 
 /// A Gaussian hidden behind the masked surface on the drawn view gets all of its (small)
 /// weight there from masked pixels, so plain FlashSplat voting takes it into the part. Such a

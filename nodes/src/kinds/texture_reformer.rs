@@ -1,15 +1,20 @@
+use std::collections::BTreeMap;
+
 use anyhow::{Context, Result, bail, ensure};
+use glam::DVec3;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::artifact::{ArtifactType, Image, LabelMap, NamedImage, View};
 use crate::edit::matching::{Assignment, Entry};
 use crate::edit::texture::backend::{Backend, synth};
-use crate::edit::texture::paste::{PasteOptions, Shading, canvas_for, part_boxes, paste};
+use crate::edit::texture::paste::{MipCanvas, PasteOptions, Placement, Shading, canvas_for, part_boxes, paste};
 use crate::edit::texture::quilt::{QuiltOptions, candidates};
 use crate::edit::texture::source::TextureSource;
+use crate::edit::texture::surface::{PartFrame, Taps, surface_points, view_taps};
 use crate::imaging::hsv::mean_hue_saturation;
 use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
+use crate::splat::Gaussians;
 
 /// Params of `texture_reformer`.
 #[derive(Clone, Debug, Serialize, Deserialize, JsonSchema)]
@@ -39,7 +44,13 @@ pub struct TextureReformerParams {
     #[schemars(range(min = 1))]
     #[serde(default = "max_candidates")]
     pub max_candidates: u32,
-    /// Texture pixels per view pixel (2: the texture shows at half size).
+    /// Where each canvas lands: `surface` (the part's 3D surface from the linked `splat`'s
+    /// depth, so all views agree), `box_corner` (each view's part box corner), or `auto`
+    /// (surface when `splat` is linked).
+    #[serde(default)]
+    pub placement: Placement,
+    /// Texture pixels per view pixel (2: the texture shows at half size); with `surface`
+    /// placement, at the median depth of the part's pixels.
     #[schemars(range(min = 0.05, max = 16.0))]
     #[serde(default = "one")]
     pub scale: f32,
@@ -168,6 +179,7 @@ entries, textured ones carrying `texture`: the name in `textures`).";
             Port::required("views", ArtifactType::ViewSet, "sampled views to texture (RGB or RGBA images)"),
             Port::required("parts", ArtifactType::Labels, "part map per view, named like it"),
             Port::optional("texture", ArtifactType::Image, "manual mode: the texture image for part `part`"),
+            Port::optional("splat", ArtifactType::Splat, "the scene: its depth places textures on the parts' surfaces"),
             Port::optional("style", ArtifactType::Image, "correspondence mode: the style image"),
             Port::optional(
                 "style_labels",
@@ -224,7 +236,11 @@ entries, textured ones carrying `texture`: the name in `textures`).";
             ),
             (false, _) => bail!("correspondence mode needs all of `style`, `style_labels` and `assignment` linked"),
         };
-        reform(p, plan, views, parts, ctx)
+        let splat = match inputs.raw("splat") {
+            Some(_) => Some(inputs.get::<Gaussians>("splat")?),
+            None => None,
+        };
+        reform(p, plan, views, parts, splat, ctx)
     }
 }
 
@@ -337,9 +353,18 @@ fn reform(
     plan: Plan,
     views: &[View],
     parts: &[LabelMap],
+    splat: Option<&Gaussians>,
     ctx: &RunContext,
 ) -> Result<Outputs> {
     let Plan { sources, assignment } = plan;
+    let splat = match (p.placement, splat) {
+        (Placement::Surface, None) => bail!("placement `surface` needs the scene: link `splat`"),
+        (Placement::BoxCorner, _) | (Placement::Auto, None) => None,
+        (_, Some(s)) => {
+            ensure!(!s.is_empty(), "the splat has no Gaussians to place textures on");
+            Some(s)
+        }
+    };
     // Per view: its part map and, per label, the index of its texture source.
     let mut per_view: Vec<(&LabelMap, Vec<Option<usize>>)> = Vec::with_capacity(views.len());
     for v in views {
@@ -355,16 +380,23 @@ fn reform(
             .collect();
         per_view.push((map, tex));
     }
-    // Canvas per source: large enough for its largest target part box in any view.
+    // Canvas per source: large enough for its largest target part box in any view, or for
+    // the largest projection plane of its parts' surface frames.
     let mut sizes = vec![(0usize, 0usize); sources.len()];
-    for (map, tex) in &per_view {
-        for (l, b) in part_boxes(map).iter().enumerate() {
-            if let (Some(b), Some(k)) = (b, tex[l]) {
-                let (w, h) = canvas_for(b[2] - b[0], b[3] - b[1], p.scale);
-                sizes[k] = (sizes[k].0.max(w), sizes[k].1.max(h));
+    let taps: Option<Vec<Vec<Taps>>> = match splat {
+        None => {
+            for (map, tex) in &per_view {
+                for (l, b) in part_boxes(map).iter().enumerate() {
+                    if let (Some(b), Some(k)) = (b, tex[l]) {
+                        let (w, h) = canvas_for(b[2] - b[0], b[3] - b[1], p.scale);
+                        sizes[k] = (sizes[k].0.max(w), sizes[k].1.max(h));
+                    }
+                }
             }
+            None
         }
-    }
+        Some(splat) => Some(surface_taps(p, splat, views, &per_view, &mut sizes, ctx)?),
+    };
     let synth = synth(p.backend, quilt_options(p));
     ctx.progress.set_steps(sources.len() as u64);
     let mut canvases = Vec::with_capacity(sources.len());
@@ -403,13 +435,16 @@ fn reform(
         shading: p.shading,
         shading_radius: p.shading_radius,
     };
+    let mips: Vec<MipCanvas> = canvases.iter().cloned().map(MipCanvas::new).collect();
     let out: Vec<View> = views
         .iter()
         .zip(&per_view)
-        .map(|(v, (map, tex))| {
+        .enumerate()
+        .map(|(vi, (v, (map, tex)))| {
             let img = v.image.as_ref().with_context(|| format!("view '{}' has no image to texture", v.name))?;
-            let (image, mask) =
-                paste(img, map, |l| tex[l as usize], &canvases, &opts).with_context(|| format!("view '{}'", v.name))?;
+            let view_taps = taps.as_ref().map(|t| t[vi].as_slice());
+            let (image, mask) = paste(img, map, |l| tex[l as usize], &mips, view_taps, &opts)
+                .with_context(|| format!("view '{}'", v.name))?;
             Ok(View { name: v.name.clone(), camera: v.camera.clone(), image: Some(image), mask: Some(mask) })
         })
         .collect::<Result<_>>()?;
@@ -432,6 +467,63 @@ fn reform(
         .with("assignment", assignment.to_json()))
 }
 
+/// Surface placement: each textured part's frame from its pixels' depth pooled over the
+/// views, each source's canvas sized for its parts' frames, and every view's taps.
+fn surface_taps(
+    p: &TextureReformerParams,
+    splat: &Gaussians,
+    views: &[View],
+    per_view: &[(&LabelMap, Vec<Option<usize>>)],
+    sizes: &mut [(usize, usize)],
+    ctx: &RunContext,
+) -> Result<Vec<Vec<Taps>>> {
+    let points: Vec<_> = views.iter().map(|v| surface_points(splat, &v.camera)).collect();
+    // label -> (surface points, world size of a view pixel there, sources using it)
+    let mut pooled: BTreeMap<u32, (Vec<DVec3>, Vec<f64>, Vec<usize>)> = BTreeMap::new();
+    for ((v, (map, tex)), pts) in views.iter().zip(per_view).zip(&points) {
+        for (i, &l) in map.data.iter().enumerate() {
+            let (Some(Some(k)), Some(pt)) = (tex.get(l as usize), pts[i]) else { continue };
+            let e = pooled.entry(l).or_default();
+            e.0.push(pt);
+            e.1.push(v.camera.world_to_camera(pt.to_array())[2] / v.camera.fx);
+            if !e.2.contains(k) {
+                e.2.push(*k);
+            }
+        }
+    }
+    let mut frames: BTreeMap<u32, PartFrame> = BTreeMap::new();
+    for (l, (pts, mut footprint, used)) in pooled {
+        footprint.sort_by(f64::total_cmp);
+        let texel = footprint[footprint.len() / 2] / p.scale as f64;
+        let frame = PartFrame::fit(&pts, texel).with_context(|| format!("part {l}"))?;
+        let side = frame.canvas_side();
+        ensure!(
+            side <= MAX_CANVAS,
+            "part {l} needs a {side}x{side} canvas at scale {} (at most {MAX_CANVAS} a side): lower `scale`",
+            p.scale
+        );
+        for k in used {
+            sizes[k] = (sizes[k].0.max(side), sizes[k].1.max(side));
+        }
+        ctx.progress.log(&format!(
+            "part {l}: surface frame {:.0} x {:.0} x {:.0} texture pixels ({:.4} world units each), {} surface points",
+            frame.span[0],
+            frame.span[1],
+            frame.span[2],
+            texel,
+            pts.len()
+        ));
+        frames.insert(l, frame);
+    }
+    Ok(per_view
+        .iter()
+        .zip(&points)
+        .map(|((map, tex), pts)| {
+            view_taps(pts, map, |l| tex.get(l as usize).copied().flatten().and_then(|_| frames.get(&l)))
+        })
+        .collect())
+}
+
 fn blake3_seed(name: &str) -> u64 {
     let h = blake3::hash(name.as_bytes());
     u64::from_le_bytes(h.as_bytes()[..8].try_into().expect("8 bytes"))
@@ -443,6 +535,7 @@ mod tests {
 
     use super::*;
     use crate::Artifact;
+    use crate::artifact::NO_LABEL;
     use crate::camera::Camera;
     use crate::edit::texture::quilt::tests::blobs_texture;
     use crate::node::NoProgress;
@@ -513,6 +606,84 @@ mod tests {
     fn views_of(out: &Outputs) -> &Vec<View> {
         let Artifact::ViewSet(v) = &out.map["views"] else { panic!("views") };
         v
+    }
+
+    /// Mean colour difference of the pasted table between views, over surface points both
+    /// views see (the same point within a fraction of a pixel's footprint).
+    fn cross_view_disagreement(placement: &str) -> f64 {
+        use crate::edit::demo_scene::{DemoOptions, TABLE, build};
+        use crate::edit::part_render::render_parts;
+        let s = build(&DemoOptions { views: 4, width: 96, height: 72, style_width: 16, style_height: 16, seed: 0 })
+            .unwrap();
+        let views: Vec<View> = s.views.clone();
+        let parts: Vec<LabelMap> = views
+            .iter()
+            .map(|v| {
+                let m = render_parts(&s.splat, &s.truth.labels, s.truth.count, &v.camera).label_map(&v.name, 0.5);
+                LabelMap {
+                    count: 1,
+                    data: m.data.iter().map(|&l| if l == TABLE { 0 } else { NO_LABEL }).collect(),
+                    ..m
+                }
+            })
+            .collect();
+        let p = params(serde_json::json!({ "feather": 0, "placement": placement, "scale": 1.0 }));
+        let mut inputs = Inputs::default();
+        inputs.insert("views", Arc::new(Artifact::ViewSet(views.clone())));
+        inputs.insert("parts", Arc::new(Artifact::Labels(parts.clone())));
+        inputs.insert("texture", Arc::new(Artifact::Image(blobs_texture(64, 5))));
+        inputs.insert("splat", Arc::new(Artifact::Splat(s.splat.clone())));
+        let dir = tempfile::tempdir().unwrap();
+        let ctx = RunContext { progress: &NoProgress, scratch: dir.path(), upstream: &[] };
+        let out = TextureReformer::run(&p, &inputs, &ctx).unwrap();
+        let textured = views_of(&out);
+        let points: Vec<_> = views.iter().map(|v| surface_points(&s.splat, &v.camera)).collect();
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for a in 0..views.len() {
+            for b in 0..views.len() {
+                if a == b {
+                    continue;
+                }
+                let (ca, cb) = (&views[a].camera, &views[b].camera);
+                let w = ca.width as usize;
+                for (i, pa) in points[a].iter().enumerate() {
+                    let Some(pa) = pa.filter(|_| parts[a].data[i] == 0) else { continue };
+                    let Some([u, v]) = cb.project(pa.to_array()) else { continue };
+                    let (x, y) = (u.floor() as i64, v.floor() as i64);
+                    if x < 0 || y < 0 || x >= cb.width as i64 || y >= cb.height as i64 {
+                        continue;
+                    }
+                    let j = y as usize * cb.width as usize + x as usize;
+                    let Some(pb) = points[b][j].filter(|_| parts[b].data[j] == 0) else { continue };
+                    let footprint = cb.world_to_camera(pb.to_array())[2] / cb.fx;
+                    if pa.distance(pb) > 0.5 * footprint {
+                        continue; // occluded, or a different point
+                    }
+                    let (ia, ib) = (textured[a].image.as_ref().unwrap(), textured[b].image.as_ref().unwrap());
+                    let (sa, sb) = (ia.channels as usize, ib.channels as usize);
+                    sum += (0..3).map(|c| (ia.data[i * sa + c] - ib.data[j * sb + c]).abs() as f64).sum::<f64>() / 3.0;
+                    n += 1;
+                    let _ = w;
+                }
+            }
+        }
+        assert!(n > 200, "only {n} shared surface points");
+        sum / n as f64
+    }
+
+    #[test]
+    fn surface_placement_agrees_between_views_and_box_corners_do_not() {
+        let surface = cross_view_disagreement("surface");
+        let corner = cross_view_disagreement("box_corner");
+        assert!(surface < 0.5 * corner, "surface {surface:.4} vs box corner {corner:.4}");
+        assert!(surface < 0.06, "surface placement disagrees by {surface:.4}");
+    }
+
+    #[test]
+    fn surface_placement_without_a_splat_is_refused() {
+        let p = params(serde_json::json!({ "placement": "surface" }));
+        let err = run(&p, vec![("texture", Artifact::Image(blobs_texture(48, 1)))]).unwrap_err();
+        assert!(format!("{err:#}").contains("link `splat`"), "{err:#}");
     }
 
     #[test]

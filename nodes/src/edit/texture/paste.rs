@@ -13,6 +13,8 @@ use crate::artifact::{Image, LabelMap, NO_LABEL};
 use crate::edit::recolor::tent_blur;
 use crate::imaging::hsv::{hsv_to_rgb, rgb_to_hsv};
 
+use super::surface::Taps;
+
 /// How the view's own shading enters the pasted texture.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
@@ -25,6 +27,20 @@ pub enum Shading {
     /// The view's smoothed value, times the texture's value relative to its mean; hue and
     /// saturation (and so the texture's pattern) from the canvas.
     Value,
+}
+
+/// Where a canvas lands on a view's part.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Placement {
+    /// `surface` when the scene's splat is linked, else `box_corner`.
+    #[default]
+    Auto,
+    /// The canvas origin at each view's part box corner: quick, but views disagree.
+    BoxCorner,
+    /// On the part's surface in 3D (rendered depth, triplanar in the part's principal frame):
+    /// every view shows the same texture at the same surface point.
+    Surface,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -58,6 +74,78 @@ pub fn canvas_for(w: u32, h: u32, scale: f32) -> (usize, usize) {
     ((w as f32 * scale).ceil() as usize + 1, (h as f32 * scale).ceil() as usize + 1)
 }
 
+/// A canvas and its 2x box-filtered reductions: a view pixel that spans several canvas
+/// pixels samples the level of its footprint, where plain bilinear reads would alias.
+pub struct MipCanvas {
+    pub levels: Vec<Image>,
+}
+
+impl MipCanvas {
+    pub fn new(canvas: Image) -> MipCanvas {
+        let mut levels = vec![canvas];
+        loop {
+            let last = levels.last().expect("level 0 exists");
+            let (w, h) = (last.width as usize / 2, last.height as usize / 2);
+            if w < 2 || h < 2 {
+                break;
+            }
+            let mut next = Image::new(w as u32, h as u32, 3);
+            let lw = last.width as usize;
+            for y in 0..h {
+                for x in 0..w {
+                    for c in 0..3 {
+                        let at = |dx: usize, dy: usize| last.data[((2 * y + dy) * lw + 2 * x + dx) * 3 + c];
+                        next.data[(y * w + x) * 3 + c] = 0.25 * (at(0, 0) + at(1, 0) + at(0, 1) + at(1, 1));
+                    }
+                }
+            }
+            levels.push(next);
+        }
+        MipCanvas { levels }
+    }
+
+    pub fn base(&self) -> &Image {
+        &self.levels[0]
+    }
+
+    /// The canvas at (u, v) (level-0 pixels) for a view pixel spanning `footprint` of them.
+    fn sample(&self, u: f32, v: f32, footprint: f32) -> [f32; 3] {
+        let lod = footprint.max(1.0).log2().min((self.levels.len() - 1) as f32);
+        let l0 = lod.floor() as usize;
+        let at = |l: usize| {
+            let s = 0.5f32.powi(l as i32);
+            // Level l pixel centres sit at 2^l (i + 0.5) - 0.5 in level-0 coordinates.
+            bilinear(&self.levels[l], (u + 0.5) * s - 0.5, (v + 0.5) * s - 0.5)
+        };
+        let a = at(l0);
+        if l0 + 1 >= self.levels.len() || lod == l0 as f32 {
+            return a;
+        }
+        let b = at(l0 + 1);
+        let f = lod - l0 as f32;
+        std::array::from_fn(|c| a[c] + f * (b[c] - a[c]))
+    }
+}
+
+/// Canvas pixels spanned by view pixel `i` under surface taps: the largest step of its
+/// dominant tap's coordinates to the next pixel in x and in y (same label, with taps).
+fn tap_footprint(taps: &[Taps], labels: &LabelMap, i: usize, w: usize) -> Option<f32> {
+    let t = &taps[i];
+    let k = (0..3).max_by(|&a, &b| t.weight[a].total_cmp(&t.weight[b]))?;
+    let step = |j: Option<usize>| {
+        let j = j.filter(|&j| labels.data[j] == labels.data[i] && taps[j].weight != [0.0; 3])?;
+        let (a, b) = (t.uv[k], taps[j].uv[k]);
+        Some((a[0] - b[0]).hypot(a[1] - b[1]))
+    };
+    let (x, n) = (i % w, taps.len());
+    let dx = step((x + 1 < w).then_some(i + 1)).or_else(|| step((x > 0).then(|| i - 1)));
+    let dy = step((i + w < n).then_some(i + w)).or_else(|| step(i.checked_sub(w)));
+    match (dx, dy) {
+        (Some(a), Some(b)) => Some(a.max(b)),
+        (a, b) => a.or(b),
+    }
+}
+
 fn bilinear(img: &Image, u: f32, v: f32) -> [f32; 3] {
     let (w, h) = (img.width as usize, img.height as usize);
     let u = u.clamp(0.0, (w - 1) as f32);
@@ -79,16 +167,22 @@ fn bilinear(img: &Image, u: f32, v: f32) -> [f32; 3] {
 
 /// Pastes `canvases[texture_of(label)]` into each textured part of `image` (RGB or RGBA;
 /// alpha kept, and scaling the edit). Returns the image and the edit weight (1 channel).
+/// `taps` (per pixel, from [`super::surface`]) place the canvas on the surface; pixels
+/// without taps, or every pixel when None, take it from their part box's corner.
 pub fn paste(
     image: &Image,
     labels: &LabelMap,
     texture_of: impl Fn(u32) -> Option<usize>,
-    canvases: &[Image],
+    canvases: &[MipCanvas],
+    taps: Option<&[Taps]>,
     opts: &PasteOptions,
 ) -> Result<(Image, Image)> {
     ensure!(image.channels >= 3, "pasting a texture needs an RGB or RGBA view, got {} channels", image.channels);
     labels.ensure_size_of(image)?;
     let (w, h) = (image.width as usize, image.height as usize);
+    if let Some(t) = taps {
+        ensure!(t.len() == w * h, "{} surface taps for a {w}x{h} view", t.len());
+    }
     let ch = image.channels as usize;
     let boxes = part_boxes(labels);
     let tex: Vec<Option<usize>> = (0..labels.count).map(&texture_of).collect();
@@ -117,6 +211,7 @@ pub fn paste(
         let cmeans: Vec<f32> = canvases
             .iter()
             .map(|c| {
+                let c = c.base();
                 let s: f64 = c.data.chunks_exact(3).map(|p| rgb_to_hsv([p[0], p[1], p[2]])[2] as f64).sum();
                 (s / c.pixel_count().max(1) as f64) as f32
             })
@@ -127,10 +222,20 @@ pub fn paste(
     field.par_chunks_mut(4).enumerate().for_each(|(i, f)| {
         let Some((l, k)) = tex_at(i) else { return };
         let b = boxes[l as usize].expect("a labelled pixel has a box");
-        let (x, y) = ((i % w) as u32, (i / w) as u32);
-        let u = (x - b[0]) as f32 * opts.scale;
-        let v = (y - b[1]) as f32 * opts.scale;
-        let mut rgb = bilinear(&canvases[k], u, v);
+        let mut rgb = match taps.filter(|t| t[i].weight != [0.0; 3]) {
+            Some(all) => {
+                let t = &all[i];
+                let fp = tap_footprint(all, labels, i, w).unwrap_or(opts.scale);
+                t.uv.iter().zip(t.weight).filter(|(_, wt)| *wt > 0.0).fold([0.0; 3], |acc, (uv, wt)| {
+                    let c = canvases[k].sample(uv[0], uv[1], fp);
+                    std::array::from_fn(|j| acc[j] + wt * c[j])
+                })
+            }
+            None => {
+                let (x, y) = ((i % w) as u32, (i / w) as u32);
+                canvases[k].sample((x - b[0]) as f32 * opts.scale, (y - b[1]) as f32 * opts.scale, opts.scale)
+            }
+        };
         if opts.shading != Shading::None {
             let [th, ts, tv] = rgb_to_hsv(rgb);
             let pm = part_mean[l as usize].max(1e-4);
@@ -143,7 +248,16 @@ pub fn paste(
         }
         f.copy_from_slice(&[1.0, rgb[0], rgb[1], rgb[2]]);
     });
-    let field = tent_blur(&field, w, h, 4, opts.feather as usize);
+    // The blurred field feathers the weight and colours the band outside the part; inside,
+    // each pixel keeps its own texture colour (blurring it would wash the texture out).
+    let sharp = field.clone();
+    let mut field = tent_blur(&field, w, h, 4, opts.feather as usize);
+    for (f, s) in field.chunks_exact_mut(4).zip(sharp.chunks_exact(4)) {
+        if s[0] > 0.0 {
+            let k = f[0];
+            f[1..].iter_mut().zip(&s[1..]).for_each(|(d, &c)| *d = k * c);
+        }
+    }
     let mut out = image.clone();
     let mut weight = Image::new(image.width, image.height, 1);
     out.data.par_chunks_mut(ch).zip(weight.data.par_iter_mut()).zip(field.par_chunks(4)).for_each(|((px, wt), f)| {
