@@ -4,7 +4,7 @@
 
 use anyhow::{Context, Result, ensure};
 
-use crate::artifact::{FeatureMap, GaussianLabels, LabelMap, View};
+use crate::artifact::{FeatureMap, GaussianLabels, Image, LabelMap, View};
 use crate::edit::lift::{self, AssignOptions, LiftView};
 use crate::edit::matching::{self, PartStats};
 use crate::splat::Gaussians;
@@ -13,6 +13,26 @@ use crate::splat::Gaussians;
 pub fn coverage(view: &View) -> Option<Vec<f32>> {
     let img = view.image.as_ref()?;
     (img.channels == 4).then(|| img.data.chunks_exact(4).map(|p| p[3]).collect())
+}
+
+/// Joins an earlier edit's weights (the view's own mask, first channel) into `mask`, so chained
+/// edits (texture_reformer, hsv_recolor) keep every step's edit weight: the union is the max.
+pub fn join_edit_mask(view: &View, mask: &mut Image) -> Result<()> {
+    let Some(prev) = &view.mask else { return Ok(()) };
+    ensure!(
+        prev.pixel_count() == mask.pixel_count(),
+        "view '{}': its mask is {}x{} but its image is {}x{}",
+        view.name,
+        prev.width,
+        prev.height,
+        mask.width,
+        mask.height
+    );
+    let c = prev.channels as usize;
+    for (i, m) in mask.data.iter_mut().enumerate() {
+        *m = m.max(prev.data[i * c].clamp(0.0, 1.0));
+    }
+    Ok(())
 }
 
 /// The item named `name`; the error lists a few names there are.

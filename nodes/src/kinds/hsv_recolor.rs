@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 use crate::artifact::{ArtifactType, Image, LabelMap, View};
 use crate::edit::matching::{Assignment, Entry};
 use crate::edit::recolor::{PartColor, RecolorOptions, recolor};
+use crate::edit::view_inputs::join_edit_mask;
 use crate::imaging::color::Color;
 use crate::imaging::hsv::{hsv_to_rgb, mean_hue_saturation, rgb_to_hsv};
 use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
@@ -168,21 +169,7 @@ fn recolor_views(p: &HsvRecolorParams, inputs: &Inputs, ctx: &RunContext) -> Res
             edited_parts += (0..map.count).filter(|&l| color_of(l).is_some()).count();
             let (image, mut mask) = recolor(img, map, color_of, &opts).with_context(|| format!("view '{}'", v.name))?;
             // An earlier edit's weights (texture_reformer's) stay: the mask is the union.
-            if let Some(prev) = &v.mask {
-                ensure!(
-                    prev.pixel_count() == mask.pixel_count(),
-                    "view '{}': its mask is {}x{} but its image is {}x{}",
-                    v.name,
-                    prev.width,
-                    prev.height,
-                    img.width,
-                    img.height
-                );
-                let c = prev.channels as usize;
-                for (i, m) in mask.data.iter_mut().enumerate() {
-                    *m = m.max(prev.data[i * c].clamp(0.0, 1.0));
-                }
-            }
+            join_edit_mask(v, &mut mask)?;
             Ok(View { name: v.name.clone(), camera: v.camera.clone(), image: Some(image), mask: Some(mask) })
         })
         .collect::<Result<_>>()?;

@@ -8,6 +8,8 @@ use crate::edit::texture::backend::{Backend, synth};
 use crate::edit::texture::paste::{PasteOptions, Shading, canvas_for, part_boxes, paste};
 use crate::edit::texture::quilt::{QuiltOptions, candidates};
 use crate::edit::texture::source::TextureSource;
+use crate::edit::texture::styles::{own_entries, texture_name};
+use crate::edit::view_inputs::join_edit_mask;
 use crate::imaging::hsv::mean_hue_saturation;
 use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 
@@ -68,6 +70,12 @@ pub struct TextureReformerParams {
     /// Seed of the synthesis (each texture source draws from its own stream).
     #[serde(default)]
     pub seed: u64,
+    /// Correspondence mode, several styles (a merged assignment, entries carrying `source`): the
+    /// other styles, by name, whose entries this reformer passes on untouched (another
+    /// texture_reformer in the chain takes them, or they stay colour entries). This reformer's
+    /// own style is its `style_labels` map's name; an entry of a style in neither is an error.
+    #[serde(default)]
+    pub other_styles: Vec<String>,
 }
 
 fn patch() -> u32 {
@@ -145,10 +153,14 @@ canvas is then cropped into each target part of each view from the part box's co
 edge, optionally keeping the view's shading. Manual mode (link `texture`): part `part` of every view takes the \
 texture image (its transparent pixels are not texture). Correspondence mode (link `style`, `style_labels`, \
 `assignment`): each style part the assignment names whose texture energy reaches `texture_threshold` is a \
-texture for the scene parts matched to it; other entries stay colour entries for `hsv_recolor`. Outputs: \
-`views` (image = textured view, mask = edit weight 0..1), `images` (those images), `textures` (one RGBA image per source: `texture` or \
-`style_part_K`, alpha = source mask), `canvases` (the synthesised canvases, same names), `assignment` (the \
-entries, textured ones carrying `texture`: the name in `textures`).";
+texture for the scene parts matched to it; other entries stay colour entries for `hsv_recolor`. Several styles \
+(merge_assignments' entries carry `source`): chain one reformer per style, each taking the previous one's \
+`views`, `assignment` and `textures`; each textures only the entries of its own style (its `style_labels` \
+map's name) and passes those of `other_styles` on; an entry of any other style is an error. Outputs: \
+`views` (image = textured view, mask = edit weight 0..1 joined with the incoming view's mask), `images` (those \
+images), `textures` (the incoming ones, then one RGBA image per own source: `texture` or `STYLE_part_K`, alpha = \
+source mask), `canvases` (this reformer's synthesised canvases, same names), `assignment` (the entries, textured \
+ones carrying `texture`: the name in `textures`).";
 
     fn examples() -> Vec<Example> {
         vec![
@@ -178,6 +190,11 @@ entries, textured ones carrying `texture`: the name in `textures`).";
                 "assignment",
                 ArtifactType::Json,
                 "correspondence mode: scene part -> style part entries (mask_matcher, merge_assignments)",
+            ),
+            Port::optional(
+                "textures",
+                ArtifactType::ImageSet,
+                "correspondence mode, chained: the textures of the reformers before this one, passed on",
             ),
         ]
     }
@@ -213,6 +230,10 @@ entries, textured ones carrying `texture`: the name in `textures`).";
         let parts = inputs.get::<Vec<LabelMap>>("parts")?;
         let manual = inputs.raw("texture").is_some();
         let corr = ["style", "style_labels", "assignment"].map(|k| inputs.raw(k).is_some());
+        ensure!(
+            !(manual && inputs.raw("textures").is_some()),
+            "`textures` (a chain's earlier textures) works in correspondence mode only, not with `texture`"
+        );
         let plan = match (manual, corr) {
             (true, [false, false, false]) => manual_plan(p, inputs.get::<Image>("texture")?, views, parts)?,
             (false, [true, true, true]) => correspondence_plan(p, inputs)?,
@@ -224,7 +245,8 @@ entries, textured ones carrying `texture`: the name in `textures`).";
             ),
             (false, _) => bail!("correspondence mode needs all of `style`, `style_labels` and `assignment` linked"),
         };
-        reform(p, plan, views, parts, ctx)
+        let earlier = inputs.opt::<Vec<NamedImage>>("textures")?.map_or(&[][..], Vec::as_slice);
+        reform(p, plan, earlier, views, parts, ctx)
     }
 }
 
@@ -293,7 +315,9 @@ fn correspondence_plan(p: &TextureReformerParams, inputs: &Inputs) -> Result<Pla
     let labels = labels.first().context("`style_labels` holds no part map")?;
     ensure!(style.channels >= 3, "the style image has {} channels, needs RGB or RGBA", style.channels);
     let mut assignment = Assignment::from_json(inputs.get::<serde_json::Value>("assignment")?, "input 'assignment'")?;
-    let mut style_parts: Vec<u32> = assignment.entries.iter().map(|e| e.style_part).collect();
+    let own = own_entries(&assignment, &labels.name, &p.other_styles)?;
+    let mut style_parts: Vec<u32> =
+        assignment.entries.iter().zip(&own).filter(|&(_, &o)| o).map(|(e, _)| e.style_part).collect();
     style_parts.sort_unstable();
     style_parts.dedup();
     let opts = quilt_options(p);
@@ -306,7 +330,7 @@ fn correspondence_plan(p: &TextureReformerParams, inputs: &Inputs) -> Result<Pla
             ));
             continue;
         }
-        let name = format!("style_part_{k}");
+        let name = texture_name(&labels.name, k);
         let src = match TextureSource::from_style_part(&name, style, labels, k) {
             Ok(s) => s,
             Err(e) => {
@@ -324,7 +348,7 @@ fn correspondence_plan(p: &TextureReformerParams, inputs: &Inputs) -> Result<Pla
             ));
             continue;
         }
-        for e in assignment.entries.iter_mut().filter(|e| e.style_part == k) {
+        for (e, _) in assignment.entries.iter_mut().zip(&own).filter(|(e, o)| **o && e.style_part == k) {
             e.texture = Some(name.clone());
         }
         sources.push(src);
@@ -335,11 +359,19 @@ fn correspondence_plan(p: &TextureReformerParams, inputs: &Inputs) -> Result<Pla
 fn reform(
     p: &TextureReformerParams,
     plan: Plan,
+    earlier: &[NamedImage],
     views: &[View],
     parts: &[LabelMap],
     ctx: &RunContext,
 ) -> Result<Outputs> {
     let Plan { sources, assignment } = plan;
+    if let Some(s) = sources.iter().find(|s| earlier.iter().any(|t| t.name == s.name)) {
+        bail!(
+            "texture '{}' is already in the incoming `textures`: two reformers of the chain hold the same style (name \
+the styles apart with sam_segment's `name`)",
+            s.name
+        );
+    }
     // Per view: its part map and, per label, the index of its texture source.
     let mut per_view: Vec<(&LabelMap, Vec<Option<usize>>)> = Vec::with_capacity(views.len());
     for v in views {
@@ -408,16 +440,21 @@ fn reform(
         .zip(&per_view)
         .map(|(v, (map, tex))| {
             let img = v.image.as_ref().with_context(|| format!("view '{}' has no image to texture", v.name))?;
-            let (image, mask) =
+            let (image, mut mask) =
                 paste(img, map, |l| tex[l as usize], &canvases, &opts).with_context(|| format!("view '{}'", v.name))?;
+            // An earlier reformer's weights (a chain of styles) stay.
+            join_edit_mask(v, &mut mask)?;
             Ok(View { name: v.name.clone(), camera: v.camera.clone(), image: Some(image), mask: Some(mask) })
         })
         .collect::<Result<_>>()?;
     if per_view.iter().all(|(_, t)| t.iter().all(Option::is_none)) {
         ctx.progress.log("warning: no part of any view takes a texture; the views are unchanged");
     }
-    let textures: Vec<NamedImage> =
-        sources.iter().map(|s| NamedImage { name: s.name.clone(), image: s.to_rgba() }).collect();
+    let textures: Vec<NamedImage> = earlier
+        .iter()
+        .cloned()
+        .chain(sources.iter().map(|s| NamedImage { name: s.name.clone(), image: s.to_rgba() }))
+        .collect();
     let canvases: Vec<NamedImage> =
         sources.iter().zip(canvases).map(|(s, image)| NamedImage { name: s.name.clone(), image }).collect();
     let images: Vec<NamedImage> = out
@@ -480,6 +517,15 @@ mod tests {
 
     fn run(p: &TextureReformerParams, ports: Vec<(&str, Artifact)>) -> Result<Outputs> {
         let (views, parts) = scene();
+        run_on(views, parts, p, ports)
+    }
+
+    fn run_on(
+        views: Vec<View>,
+        parts: Vec<LabelMap>,
+        p: &TextureReformerParams,
+        ports: Vec<(&str, Artifact)>,
+    ) -> Result<Outputs> {
         let mut inputs = Inputs::default();
         inputs.insert("views", Arc::new(Artifact::ViewSet(views)));
         inputs.insert("parts", Arc::new(Artifact::Labels(parts)));
@@ -659,6 +705,146 @@ mod tests {
         // Half the modes linked: an error naming what is missing.
         let err = run(&p, vec![("style", Artifact::Image(style))]).unwrap_err().to_string();
         assert!(err.contains("`style_labels`"), "{err}");
+    }
+
+    /// A style named `name`: left half part 0, a texture in `channels` only (the others 0.1);
+    /// right half part 1, flat grey.
+    fn tinted_style(name: &str, channels: &[usize]) -> (Image, LabelMap) {
+        let blobs = blobs_texture(40, 5);
+        let mut style = Image::new(80, 40, 3);
+        let mut labels = LabelMap::new(name, 80, 40, 2);
+        for y in 0..40usize {
+            for x in 0..80usize {
+                let i = y * 80 + x;
+                let px = &mut style.data[i * 3..i * 3 + 3];
+                if x < 40 {
+                    let b = &blobs.data[(y * 40 + x) * 3..(y * 40 + x) * 3 + 3];
+                    px.fill(0.1);
+                    for &c in channels {
+                        px[c] = 0.3 + 0.7 * b[0];
+                    }
+                    labels.data[i] = 0;
+                } else {
+                    px.fill(0.5);
+                    labels.data[i] = 1;
+                }
+            }
+        }
+        (style, labels)
+    }
+
+    /// Two grey views; part 0 a box on the left, part 1 one on the right, part 2 the rest.
+    fn three_parts() -> (Vec<View>, Vec<LabelMap>) {
+        let (mut views, mut maps) = scene();
+        for (v, map) in views.iter_mut().zip(&mut maps) {
+            *map = LabelMap::new(&map.name, W, H, 3);
+            for y in 0..H {
+                for x in 0..W {
+                    let inside = (8..32).contains(&y);
+                    map.data[(y * W + x) as usize] = match x {
+                        2..21 if inside => 0,
+                        27..46 if inside => 1,
+                        _ => 2,
+                    };
+                }
+            }
+            v.mask = None;
+        }
+        (views, maps)
+    }
+
+    #[test]
+    fn chained_styles_each_texture_their_own_entries_from_their_own_image() {
+        // Merged entries: part 0 from style a's textured part, part 1 from style b's textured
+        // part (the same style part id, 0), part 2 from b's flat part. a's texture is magenta
+        // (no green), b's green only: part 1 must show green and never a's blue.
+        let (style_a, labels_a) = tinted_style("a", &[0, 2]);
+        let (style_b, labels_b) = tinted_style("b", &[1]);
+        for (st, lb) in [(&style_a, &labels_a), (&style_b, &labels_b)] {
+            let e = TextureSource::from_style_part("x", st, lb, 0).unwrap().texture_energy();
+            assert!(e > 1.5 * threshold() as f64, "style '{}' energy {e}", lb.name);
+        }
+        let entry = |part, style_part, source: &str| Entry {
+            view: None,
+            part,
+            style_part,
+            cost: 0.1,
+            hue: 0.0,
+            saturation: 0.0,
+            source: Some(source.into()),
+            texture: None,
+        };
+        let merged = Assignment {
+            style: "a+b".into(),
+            entries: vec![entry(0, 0, "a"), entry(1, 0, "b"), entry(2, 1, "b")],
+            warnings: vec![],
+        };
+        let (views, maps) = three_parts();
+        let pa = params(serde_json::json!({ "other_styles": ["b"], "feather": 1 }));
+        let first = run_on(
+            views.clone(),
+            maps.clone(),
+            &pa,
+            vec![
+                ("style", Artifact::Image(style_a.clone())),
+                ("style_labels", Artifact::Labels(vec![labels_a.clone()])),
+                ("assignment", Artifact::Json(merged.to_json())),
+            ],
+        )
+        .unwrap();
+        let pb = params(serde_json::json!({ "other_styles": ["a"], "feather": 1 }));
+        let second = run_on(
+            views_of(&first).clone(),
+            maps.clone(),
+            &pb,
+            vec![
+                ("style", Artifact::Image(style_b)),
+                ("style_labels", Artifact::Labels(vec![labels_b])),
+                ("assignment", first.map["assignment"].clone()),
+                ("textures", first.map["textures"].clone()),
+            ],
+        )
+        .unwrap();
+        let Artifact::Json(got) = &second.map["assignment"] else { panic!() };
+        let got = Assignment::from_json(got, "a").unwrap();
+        let tex: Vec<Option<&str>> = got.entries.iter().map(|e| e.texture.as_deref()).collect();
+        assert_eq!(tex, vec![Some("a_part_0"), Some("b_part_0"), None], "b's flat part stays a colour");
+        let Artifact::ImageSet(t) = &second.map["textures"] else { panic!() };
+        assert_eq!(t.iter().map(|n| n.name.as_str()).collect::<Vec<_>>(), vec!["a_part_0", "b_part_0"]);
+        let mut seen = [0usize; 2];
+        for (v, map) in views_of(&second).iter().zip(&maps) {
+            let (img, wt) = (v.image.as_ref().unwrap(), v.mask.as_ref().unwrap());
+            for (i, px) in img.data.chunks_exact(3).enumerate() {
+                let l = map.data[i];
+                if l == 2 || wt.data[i] < 0.999 {
+                    continue;
+                }
+                // Part 0 keeps a's texture (b's reformer left it and its weight alone).
+                let (mine, other) = if l == 0 { (2, 1) } else { (1, 2) };
+                assert!(
+                    px[mine] > 0.25 && px[other] < 0.15,
+                    "{} part {l} pixel {i} is {px:?}, not style {}'s texture",
+                    v.name,
+                    ["a", "b"][l as usize]
+                );
+                seen[l as usize] += 1;
+            }
+        }
+        assert!(seen[0] > 300 && seen[1] > 300, "{seen:?}");
+        // An entry of a style no reformer holds: an error naming it.
+        let err = run_on(
+            views,
+            maps,
+            &params(serde_json::json!({})),
+            vec![
+                ("style", Artifact::Image(style_a)),
+                ("style_labels", Artifact::Labels(vec![labels_a])),
+                ("assignment", Artifact::Json(merged.to_json())),
+            ],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("style 'b' with no style linked") && err.contains("`other_styles`"), "{err}");
     }
 
     #[test]
