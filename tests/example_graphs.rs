@@ -23,6 +23,7 @@ fn small(graph: &str) -> &'static [&'static str] {
         // The shipped mask is drawn at 128 px.
         "graphs/manual_retexture.ron" => &["--set", "texture_iters=60", "--set", "iters=30"],
         "graphs/texture_correspondence.ron" => &["--set", "width=64", "--set", "texture_iters=60", "--set", "iters=30"],
+        "graphs/multi_style.ron" => &["--set", "width=64", "--set", "texture_iters=60", "--set", "iters=30"],
         _ => &[],
     }
 }
@@ -117,6 +118,7 @@ fn shipped_graphs_run_and_rerun_nothing() {
         "out/demo_texture/report/metrics.json",
         "out/manual_retexture/edited/metrics.json",
         "out/texture_correspondence/edited/metrics.json",
+        "out/multi_style/edited/metrics.json",
     ] {
         let m = metrics(f);
         assert!(m["containment_psnr_db"].as_f64().unwrap() >= 35.0, "{f}: {m}");
@@ -124,6 +126,18 @@ fn shipped_graphs_run_and_rerun_nothing() {
         assert!(after < before, "{f}: NNFM {before} -> {after}");
         assert!(m["texture_gram_after"].as_f64().is_some() && m["texture_views"].as_u64().unwrap() > 0, "{f}: {m}");
     }
+    // multi_style.ron's second style (texture.png) lends its texture, the first (photo.png) colours.
+    let a = metrics("out/multi_style/assignment.json");
+    let entries = a["entries"].as_array().unwrap();
+    let textured = |e: &&serde_json::Value| e["texture"].as_str().is_some();
+    assert!(
+        entries
+            .iter()
+            .filter(textured)
+            .all(|e| e["source"] == "style_b" && e["texture"].as_str().unwrap().starts_with("style_b_part_")),
+        "{a}"
+    );
+    assert!(entries.iter().any(|e| textured(&e)) && entries.iter().any(|e| !textured(&e)), "{a}");
 }
 
 #[test]

@@ -142,6 +142,38 @@ pub const CORRESPONDENCE_GRAPH: &str = r##"(
   },
 )"##;
 
+/// Two styles merged, one reformer per style chained: the stones image's textured parts and the
+/// demo style image's parts each go to the scene parts that matched them best.
+pub const CHAIN_GRAPH: &str = r##"(
+  nodes: {
+    "scene": (kind: "demo_scene", params: (views: 12, width: 80, height: 60)),
+    "sampled": (kind: "view_sampler", inputs: { "splat": "scene.splat", "views": "scene.views" }),
+    "seg": (kind: "sam_segment", inputs: { "views": "sampled.views" }, params: (parts: 4)),
+    "emb": (kind: "dino_embed", inputs: { "views": "sampled.views", "labels": "seg.labels" }),
+    "stones": (kind: "load_image", params: (path: "data/texture.png")),
+    "a_seg": (kind: "sam_segment", inputs: { "image": "scene.style" }, params: (parts: 4, name: "demo")),
+    "a_emb": (kind: "dino_embed", inputs: { "image": "scene.style", "labels": "a_seg.labels" }, params: (name: "demo")),
+    "b_seg": (kind: "sam_segment", inputs: { "image": "stones.image" }, params: (parts: 2, name: "stones")),
+    "b_emb": (kind: "dino_embed", inputs: { "image": "stones.image", "labels": "b_seg.labels" }, params: (name: "stones")),
+    "a": (kind: "mask_matcher", inputs: {
+      "splat": "scene.splat", "views": "sampled.views", "labels": "seg.labels", "features": "emb.features",
+      "style": "scene.style", "style_labels": "a_seg.labels", "style_features": "a_emb.features" }),
+    "b": (kind: "mask_matcher", inputs: {
+      "splat": "scene.splat", "views": "sampled.views", "labels": "seg.labels", "features": "emb.features",
+      "style": "stones.image", "style_labels": "b_seg.labels", "style_features": "b_emb.features" }),
+    "merged": (kind: "merge_assignments", inputs: { "a": "a.assignment", "b": "b.assignment" }),
+    "reform_a": (kind: "texture_reformer", params: (patch: 8, other_styles: ["stones"]), inputs: {
+      "views": "sampled.views", "parts": "a.parts", "style": "scene.style", "style_labels": "a_seg.labels",
+      "assignment": "merged.assignment" }),
+    "reform_b": (kind: "texture_reformer", params: (patch: 16, other_styles: ["demo"]), inputs: {
+      "views": "reform_a.views", "parts": "a.parts", "style": "stones.image", "style_labels": "b_seg.labels",
+      "assignment": "reform_a.assignment", "textures": "reform_a.textures" }),
+    "save": (kind: "save_images", inputs: { "images": "reform_b.images" }, params: (dir: "out/textured")),
+    "save_textures": (kind: "save_images", inputs: { "images": "reform_b.textures" }, params: (dir: "out/textures")),
+    "save_json": (kind: "save_json", inputs: { "json": "reform_b.assignment" }, params: (path: "out/assignment.json")),
+  },
+)"##;
+
 impl Node for TextureReformer {
     type Params = TextureReformerParams;
     const NAME: &'static str = "texture_reformer";
@@ -171,6 +203,10 @@ ones carrying `texture`: the name in `textures`).";
             Example {
                 description: "Textured parts of the demo's style image go to their matched scene parts, colours to the rest.",
                 graph: CORRESPONDENCE_GRAPH,
+            },
+            Example {
+                description: "Two styles merged, one reformer per style chained: each part takes its texture or colour from the style it matched.",
+                graph: CHAIN_GRAPH,
             },
         ]
     }

@@ -77,7 +77,8 @@ mod tests {
 
     #[test]
     fn entries_belong_to_their_source_style_and_unknown_sources_are_named() {
-        let single = Assignment { style: "photo".into(), entries: vec![entry(0, None), entry(1, None)], warnings: vec![] };
+        let single =
+            Assignment { style: "photo".into(), entries: vec![entry(0, None), entry(1, None)], warnings: vec![] };
         assert_eq!(own_entries(&single, "style", &[]).unwrap(), vec![true, true]);
         let merged = Assignment {
             style: "a+b".into(),
