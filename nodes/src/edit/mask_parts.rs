@@ -138,3 +138,25 @@ pub fn match_segments(
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn growth_joins_covered_segments_abstains_on_straddling_ones_and_leaves_the_rest() {
+        // Ten pixels; segment 0 = 0..4 (3 of 4 inside the part), 1 = 4..8 (1 of 4 inside),
+        // 2 = 8..10 (none inside); the rendered part is pixels 1, 2, 3 and 4.
+        let mut segments = LabelMap::new("v", 10, 1, 3);
+        segments.data.copy_from_slice(&[0, 0, 0, 0, 1, 1, 1, 1, 2, 2]);
+        let mut rendered = LabelMap::new("v", 10, 1, 1);
+        for i in 1..5 {
+            rendered.data[i] = 0;
+        }
+        let g = grow(&segments, &rendered, None, 0.5);
+        assert_eq!(g.count, 2);
+        assert_eq!(&g.data[..4], &[0; 4], "a mostly covered segment joins whole");
+        assert_eq!(&g.data[4..8], &[ABSTAIN; 4], "a straddling segment abstains");
+        assert_eq!(&g.data[8..], &[NO_LABEL; 2], "a segment outside the part stays background");
+    }
+}

@@ -275,3 +275,65 @@ pub fn paste(
     });
     Ok((out, weight))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A one-pixel black/white checkerboard canvas.
+    fn checker(n: u32) -> Image {
+        let mut c = Image::new(n, n, 3);
+        for (i, px) in c.data.chunks_exact_mut(3).enumerate() {
+            px.fill(((i % n as usize + i / n as usize) % 2) as f32);
+        }
+        c
+    }
+
+    fn one_part(w: u32, h: u32, x0: u32, x1: u32) -> LabelMap {
+        let mut m = LabelMap::new("v", w, h, 1);
+        for (i, l) in m.data.iter_mut().enumerate() {
+            if (x0..x1).contains(&(i as u32 % w)) {
+                *l = 0;
+            }
+        }
+        m
+    }
+
+    fn opts(scale: f32, feather: u32) -> PasteOptions {
+        PasteOptions { scale, feather, strength: 1.0, shading: Shading::None, shading_radius: 0 }
+    }
+
+    #[test]
+    fn feathering_fades_the_edge_but_keeps_the_texture_sharp_inside() {
+        let view = Image::new(24, 8, 3);
+        let labels = one_part(24, 8, 6, 20);
+        let canvas = MipCanvas::new(checker(32));
+        let (out, weight) = paste(&view, &labels, |_| Some(0), &[canvas], None, &opts(1.0, 2)).unwrap();
+        // Deep inside, full weight and the checkerboard itself, not its blur (0.5 grey).
+        let at = |x: usize, y: usize| out.data[(y * 24 + x) * 3];
+        for x in 11..15 {
+            assert!((weight.data[4 * 24 + x] - 1.0).abs() < 1e-6);
+            assert!((at(x, 4) - at(x + 1, 4)).abs() > 0.99, "texture blurred at x {x}: {}", at(x, 4));
+        }
+        // At the part's edge the weight fades, and outside it falls to nothing.
+        assert!(weight.data[4 * 24 + 6] < 0.9 && weight.data[4 * 24 + 6] > 0.1);
+        assert_eq!(weight.data[4 * 24], 0.0);
+    }
+
+    #[test]
+    fn a_view_pixel_spanning_many_canvas_pixels_reads_their_average() {
+        // At 4 canvas pixels per view pixel a checkerboard must read as grey, not alias to
+        // black or white.
+        let view = Image::new(8, 8, 3);
+        let labels = one_part(8, 8, 0, 8);
+        let canvas = MipCanvas::new(checker(40));
+        let (out, _) = paste(&view, &labels, |_| Some(0), &[canvas], None, &opts(4.0, 0)).unwrap();
+        for v in out.data.iter() {
+            assert!((v - 0.5).abs() < 0.05, "aliased: {v}");
+        }
+        // At one canvas pixel per view pixel, it stays a checkerboard.
+        let canvas = MipCanvas::new(checker(40));
+        let (out, _) = paste(&view, &labels, |_| Some(0), &[canvas], None, &opts(1.0, 0)).unwrap();
+        assert!((out.data[0] - out.data[3]).abs() > 0.99);
+    }
+}
