@@ -565,16 +565,17 @@ mod tests {
         }
     }
 
-    /// Mean NNFM distance of the table crops of every view's render of `g`.
-    fn table_nnfm(s: &Setup, edit: &TextureEdit, g: &Gaussians) -> f64 {
-        let target = NnfmTarget::new(edit.net.as_ref(), &s.textures[0].image).unwrap();
+    /// Mean NNFM distance of the table crops of every view's render of `g`, on what `color`
+    /// makes NNFM see.
+    fn table_nnfm(s: &Setup, edit: &TextureEdit, g: &Gaussians, color: NnfmColor) -> f64 {
+        let seen = |img: &Image| if color == NnfmColor::Luma { luma_image(img) } else { img.clone() };
+        let target = NnfmTarget::new(edit.net.as_ref(), &seen(&s.textures[0].image)).unwrap();
         let mut sum = 0.0;
         for v in &s.views {
             let rgb = render_rgb(g, &v.camera, [0.0; 3]);
             let c = &edit.crops(&v.name, 4).unwrap()[0];
-            sum +=
-                nnfm_distance(edit.net.as_ref(), &target, &crop_rgb(&rgb, v.camera.width as usize, c), Some(&c.mask))
-                    .unwrap();
+            let crop = seen(&crop_rgb(&rgb, v.camera.width as usize, c));
+            sum += nnfm_distance(edit.net.as_ref(), &target, &crop, Some(&c.mask)).unwrap();
         }
         sum / s.views.len() as f64
     }
@@ -588,22 +589,26 @@ mod tests {
             assignment: &s.assignment,
             net: Arc::new(random_bank(0)),
         };
-        let run = || {
+        let run = |color: NnfmColor| {
             finetune_textured(
                 &s.splat,
                 &s.views,
                 Some(&s.edited),
                 true,
                 &opts(20),
-                &tex_opts(80, false),
+                &TextureOptions { nnfm_color: color, ..tex_opts(80, false) },
                 &edit,
                 &NoProgress,
             )
             .unwrap()
         };
-        let r = run();
-        let (before, after) = (table_nnfm(&s, &edit, &s.splat), table_nnfm(&s, &edit, &r.splat));
-        assert!(after < before - 0.02, "NNFM {before:.4} -> {after:.4}");
+        // Each colour mode lowers the NNFM distance it optimises.
+        for color in [NnfmColor::Rgb, NnfmColor::Luma] {
+            let g = run(color).splat;
+            let (before, after) = (table_nnfm(&s, &edit, &s.splat, color), table_nnfm(&s, &edit, &g, color));
+            assert!(after < 0.95 * before, "{color:?} NNFM {before:.4} -> {after:.4}");
+        }
+        let r = run(NnfmColor::default());
         // Unedited Gaussians keep their bytes (edited_only), so their renders stay.
         let k = s.splat.coeffs_per_channel() * 3;
         for (i, _) in s.edited.iter().enumerate().filter(|(_, e)| !**e) {
@@ -615,7 +620,7 @@ mod tests {
         assert_eq!(m["texture_stage"]["crops"], s.views.len());
         assert_eq!(m["gaussians_after"], s.splat.len());
         // Deterministic.
-        let again = run();
+        let again = run(NnfmColor::default());
         assert_eq!(again.splat, r.splat);
     }
 
