@@ -50,6 +50,10 @@ pub struct TextureOptions {
     pub crop_margin: u32,
     /// What NNFM sees and moves.
     pub nnfm_color: NnfmColor,
+    /// Retextured Gaussians become diffuse: their view-dependent SH bands are zeroed and
+    /// frozen, so a texture baked from a few views cannot turn into a sheen that changes
+    /// colour with the viewpoint (it did on lego's tracks: purple and green from 5 views).
+    pub diffuse: bool,
 }
 
 /// What the texture stage's NNFM term sees of the render and the texture.
@@ -335,13 +339,20 @@ pub fn finetune_textured(
 
     // Stage 1: texture.
     let mut g = splat.clone();
+    if tex_opts.diffuse {
+        make_diffuse(&mut g, edited);
+    }
     let mut cfg = train_config(opts, tex_opts.texture_iters, extent);
     let train_only = if edited_only || tex_opts.densify { edited.map(<[bool]>::to_vec) } else { None };
     cfg.trainable = train_only.clone();
     let frozen = opts.freeze_geometry && !tex_opts.densify;
     if frozen {
         cfg.adam.frozen = vec![Group::Means, Group::Scales, Group::Rotations, Group::Opacity];
-    } else {
+    }
+    if tex_opts.diffuse {
+        cfg.adam.frozen.push(Group::ShRest);
+    }
+    if !frozen {
         cfg.densify = Some(DensifyConfig {
             from_step: (tex_opts.texture_iters / 10).max(50),
             until_step: u64::MAX,
@@ -424,6 +435,9 @@ pub fn finetune_textured(
         .collect();
     let mut cfg = train_config(opts, opts.iters, extent);
     cfg.adam.frozen = vec![Group::Means, Group::Scales, Group::Rotations, Group::Opacity];
+    if tex_opts.diffuse {
+        cfg.adam.frozen.push(Group::ShRest);
+    }
     cfg.trainable = if edited_only { grown.clone() } else { None };
     let gs = GsLoss { lambda: opts.lambda };
     let plain = PlainLoss(&gs);
@@ -460,6 +474,16 @@ pub fn finetune_textured(
         "color_stage": col_json,
     });
     Ok(TexturedResult { splat: g, metrics })
+}
+
+/// Zeroes SH bands 1..3 of the edited Gaussians (every Gaussian without a part list).
+fn make_diffuse(g: &mut Gaussians<f32>, edited: Option<&[bool]>) {
+    let k = g.coeffs_per_channel();
+    for i in 0..g.len() {
+        if edited.is_none_or(|e| e[i]) {
+            g.sh[(i * k + 1) * 3..(i + 1) * k * 3].fill(0.0);
+        }
+    }
 }
 
 /// Plain L_GS in the colour stage.
@@ -562,6 +586,7 @@ mod tests {
             max_new_gaussians: 2000,
             crop_margin: 4,
             nnfm_color: NnfmColor::default(),
+            diffuse: true,
         }
     }
 
@@ -609,6 +634,7 @@ mod tests {
             assert!(after < 0.95 * before, "{color:?} NNFM {before:.4} -> {after:.4}");
         }
         let r = run(NnfmColor::default());
+
         // Unedited Gaussians keep their bytes (edited_only), so their renders stay.
         let k = s.splat.coeffs_per_channel() * 3;
         for (i, _) in s.edited.iter().enumerate().filter(|(_, e)| !**e) {
@@ -622,6 +648,46 @@ mod tests {
         // Deterministic.
         let again = run(NnfmColor::default());
         assert_eq!(again.splat, r.splat);
+    }
+
+    #[test]
+    fn retextured_gaussians_become_diffuse_and_the_rest_keep_their_bands() {
+        let mut s = setup();
+        // Give the scene SH degree 1 with some view-dependent colour everywhere.
+        let k0 = s.splat.coeffs_per_channel();
+        let mut sh = Vec::with_capacity(s.splat.len() * 12);
+        for i in 0..s.splat.len() {
+            sh.extend_from_slice(&s.splat.sh[i * k0 * 3..i * k0 * 3 + 3]);
+            sh.extend(std::iter::repeat_n(0.1f32, 9));
+        }
+        s.splat.sh = sh;
+        s.splat.sh_degree = 1;
+        let edit = TextureEdit {
+            textures: &s.textures,
+            parts: &s.parts,
+            assignment: &s.assignment,
+            net: Arc::new(random_bank(0)),
+        };
+        let run = |diffuse: bool| {
+            let t = TextureOptions { diffuse, ..tex_opts(10, false) };
+            finetune_textured(&s.splat, &s.views, Some(&s.edited), true, &opts(5), &t, &edit, &NoProgress)
+                .unwrap()
+                .splat
+        };
+        let g = run(true);
+        for (i, &e) in s.edited.iter().enumerate() {
+            let rest = &g.sh[i * 12 + 3..(i + 1) * 12];
+            if e {
+                assert!(rest.iter().all(|&v| v == 0.0), "edited Gaussian {i} keeps bands {rest:?}");
+            } else {
+                assert!(rest.iter().all(|&v| v == 0.1), "unedited Gaussian {i} lost its bands");
+            }
+        }
+        // Without `diffuse`, the edited bands train.
+        let g = run(false);
+        assert!(
+            s.edited.iter().enumerate().any(|(i, &e)| e && g.sh[i * 12 + 3..(i + 1) * 12].iter().any(|&v| v != 0.1))
+        );
     }
 
     #[test]

@@ -79,6 +79,10 @@ pub struct FinetuneParams {
     /// alike, so the hue comes from L_GS and the reformed views) or `rgb` (ARF's colour NNFM).
     #[serde(default)]
     pub nnfm_color: NnfmColor,
+    /// Retextured parts become diffuse: their view-dependent SH bands are zeroed and frozen
+    /// (a texture fitted to a few views otherwise shifts colour with the viewpoint).
+    #[serde(default = "yes")]
+    pub texture_diffuse: bool,
     /// Pixels of context around each textured part's box in the NNFM crop.
     #[schemars(range(min = 0, max = 256))]
     #[serde(default = "four")]
@@ -281,6 +285,7 @@ fn run_textured(p: &FinetuneParams, inputs: &Inputs, ctx: &RunContext) -> Result
         max_new_gaussians: p.max_new_gaussians as usize,
         crop_margin: p.crop_margin,
         nnfm_color: p.nnfm_color,
+        diffuse: p.texture_diffuse,
     };
     let r = finetune_textured(splat, views, edited.as_deref(), p.edited_only, &options(p), &tex, &edit, ctx.progress)?;
     ctx.progress.log(&format!(
