@@ -540,6 +540,10 @@ the styles apart with sam_segment's `name`)",
         .with("assignment", assignment.to_json()))
 }
 
+/// A textured part's pixels pooled over the views: surface points, the world size of a view
+/// pixel at each, and the sources the part takes.
+type PartPixels = (Vec<DVec3>, Vec<f64>, Vec<usize>);
+
 /// Surface placement: each textured part's frame from its pixels' depth pooled over the
 /// views, each source's canvas sized for its parts' frames, and every view's taps.
 fn surface_taps(
@@ -551,8 +555,7 @@ fn surface_taps(
     ctx: &RunContext,
 ) -> Result<Vec<Vec<Taps>>> {
     let points: Vec<_> = views.iter().map(|v| surface_points(splat, &v.camera)).collect();
-    // label -> (surface points, world size of a view pixel there, sources using it)
-    let mut pooled: BTreeMap<u32, (Vec<DVec3>, Vec<f64>, Vec<usize>)> = BTreeMap::new();
+    let mut pooled: BTreeMap<u32, PartPixels> = BTreeMap::new();
     for ((v, (map, tex)), pts) in views.iter().zip(per_view).zip(&points) {
         for (i, &l) in map.data.iter().enumerate() {
             let (Some(Some(k)), Some(pt)) = (tex.get(l as usize), pts[i]) else { continue };
