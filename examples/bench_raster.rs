@@ -2,7 +2,7 @@
 //! scene-like Gaussians, the blends per second that means, a per-stage split and the
 //! fraction of the two-core floating-point peak reached.
 //!
-//!   cargo run --release --example bench_raster -- [--quick] [--reps N] [--threads N] [--ghz F]
+//!   [ICEG_SIMD=scalar|avx2|avx512] cargo run --release --example bench_raster -- [--quick] [--reps N] [--threads N] [--ghz F]
 //!
 //! "walked" counts, per pixel, the tile-list entries visited up to its last contributor
 //! (the work a GPU rasteriser does); "evaluated" counts the (pixel, Gaussian) pairs inside
@@ -110,7 +110,8 @@ fn main() {
         rows.push(Row { label: " dense".into(), size: 800, count: 200_000, overdraw: 100.0 });
     }
     println!(
-        "threads {threads}, SH degree 3, minimum of {reps}; peak {peak_gflops:.1} GFLOP/s ({threads} cores x {ghz} GHz x 4 lanes x 2)"
+        "threads {threads}, SH degree 3, minimum of {reps}; peak {peak_gflops:.1} GFLOP/s ({threads} cores x {ghz} GHz x 4 lanes x 2); tile kernels: {} (ICEG_SIMD=scalar|avx2|avx512)",
+        iceg_nodes::raster::simd::active().name()
     );
     let mut stage_lines = Vec::new();
     println!(

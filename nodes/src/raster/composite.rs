@@ -6,6 +6,7 @@
 
 use super::consts::{ALPHA_CAP, ALPHA_MIN, TILE_SIZE, TRANSMITTANCE_MIN};
 use super::project::Splat2d;
+use super::simd::Isa;
 use super::{Real, lit};
 
 pub const TILE_PIXELS: usize = (TILE_SIZE * TILE_SIZE) as usize;
@@ -81,7 +82,7 @@ pub fn row_alphas<T: Real>(
 
 /// Pixel box of `s` inside the tile, in tile-local coordinates (inclusive), or None.
 #[inline(always)]
-fn local_box<T>(s: &Splat2d<T>, r: TileRect) -> Option<(u32, u32, u32, u32)> {
+pub(super) fn local_box<T>(s: &Splat2d<T>, r: TileRect) -> Option<(u32, u32, u32, u32)> {
     let [bx0, bx1, by0, by1] = s.pixel_box;
     let x0 = bx0.max(r.x0 as i32);
     let x1 = bx1.min((r.x0 + r.w) as i32 - 1);
@@ -93,15 +94,20 @@ fn local_box<T>(s: &Splat2d<T>, r: TileRect) -> Option<(u32, u32, u32, u32)> {
     Some((x0 as u32 - r.x0, x1 as u32 - r.x0, y0 as u32 - r.y0, y1 as u32 - r.y0))
 }
 
-/// Reused per-thread buffers for one tile.
+/// Reused per-thread buffers for one tile. Per-pixel state is tile-local (p = y * TILE_SIZE + x)
+/// and per channel (colour c * TILE_PIXELS + p, features k * TILE_PIXELS + p), so a tile row
+/// of one channel is 16 consecutive values: one AVX-512 vector, two AVX2 ones.
 pub struct TileScratch<T> {
     pub trans: Vec<T>,
-    pub done: Vec<bool>,
+    /// Per tile row, bit x set when pixel x is finished (saturated, or outside the image).
+    pub done: [u16; TILE_SIZE as usize],
     pub last: Vec<u32>,
     pub color: Vec<T>,
     pub depth: Vec<T>,
     pub features: Vec<T>,
     pub feat_acc: Vec<T>,
+    /// Backward of the SIMD kernels: one row's per-pixel feature-gradient terms per channel.
+    pub feat_terms: Vec<T>,
     row_alpha: [T; 16],
     row_raw: [T; 16],
 }
@@ -110,22 +116,50 @@ impl<T: Real> TileScratch<T> {
     pub fn new(channels: usize) -> Self {
         TileScratch {
             trans: vec![T::one(); TILE_PIXELS],
-            done: vec![false; TILE_PIXELS],
+            done: [0; TILE_SIZE as usize],
             last: vec![0; TILE_PIXELS],
             color: vec![T::zero(); TILE_PIXELS * 3],
             depth: vec![T::zero(); TILE_PIXELS],
             features: vec![T::zero(); TILE_PIXELS * channels],
             feat_acc: vec![T::zero(); channels],
+            feat_terms: vec![T::zero(); 16 * channels],
             row_alpha: [T::zero(); 16],
             row_raw: [T::zero(); 16],
         }
     }
+
+    /// Forward start state of tile `r`: nothing blended, pixels outside the image done.
+    /// Returns the number of pixels still open.
+    pub fn reset_forward(&mut self, r: TileRect) -> usize {
+        self.trans.fill(T::one());
+        self.last.fill(0);
+        self.color.fill(T::zero());
+        self.depth.fill(T::zero());
+        self.features.fill(T::zero());
+        let open = ((1u32 << r.w) - 1) as u16;
+        for (y, d) in self.done.iter_mut().enumerate() {
+            *d = if (y as u32) < r.h { !open } else { u16::MAX };
+        }
+        (r.w * r.h) as usize
+    }
 }
 
-/// Composites `list` (sorted front to back) into `sc`. Local pixel p = y * TILE_SIZE + x.
-/// Afterwards `sc.trans` holds final transmittance and `sc.last` the number of list
-/// entries up to and including the last one that contributed.
+/// Composites `list` (sorted front to back) into `sc` with the kernels for `isa` (every
+/// choice gives the same bits). Afterwards `sc.trans` holds final transmittance and
+/// `sc.last` the number of list entries up to and including the last one that contributed.
 pub fn forward_tile<T: Real>(
+    isa: Isa,
+    r: TileRect,
+    list: &[u32],
+    splats: &[Splat2d<T>],
+    features: Option<(&[T], usize)>,
+    sc: &mut TileScratch<T>,
+) {
+    T::forward_tile_kernel(isa, r, list, splats, features, sc)
+}
+
+/// The scalar forward, one pixel at a time: the specification the SIMD kernels match.
+pub fn forward_tile_scalar<T: Real>(
     r: TileRect,
     list: &[u32],
     splats: &[Splat2d<T>],
@@ -133,16 +167,7 @@ pub fn forward_tile<T: Real>(
     sc: &mut TileScratch<T>,
 ) {
     let ts = TILE_SIZE as usize;
-    sc.trans.fill(T::one());
-    sc.last.fill(0);
-    sc.color.fill(T::zero());
-    sc.depth.fill(T::zero());
-    sc.features.fill(T::zero());
-    sc.done.fill(true);
-    for y in 0..r.h as usize {
-        sc.done[y * ts..y * ts + r.w as usize].fill(false);
-    }
-    let mut remaining = (r.w * r.h) as usize;
+    let mut remaining = sc.reset_forward(r);
     let t_min: T = lit(TRANSMITTANCE_MIN);
     for (slot, &id) in list.iter().enumerate() {
         if remaining == 0 {
@@ -158,24 +183,26 @@ pub fn forward_tile<T: Real>(
             for lx in x0..=x1 {
                 let p = ly as usize * ts + lx as usize;
                 let alpha = sc.row_alpha[lx as usize];
-                if alpha == T::zero() || sc.done[p] {
+                if alpha == T::zero() || sc.done[ly as usize] >> lx & 1 != 0 {
                     continue;
                 }
                 let t = sc.trans[p];
                 let next = t * (T::one() - alpha);
                 if next < t_min {
-                    sc.done[p] = true;
+                    sc.done[ly as usize] |= 1 << lx;
                     remaining -= 1;
                     continue;
                 }
                 let w = alpha * t;
-                for ch in 0..3 {
-                    sc.color[p * 3 + ch] = sc.color[p * 3 + ch] + w * s.color[ch];
+                for c in 0..3 {
+                    let q = c * TILE_PIXELS + p;
+                    sc.color[q] = sc.color[q] + w * s.color[c];
                 }
                 sc.depth[p] = sc.depth[p] + w * s.depth;
                 if let Some((f, ch)) = feat {
                     for k in 0..ch {
-                        sc.features[p * ch + k] = sc.features[p * ch + k] + w * f[k];
+                        let q = k * TILE_PIXELS + p;
+                        sc.features[q] = sc.features[q] + w * f[k];
                     }
                 }
                 sc.trans[p] = next;
@@ -185,7 +212,8 @@ pub fn forward_tile<T: Real>(
     }
 }
 
-/// Upstream gradients and saved state of one tile, tile-local layout (p = y * TILE_SIZE + x).
+/// Upstream gradients and saved state of one tile, tile-local layout (p = y * TILE_SIZE + x),
+/// per channel like [`TileScratch`] (v_color c * TILE_PIXELS + p, v_features k * TILE_PIXELS + p).
 pub struct TileGradIn<'a, T> {
     pub final_trans: &'a [T],
     pub last: &'a [u32],
@@ -195,10 +223,26 @@ pub struct TileGradIn<'a, T> {
     pub background: [T; 3],
 }
 
-/// Back-to-front pass over one tile. `sc.trans`, `sc.color` (colour accumulated behind)
-/// and `sc.features` are used as running state. Writes one gradient record per list
-/// entry into `out` (stride PAIR_GRAD_FIXED + channels).
+/// Back-to-front pass over one tile with the kernels for `isa` (every choice gives the same
+/// bits). `sc.trans`, `sc.color` (colour accumulated behind) and `sc.features` are used as
+/// running state. Writes one gradient record per list entry into `out` (stride
+/// PAIR_GRAD_FIXED + channels); each record sums its pixels in row-major order.
+#[allow(clippy::too_many_arguments)]
 pub fn backward_tile<T: Real>(
+    isa: Isa,
+    r: TileRect,
+    list: &[u32],
+    splats: &[Splat2d<T>],
+    features: Option<(&[T], usize)>,
+    g: &TileGradIn<T>,
+    sc: &mut TileScratch<T>,
+    out: &mut [T],
+) {
+    T::backward_tile_kernel(isa, r, list, splats, features, g, sc, out)
+}
+
+/// The scalar backward, one pixel at a time: the specification the SIMD kernels match.
+pub fn backward_tile_scalar<T: Real>(
     r: TileRect,
     list: &[u32],
     splats: &[Splat2d<T>],
@@ -243,21 +287,23 @@ pub fn backward_tile<T: Real>(
                 let w = alpha * t_before;
                 let mut v_alpha = zero;
                 for c in 0..3 {
-                    let vc = g.v_color[p * 3 + c];
+                    let q = c * TILE_PIXELS + p;
+                    let vc = g.v_color[q];
                     acc[6 + c] = acc[6 + c] + w * vc;
-                    let behind = sc.color[p * 3 + c] + t_final * g.background[c];
+                    let behind = sc.color[q] + t_final * g.background[c];
                     v_alpha = v_alpha + vc * (s.color[c] * t_before - behind / one_minus);
-                    sc.color[p * 3 + c] = sc.color[p * 3 + c] + w * s.color[c];
+                    sc.color[q] = sc.color[q] + w * s.color[c];
                 }
                 if let Some(va) = g.v_alpha {
                     v_alpha = v_alpha + va[p] * t_final / one_minus;
                 }
                 if let (Some(f), Some(vf)) = (feat, g.v_features) {
                     for k in 0..ch {
-                        let v = vf[p * ch + k];
+                        let q = k * TILE_PIXELS + p;
+                        let v = vf[q];
                         sc.feat_acc[k] = sc.feat_acc[k] + w * v;
-                        v_alpha = v_alpha + v * (f[k] * t_before - sc.features[p * ch + k] / one_minus);
-                        sc.features[p * ch + k] = sc.features[p * ch + k] + w * f[k];
+                        v_alpha = v_alpha + v * (f[k] * t_before - sc.features[q] / one_minus);
+                        sc.features[q] = sc.features[q] + w * f[k];
                     }
                 }
                 sc.trans[p] = t_before;

@@ -12,6 +12,7 @@ use super::bin::{TileBins, bin, spatial_order, split_lengths};
 use super::composite::{PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, backward_tile, forward_tile};
 use super::consts::TILE_SIZE;
 use super::project::{Cam, Grad2d, Splat2d, backward as project_backward, project};
+use super::simd;
 use super::{GaussianGrads, OutputGrads, Rasterizer, Real, RenderSettings, Rendered, lit};
 use crate::camera::Camera;
 use crate::splat::Gaussians;
@@ -170,11 +171,13 @@ impl<T: Real> ForwardSinks<'_, T> {
                 let p = ly * ts + lx;
                 let tf = sc.trans[p];
                 for c in 0..3 {
-                    col[lx * 3 + c] = sc.color[p * 3 + c] + tf * background[c];
+                    col[lx * 3 + c] = sc.color[c * TILE_PIXELS + p] + tf * background[c];
                 }
                 al[lx] = T::one() - tf;
                 de[lx] = sc.depth[p];
-                fe[lx * ch..(lx + 1) * ch].copy_from_slice(&sc.features[p * ch..(p + 1) * ch]);
+                for k in 0..ch {
+                    fe[lx * ch + k] = sc.features[k * TILE_PIXELS + p];
+                }
                 tr[lx] = tf;
                 la[lx] = sc.last[p];
             }
@@ -204,7 +207,7 @@ impl<T: Real> BackwardScratch<T> {
         }
     }
 
-    /// Loads tile `r`'s saved state and upstream gradients into tile-local layout; pixels
+    /// Loads tile `r`'s saved state and upstream gradients into tile-local, per-channel layout; pixels
     /// outside a clipped tile get transmittance 1, nothing walked and zero gradients.
     fn load(
         &mut self,
@@ -228,12 +231,20 @@ impl<T: Real> BackwardScratch<T> {
             let (p, q) = (ly * ts, (r.y0 as usize + ly) * width + r.x0 as usize);
             self.final_trans[p..p + w].copy_from_slice(&saved.final_trans[q..q + w]);
             self.last[p..p + w].copy_from_slice(&saved.last[q..q + w]);
-            self.v_color[p * 3..(p + w) * 3].copy_from_slice(&grads.color[q * 3..(q + w) * 3]);
+            for lx in 0..w {
+                for c in 0..3 {
+                    self.v_color[c * TILE_PIXELS + p + lx] = grads.color[(q + lx) * 3 + c];
+                }
+            }
             if let Some(a) = grads.alpha {
                 self.v_alpha[p..p + w].copy_from_slice(&a[q..q + w]);
             }
             if let Some(f) = v_features {
-                self.v_features[p * ch..(p + w) * ch].copy_from_slice(&f[q * ch..(q + w) * ch]);
+                for lx in 0..w {
+                    for k in 0..ch {
+                        self.v_features[k * TILE_PIXELS + p + lx] = f[(q + lx) * ch + k];
+                    }
+                }
             }
         }
     }
@@ -312,6 +323,7 @@ impl CpuRasterizer {
         let mut pair_grads = vec![T::zero(); bins.ids.len() * stride];
         let bg: [T; 3] = settings.background.map(lit);
         let feature_grads = grads.features.filter(|_| ch > 0);
+        let isa = simd::active();
         split_lengths(&mut pair_grads, (0..n_tiles).map(|t| (bins.offsets[t + 1] - bins.offsets[t]) * stride))
             .into_par_iter()
             .enumerate()
@@ -329,7 +341,7 @@ impl CpuRasterizer {
                         v_features: feature_grads.map(|_| &bs.v_features[..]),
                         background: bg,
                     };
-                    backward_tile(r, bins.tile(t), &saved.splats, ordered, &gin, &mut bs.tile, out);
+                    backward_tile(isa, r, bins.tile(t), &saved.splats, ordered, &gin, &mut bs.tile, out);
                 },
             );
         let t_tiles = Instant::now();
@@ -446,11 +458,12 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
             last: PixelSink::new(&mut last, w, 1),
         };
         let bg: [T; 3] = settings.background.map(lit);
+        let isa = simd::active();
         (0..bins.offsets.len() - 1).into_par_iter().for_each_init(
             || TileScratch::<T>::new(ch),
             |sc, t| {
                 let r = tile_rect(camera, t, bins.tiles_x);
-                forward_tile(r, bins.tile(t), &splats, features, sc);
+                forward_tile(isa, r, bins.tile(t), &splats, features, sc);
                 // SAFETY: rayon hands each tile index to one call only, and tiles own disjoint pixels.
                 unsafe { sinks.store(r, sc, bg) };
             },

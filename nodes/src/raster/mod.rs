@@ -3,14 +3,19 @@
 
 use crate::camera::Camera;
 use crate::splat::Gaussians;
+use composite::{TileGradIn, TileRect, TileScratch};
+use project::Splat2d;
 
 pub mod bin;
+#[cfg(target_arch = "x86_64")]
+mod blend_x86;
 pub mod composite;
 pub mod cpu;
 pub mod fastmath;
 pub mod project;
 pub mod scene;
 pub mod sh;
+pub mod simd;
 
 pub use cpu::{CpuRasterizer, CpuSaved};
 
@@ -21,11 +26,66 @@ pub trait Real:
     /// exp used for Gaussian falloff: std in f64 (the finite-difference reference); in f32 a
     /// branch-free polynomial (within 2 ulp for the falloff range) that vectorises.
     fn exp_fast(self) -> Self;
+
+    /// composite::forward_tile for this float type: the scalar code unless a SIMD build exists.
+    fn forward_tile_kernel(
+        isa: simd::Isa,
+        r: TileRect,
+        list: &[u32],
+        splats: &[Splat2d<Self>],
+        features: Option<(&[Self], usize)>,
+        sc: &mut TileScratch<Self>,
+    ) {
+        let _ = isa;
+        composite::forward_tile_scalar(r, list, splats, features, sc)
+    }
+
+    /// composite::backward_tile for this float type: the scalar code unless a SIMD build exists.
+    #[allow(clippy::too_many_arguments)]
+    fn backward_tile_kernel(
+        isa: simd::Isa,
+        r: TileRect,
+        list: &[u32],
+        splats: &[Splat2d<Self>],
+        features: Option<(&[Self], usize)>,
+        g: &TileGradIn<Self>,
+        sc: &mut TileScratch<Self>,
+        out: &mut [Self],
+    ) {
+        let _ = isa;
+        composite::backward_tile_scalar(r, list, splats, features, g, sc, out)
+    }
 }
 impl Real for f32 {
     #[inline(always)]
     fn exp_fast(self) -> f32 {
         fastmath::exp_f32(self)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    fn forward_tile_kernel(
+        isa: simd::Isa,
+        r: TileRect,
+        list: &[u32],
+        splats: &[Splat2d<f32>],
+        features: Option<(&[f32], usize)>,
+        sc: &mut TileScratch<f32>,
+    ) {
+        blend_x86::forward_tile(isa, r, list, splats, features, sc)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    fn backward_tile_kernel(
+        isa: simd::Isa,
+        r: TileRect,
+        list: &[u32],
+        splats: &[Splat2d<f32>],
+        features: Option<(&[f32], usize)>,
+        g: &TileGradIn<f32>,
+        sc: &mut TileScratch<f32>,
+        out: &mut [f32],
+    ) {
+        blend_x86::backward_tile(isa, r, list, splats, features, g, sc, out)
     }
 }
 impl Real for f64 {

@@ -1,0 +1,800 @@
+//! The f32 tile kernels of composite.rs in explicit x86 SIMD: a tile row of 16 pixels is one
+//! AVX-512 vector or two AVX2 ones, with lane masks for "outside the box", "alpha below
+//! 1/255" (or power > 0), "done" (forward) and "past its last contributor" (backward).
+//!
+//! Same bytes as the scalar code: per lane the same operations in the same order (separate
+//! multiply and add, never FMA; IEEE division; `fastmath::exp_f32` step by step; min/max
+//! with the constant second so NaN resolves as Rust's f32::min/max do), and the backward
+//! adds each pixel's terms to a Gaussian's sums one pixel at a time in row-major order, as
+//! the scalar loop does (masked lanes contribute +0, which leaves a sum unchanged: the sums
+//! start at +0 and so are never -0).
+//!
+//! Safety: every `unsafe` here is either a call of a `#[target_feature]` function, made only
+//! after `Isa::supported` confirmed the CPU has the feature, or a vector load/store at
+//! `p0 + lane` where p0 = row * 16 + window start and window start + lane count <= 16, into
+//! per-tile buffers whose lengths `check_lengths` asserts first.
+
+#![allow(clippy::too_many_arguments)]
+
+use std::arch::x86_64::*;
+
+use super::composite::{PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, local_box};
+use super::consts::{ALPHA_CAP, ALPHA_MIN, TILE_SIZE, TRANSMITTANCE_MIN};
+use super::fastmath::{C6, C24, C120, C720, EXP_HI, EXP_LO, LN2_HI, LN2_LO, LOG2E, ROUND};
+use super::lit;
+use super::project::Splat2d;
+use super::simd::Isa;
+
+const TS: usize = TILE_SIZE as usize;
+
+/// The vector operations the kernels need, for one register width. Every method is unsafe:
+/// it must run inside a function compiled with the width's target features.
+trait Lanes {
+    const N: usize;
+    type F: Copy;
+    type M: Copy;
+    unsafe fn splat(x: f32) -> Self::F;
+    unsafe fn load(p: *const f32) -> Self::F;
+    unsafe fn store(p: *mut f32, v: Self::F);
+    unsafe fn add(a: Self::F, b: Self::F) -> Self::F;
+    unsafe fn sub(a: Self::F, b: Self::F) -> Self::F;
+    unsafe fn mul(a: Self::F, b: Self::F) -> Self::F;
+    unsafe fn div(a: Self::F, b: Self::F) -> Self::F;
+    /// min(a, b), b when a is NaN.
+    unsafe fn min(a: Self::F, b: Self::F) -> Self::F;
+    /// max(a, b), b when a is NaN.
+    unsafe fn max(a: Self::F, b: Self::F) -> Self::F;
+    /// Sign flipped (exact, like scalar negation).
+    unsafe fn neg(a: Self::F) -> Self::F;
+    unsafe fn lt(a: Self::F, b: Self::F) -> Self::M;
+    unsafe fn le(a: Self::F, b: Self::F) -> Self::M;
+    unsafe fn ge(a: Self::F, b: Self::F) -> Self::M;
+    unsafe fn and(a: Self::M, b: Self::M) -> Self::M;
+    /// a and not b.
+    unsafe fn and_not(a: Self::M, b: Self::M) -> Self::M;
+    /// m ? yes : no per lane.
+    unsafe fn select(m: Self::M, yes: Self::F, no: Self::F) -> Self::F;
+    unsafe fn bits(m: Self::M) -> u32;
+    unsafe fn from_bits(b: u32) -> Self::M;
+    /// 2^n for the integer n that `shifted` = x log2 e + ROUND carries (`exp_f32`'s scale).
+    unsafe fn exp_scale(shifted: Self::F) -> Self::F;
+    /// p[k] = v where m.
+    unsafe fn store_u32_where(p: *mut u32, m: Self::M, v: u32);
+    /// slot < p[k] per lane (values below 2^31).
+    unsafe fn below(slot: u32, p: *const u32) -> Self::M;
+}
+
+struct Avx512;
+struct Avx2;
+
+impl Lanes for Avx512 {
+    const N: usize = 16;
+    type F = __m512;
+    type M = __mmask16;
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> __m512 {
+        unsafe { _mm512_set1_ps(x) }
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> __m512 {
+        unsafe { _mm512_loadu_ps(p) }
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: __m512) {
+        unsafe { _mm512_storeu_ps(p, v) }
+    }
+    #[inline(always)]
+    unsafe fn add(a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_add_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn sub(a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_sub_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn mul(a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_mul_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn div(a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_div_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn min(a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_min_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn max(a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_max_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn neg(a: __m512) -> __m512 {
+        unsafe { _mm512_xor_ps(a, _mm512_set1_ps(-0.0)) }
+    }
+    #[inline(always)]
+    unsafe fn lt(a: __m512, b: __m512) -> __mmask16 {
+        unsafe { _mm512_cmp_ps_mask::<_CMP_LT_OQ>(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn le(a: __m512, b: __m512) -> __mmask16 {
+        unsafe { _mm512_cmp_ps_mask::<_CMP_LE_OQ>(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn ge(a: __m512, b: __m512) -> __mmask16 {
+        unsafe { _mm512_cmp_ps_mask::<_CMP_GE_OQ>(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn and(a: __mmask16, b: __mmask16) -> __mmask16 {
+        a & b
+    }
+    #[inline(always)]
+    unsafe fn and_not(a: __mmask16, b: __mmask16) -> __mmask16 {
+        a & !b
+    }
+    #[inline(always)]
+    unsafe fn select(m: __mmask16, yes: __m512, no: __m512) -> __m512 {
+        unsafe { _mm512_mask_blend_ps(m, no, yes) }
+    }
+    #[inline(always)]
+    unsafe fn bits(m: __mmask16) -> u32 {
+        m as u32
+    }
+    #[inline(always)]
+    unsafe fn from_bits(b: u32) -> __mmask16 {
+        b as u16
+    }
+    #[inline(always)]
+    unsafe fn exp_scale(shifted: __m512) -> __m512 {
+        unsafe {
+            let n = _mm512_sub_epi32(_mm512_castps_si512(shifted), _mm512_set1_epi32(ROUND.to_bits() as i32));
+            _mm512_castsi512_ps(_mm512_slli_epi32::<23>(_mm512_add_epi32(n, _mm512_set1_epi32(127))))
+        }
+    }
+    #[inline(always)]
+    unsafe fn store_u32_where(p: *mut u32, m: __mmask16, v: u32) {
+        unsafe { _mm512_mask_storeu_epi32(p as *mut i32, m, _mm512_set1_epi32(v as i32)) }
+    }
+    #[inline(always)]
+    unsafe fn below(slot: u32, p: *const u32) -> __mmask16 {
+        unsafe { _mm512_cmplt_epu32_mask(_mm512_set1_epi32(slot as i32), _mm512_loadu_si512(p as *const _)) }
+    }
+}
+
+impl Lanes for Avx2 {
+    const N: usize = 8;
+    type F = __m256;
+    /// All-ones lanes where set.
+    type M = __m256;
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> __m256 {
+        unsafe { _mm256_set1_ps(x) }
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> __m256 {
+        unsafe { _mm256_loadu_ps(p) }
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: __m256) {
+        unsafe { _mm256_storeu_ps(p, v) }
+    }
+    #[inline(always)]
+    unsafe fn add(a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_add_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn sub(a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_sub_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn mul(a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_mul_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn div(a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_div_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn min(a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_min_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn max(a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_max_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn neg(a: __m256) -> __m256 {
+        unsafe { _mm256_xor_ps(a, _mm256_set1_ps(-0.0)) }
+    }
+    #[inline(always)]
+    unsafe fn lt(a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_cmp_ps::<_CMP_LT_OQ>(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn le(a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_cmp_ps::<_CMP_LE_OQ>(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn ge(a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_cmp_ps::<_CMP_GE_OQ>(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn and(a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_and_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn and_not(a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_andnot_ps(b, a) }
+    }
+    #[inline(always)]
+    unsafe fn select(m: __m256, yes: __m256, no: __m256) -> __m256 {
+        unsafe { _mm256_blendv_ps(no, yes, m) }
+    }
+    #[inline(always)]
+    unsafe fn bits(m: __m256) -> u32 {
+        unsafe { _mm256_movemask_ps(m) as u32 }
+    }
+    #[inline(always)]
+    unsafe fn from_bits(b: u32) -> __m256 {
+        unsafe {
+            let lane_bit = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+            let set = _mm256_and_si256(_mm256_set1_epi32(b as i32), lane_bit);
+            _mm256_castsi256_ps(_mm256_cmpeq_epi32(set, lane_bit))
+        }
+    }
+    #[inline(always)]
+    unsafe fn exp_scale(shifted: __m256) -> __m256 {
+        unsafe {
+            let n = _mm256_sub_epi32(_mm256_castps_si256(shifted), _mm256_set1_epi32(ROUND.to_bits() as i32));
+            _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(n, _mm256_set1_epi32(127))))
+        }
+    }
+    #[inline(always)]
+    unsafe fn store_u32_where(p: *mut u32, m: __m256, v: u32) {
+        unsafe { _mm256_maskstore_epi32(p as *mut i32, _mm256_castps_si256(m), _mm256_set1_epi32(v as i32)) }
+    }
+    #[inline(always)]
+    unsafe fn below(slot: u32, p: *const u32) -> __m256 {
+        unsafe {
+            let last = _mm256_loadu_si256(p as *const __m256i);
+            _mm256_castsi256_ps(_mm256_cmpgt_epi32(last, _mm256_set1_epi32(slot as i32)))
+        }
+    }
+}
+
+/// One Gaussian's constants in lanes.
+struct Splat<V: Lanes> {
+    mean_x: V::F,
+    a: V::F,
+    b: V::F,
+    opacity: V::F,
+    color: [V::F; 3],
+    depth: V::F,
+}
+
+impl<V: Lanes> Splat<V> {
+    #[inline(always)]
+    unsafe fn new(s: &Splat2d<f32>) -> Self {
+        unsafe {
+            Splat {
+                mean_x: V::splat(s.mean[0]),
+                a: V::splat(s.conic[0]),
+                b: V::splat(s.conic[1]),
+                opacity: V::splat(s.opacity),
+                color: [V::splat(s.color[0]), V::splat(s.color[1]), V::splat(s.color[2])],
+                depth: V::splat(s.depth),
+            }
+        }
+    }
+}
+
+/// `fastmath::exp_f32` lane-wise.
+#[inline(always)]
+unsafe fn exp<V: Lanes>(x: V::F) -> V::F {
+    unsafe {
+        let x = V::min(V::max(x, V::splat(EXP_LO)), V::splat(EXP_HI));
+        let shifted = V::add(V::mul(x, V::splat(LOG2E)), V::splat(ROUND));
+        let n = V::sub(shifted, V::splat(ROUND));
+        let r = V::sub(V::sub(x, V::mul(n, V::splat(LN2_HI))), V::mul(n, V::splat(LN2_LO)));
+        let one = V::splat(1.0);
+        let mut p = V::add(V::splat(C120), V::mul(r, V::splat(C720)));
+        p = V::add(V::splat(C24), V::mul(r, p));
+        p = V::add(V::splat(C6), V::mul(r, p));
+        p = V::add(V::splat(0.5), V::mul(r, p));
+        p = V::add(one, V::mul(r, p));
+        p = V::add(one, V::mul(r, p));
+        V::mul(p, V::exp_scale(shifted))
+    }
+}
+
+/// composite.rs `falloff` lane-wise at dx (per lane) and dy: (alpha, raw, keep). `c_dy2` is
+/// c dy dy, computed once per row in scalar (the same rounding as per pixel).
+#[inline(always)]
+unsafe fn falloff<V: Lanes>(s: &Splat<V>, dx: V::F, dy: V::F, c_dy2: V::F) -> (V::F, V::F, V::M) {
+    unsafe {
+        let quad = V::add(V::mul(V::mul(s.a, dx), dx), c_dy2);
+        let cross = V::mul(V::mul(s.b, dx), dy);
+        let power = V::sub(V::neg(V::mul(V::splat(0.5), quad)), cross);
+        let raw = V::mul(s.opacity, exp::<V>(V::max(power, V::splat(-80.0))));
+        let alpha = V::min(raw, V::splat(lit(ALPHA_CAP)));
+        let keep = V::and(V::le(power, V::splat(0.0)), V::ge(alpha, V::splat(lit(ALPHA_MIN))));
+        (alpha, raw, keep)
+    }
+}
+
+/// Window starts covering local columns x0..=x1 with N-lane windows: one 16-lane window, or
+/// for 8 lanes one window (from min(x0, 8)) when the box is narrower than 8, else two.
+#[inline(always)]
+fn windows<V: Lanes>(x0: u32, x1: u32) -> ([usize; 2], usize) {
+    if V::N == 16 {
+        ([0, 0], 1)
+    } else if x1 - x0 < 8 {
+        ([x0.min(8) as usize, 0], 1)
+    } else {
+        ([0, 8], 2)
+    }
+}
+
+/// Pixel-centre x of every tile column.
+fn centres_x(r: TileRect) -> [f32; 16] {
+    std::array::from_fn(|k| lit((r.x0 + k as u32) as f64 + 0.5))
+}
+
+/// The buffer lengths the raw-pointer accesses rely on.
+fn check_lengths(sc: &TileScratch<f32>, channels: usize) {
+    assert!(
+        sc.trans.len() == TILE_PIXELS
+            && sc.last.len() == TILE_PIXELS
+            && sc.depth.len() == TILE_PIXELS
+            && sc.color.len() == 3 * TILE_PIXELS
+            && sc.features.len() >= channels * TILE_PIXELS
+            && sc.feat_acc.len() >= channels
+            && sc.feat_terms.len() >= 16 * channels,
+        "tile scratch sized for fewer channels than {channels}"
+    );
+}
+
+/// *p += w value where `blend` (no closure: it would be compiled without the target features).
+#[inline(always)]
+unsafe fn blend_into<V: Lanes>(p: *mut f32, blend: V::M, w: V::F, value: V::F) {
+    unsafe {
+        let old = V::load(p);
+        V::store(p, V::select(blend, V::add(old, V::mul(w, value)), old));
+    }
+}
+
+#[inline(always)]
+unsafe fn forward<V: Lanes>(
+    r: TileRect,
+    list: &[u32],
+    splats: &[Splat2d<f32>],
+    features: Option<(&[f32], usize)>,
+    sc: &mut TileScratch<f32>,
+) {
+    let ch = features.map_or(0, |(_, c)| c);
+    check_lengths(sc, ch);
+    let mut remaining = sc.reset_forward(r);
+    let cx = centres_x(r);
+    let lane_bits = (1u32 << V::N) - 1;
+    let trans = sc.trans.as_mut_ptr();
+    let last = sc.last.as_mut_ptr();
+    let depth = sc.depth.as_mut_ptr();
+    let color = sc.color.as_mut_ptr();
+    let feats = sc.features.as_mut_ptr();
+    unsafe {
+        let (one, t_min) = (V::splat(1.0), V::splat(lit(TRANSMITTANCE_MIN)));
+        for (slot, &id) in list.iter().enumerate() {
+            if remaining == 0 {
+                break;
+            }
+            let s = &splats[id as usize];
+            let Some((x0, x1, y0, y1)) = local_box(s, r) else {
+                continue;
+            };
+            let feat = features.map(|(f, c)| &f[id as usize * c..id as usize * c + c]);
+            let box_bits = (2u32 << x1) - (1u32 << x0);
+            let (starts, n_windows) = windows::<V>(x0, x1);
+            let v = Splat::<V>::new(s);
+            for ly in y0..=y1 {
+                let open = box_bits & !(sc.done[ly as usize] as u32);
+                if open == 0 {
+                    continue;
+                }
+                let dy = s.mean[1] - lit::<f32>((r.y0 + ly) as f64 + 0.5);
+                let (dy_v, c_dy2) = (V::splat(dy), V::splat(s.conic[2] * dy * dy));
+                for &col0 in &starts[..n_windows] {
+                    let lanes = (open >> col0) & lane_bits;
+                    if lanes == 0 {
+                        continue;
+                    }
+                    let p0 = ly as usize * TS + col0;
+                    let dx = V::sub(v.mean_x, V::load(cx.as_ptr().add(col0)));
+                    let (alpha, _, keep) = falloff::<V>(&v, dx, dy_v, c_dy2);
+                    let active = V::and(keep, V::from_bits(lanes));
+                    if V::bits(active) == 0 {
+                        continue;
+                    }
+                    let t = V::load(trans.add(p0));
+                    let next = V::mul(t, V::sub(one, alpha));
+                    let saturated = V::and(active, V::lt(next, t_min));
+                    let blend = V::and_not(active, saturated);
+                    let sat_bits = V::bits(saturated);
+                    if sat_bits != 0 {
+                        sc.done[ly as usize] |= (sat_bits << col0) as u16;
+                        remaining -= sat_bits.count_ones() as usize;
+                    }
+                    if V::bits(blend) == 0 {
+                        continue;
+                    }
+                    let w = V::mul(alpha, t);
+                    for c in 0..3 {
+                        blend_into::<V>(color.add(c * TILE_PIXELS + p0), blend, w, v.color[c]);
+                    }
+                    blend_into::<V>(depth.add(p0), blend, w, v.depth);
+                    if let Some(f) = feat {
+                        for (k, &fk) in f.iter().enumerate() {
+                            blend_into::<V>(feats.add(k * TILE_PIXELS + p0), blend, w, V::splat(fk));
+                        }
+                    }
+                    V::store(trans.add(p0), V::select(blend, next, t));
+                    V::store_u32_where(last.add(p0), blend, slot as u32 + 1);
+                }
+            }
+        }
+    }
+}
+
+#[inline(always)]
+unsafe fn backward<V: Lanes>(
+    r: TileRect,
+    list: &[u32],
+    splats: &[Splat2d<f32>],
+    features: Option<(&[f32], usize)>,
+    g: &TileGradIn<f32>,
+    sc: &mut TileScratch<f32>,
+    out: &mut [f32],
+) {
+    let ch = features.map_or(0, |(_, c)| c);
+    check_lengths(sc, ch);
+    assert!(g.final_trans.len() == TILE_PIXELS && g.last.len() == TILE_PIXELS && g.v_color.len() == 3 * TILE_PIXELS);
+    assert!(g.v_alpha.is_none_or(|a| a.len() == TILE_PIXELS), "alpha gradient not one tile");
+    assert!(g.v_features.is_none_or(|f| f.len() >= ch * TILE_PIXELS), "feature gradient not one tile");
+    let stride = PAIR_GRAD_FIXED + ch;
+    out.fill(0.0);
+    sc.trans.copy_from_slice(g.final_trans);
+    sc.color.fill(0.0);
+    sc.features.fill(0.0);
+    let cx = centres_x(r);
+    let lane_bits = (1u32 << V::N) - 1;
+    let max_last = g.last.iter().copied().max().unwrap_or(0) as usize;
+    let trans = sc.trans.as_mut_ptr();
+    let behind = sc.color.as_mut_ptr();
+    let feat_behind = sc.features.as_mut_ptr();
+    let feat_terms = sc.feat_terms.as_mut_ptr();
+    let feat_acc = sc.feat_acc.as_mut_ptr();
+    let (t_final, last, v_color) = (g.final_trans.as_ptr(), g.last.as_ptr(), g.v_color.as_ptr());
+    // Per-pixel terms of one window: d mean (2), d conic (3), d opacity, d colour (3).
+    let mut terms = [[0.0f32; 16]; PAIR_GRAD_FIXED];
+    unsafe {
+        let (zero, one, half, cap) = (V::splat(0.0), V::splat(1.0), V::splat(0.5), V::splat(lit(ALPHA_CAP)));
+        let bg = [V::splat(g.background[0]), V::splat(g.background[1]), V::splat(g.background[2])];
+        for slot in (0..max_last).rev() {
+            let id = list[slot] as usize;
+            let s = &splats[id];
+            let Some((x0, x1, y0, y1)) = local_box(s, r) else {
+                continue;
+            };
+            let feat = features.map(|(f, c)| &f[id * c..id * c + c]).filter(|_| g.v_features.is_some());
+            let mut acc = [0.0f32; PAIR_GRAD_FIXED];
+            for k in 0..ch {
+                *feat_acc.add(k) = 0.0;
+            }
+            let box_bits = (2u32 << x1) - (1u32 << x0);
+            let (starts, n_windows) = windows::<V>(x0, x1);
+            let v = Splat::<V>::new(s);
+            let [_, b, c] = s.conic;
+            for ly in y0..=y1 {
+                let dy = s.mean[1] - lit::<f32>((r.y0 + ly) as f64 + 0.5);
+                let (dy_v, c_dy2) = (V::splat(dy), V::splat(c * dy * dy));
+                let (b_dy, c_dy) = (V::splat(b * dy), V::splat(c * dy));
+                for &col0 in &starts[..n_windows] {
+                    let lanes = (box_bits >> col0) & lane_bits;
+                    let p0 = ly as usize * TS + col0;
+                    let walked = V::and(V::below(slot as u32, last.add(p0)), V::from_bits(lanes));
+                    if V::bits(walked) == 0 {
+                        continue;
+                    }
+                    let dx = V::sub(v.mean_x, V::load(cx.as_ptr().add(col0)));
+                    let (alpha, raw, keep) = falloff::<V>(&v, dx, dy_v, c_dy2);
+                    let active = V::and(walked, keep);
+                    let active_bits = V::bits(active);
+                    if active_bits == 0 {
+                        continue;
+                    }
+                    let one_minus = V::sub(one, alpha);
+                    let t_old = V::load(trans.add(p0));
+                    let t_before = V::div(t_old, one_minus);
+                    let tf = V::load(t_final.add(p0));
+                    let w = V::mul(alpha, t_before);
+                    let mut v_alpha = zero;
+                    for k in 0..3 {
+                        let q = k * TILE_PIXELS + p0;
+                        let vc = V::load(v_color.add(q));
+                        V::store(terms[6 + k].as_mut_ptr(), V::select(active, V::mul(w, vc), zero));
+                        let acc_behind = V::load(behind.add(q));
+                        let bh = V::add(acc_behind, V::mul(tf, bg[k]));
+                        let d = V::sub(V::mul(v.color[k], t_before), V::div(bh, one_minus));
+                        v_alpha = V::add(v_alpha, V::mul(vc, d));
+                        let updated = V::add(acc_behind, V::mul(w, v.color[k]));
+                        V::store(behind.add(q), V::select(active, updated, acc_behind));
+                    }
+                    if let Some(va) = g.v_alpha {
+                        let va = V::load(va.as_ptr().add(p0));
+                        v_alpha = V::add(v_alpha, V::div(V::mul(va, tf), one_minus));
+                    }
+                    if let (Some(f), Some(vf)) = (feat, g.v_features) {
+                        for (k, &fk) in f.iter().enumerate() {
+                            let q = k * TILE_PIXELS + p0;
+                            let vk = V::load(vf.as_ptr().add(q));
+                            V::store(feat_terms.add(k * 16), V::select(active, V::mul(w, vk), zero));
+                            let fb = V::load(feat_behind.add(q));
+                            let fk = V::splat(fk);
+                            let d = V::sub(V::mul(fk, t_before), V::div(fb, one_minus));
+                            v_alpha = V::add(v_alpha, V::mul(vk, d));
+                            V::store(feat_behind.add(q), V::select(active, V::add(fb, V::mul(w, fk)), fb));
+                        }
+                    }
+                    V::store(trans.add(p0), V::select(active, t_before, t_old));
+                    let uncapped = V::and(active, V::lt(raw, cap));
+                    let g_exp = V::div(raw, v.opacity);
+                    let v_power = V::mul(v_alpha, alpha);
+                    let vp_half = V::mul(v_power, half);
+                    let grads = [
+                        V::mul(v_power, V::add(V::mul(v.a, dx), b_dy)),
+                        V::mul(v_power, V::add(V::mul(v.b, dx), c_dy)),
+                        V::mul(V::mul(vp_half, dx), dx),
+                        V::mul(V::mul(v_power, dx), dy_v),
+                        V::mul(V::mul(vp_half, dy_v), dy_v),
+                        V::mul(v_alpha, g_exp),
+                    ];
+                    for (k, d) in grads.into_iter().enumerate() {
+                        V::store(terms[k].as_mut_ptr(), V::select(uncapped, d, zero));
+                    }
+                    // Pixel by pixel, as the scalar loop sums (lanes outside `active` hold +0).
+                    let (lo, hi) = (active_bits.trailing_zeros() as usize, 31 - active_bits.leading_zeros() as usize);
+                    for lane in lo..=hi {
+                        for k in 0..5 {
+                            acc[k] -= terms[k][lane];
+                        }
+                        for k in 5..PAIR_GRAD_FIXED {
+                            acc[k] += terms[k][lane];
+                        }
+                        if feat.is_some() {
+                            for k in 0..ch {
+                                *feat_acc.add(k) += *feat_terms.add(k * 16 + lane);
+                            }
+                        }
+                    }
+                }
+            }
+            let rec = &mut out[slot * stride..(slot + 1) * stride];
+            rec[..PAIR_GRAD_FIXED].copy_from_slice(&acc);
+            rec[PAIR_GRAD_FIXED..].copy_from_slice(std::slice::from_raw_parts(feat_acc, ch));
+        }
+    }
+}
+
+#[target_feature(enable = "avx2")]
+unsafe fn forward_avx2(
+    r: TileRect,
+    list: &[u32],
+    splats: &[Splat2d<f32>],
+    features: Option<(&[f32], usize)>,
+    sc: &mut TileScratch<f32>,
+) {
+    unsafe { forward::<Avx2>(r, list, splats, features, sc) }
+}
+
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl")]
+unsafe fn forward_avx512(
+    r: TileRect,
+    list: &[u32],
+    splats: &[Splat2d<f32>],
+    features: Option<(&[f32], usize)>,
+    sc: &mut TileScratch<f32>,
+) {
+    unsafe { forward::<Avx512>(r, list, splats, features, sc) }
+}
+
+#[target_feature(enable = "avx2")]
+unsafe fn backward_avx2(
+    r: TileRect,
+    list: &[u32],
+    splats: &[Splat2d<f32>],
+    features: Option<(&[f32], usize)>,
+    g: &TileGradIn<f32>,
+    sc: &mut TileScratch<f32>,
+    out: &mut [f32],
+) {
+    unsafe { backward::<Avx2>(r, list, splats, features, g, sc, out) }
+}
+
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl")]
+unsafe fn backward_avx512(
+    r: TileRect,
+    list: &[u32],
+    splats: &[Splat2d<f32>],
+    features: Option<(&[f32], usize)>,
+    g: &TileGradIn<f32>,
+    sc: &mut TileScratch<f32>,
+    out: &mut [f32],
+) {
+    unsafe { backward::<Avx512>(r, list, splats, features, g, sc, out) }
+}
+
+/// composite::forward_tile for f32 on `isa`.
+pub fn forward_tile(
+    isa: Isa,
+    r: TileRect,
+    list: &[u32],
+    splats: &[Splat2d<f32>],
+    features: Option<(&[f32], usize)>,
+    sc: &mut TileScratch<f32>,
+) {
+    assert!(isa.supported(), "this CPU cannot run the {} kernels", isa.name());
+    match isa {
+        // SAFETY: the CPU has the features (asserted above).
+        Isa::Avx512 => unsafe { forward_avx512(r, list, splats, features, sc) },
+        Isa::Avx2 => unsafe { forward_avx2(r, list, splats, features, sc) },
+        Isa::Scalar => super::composite::forward_tile_scalar(r, list, splats, features, sc),
+    }
+}
+
+/// composite::backward_tile for f32 on `isa`.
+pub fn backward_tile(
+    isa: Isa,
+    r: TileRect,
+    list: &[u32],
+    splats: &[Splat2d<f32>],
+    features: Option<(&[f32], usize)>,
+    g: &TileGradIn<f32>,
+    sc: &mut TileScratch<f32>,
+    out: &mut [f32],
+) {
+    assert!(isa.supported(), "this CPU cannot run the {} kernels", isa.name());
+    match isa {
+        // SAFETY: the CPU has the features (asserted above).
+        Isa::Avx512 => unsafe { backward_avx512(r, list, splats, features, g, sc, out) },
+        Isa::Avx2 => unsafe { backward_avx2(r, list, splats, features, g, sc, out) },
+        Isa::Scalar => super::composite::backward_tile_scalar(r, list, splats, features, g, sc, out),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::project::{Cam, project};
+    use super::super::scene::{SceneSpec, camera, random_gaussians};
+    use super::*;
+
+    const CH: usize = 3;
+
+    type Scene = (Vec<Splat2d<f32>>, Vec<f32>, Vec<(TileRect, Vec<u32>)>);
+
+    /// Projected random splats over a 45x38 image (3x3 tiles, the last row and column
+    /// clipped), per-splat features, and per tile its front-to-back list. Sizes from a few
+    /// pixels (boxes narrower than 8 lanes) to several tiles; opacities up to sigmoid(5), so
+    /// pixels saturate and alpha reaches its cap.
+    fn scene(count: usize, seed: u64, overdraw: f64) -> Scene {
+        let cam = camera(45, 38, 40.0);
+        let mut spec = SceneSpec::covering(&cam, count, overdraw, 1);
+        spec.opacity_logit = (-1.0, 5.0);
+        spec.anisotropy = 3.0;
+        let g = random_gaussians(&cam, &spec, seed).map(|v| v as f32);
+        let c = Cam::<f32>::new(&cam);
+        let splats: Vec<Splat2d<f32>> = (0..g.len()).filter_map(|i| project(&g, i, &c, 1)).collect();
+        let features = (0..splats.len() * CH).map(|i| ((i * 37 % 11) as f32 - 5.0) * 0.1).collect();
+        let mut order: Vec<u32> = (0..splats.len() as u32).collect();
+        order.sort_by(|&a, &b| splats[a as usize].depth.total_cmp(&splats[b as usize].depth));
+        let mut tiles = Vec::new();
+        for ty in 0..3 {
+            for tx in 0..3 {
+                let (x0, y0) = (tx * TILE_SIZE, ty * TILE_SIZE);
+                let r = TileRect { x0, y0, w: TILE_SIZE.min(45 - x0), h: TILE_SIZE.min(38 - y0) };
+                let list = order.iter().copied().filter(|&i| local_box(&splats[i as usize], r).is_some()).collect();
+                tiles.push((r, list));
+            }
+        }
+        (splats, features, tiles)
+    }
+
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    fn simd_isas() -> Vec<Isa> {
+        let isas = [Isa::Avx2, Isa::Avx512];
+        for isa in isas.iter().filter(|i| !i.supported()) {
+            eprintln!("this CPU cannot run the {} kernels; not tested here", isa.name());
+        }
+        isas.into_iter().filter(|i| i.supported()).collect()
+    }
+
+    /// Final state of a forward: trans, last, colour, depth, features, done.
+    fn forward_state(sc: &TileScratch<f32>) -> (Vec<u32>, Vec<u32>, Vec<u32>, Vec<u32>, Vec<u32>, Vec<u16>) {
+        (bits(&sc.trans), sc.last.clone(), bits(&sc.color), bits(&sc.depth), bits(&sc.features), sc.done.to_vec())
+    }
+
+    #[test]
+    fn forward_kernels_give_the_bits_of_the_scalar_code() {
+        let (mut saturated, mut blended) = (0, 0);
+        for (seed, overdraw) in [(3, 30.0), (4, 4.0), (5, 80.0)] {
+            let (splats, features, tiles) = scene(400, seed, overdraw);
+            for with_features in [false, true] {
+                let feat = with_features.then_some((&features[..], CH));
+                let ch = if with_features { CH } else { 0 };
+                let (mut want, mut got) = (TileScratch::<f32>::new(ch), TileScratch::<f32>::new(ch));
+                for (r, list) in &tiles {
+                    super::super::composite::forward_tile_scalar(*r, list, &splats, feat, &mut want);
+                    for isa in simd_isas() {
+                        forward_tile(isa, *r, list, &splats, feat, &mut got);
+                        let what = format!("{} tile at {},{} seed {seed}", isa.name(), r.x0, r.y0);
+                        assert!(forward_state(&got) == forward_state(&want), "{what}");
+                    }
+                    saturated += (0..TILE_PIXELS).filter(|&p| want.done[p / 16] >> (p % 16) & 1 != 0).count();
+                    blended += want.last.iter().filter(|&&l| l > 0).count();
+                }
+            }
+        }
+        assert!(saturated > 500 && blended > 3000, "scenes too thin: {saturated} done, {blended} blended");
+    }
+
+    #[test]
+    fn backward_kernels_give_the_bits_of_the_scalar_code() {
+        let mut capped = 0;
+        for (seed, overdraw) in [(6, 30.0), (7, 4.0), (8, 80.0)] {
+            let (splats, features, tiles) = scene(400, seed, overdraw);
+            let mut sc = TileScratch::<f32>::new(CH);
+            for (r, list) in &tiles {
+                super::super::composite::forward_tile_scalar(*r, list, &splats, Some((&features, CH)), &mut sc);
+                let (final_trans, last) = (sc.trans.clone(), sc.last.clone());
+                // Mixed signs and magnitudes, so a changed summation order would show.
+                let pattern = |n: usize, k: usize| {
+                    (0..n).map(|i| ((i * k % 13) as f32 - 6.0) * 10f32.powi((i % 5) as i32 - 3)).collect::<Vec<f32>>()
+                };
+                let (v_color, v_alpha, v_feat) =
+                    (pattern(TILE_PIXELS * 3, 7), pattern(TILE_PIXELS, 5), pattern(TILE_PIXELS * CH, 3));
+                for (with_alpha, with_features) in [(false, false), (true, false), (false, true), (true, true)] {
+                    let g = TileGradIn {
+                        final_trans: &final_trans,
+                        last: &last,
+                        v_color: &v_color,
+                        v_alpha: with_alpha.then_some(&v_alpha[..]),
+                        v_features: with_features.then_some(&v_feat[..]),
+                        background: [0.2, 0.5, 0.9],
+                    };
+                    let n = list.len() * (PAIR_GRAD_FIXED + CH);
+                    let mut want = vec![f32::NAN; n];
+                    let mut scalar_sc = TileScratch::<f32>::new(CH);
+                    let f = Some((&features[..], CH));
+                    super::super::composite::backward_tile_scalar(*r, list, &splats, f, &g, &mut scalar_sc, &mut want);
+                    for isa in simd_isas() {
+                        let mut got = vec![f32::NAN; n];
+                        let mut simd_sc = TileScratch::<f32>::new(CH);
+                        backward_tile(isa, *r, list, &splats, f, &g, &mut simd_sc, &mut got);
+                        let what = format!(
+                            "{} tile at {},{} seed {seed} {with_alpha} {with_features}",
+                            isa.name(),
+                            r.x0,
+                            r.y0
+                        );
+                        assert_eq!(bits(&got), bits(&want), "{what}");
+                        assert_eq!(bits(&simd_sc.trans), bits(&scalar_sc.trans), "{what}");
+                        assert_eq!(bits(&simd_sc.color), bits(&scalar_sc.color), "{what}");
+                    }
+                    assert!(want.iter().all(|v| v.is_finite()), "every record written");
+                }
+                capped += list.iter().filter(|&&i| splats[i as usize].opacity > ALPHA_CAP as f32).count();
+            }
+        }
+        assert!(capped > 20, "too few splats reach the alpha cap: {capped}");
+    }
+}
