@@ -2,7 +2,7 @@
 //! scene-like Gaussians, the blends per second that means, a per-stage split and the
 //! fraction of the two-core floating-point peak reached.
 //!
-//!   [ICEG_SIMD=scalar|avx2|avx512] cargo run --release --example bench_raster -- [--quick] [--reps N] [--threads N] [--ghz F]
+//!   [ICEG_SIMD=scalar|avx2|avx512] cargo run --release --example bench_raster -- [--quick] [--reps N] [--threads N] [--ghz F] [--only SIZE:COUNT]
 //!
 //! "walked" counts, per pixel, the tile-list entries visited up to its last contributor
 //! (the work a GPU rasteriser does); "evaluated" counts the (pixel, Gaussian) pairs inside
@@ -108,6 +108,11 @@ fn main() {
     }
     if !quick {
         rows.push(Row { label: " dense".into(), size: 800, count: 200_000, overdraw: 100.0 });
+    }
+    // --only SIZE:COUNT (repeatable) keeps just those rows, e.g. --only 256:1000000.
+    let only: Vec<&String> = args.windows(2).filter(|w| w[0] == "--only").map(|w| &w[1]).collect();
+    if !only.is_empty() {
+        rows.retain(|r| only.iter().any(|o| **o == format!("{}:{}", r.size, r.count)));
     }
     println!(
         "threads {threads}, SH degree 3, minimum of {reps}; peak {peak_gflops:.1} GFLOP/s ({threads} cores x {ghz} GHz x 4 lanes x 2); tile kernels: {} (ICEG_SIMD=scalar|avx2|avx512)",

@@ -548,12 +548,14 @@ unsafe fn backward<V: Lanes>(
                     let g_exp = V::div(raw, v.opacity);
                     let v_power = V::mul(v_alpha, alpha);
                     let vp_half = V::mul(v_power, half);
+                    // The scalar code subtracts the first five; x - y is x + (-y) to the bit, so
+                    // negated terms let one add per lane update all sums.
                     let grads = [
-                        V::mul(v_power, V::add(V::mul(v.a, dx), b_dy)),
-                        V::mul(v_power, V::add(V::mul(v.b, dx), c_dy)),
-                        V::mul(V::mul(vp_half, dx), dx),
-                        V::mul(V::mul(v_power, dx), dy_v),
-                        V::mul(V::mul(vp_half, dy_v), dy_v),
+                        V::neg(V::mul(v_power, V::add(V::mul(v.a, dx), b_dy))),
+                        V::neg(V::mul(v_power, V::add(V::mul(v.b, dx), c_dy))),
+                        V::neg(V::mul(V::mul(vp_half, dx), dx)),
+                        V::neg(V::mul(V::mul(v_power, dx), dy_v)),
+                        V::neg(V::mul(V::mul(vp_half, dy_v), dy_v)),
                         V::mul(v_alpha, g_exp),
                     ];
                     for (k, d) in grads.into_iter().enumerate() {
@@ -562,10 +564,7 @@ unsafe fn backward<V: Lanes>(
                     // Pixel by pixel, as the scalar loop sums (lanes outside `active` hold +0).
                     let (lo, hi) = (active_bits.trailing_zeros() as usize, 31 - active_bits.leading_zeros() as usize);
                     for lane in lo..=hi {
-                        for k in 0..5 {
-                            acc[k] -= terms[k][lane];
-                        }
-                        for k in 5..PAIR_GRAD_FIXED {
+                        for k in 0..PAIR_GRAD_FIXED {
                             acc[k] += terms[k][lane];
                         }
                         if feat.is_some() {

@@ -591,5 +591,13 @@ mod tests {
         assert!(one.1.iter().any(|&l| l > 0), "the scene should cover pixels");
         assert_eq!(run(2), one, "2 threads");
         assert_eq!(run(3), one, "3 threads");
+        // Every tile-kernel build this CPU runs, end to end (the only test that switches; all
+        // builds give the same bytes, so tests running meanwhile are unaffected).
+        let chosen = simd::active();
+        for isa in simd::Isa::ALL.into_iter().filter(|i| i.supported()) {
+            simd::force(isa).unwrap();
+            assert_eq!(run(2), one, "{} kernels", isa.name());
+        }
+        simd::force(chosen).unwrap();
     }
 }
