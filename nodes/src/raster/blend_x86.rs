@@ -31,6 +31,8 @@ const TS: usize = TILE_SIZE as usize;
 /// it must run inside a function compiled with the width's target features.
 trait Lanes {
     const N: usize;
+    /// The 8-lane form usable in the same target features (itself for 8 lanes).
+    type Narrow: Lanes;
     type F: Copy;
     type M: Copy;
     unsafe fn splat(x: f32) -> Self::F;
@@ -69,6 +71,7 @@ struct Avx2;
 
 impl Lanes for Avx512 {
     const N: usize = 16;
+    type Narrow = Avx2;
     type F = __m512;
     type M = __mmask16;
     #[inline(always)]
@@ -162,6 +165,7 @@ impl Lanes for Avx512 {
 
 impl Lanes for Avx2 {
     const N: usize = 8;
+    type Narrow = Avx2;
     type F = __m256;
     /// All-ones lanes where set.
     type M = __m256;
@@ -334,9 +338,14 @@ fn windows<V: Lanes>(x0: u32, x1: u32) -> ([usize; 2], usize) {
     }
 }
 
+/// One tile row of values on a cache line.
+#[derive(Clone, Copy)]
+#[repr(align(64))]
+struct Row([f32; 16]);
+
 /// Pixel-centre x of every tile column.
-fn centres_x(r: TileRect) -> [f32; 16] {
-    std::array::from_fn(|k| lit((r.x0 + k as u32) as f64 + 0.5))
+fn centres_x(r: TileRect) -> Row {
+    Row(std::array::from_fn(|k| lit((r.x0 + k as u32) as f64 + 0.5)))
 }
 
 /// The buffer lengths the raw-pointer accesses rely on.
@@ -373,72 +382,146 @@ unsafe fn forward<V: Lanes>(
     let ch = features.map_or(0, |(_, c)| c);
     check_lengths(sc, ch);
     let mut remaining = sc.reset_forward(r);
-    let cx = centres_x(r);
-    let lane_bits = (1u32 << V::N) - 1;
-    let trans = sc.trans.as_mut_ptr();
-    let last = sc.last.as_mut_ptr();
-    let depth = sc.depth.as_mut_ptr();
-    let color = sc.color.as_mut_ptr();
-    let feats = sc.features.as_mut_ptr();
+    let tile = ForwardTile {
+        r,
+        cx: centres_x(r),
+        trans: sc.trans.as_mut_ptr(),
+        last: sc.last.as_mut_ptr(),
+        depth: sc.depth.as_mut_ptr(),
+        color: sc.color.as_mut_ptr(),
+        features: sc.features.as_mut_ptr(),
+    };
     unsafe {
-        let (one, t_min) = (V::splat(1.0), V::splat(lit(TRANSMITTANCE_MIN)));
         for (slot, &id) in list.iter().enumerate() {
             if remaining == 0 {
                 break;
             }
+            prefetch_splat(splats, list, slot + PREFETCH_AHEAD);
             let s = &splats[id as usize];
-            let Some((x0, x1, y0, y1)) = local_box(s, r) else {
+            let Some(bx) = local_box(s, r) else {
                 continue;
             };
             let feat = features.map(|(f, c)| &f[id as usize * c..id as usize * c + c]);
-            let box_bits = (2u32 << x1) - (1u32 << x0);
-            let (starts, n_windows) = windows::<V>(x0, x1);
-            let v = Splat::<V>::new(s);
-            for ly in y0..=y1 {
-                let open = box_bits & !(sc.done[ly as usize] as u32);
-                if open == 0 {
+            // Boxes narrower than 8 columns take 8-lane windows even on 16-lane machines
+            // (measured: 16-lane rows composited 1M tiny splats at half the speed).
+            remaining -= if V::N > 8 && bx.1 - bx.0 < 8 {
+                forward_splat::<V::Narrow>(&tile, &mut sc.done, s, slot as u32, feat, bx)
+            } else {
+                forward_splat::<V>(&tile, &mut sc.done, s, slot as u32, feat, bx)
+            };
+        }
+    }
+}
+
+/// Where the forward of one tile keeps its state (raw pointers into buffers whose lengths
+/// `forward` asserted).
+struct ForwardTile {
+    r: TileRect,
+    cx: Row,
+    trans: *mut f32,
+    last: *mut u32,
+    depth: *mut f32,
+    color: *mut f32,
+    features: *mut f32,
+}
+
+/// Blends splat `s` (list entry `slot`) into its box; returns how many pixels saturated.
+#[inline(always)]
+unsafe fn forward_splat<V: Lanes>(
+    t: &ForwardTile,
+    done: &mut [u16; TS],
+    s: &Splat2d<f32>,
+    slot: u32,
+    feat: Option<&[f32]>,
+    (x0, x1, y0, y1): (u32, u32, u32, u32),
+) -> usize {
+    let lane_bits = (1u32 << V::N) - 1;
+    let box_bits = (2u32 << x1) - (1u32 << x0);
+    let (starts, n_windows) = windows::<V>(x0, x1);
+    let mut saturated_count = 0;
+    unsafe {
+        let (one, t_min) = (V::splat(1.0), V::splat(lit(TRANSMITTANCE_MIN)));
+        let v = Splat::<V>::new(s);
+        for ly in y0..=y1 {
+            let open = box_bits & !(done[ly as usize] as u32);
+            if open == 0 {
+                continue;
+            }
+            let dy = s.mean[1] - lit::<f32>((t.r.y0 + ly) as f64 + 0.5);
+            let (dy_v, c_dy2) = (V::splat(dy), V::splat(s.conic[2] * dy * dy));
+            for &col0 in &starts[..n_windows] {
+                let lanes = (open >> col0) & lane_bits;
+                if lanes == 0 {
                     continue;
                 }
-                let dy = s.mean[1] - lit::<f32>((r.y0 + ly) as f64 + 0.5);
-                let (dy_v, c_dy2) = (V::splat(dy), V::splat(s.conic[2] * dy * dy));
-                for &col0 in &starts[..n_windows] {
-                    let lanes = (open >> col0) & lane_bits;
-                    if lanes == 0 {
-                        continue;
-                    }
-                    let p0 = ly as usize * TS + col0;
-                    let dx = V::sub(v.mean_x, V::load(cx.as_ptr().add(col0)));
-                    let (alpha, _, keep) = falloff::<V>(&v, dx, dy_v, c_dy2);
-                    let active = V::and(keep, V::from_bits(lanes));
-                    if V::bits(active) == 0 {
-                        continue;
-                    }
-                    let t = V::load(trans.add(p0));
-                    let next = V::mul(t, V::sub(one, alpha));
-                    let saturated = V::and(active, V::lt(next, t_min));
-                    let blend = V::and_not(active, saturated);
-                    let sat_bits = V::bits(saturated);
-                    if sat_bits != 0 {
-                        sc.done[ly as usize] |= (sat_bits << col0) as u16;
-                        remaining -= sat_bits.count_ones() as usize;
-                    }
-                    if V::bits(blend) == 0 {
-                        continue;
-                    }
-                    let w = V::mul(alpha, t);
-                    for c in 0..3 {
-                        blend_into::<V>(color.add(c * TILE_PIXELS + p0), blend, w, v.color[c]);
-                    }
-                    blend_into::<V>(depth.add(p0), blend, w, v.depth);
-                    if let Some(f) = feat {
-                        for (k, &fk) in f.iter().enumerate() {
-                            blend_into::<V>(feats.add(k * TILE_PIXELS + p0), blend, w, V::splat(fk));
-                        }
-                    }
-                    V::store(trans.add(p0), V::select(blend, next, t));
-                    V::store_u32_where(last.add(p0), blend, slot as u32 + 1);
+                let p0 = ly as usize * TS + col0;
+                let dx = V::sub(v.mean_x, V::load(t.cx.0.as_ptr().add(col0)));
+                let (alpha, _, keep) = falloff::<V>(&v, dx, dy_v, c_dy2);
+                let active = V::and(keep, V::from_bits(lanes));
+                if V::bits(active) == 0 {
+                    continue;
                 }
+                let tr = V::load(t.trans.add(p0));
+                let next = V::mul(tr, V::sub(one, alpha));
+                let saturated = V::and(active, V::lt(next, t_min));
+                let blend = V::and_not(active, saturated);
+                let sat_bits = V::bits(saturated);
+                if sat_bits != 0 {
+                    done[ly as usize] |= (sat_bits << col0) as u16;
+                    saturated_count += sat_bits.count_ones() as usize;
+                }
+                if V::bits(blend) == 0 {
+                    continue;
+                }
+                let w = V::mul(alpha, tr);
+                for c in 0..3 {
+                    blend_into::<V>(t.color.add(c * TILE_PIXELS + p0), blend, w, v.color[c]);
+                }
+                blend_into::<V>(t.depth.add(p0), blend, w, v.depth);
+                if let Some(f) = feat {
+                    for (k, &fk) in f.iter().enumerate() {
+                        blend_into::<V>(t.features.add(k * TILE_PIXELS + p0), blend, w, V::splat(fk));
+                    }
+                }
+                V::store(t.trans.add(p0), V::select(blend, next, tr));
+                V::store_u32_where(t.last.add(p0), blend, slot + 1);
             }
+        }
+    }
+    saturated_count
+}
+
+/// Where the backward of one tile keeps its state (raw pointers into buffers whose lengths
+/// `backward` asserted), so each splat's pass can pick its own lane width.
+struct BackwardTile<'a> {
+    r: TileRect,
+    cx: Row,
+    trans: *mut f32,
+    behind: *mut f32,
+    feat_behind: *mut f32,
+    feat_terms: *mut f32,
+    feat_acc: *mut f32,
+    t_final: *const f32,
+    last: *const u32,
+    v_color: *const f32,
+    v_alpha: Option<&'a [f32]>,
+    v_features: Option<&'a [f32]>,
+    background: [f32; 3],
+    channels: usize,
+}
+
+/// Software prefetch distance in list entries: splats are read in list order but lie
+/// scattered in memory (1M-splat scenes miss the caches on every one).
+const PREFETCH_AHEAD: usize = 8;
+
+#[inline(always)]
+unsafe fn prefetch_splat(splats: &[Splat2d<f32>], list: &[u32], at: usize) {
+    if let Some(&id) = list.get(at) {
+        let p = splats.as_ptr().wrapping_add(id as usize) as *const i8;
+        // A splat may straddle two cache lines. Prefetching never faults.
+        unsafe {
+            _mm_prefetch::<_MM_HINT_T0>(p);
+            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(size_of::<Splat2d<f32>>() - 1));
         }
     }
 }
@@ -463,123 +546,156 @@ unsafe fn backward<V: Lanes>(
     sc.trans.copy_from_slice(g.final_trans);
     sc.color.fill(0.0);
     sc.features.fill(0.0);
-    let cx = centres_x(r);
-    let lane_bits = (1u32 << V::N) - 1;
     let max_last = g.last.iter().copied().max().unwrap_or(0) as usize;
-    let trans = sc.trans.as_mut_ptr();
-    let behind = sc.color.as_mut_ptr();
-    let feat_behind = sc.features.as_mut_ptr();
-    let feat_terms = sc.feat_terms.as_mut_ptr();
-    let feat_acc = sc.feat_acc.as_mut_ptr();
-    let (t_final, last, v_color) = (g.final_trans.as_ptr(), g.last.as_ptr(), g.v_color.as_ptr());
+    let tile = BackwardTile {
+        r,
+        cx: centres_x(r),
+        trans: sc.trans.as_mut_ptr(),
+        behind: sc.color.as_mut_ptr(),
+        feat_behind: sc.features.as_mut_ptr(),
+        feat_terms: sc.feat_terms.as_mut_ptr(),
+        feat_acc: sc.feat_acc.as_mut_ptr(),
+        t_final: g.final_trans.as_ptr(),
+        last: g.last.as_ptr(),
+        v_color: g.v_color.as_ptr(),
+        v_alpha: g.v_alpha,
+        v_features: g.v_features,
+        background: g.background,
+        channels: ch,
+    };
     // Per-pixel terms of one window: d mean (2), d conic (3), d opacity, d colour (3).
-    let mut terms = [[0.0f32; 16]; PAIR_GRAD_FIXED];
+    let mut terms = [Row([0.0; 16]); PAIR_GRAD_FIXED];
     unsafe {
-        let (zero, one, half, cap) = (V::splat(0.0), V::splat(1.0), V::splat(0.5), V::splat(lit(ALPHA_CAP)));
-        let bg = [V::splat(g.background[0]), V::splat(g.background[1]), V::splat(g.background[2])];
         for slot in (0..max_last).rev() {
+            prefetch_splat(splats, list, slot.wrapping_sub(PREFETCH_AHEAD));
             let id = list[slot] as usize;
             let s = &splats[id];
-            let Some((x0, x1, y0, y1)) = local_box(s, r) else {
+            let Some(bx) = local_box(s, r) else {
                 continue;
             };
             let feat = features.map(|(f, c)| &f[id * c..id * c + c]).filter(|_| g.v_features.is_some());
-            let mut acc = [0.0f32; PAIR_GRAD_FIXED];
             for k in 0..ch {
-                *feat_acc.add(k) = 0.0;
+                *tile.feat_acc.add(k) = 0.0;
             }
-            let box_bits = (2u32 << x1) - (1u32 << x0);
-            let (starts, n_windows) = windows::<V>(x0, x1);
-            let v = Splat::<V>::new(s);
-            let [_, b, c] = s.conic;
-            for ly in y0..=y1 {
-                let dy = s.mean[1] - lit::<f32>((r.y0 + ly) as f64 + 0.5);
-                let (dy_v, c_dy2) = (V::splat(dy), V::splat(c * dy * dy));
-                let (b_dy, c_dy) = (V::splat(b * dy), V::splat(c * dy));
-                for &col0 in &starts[..n_windows] {
-                    let lanes = (box_bits >> col0) & lane_bits;
-                    let p0 = ly as usize * TS + col0;
-                    let walked = V::and(V::below(slot as u32, last.add(p0)), V::from_bits(lanes));
-                    if V::bits(walked) == 0 {
-                        continue;
-                    }
-                    let dx = V::sub(v.mean_x, V::load(cx.as_ptr().add(col0)));
-                    let (alpha, raw, keep) = falloff::<V>(&v, dx, dy_v, c_dy2);
-                    let active = V::and(walked, keep);
-                    let active_bits = V::bits(active);
-                    if active_bits == 0 {
-                        continue;
-                    }
-                    let one_minus = V::sub(one, alpha);
-                    let t_old = V::load(trans.add(p0));
-                    let t_before = V::div(t_old, one_minus);
-                    let tf = V::load(t_final.add(p0));
-                    let w = V::mul(alpha, t_before);
-                    let mut v_alpha = zero;
-                    for k in 0..3 {
+            // Boxes narrower than 8 columns take 8-lane windows even on 16-lane machines:
+            // half the divisions for the same pixels.
+            let acc = if V::N > 8 && bx.1 - bx.0 < 8 {
+                backward_splat::<V::Narrow>(&tile, s, slot as u32, feat, bx, &mut terms)
+            } else {
+                backward_splat::<V>(&tile, s, slot as u32, feat, bx, &mut terms)
+            };
+            let rec = &mut out[slot * stride..(slot + 1) * stride];
+            rec[..PAIR_GRAD_FIXED].copy_from_slice(&acc);
+            rec[PAIR_GRAD_FIXED..].copy_from_slice(std::slice::from_raw_parts(tile.feat_acc, ch));
+        }
+    }
+}
+
+/// One splat's back-to-front step over its box in tile `t`: updates the pixel state and
+/// returns its gradient sums (feature sums land in `t.feat_acc`).
+#[inline(always)]
+unsafe fn backward_splat<V: Lanes>(
+    t: &BackwardTile,
+    s: &Splat2d<f32>,
+    slot: u32,
+    feat: Option<&[f32]>,
+    (x0, x1, y0, y1): (u32, u32, u32, u32),
+    terms: &mut [Row; PAIR_GRAD_FIXED],
+) -> [f32; PAIR_GRAD_FIXED] {
+    let mut acc = [0.0f32; PAIR_GRAD_FIXED];
+    let lane_bits = (1u32 << V::N) - 1;
+    let box_bits = (2u32 << x1) - (1u32 << x0);
+    let (starts, n_windows) = windows::<V>(x0, x1);
+    let [_, b, c] = s.conic;
+    unsafe {
+        let (zero, one, half, cap) = (V::splat(0.0), V::splat(1.0), V::splat(0.5), V::splat(lit(ALPHA_CAP)));
+        let bg = [V::splat(t.background[0]), V::splat(t.background[1]), V::splat(t.background[2])];
+        let v = Splat::<V>::new(s);
+        for ly in y0..=y1 {
+            let dy = s.mean[1] - lit::<f32>((t.r.y0 + ly) as f64 + 0.5);
+            let (dy_v, c_dy2) = (V::splat(dy), V::splat(c * dy * dy));
+            let (b_dy, c_dy) = (V::splat(b * dy), V::splat(c * dy));
+            for &col0 in &starts[..n_windows] {
+                let lanes = (box_bits >> col0) & lane_bits;
+                let p0 = ly as usize * TS + col0;
+                let walked = V::and(V::below(slot, t.last.add(p0)), V::from_bits(lanes));
+                if V::bits(walked) == 0 {
+                    continue;
+                }
+                let dx = V::sub(v.mean_x, V::load(t.cx.0.as_ptr().add(col0)));
+                let (alpha, raw, keep) = falloff::<V>(&v, dx, dy_v, c_dy2);
+                let active = V::and(walked, keep);
+                let active_bits = V::bits(active);
+                if active_bits == 0 {
+                    continue;
+                }
+                let one_minus = V::sub(one, alpha);
+                let t_old = V::load(t.trans.add(p0));
+                let t_before = V::div(t_old, one_minus);
+                let tf = V::load(t.t_final.add(p0));
+                let w = V::mul(alpha, t_before);
+                let mut v_alpha = zero;
+                for k in 0..3 {
+                    let q = k * TILE_PIXELS + p0;
+                    let vc = V::load(t.v_color.add(q));
+                    V::store(terms[6 + k].0.as_mut_ptr(), V::select(active, V::mul(w, vc), zero));
+                    let acc_behind = V::load(t.behind.add(q));
+                    let bh = V::add(acc_behind, V::mul(tf, bg[k]));
+                    let d = V::sub(V::mul(v.color[k], t_before), V::div(bh, one_minus));
+                    v_alpha = V::add(v_alpha, V::mul(vc, d));
+                    let updated = V::add(acc_behind, V::mul(w, v.color[k]));
+                    V::store(t.behind.add(q), V::select(active, updated, acc_behind));
+                }
+                if let Some(va) = t.v_alpha {
+                    let va = V::load(va.as_ptr().add(p0));
+                    v_alpha = V::add(v_alpha, V::div(V::mul(va, tf), one_minus));
+                }
+                if let (Some(f), Some(vf)) = (feat, t.v_features) {
+                    for (k, &fk) in f.iter().enumerate() {
                         let q = k * TILE_PIXELS + p0;
-                        let vc = V::load(v_color.add(q));
-                        V::store(terms[6 + k].as_mut_ptr(), V::select(active, V::mul(w, vc), zero));
-                        let acc_behind = V::load(behind.add(q));
-                        let bh = V::add(acc_behind, V::mul(tf, bg[k]));
-                        let d = V::sub(V::mul(v.color[k], t_before), V::div(bh, one_minus));
-                        v_alpha = V::add(v_alpha, V::mul(vc, d));
-                        let updated = V::add(acc_behind, V::mul(w, v.color[k]));
-                        V::store(behind.add(q), V::select(active, updated, acc_behind));
+                        let vk = V::load(vf.as_ptr().add(q));
+                        V::store(t.feat_terms.add(k * 16), V::select(active, V::mul(w, vk), zero));
+                        let fb = V::load(t.feat_behind.add(q));
+                        let fk = V::splat(fk);
+                        let d = V::sub(V::mul(fk, t_before), V::div(fb, one_minus));
+                        v_alpha = V::add(v_alpha, V::mul(vk, d));
+                        V::store(t.feat_behind.add(q), V::select(active, V::add(fb, V::mul(w, fk)), fb));
                     }
-                    if let Some(va) = g.v_alpha {
-                        let va = V::load(va.as_ptr().add(p0));
-                        v_alpha = V::add(v_alpha, V::div(V::mul(va, tf), one_minus));
+                }
+                V::store(t.trans.add(p0), V::select(active, t_before, t_old));
+                let uncapped = V::and(active, V::lt(raw, cap));
+                let g_exp = V::div(raw, v.opacity);
+                let v_power = V::mul(v_alpha, alpha);
+                let vp_half = V::mul(v_power, half);
+                // The scalar code subtracts the first five; x - y is x + (-y) to the bit, so
+                // negated terms let one add per lane update all sums.
+                let grads = [
+                    V::neg(V::mul(v_power, V::add(V::mul(v.a, dx), b_dy))),
+                    V::neg(V::mul(v_power, V::add(V::mul(v.b, dx), c_dy))),
+                    V::neg(V::mul(V::mul(vp_half, dx), dx)),
+                    V::neg(V::mul(V::mul(v_power, dx), dy_v)),
+                    V::neg(V::mul(V::mul(vp_half, dy_v), dy_v)),
+                    V::mul(v_alpha, g_exp),
+                ];
+                for (k, d) in grads.into_iter().enumerate() {
+                    V::store(terms[k].0.as_mut_ptr(), V::select(uncapped, d, zero));
+                }
+                // Pixel by pixel, as the scalar loop sums (lanes outside `active` hold +0).
+                let (lo, hi) = (active_bits.trailing_zeros() as usize, 31 - active_bits.leading_zeros() as usize);
+                for lane in lo..=hi {
+                    for k in 0..PAIR_GRAD_FIXED {
+                        acc[k] += terms[k].0[lane];
                     }
-                    if let (Some(f), Some(vf)) = (feat, g.v_features) {
-                        for (k, &fk) in f.iter().enumerate() {
-                            let q = k * TILE_PIXELS + p0;
-                            let vk = V::load(vf.as_ptr().add(q));
-                            V::store(feat_terms.add(k * 16), V::select(active, V::mul(w, vk), zero));
-                            let fb = V::load(feat_behind.add(q));
-                            let fk = V::splat(fk);
-                            let d = V::sub(V::mul(fk, t_before), V::div(fb, one_minus));
-                            v_alpha = V::add(v_alpha, V::mul(vk, d));
-                            V::store(feat_behind.add(q), V::select(active, V::add(fb, V::mul(w, fk)), fb));
-                        }
-                    }
-                    V::store(trans.add(p0), V::select(active, t_before, t_old));
-                    let uncapped = V::and(active, V::lt(raw, cap));
-                    let g_exp = V::div(raw, v.opacity);
-                    let v_power = V::mul(v_alpha, alpha);
-                    let vp_half = V::mul(v_power, half);
-                    // The scalar code subtracts the first five; x - y is x + (-y) to the bit, so
-                    // negated terms let one add per lane update all sums.
-                    let grads = [
-                        V::neg(V::mul(v_power, V::add(V::mul(v.a, dx), b_dy))),
-                        V::neg(V::mul(v_power, V::add(V::mul(v.b, dx), c_dy))),
-                        V::neg(V::mul(V::mul(vp_half, dx), dx)),
-                        V::neg(V::mul(V::mul(v_power, dx), dy_v)),
-                        V::neg(V::mul(V::mul(vp_half, dy_v), dy_v)),
-                        V::mul(v_alpha, g_exp),
-                    ];
-                    for (k, d) in grads.into_iter().enumerate() {
-                        V::store(terms[k].as_mut_ptr(), V::select(uncapped, d, zero));
-                    }
-                    // Pixel by pixel, as the scalar loop sums (lanes outside `active` hold +0).
-                    let (lo, hi) = (active_bits.trailing_zeros() as usize, 31 - active_bits.leading_zeros() as usize);
-                    for lane in lo..=hi {
-                        for k in 0..PAIR_GRAD_FIXED {
-                            acc[k] += terms[k][lane];
-                        }
-                        if feat.is_some() {
-                            for k in 0..ch {
-                                *feat_acc.add(k) += *feat_terms.add(k * 16 + lane);
-                            }
+                    if feat.is_some() {
+                        for k in 0..t.channels {
+                            *t.feat_acc.add(k) += *t.feat_terms.add(k * 16 + lane);
                         }
                     }
                 }
             }
-            let rec = &mut out[slot * stride..(slot + 1) * stride];
-            rec[..PAIR_GRAD_FIXED].copy_from_slice(&acc);
-            rec[PAIR_GRAD_FIXED..].copy_from_slice(std::slice::from_raw_parts(feat_acc, ch));
         }
     }
+    acc
 }
 
 #[target_feature(enable = "avx2")]
@@ -719,7 +835,7 @@ mod tests {
 
     /// Final state of a forward: trans, last, colour, depth, features, done.
     fn forward_state(sc: &TileScratch<f32>) -> (Vec<u32>, Vec<u32>, Vec<u32>, Vec<u32>, Vec<u32>, Vec<u16>) {
-        (bits(&sc.trans), sc.last.clone(), bits(&sc.color), bits(&sc.depth), bits(&sc.features), sc.done.to_vec())
+        (bits(&sc.trans), sc.last.to_vec(), bits(&sc.color), bits(&sc.depth), bits(&sc.features), sc.done.to_vec())
     }
 
     #[test]
@@ -754,7 +870,7 @@ mod tests {
             let mut sc = TileScratch::<f32>::new(CH);
             for (r, list) in &tiles {
                 super::super::composite::forward_tile_scalar(*r, list, &splats, Some((&features, CH)), &mut sc);
-                let (final_trans, last) = (sc.trans.clone(), sc.last.clone());
+                let (final_trans, last) = (sc.trans.to_vec(), sc.last.to_vec());
                 // Mixed signs and magnitudes, so a changed summation order would show.
                 let pattern = |n: usize, k: usize| {
                     (0..n).map(|i| ((i * k % 13) as f32 - 6.0) * 10f32.powi((i % 5) as i32 - 3)).collect::<Vec<f32>>()

@@ -94,20 +94,51 @@ pub(super) fn local_box<T>(s: &Splat2d<T>, r: TileRect) -> Option<(u32, u32, u32
     Some((x0 as u32 - r.x0, x1 as u32 - r.x0, y0 as u32 - r.y0, y1 as u32 - r.y0))
 }
 
+/// A fixed-length buffer whose first element sits on a 64-byte boundary, so every tile row of
+/// 16 f32 is one cache line: vector loads and stores of a row never split across two lines.
+pub struct Aligned<U> {
+    buf: Vec<U>,
+    start: usize,
+    len: usize,
+}
+
+impl<U: Copy> Aligned<U> {
+    pub fn new(len: usize, value: U) -> Self {
+        let size = size_of::<U>().max(1);
+        let buf = vec![value; len + 64 / size];
+        let misalign = buf.as_ptr() as usize % 64;
+        let start = if misalign == 0 { 0 } else { (64 - misalign) / size };
+        Aligned { buf, start, len }
+    }
+}
+
+impl<U> std::ops::Deref for Aligned<U> {
+    type Target = [U];
+    fn deref(&self) -> &[U] {
+        &self.buf[self.start..self.start + self.len]
+    }
+}
+
+impl<U> std::ops::DerefMut for Aligned<U> {
+    fn deref_mut(&mut self) -> &mut [U] {
+        &mut self.buf[self.start..self.start + self.len]
+    }
+}
+
 /// Reused per-thread buffers for one tile. Per-pixel state is tile-local (p = y * TILE_SIZE + x)
 /// and per channel (colour c * TILE_PIXELS + p, features k * TILE_PIXELS + p), so a tile row
 /// of one channel is 16 consecutive values: one AVX-512 vector, two AVX2 ones.
 pub struct TileScratch<T> {
-    pub trans: Vec<T>,
+    pub trans: Aligned<T>,
     /// Per tile row, bit x set when pixel x is finished (saturated, or outside the image).
     pub done: [u16; TILE_SIZE as usize],
-    pub last: Vec<u32>,
-    pub color: Vec<T>,
-    pub depth: Vec<T>,
-    pub features: Vec<T>,
+    pub last: Aligned<u32>,
+    pub color: Aligned<T>,
+    pub depth: Aligned<T>,
+    pub features: Aligned<T>,
     pub feat_acc: Vec<T>,
     /// Backward of the SIMD kernels: one row's per-pixel feature-gradient terms per channel.
-    pub feat_terms: Vec<T>,
+    pub feat_terms: Aligned<T>,
     row_alpha: [T; 16],
     row_raw: [T; 16],
 }
@@ -115,14 +146,14 @@ pub struct TileScratch<T> {
 impl<T: Real> TileScratch<T> {
     pub fn new(channels: usize) -> Self {
         TileScratch {
-            trans: vec![T::one(); TILE_PIXELS],
+            trans: Aligned::new(TILE_PIXELS, T::one()),
             done: [0; TILE_SIZE as usize],
-            last: vec![0; TILE_PIXELS],
-            color: vec![T::zero(); TILE_PIXELS * 3],
-            depth: vec![T::zero(); TILE_PIXELS],
-            features: vec![T::zero(); TILE_PIXELS * channels],
+            last: Aligned::new(TILE_PIXELS, 0),
+            color: Aligned::new(TILE_PIXELS * 3, T::zero()),
+            depth: Aligned::new(TILE_PIXELS, T::zero()),
+            features: Aligned::new(TILE_PIXELS * channels, T::zero()),
             feat_acc: vec![T::zero(); channels],
-            feat_terms: vec![T::zero(); 16 * channels],
+            feat_terms: Aligned::new(16 * channels, T::zero()),
             row_alpha: [T::zero(); 16],
             row_raw: [T::zero(); 16],
         }

@@ -9,7 +9,9 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use super::bin::{TileBins, bin, spatial_order, split_lengths};
-use super::composite::{PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, backward_tile, forward_tile};
+use super::composite::{
+    Aligned, PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, backward_tile, forward_tile,
+};
 use super::consts::TILE_SIZE;
 use super::project::{Cam, Grad2d, Splat2d, backward as project_backward, project};
 use super::simd;
@@ -188,22 +190,22 @@ impl<T: Real> ForwardSinks<'_, T> {
 /// Reused per-thread buffers of the per-tile backward.
 struct BackwardScratch<T> {
     tile: TileScratch<T>,
-    final_trans: Vec<T>,
-    last: Vec<u32>,
-    v_color: Vec<T>,
-    v_alpha: Vec<T>,
-    v_features: Vec<T>,
+    final_trans: Aligned<T>,
+    last: Aligned<u32>,
+    v_color: Aligned<T>,
+    v_alpha: Aligned<T>,
+    v_features: Aligned<T>,
 }
 
 impl<T: Real> BackwardScratch<T> {
     fn new(channels: usize) -> Self {
         BackwardScratch {
             tile: TileScratch::new(channels),
-            final_trans: vec![T::one(); TILE_PIXELS],
-            last: vec![0; TILE_PIXELS],
-            v_color: vec![T::zero(); TILE_PIXELS * 3],
-            v_alpha: vec![T::zero(); TILE_PIXELS],
-            v_features: vec![T::zero(); TILE_PIXELS * channels],
+            final_trans: Aligned::new(TILE_PIXELS, T::one()),
+            last: Aligned::new(TILE_PIXELS, 0),
+            v_color: Aligned::new(TILE_PIXELS * 3, T::zero()),
+            v_alpha: Aligned::new(TILE_PIXELS, T::zero()),
+            v_features: Aligned::new(TILE_PIXELS * channels, T::zero()),
         }
     }
 
