@@ -12,7 +12,8 @@
 //! Safety: every `unsafe` here is either a call of a `#[target_feature]` function, made only
 //! after `Isa::supported` confirmed the CPU has the feature, or a vector load/store at
 //! `p0 + lane` where p0 = row * 16 + window start and window start + lane count <= 16, into
-//! per-tile buffers whose lengths `check_lengths` asserts first.
+//! per-tile buffers whose lengths `check_lengths` and `backward` assert first (prefetch hints
+//! never fault).
 
 #![allow(clippy::too_many_arguments)]
 
@@ -833,9 +834,15 @@ mod tests {
         isas.into_iter().filter(|i| i.supported()).collect()
     }
 
-    /// Final state of a forward: trans, last, colour, depth, features, done.
-    fn forward_state(sc: &TileScratch<f32>) -> (Vec<u32>, Vec<u32>, Vec<u32>, Vec<u32>, Vec<u32>, Vec<u16>) {
-        (bits(&sc.trans), sc.last.to_vec(), bits(&sc.color), bits(&sc.depth), bits(&sc.features), sc.done.to_vec())
+    /// Final state of a forward as words: trans, last, colour, depth, features, done.
+    fn forward_state(sc: &TileScratch<f32>) -> Vec<u32> {
+        let mut all = bits(&sc.trans);
+        all.extend(sc.last.iter());
+        all.extend(bits(&sc.color));
+        all.extend(bits(&sc.depth));
+        all.extend(bits(&sc.features));
+        all.extend(sc.done.iter().map(|&d| d as u32));
+        all
     }
 
     #[test]
