@@ -19,7 +19,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, ensure};
 use serde_json::json;
 
-use crate::artifact::{Image, LabelMap, NO_LABEL, NamedImage, View};
+use crate::artifact::{GaussianLabels, Image, LabelMap, NO_LABEL, NamedImage, View};
 use crate::camera::Camera;
 use crate::edit::finetune::FinetuneOptions;
 use crate::edit::finetune_cache::CachedColorRaster;
@@ -27,7 +27,7 @@ use crate::edit::hs_correct::{HsCorrection, HsStats};
 use crate::edit::matching::Assignment;
 use crate::node::Progress;
 use crate::raster::{CpuRasterizer, Rasterizer, RenderSettings};
-use crate::splat::Gaussians;
+use crate::splat::{Gaussians, SH_C0};
 use crate::train::adam::Group;
 use crate::train::densify::DensifyConfig;
 use crate::train::loss::{GsLoss, ImageLoss};
@@ -52,8 +52,13 @@ pub struct TextureOptions {
     pub nnfm_color: NnfmColor,
     /// Retextured Gaussians become diffuse: their view-dependent SH bands are zeroed and
     /// frozen, so a texture baked from a few views cannot turn into a sheen that changes
-    /// colour with the viewpoint (it did on lego's tracks: purple and green from 5 views).
+    /// colour with the viewpoint.
     pub diffuse: bool,
+    /// Retextured Gaussians start at their texture's mean colour. Starting from the old
+    /// colour (lego's black tracks given stone), L_GS on a few views reaches the targets with
+    /// stacked Gaussians of extreme colours that only blend right in those views: purple and
+    /// green from the held-out ones (hue error 20.8 -> 4.1 deg with this on).
+    pub start_at_mean: bool,
 }
 
 /// What the texture stage's NNFM term sees of the render and the texture.
@@ -101,6 +106,9 @@ pub struct TextureEdit<'a> {
     pub parts: &'a [LabelMap],
     pub assignment: &'a Assignment,
     pub net: Arc<dyn TextureNet>,
+    /// The scene's part per Gaussian: retextured Gaussians start at their texture's mean
+    /// colour when given (and `TextureOptions::start_at_mean`).
+    pub gaussian_parts: Option<&'a GaussianLabels>,
 }
 
 impl TextureEdit<'_> {
@@ -342,6 +350,9 @@ pub fn finetune_textured(
     if tex_opts.diffuse {
         make_diffuse(&mut g, edited);
     }
+    if let Some(gp) = edit.gaussian_parts.filter(|_| tex_opts.start_at_mean) {
+        start_at_texture_mean(&mut g, gp, edit)?;
+    }
     let mut cfg = train_config(opts, tex_opts.texture_iters, extent);
     let train_only = if edited_only || tex_opts.densify { edited.map(<[bool]>::to_vec) } else { None };
     cfg.trainable = train_only.clone();
@@ -486,6 +497,57 @@ fn make_diffuse(g: &mut Gaussians<f32>, edited: Option<&[bool]>) {
     }
 }
 
+/// Sets each Gaussian of a scene-wide textured part (an entry with no view) to its texture's
+/// mean colour (alpha >= 0.5 pixels), keeping its other SH bands.
+fn start_at_texture_mean(g: &mut Gaussians<f32>, parts: &GaussianLabels, edit: &TextureEdit) -> Result<()> {
+    ensure!(parts.labels.len() == g.len(), "{} part labels for a splat of {} Gaussians", parts.labels.len(), g.len());
+    let means: Vec<[f32; 3]> = edit
+        .textures
+        .iter()
+        .map(|t| {
+            let ch = t.image.channels as usize;
+            let (mut sum, mut n) = ([0f64; 3], 0f64);
+            for px in t.image.data.chunks_exact(ch) {
+                if ch < 4 || px[3] >= 0.5 {
+                    (0..3).for_each(|c| sum[c] += px[c] as f64);
+                    n += 1.0;
+                }
+            }
+            sum.map(|v| (v / n.max(1.0)) as f32)
+        })
+        .collect();
+    let texture_of_part = |l: u32| -> Result<Option<usize>> {
+        let Some(name) =
+            edit.assignment.entries.iter().find(|e| e.view.is_none() && e.part == l).and_then(|e| e.texture.as_deref())
+        else {
+            return Ok(None);
+        };
+        Ok(Some(
+            edit.textures
+                .iter()
+                .position(|t| t.name == name)
+                .with_context(|| format!("the assignment gives part {l} texture '{name}', which `textures` lacks"))?,
+        ))
+    };
+    let k = g.coeffs_per_channel();
+    let mut cache: std::collections::BTreeMap<u32, Option<usize>> = Default::default();
+    for (i, &l) in parts.labels.iter().enumerate() {
+        if l == NO_LABEL {
+            continue;
+        }
+        let t = match cache.get(&l) {
+            Some(&t) => t,
+            None => *cache.entry(l).or_insert(texture_of_part(l)?),
+        };
+        if let Some(t) = t {
+            for c in 0..3 {
+                g.sh[i * k * 3 + c] = (means[t][c] - 0.5) / SH_C0 as f32;
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Plain L_GS in the colour stage.
 struct PlainLoss<'a>(&'a GsLoss);
 
@@ -587,6 +649,7 @@ mod tests {
             crop_margin: 4,
             nnfm_color: NnfmColor::default(),
             diffuse: true,
+            start_at_mean: true,
         }
     }
 
@@ -613,6 +676,7 @@ mod tests {
             parts: &s.parts,
             assignment: &s.assignment,
             net: Arc::new(random_bank(0)),
+            gaussian_parts: None,
         };
         let run = |color: NnfmColor| {
             finetune_textured(
@@ -667,6 +731,7 @@ mod tests {
             parts: &s.parts,
             assignment: &s.assignment,
             net: Arc::new(random_bank(0)),
+            gaussian_parts: None,
         };
         let run = |diffuse: bool| {
             let t = TextureOptions { diffuse, ..tex_opts(10, false) };
@@ -691,6 +756,37 @@ mod tests {
     }
 
     #[test]
+    fn retextured_gaussians_start_at_their_textures_mean_colour() {
+        let s = setup();
+        let labels =
+            GaussianLabels { count: 1, labels: s.edited.iter().map(|&e| if e { 0 } else { NO_LABEL }).collect() };
+        let edit = TextureEdit {
+            textures: &s.textures,
+            parts: &s.parts,
+            assignment: &s.assignment,
+            net: Arc::new(random_bank(0)),
+            gaussian_parts: Some(&labels),
+        };
+        let mut g = s.splat.clone();
+        start_at_texture_mean(&mut g, &labels, &edit).unwrap();
+        let img = &s.textures[0].image;
+        let ch = img.channels as usize;
+        let n = (img.data.len() / ch) as f32;
+        let mean: Vec<f32> = (0..3).map(|c| img.data.chunks_exact(ch).map(|p| p[c]).sum::<f32>() / n).collect();
+        let k = g.coeffs_per_channel() * 3;
+        for (i, &e) in s.edited.iter().enumerate() {
+            let dc = &g.sh[i * k..i * k + 3];
+            if e {
+                for c in 0..3 {
+                    assert!((0.5 + SH_C0 as f32 * dc[c] - mean[c]).abs() < 1e-4, "Gaussian {i}");
+                }
+            } else {
+                assert_eq!(dc, &s.splat.sh[i * k..i * k + 3], "unedited Gaussian {i} moved");
+            }
+        }
+    }
+
+    #[test]
     fn densifying_grows_only_the_edited_part() {
         let s = setup();
         let edit = TextureEdit {
@@ -698,6 +794,7 @@ mod tests {
             parts: &s.parts,
             assignment: &s.assignment,
             net: Arc::new(random_bank(0)),
+            gaussian_parts: None,
         };
         let r = finetune_textured(
             &s.splat,
@@ -728,8 +825,13 @@ mod tests {
         let s = setup();
         let mut a = s.assignment.clone();
         a.entries[0].texture = Some("wood".into());
-        let edit =
-            TextureEdit { textures: &s.textures, parts: &s.parts, assignment: &a, net: Arc::new(random_bank(0)) };
+        let edit = TextureEdit {
+            textures: &s.textures,
+            parts: &s.parts,
+            assignment: &a,
+            net: Arc::new(random_bank(0)),
+            gaussian_parts: None,
+        };
         let err = finetune_textured(&s.splat, &s.views, None, false, &opts(1), &tex_opts(1, false), &edit, &NoProgress)
             .err()
             .unwrap()

@@ -83,6 +83,10 @@ pub struct FinetuneParams {
     /// (a texture fitted to a few views otherwise shifts colour with the viewpoint).
     #[serde(default = "yes")]
     pub texture_diffuse: bool,
+    /// Retextured Gaussians (of parts with a scene-wide entry, needs `gaussian_parts`) start at
+    /// their texture's mean colour instead of the old one.
+    #[serde(default = "yes")]
+    pub texture_start_mean: bool,
     /// Pixels of context around each textured part's box in the NNFM crop.
     #[schemars(range(min = 0, max = 256))]
     #[serde(default = "four")]
@@ -269,14 +273,15 @@ fn run_textured(p: &FinetuneParams, inputs: &Inputs, ctx: &RunContext) -> Result
         .opt::<serde_json::Value>("assignment")?
         .context("the texture stage needs the `assignment` input linked (which part has which texture)")?;
     let assignment = Assignment::from_json(assignment, "input 'assignment'")?;
-    let edited = match inputs.opt::<GaussianLabels>("gaussian_parts")? {
+    let gaussian_parts = inputs.opt::<GaussianLabels>("gaussian_parts")?;
+    let edited = match gaussian_parts {
         Some(g) => Some(edited_gaussians(g, Some(&assignment))),
         None if p.edited_only => anyhow::bail!("edited_only needs the `gaussian_parts` input linked"),
         None => None,
     };
     let net = texture_net(vgg_path(&p.vgg), p.net_seed)?;
     ctx.progress.log(&format!("texture features: {}", net.label()));
-    let edit = TextureEdit { textures, parts, assignment: &assignment, net };
+    let edit = TextureEdit { textures, parts, assignment: &assignment, net, gaussian_parts };
     let tex = TextureOptions {
         texture_iters: p.texture_iters,
         gs_weight: p.texture_gs_weight,
@@ -286,6 +291,7 @@ fn run_textured(p: &FinetuneParams, inputs: &Inputs, ctx: &RunContext) -> Result
         crop_margin: p.crop_margin,
         nnfm_color: p.nnfm_color,
         diffuse: p.texture_diffuse,
+        start_at_mean: p.texture_start_mean,
     };
     let r = finetune_textured(splat, views, edited.as_deref(), p.edited_only, &options(p), &tex, &edit, ctx.progress)?;
     ctx.progress.log(&format!(
