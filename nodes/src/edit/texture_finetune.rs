@@ -540,8 +540,8 @@ fn start_at_texture_mean(g: &mut Gaussians<f32>, parts: &GaussianLabels, edit: &
             None => *cache.entry(l).or_insert(texture_of_part(l)?),
         };
         if let Some(t) = t {
-            for c in 0..3 {
-                g.sh[i * k * 3 + c] = (means[t][c] - 0.5) / SH_C0 as f32;
+            for (dc, m) in g.sh[i * k * 3..i * k * 3 + 3].iter_mut().zip(means[t]) {
+                *dc = (m - 0.5) / SH_C0 as f32;
             }
         }
     }
