@@ -13,6 +13,8 @@
 
 use rayon::prelude::*;
 
+use super::matmul::{Strided, matmul};
+
 /// A CHW f32 tensor of one image.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Tensor {
@@ -76,30 +78,7 @@ pub fn conv3x3(x: &Tensor, weight: &[f32], cout: usize, bias: Option<&[f32]>, re
             let n = (y1 - y0) * w;
             let col = im2col(x, y0, y1);
             let mut out = vec![0.0f32; cout * n];
-            // SAFETY: out is cout x n, weight cout x k, col k x n, all row-major and in bounds.
-            unsafe {
-                gemm::gemm(
-                    cout,
-                    n,
-                    k,
-                    out.as_mut_ptr(),
-                    1,
-                    n as isize,
-                    false,
-                    weight.as_ptr(),
-                    1,
-                    k as isize,
-                    col.as_ptr(),
-                    1,
-                    n as isize,
-                    0.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                );
-            }
+            matmul(&mut out, Strided::row_major(weight, cout, k), Strided::row_major(&col, k, n), 1.0);
             out
         })
         .collect();

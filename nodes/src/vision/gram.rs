@@ -7,6 +7,7 @@
 
 use anyhow::Result;
 
+use super::matmul::{Strided, matmul};
 use super::nnfm::{NnfmTarget, ensure_cells, gather_rows, render_features};
 use super::texture_net::TextureNet;
 use crate::artifact::Image;
@@ -18,31 +19,8 @@ pub fn gram_matrix(rows: &[f32], c: usize) -> Vec<f32> {
     if n == 0 {
         return g;
     }
-    // SAFETY: g is c x c; rows^T is c x n read through strides (row stride 1, column stride c);
-    // rows is n x c; all in bounds.
-    unsafe {
-        gemm::gemm(
-            c,
-            c,
-            n,
-            g.as_mut_ptr(),
-            1,
-            c as isize,
-            false,
-            rows.as_ptr(),
-            c as isize,
-            1,
-            rows.as_ptr(),
-            1,
-            c as isize,
-            0.0,
-            1.0 / n as f32,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
+    let f = Strided::row_major(rows, n, c);
+    matmul(&mut g, f.t(), f, 1.0 / n as f32);
     g
 }
 

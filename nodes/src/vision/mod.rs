@@ -9,6 +9,7 @@ pub mod embed_eval;
 pub mod gram;
 pub mod hed;
 pub mod lab;
+pub mod matmul;
 pub mod nn_search;
 pub mod nnfm;
 pub mod onnx;

@@ -8,6 +8,8 @@
 
 use rayon::prelude::*;
 
+use super::matmul::{Strided, matmul};
+
 /// Query rows per GEMM block.
 const BLOCK_ROWS: usize = 128;
 
@@ -21,31 +23,7 @@ pub fn nearest_gemm(queries: &[f32], targets: &[f32], c: usize) -> Vec<(usize, f
         .flat_map_iter(|block| {
             let rows = block.len() / c;
             let mut sim = vec![0.0f32; rows * m];
-            // SAFETY: sim is rows x m; block is rows x c; targets^T is c x m read through
-            // strides (column stride c), all in bounds.
-            unsafe {
-                gemm::gemm(
-                    rows,
-                    m,
-                    c,
-                    sim.as_mut_ptr(),
-                    1,
-                    m as isize,
-                    false,
-                    block.as_ptr(),
-                    1,
-                    c as isize,
-                    targets.as_ptr(),
-                    c as isize,
-                    1,
-                    0.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                );
-            }
+            matmul(&mut sim, Strided::row_major(block, rows, c), Strided::row_major(targets, m, c).t(), 1.0);
             (0..rows).map(move |r| argmax(&sim[r * m..(r + 1) * m])).collect::<Vec<_>>()
         })
         .collect()
