@@ -24,7 +24,7 @@ use crate::camera::Camera;
 use crate::edit::finetune::FinetuneOptions;
 use crate::edit::finetune_cache::CachedColorRaster;
 use crate::edit::hs_correct::{HsCorrection, HsStats};
-use crate::edit::matching::Assignment;
+use crate::edit::matching::{Assignment, Entry};
 use crate::node::Progress;
 use crate::raster::{CpuRasterizer, Rasterizer, RenderSettings};
 use crate::splat::{Gaussians, SH_C0};
@@ -33,7 +33,7 @@ use crate::train::densify::DensifyConfig;
 use crate::train::loss::{GsLoss, ImageLoss};
 use crate::train::session::rgb_target;
 use crate::train::trainer::{self, TrainConfig, TrainSummary, TrainView, ViewLoss};
-use crate::vision::nnfm::{NnfmTarget, nnfm_loss_grad};
+use crate::vision::nnfm::{NnfmTarget, nnfm_loss_grad, texture_mean};
 use crate::vision::texture_net::TextureNet;
 
 #[derive(Clone, Debug, PartialEq)]
@@ -114,7 +114,17 @@ pub struct TextureEdit<'a> {
 impl TextureEdit<'_> {
     /// The texture index of part `part` in view `view`, if it is textured.
     fn texture_of(&self, view: &str, part: u32) -> Result<Option<usize>> {
-        let Some(name) = self.assignment.lookup(view, part).and_then(|e| e.texture.as_deref()) else {
+        self.texture_index(self.assignment.lookup(view, part), part)
+    }
+
+    /// The texture of part `part` of the whole scene (an entry with no view), if it is textured.
+    fn scene_texture_of(&self, part: u32) -> Result<Option<usize>> {
+        self.texture_index(self.assignment.entries.iter().find(|e| e.view.is_none() && e.part == part), part)
+    }
+
+    /// Where `entry`'s texture is in `textures` (None: no entry, or a colour entry).
+    fn texture_index(&self, entry: Option<&Entry>, part: u32) -> Result<Option<usize>> {
+        let Some(name) = entry.and_then(|e| e.texture.as_deref()) else {
             return Ok(None);
         };
         let i = self.textures.iter().position(|t| t.name == name).with_context(|| {
@@ -504,42 +514,13 @@ fn start_at_texture_mean(g: &mut Gaussians<f32>, parts: &GaussianLabels, edit: &
     let means: Vec<[f32; 3]> = edit
         .textures
         .iter()
-        .map(|t| {
-            let ch = t.image.channels as usize;
-            let (mut sum, mut n) = ([0f64; 3], 0f64);
-            for px in t.image.data.chunks_exact(ch) {
-                if ch < 4 || px[3] >= 0.5 {
-                    (0..3).for_each(|c| sum[c] += px[c] as f64);
-                    n += 1.0;
-                }
-            }
-            sum.map(|v| (v / n.max(1.0)) as f32)
-        })
-        .collect();
-    let texture_of_part = |l: u32| -> Result<Option<usize>> {
-        let Some(name) =
-            edit.assignment.entries.iter().find(|e| e.view.is_none() && e.part == l).and_then(|e| e.texture.as_deref())
-        else {
-            return Ok(None);
-        };
-        Ok(Some(
-            edit.textures
-                .iter()
-                .position(|t| t.name == name)
-                .with_context(|| format!("the assignment gives part {l} texture '{name}', which `textures` lacks"))?,
-        ))
-    };
+        .map(|t| texture_mean(&t.image).with_context(|| format!("texture '{}'", t.name)))
+        .collect::<Result<_>>()?;
+    let texture_of_label: Vec<Option<usize>> =
+        (0..parts.count).map(|l| edit.scene_texture_of(l)).collect::<Result<_>>()?;
     let k = g.coeffs_per_channel();
-    let mut cache: std::collections::BTreeMap<u32, Option<usize>> = Default::default();
     for (i, &l) in parts.labels.iter().enumerate() {
-        if l == NO_LABEL {
-            continue;
-        }
-        let t = match cache.get(&l) {
-            Some(&t) => t,
-            None => *cache.entry(l).or_insert(texture_of_part(l)?),
-        };
-        if let Some(t) = t {
+        if let Some(&Some(t)) = texture_of_label.get(l as usize) {
             for (dc, m) in g.sh[i * k * 3..i * k * 3 + 3].iter_mut().zip(means[t]) {
                 *dc = (m - 0.5) / SH_C0 as f32;
             }
@@ -561,7 +542,6 @@ impl ViewLoss for PlainLoss<'_> {
 mod tests {
     use super::*;
     use crate::edit::demo_scene::{DemoOptions, TABLE, build};
-    use crate::edit::matching::Entry;
     use crate::edit::part_render::render_parts;
     use crate::imaging::procedural::bricks;
     use crate::node::NoProgress;
@@ -653,6 +633,17 @@ mod tests {
         }
     }
 
+    /// The setup's texture edit, with the random bank.
+    fn texture_edit<'a>(s: &'a Setup, gaussian_parts: Option<&'a GaussianLabels>) -> TextureEdit<'a> {
+        TextureEdit {
+            textures: &s.textures,
+            parts: &s.parts,
+            assignment: &s.assignment,
+            net: Arc::new(random_bank(0)),
+            gaussian_parts,
+        }
+    }
+
     /// Mean NNFM distance of the table crops of every view's render of `g`, on what `color`
     /// makes NNFM see.
     fn table_nnfm(s: &Setup, edit: &TextureEdit, g: &Gaussians, color: NnfmColor) -> f64 {
@@ -671,13 +662,7 @@ mod tests {
     #[test]
     fn the_staged_trainer_lowers_nnfm_and_keeps_the_rest_of_the_scene() {
         let s = setup();
-        let edit = TextureEdit {
-            textures: &s.textures,
-            parts: &s.parts,
-            assignment: &s.assignment,
-            net: Arc::new(random_bank(0)),
-            gaussian_parts: None,
-        };
+        let edit = texture_edit(&s, None);
         let run = |color: NnfmColor| {
             finetune_textured(
                 &s.splat,
@@ -726,13 +711,7 @@ mod tests {
         }
         s.splat.sh = sh;
         s.splat.sh_degree = 1;
-        let edit = TextureEdit {
-            textures: &s.textures,
-            parts: &s.parts,
-            assignment: &s.assignment,
-            net: Arc::new(random_bank(0)),
-            gaussian_parts: None,
-        };
+        let edit = texture_edit(&s, None);
         let run = |diffuse: bool| {
             let t = TextureOptions { diffuse, ..tex_opts(10, false) };
             finetune_textured(&s.splat, &s.views, Some(&s.edited), true, &opts(5), &t, &edit, &NoProgress)
@@ -760,13 +739,7 @@ mod tests {
         let s = setup();
         let labels =
             GaussianLabels { count: 1, labels: s.edited.iter().map(|&e| if e { 0 } else { NO_LABEL }).collect() };
-        let edit = TextureEdit {
-            textures: &s.textures,
-            parts: &s.parts,
-            assignment: &s.assignment,
-            net: Arc::new(random_bank(0)),
-            gaussian_parts: Some(&labels),
-        };
+        let edit = texture_edit(&s, Some(&labels));
         let mut g = s.splat.clone();
         start_at_texture_mean(&mut g, &labels, &edit).unwrap();
         let img = &s.textures[0].image;
@@ -789,13 +762,7 @@ mod tests {
     #[test]
     fn densifying_grows_only_the_edited_part() {
         let s = setup();
-        let edit = TextureEdit {
-            textures: &s.textures,
-            parts: &s.parts,
-            assignment: &s.assignment,
-            net: Arc::new(random_bank(0)),
-            gaussian_parts: None,
-        };
+        let edit = texture_edit(&s, None);
         let r = finetune_textured(
             &s.splat,
             &s.views,

@@ -37,9 +37,8 @@ pub(crate) struct TargetLayer {
 impl NnfmTarget {
     /// The features of `texture` (RGB, or RGBA where alpha < 0.5 is not texture).
     pub fn new(net: &dyn TextureNet, texture: &Image) -> Result<NnfmTarget> {
-        let (w, h) = (texture.width as usize, texture.height as usize);
-        let inside: Vec<f32> =
-            (0..w * h).map(|i| if alpha_of(texture, i).is_none_or(|a| a >= 0.5) { 1.0 } else { 0.0 }).collect();
+        let (w, h) = (texture.width, texture.height);
+        let inside = texture_pixels(texture);
         let filled = fill_outside(texture, &inside)?;
         let feats = net.features(&filled)?;
         let cells = selected_cells(&feats, net.stride(), Some(&inside));
@@ -206,13 +205,20 @@ fn normalise_rows(rows: &[f32], c: usize) -> (Vec<f32>, Vec<f32>) {
     (unit, norms)
 }
 
-/// An RGB copy of `img` whose pixels outside `inside` (weight 0) take the mean colour of the
-/// pixels inside.
-fn fill_outside(img: &Image, inside: &[f32]) -> Result<Image> {
-    let n = img.pixel_count();
+/// 1 on a texture's pixels (alpha >= 0.5, or no alpha), 0 elsewhere.
+fn texture_pixels(texture: &Image) -> Vec<f32> {
+    (0..texture.pixel_count()).map(|i| if alpha_of(texture, i).is_none_or(|a| a >= 0.5) { 1.0 } else { 0.0 }).collect()
+}
+
+/// The mean RGB of a texture's pixels (alpha >= 0.5); an error when there are none.
+pub fn texture_mean(texture: &Image) -> Result<[f32; 3]> {
+    mean_inside(texture, &texture_pixels(texture))
+}
+
+fn mean_inside(img: &Image, inside: &[f32]) -> Result<[f32; 3]> {
     let mut mean = [0.0f64; 3];
     let mut count = 0usize;
-    for i in (0..n).filter(|&i| inside[i] > 0.0) {
+    for i in (0..img.pixel_count()).filter(|&i| inside[i] > 0.0) {
         let rgb = rgb_of(img, i);
         (0..3).for_each(|c| mean[c] += rgb[c] as f64);
         count += 1;
@@ -220,7 +226,13 @@ fn fill_outside(img: &Image, inside: &[f32]) -> Result<Image> {
     if count == 0 {
         bail!("the {}x{} texture is fully transparent (no pixel has alpha >= 0.5)", img.width, img.height);
     }
-    let mean = mean.map(|s| (s / count as f64) as f32);
+    Ok(mean.map(|s| (s / count as f64) as f32))
+}
+
+/// An RGB copy of `img` whose pixels outside `inside` (weight 0) take the mean colour of the
+/// pixels inside.
+fn fill_outside(img: &Image, inside: &[f32]) -> Result<Image> {
+    let mean = mean_inside(img, inside)?;
     let mut out = Image::new(img.width, img.height, 3);
     for (i, &w) in inside.iter().enumerate() {
         let rgb = if w > 0.0 { rgb_of(img, i) } else { mean };
