@@ -228,8 +228,9 @@ fn lift3d_part(
     let Some(labels) = labels.filter(|_| p.grow) else { return Ok(gparts) };
     let before = gparts.labels.iter().filter(|&&l| l == 0).count();
     let coverages: Vec<Option<Vec<f32>>> = views.iter().map(coverage).collect();
-    // The drawn mask with the growth maps' label count (it has no abstaining pixels).
-    let drawn = LabelMap { count: 2, ..map.clone() };
+    // The drawn view's votes are the same every round: lifted once (above), laid out as the
+    // growth maps' (part, abstain, background) with no abstaining weight.
+    let drawn_votes: Vec<f32> = w.data.chunks_exact(2).flat_map(|r| [r[0], 0.0, r[1]]).collect();
     // Each round a segment that now lies mostly inside the part joins it; stop when the
     // part no longer changes (a part seen edge-on from the drawn view needs a few rounds).
     for round in 1..=GROW_ROUNDS {
@@ -242,16 +243,14 @@ fn lift3d_part(
                 Ok(mask_parts::grow(segments, &rendered, c.as_deref(), p.grow_overlap))
             })
             .collect::<Result<Vec<_>>>()?;
-        let mut all = vec![LiftView { camera: &view.camera, labels: &drawn, coverage: None }];
-        all.extend(views.iter().zip(&grown).zip(&coverages).map(|((v, g), c)| LiftView {
-            camera: &v.camera,
-            labels: g,
-            coverage: c.as_deref(),
-        }));
-        let votes = lift::lift(splat, &all)?;
+        let mut votes = drawn_votes.clone();
+        for ((v, g), c) in views.iter().zip(&grown).zip(&coverages) {
+            let lv = lift::lift_view(splat, &LiftView { camera: &v.camera, labels: g, coverage: c.as_deref() })?;
+            votes.iter_mut().zip(&lv.data).for_each(|(t, x)| *t += x);
+        }
         // Abstaining weight counts for neither the part nor the background.
         let part_or_background =
-            lift::LabelWeights { count: 1, data: votes.data.chunks_exact(3).flat_map(|r| [r[0], r[2]]).collect() };
+            lift::LabelWeights { count: 1, data: votes.chunks_exact(3).flat_map(|r| [r[0], r[2]]).collect() };
         let next = lift::assign(&part_or_background, &assign);
         let changed = next.labels.iter().zip(&gparts.labels).filter(|(a, b)| a != b).count();
         gparts = next;
