@@ -12,6 +12,7 @@ mod blend_x86;
 pub mod composite;
 pub mod cpu;
 pub mod fastmath;
+pub mod gpu;
 pub mod project;
 pub mod scene;
 pub mod sh;
