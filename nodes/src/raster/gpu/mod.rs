@@ -5,3 +5,7 @@ pub mod buffers;
 pub mod context;
 
 pub use context::{GpuContext, shared};
+pub mod layout;
+
+/// Source of `shaders/common.wgsl`, prepended to every rasteriser kernel.
+pub const COMMON_WGSL: &str = include_str!("../../../../shaders/common.wgsl");
