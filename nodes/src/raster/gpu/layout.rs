@@ -3,9 +3,14 @@
 
 use bytemuck::{Pod, Zeroable};
 
+use anyhow::Result;
+
+use super::buffers;
+use super::context::GpuContext;
 use crate::camera::Camera;
 use crate::raster::project::{Cam, Splat2d};
 use crate::raster::{RenderSettings, consts::TILE_SIZE};
+use crate::splat::{Gaussians, sh_coeffs};
 
 /// WGSL `View`: one camera and its render settings.
 #[repr(C)]
@@ -133,9 +138,85 @@ pub struct GpuSaved {
     pub features: Option<wgpu::Buffer>,
 }
 
+/// Gaussians on the device, in the host layout of `splat::Gaussians<f32>` (flat f32):
+/// means N*3, log_scales N*3, rotations N*4 (w, x, y, z as on the host), opacity_logits N,
+/// sh N*coeffs*3 (coefficient-major, then channel). Gradients use the same shape.
+pub struct GpuGaussians {
+    pub count: usize,
+    pub sh_degree: u32,
+    pub means: wgpu::Buffer,
+    pub log_scales: wgpu::Buffer,
+    pub rotations: wgpu::Buffer,
+    pub opacity_logits: wgpu::Buffer,
+    pub sh: wgpu::Buffer,
+}
+
+impl GpuGaussians {
+    pub fn upload(ctx: &GpuContext, g: &Gaussians<f32>) -> GpuGaussians {
+        GpuGaussians {
+            count: g.len(),
+            sh_degree: g.sh_degree,
+            means: buffers::upload(ctx, "means", bytemuck::cast_slice::<[f32; 3], f32>(&g.means)),
+            log_scales: buffers::upload(ctx, "log_scales", bytemuck::cast_slice::<[f32; 3], f32>(&g.log_scales)),
+            rotations: buffers::upload(ctx, "rotations", bytemuck::cast_slice::<[f32; 4], f32>(&g.rotations)),
+            opacity_logits: buffers::upload(ctx, "opacity_logits", &g.opacity_logits),
+            sh: buffers::upload(ctx, "sh", &g.sh),
+        }
+    }
+
+    /// Zero-filled buffers of the same shape (gradients, Adam moments).
+    pub fn zeros_like(ctx: &GpuContext, count: usize, sh_degree: u32) -> GpuGaussians {
+        let f = 4u64;
+        let n = count as u64;
+        GpuGaussians {
+            count,
+            sh_degree,
+            means: buffers::zeros(ctx, "means", n * 3 * f),
+            log_scales: buffers::zeros(ctx, "log_scales", n * 3 * f),
+            rotations: buffers::zeros(ctx, "rotations", n * 4 * f),
+            opacity_logits: buffers::zeros(ctx, "opacity_logits", n * f),
+            sh: buffers::zeros(ctx, "sh", n * sh_coeffs(sh_degree) as u64 * 3 * f),
+        }
+    }
+
+    pub fn coeffs_per_channel(&self) -> usize {
+        sh_coeffs(self.sh_degree)
+    }
+
+    /// Reads every buffer back into host Gaussians (waits for the GPU).
+    pub fn download(&self, ctx: &GpuContext) -> Result<Gaussians<f32>> {
+        let n = self.count;
+        let v3 = |b: &wgpu::Buffer| -> Result<Vec<[f32; 3]>> { buffers::read::<[f32; 3]>(ctx, b, n) };
+        Ok(Gaussians {
+            sh_degree: self.sh_degree,
+            means: v3(&self.means)?,
+            log_scales: v3(&self.log_scales)?,
+            rotations: buffers::read::<[f32; 4]>(ctx, &self.rotations, n)?,
+            opacity_logits: buffers::read::<f32>(ctx, &self.opacity_logits, n)?,
+            sh: buffers::read::<f32>(ctx, &self.sh, n * self.coeffs_per_channel() * 3)?,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gaussians_round_trip_through_the_device() {
+        let ctx = crate::raster::gpu::shared().expect("a wgpu adapter");
+        let mut g = Gaussians::<f32>::with_capacity(1, 3);
+        for i in 0..3 {
+            let v = i as f32;
+            g.means.push([v, v + 0.5, -v]);
+            g.log_scales.push([-v, 0.25, v]);
+            g.rotations.push([1.0, v, 0.0, -v]);
+            g.opacity_logits.push(v - 1.0);
+            g.sh.extend((0..12).map(|k| v * 100.0 + k as f32));
+        }
+        let back = GpuGaussians::upload(ctx, &g).download(ctx).unwrap();
+        assert_eq!(back, g);
+    }
 
     #[test]
     fn records_have_the_wgsl_sizes() {
