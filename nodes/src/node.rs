@@ -157,6 +157,12 @@ pub trait Node: Send + Sync + 'static {
         Ok(())
     }
     fn run(params: &Self::Params, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs>;
+    /// What of the machine, beyond params and inputs, the outputs depend on (for example
+    /// which rasteriser backend and GPU adapter a `backend: auto` param resolves to); it
+    /// enters the cache key, so a result made on one is not reused on another.
+    fn environment(_params: &Self::Params) -> Option<String> {
+        None
+    }
     /// At least one runnable example (a test fails for a registered kind without one).
     fn examples() -> Vec<Example> {
         Vec::new()
@@ -182,6 +188,8 @@ pub trait NodeKind: Send + Sync {
     fn params_schema(&self) -> schemars::Schema;
     fn parse_params(&self, value: &Value) -> std::result::Result<ParsedParams, ParamError>;
     fn run(&self, params: &ParsedParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs>;
+    /// `Node::environment` of these params (None when they were parsed by another kind).
+    fn environment(&self, params: &ParsedParams) -> Option<String>;
     fn examples(&self) -> Vec<Example>;
 }
 
@@ -227,6 +235,9 @@ impl<N: Node> NodeKind for Kind<N> {
     fn run(&self, params: &ParsedParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
         let typed = params.typed.downcast_ref::<N::Params>().context("params were parsed by a different kind")?;
         N::run(typed, inputs, ctx)
+    }
+    fn environment(&self, params: &ParsedParams) -> Option<String> {
+        N::environment(params.typed.downcast_ref::<N::Params>()?)
     }
     fn examples(&self) -> Vec<Example> {
         N::examples()

@@ -15,6 +15,8 @@ pub struct KeyInputs<'a> {
     pub inputs: &'a BTreeMap<String, String>,
     /// Input file path (as resolved) -> content hash.
     pub files: &'a BTreeMap<String, String>,
+    /// What of the machine the outputs depend on (`NodeKind::environment`); None adds nothing.
+    pub environment: Option<&'a str>,
 }
 
 /// Hex blake3 of a length-prefixed encoding of [`KeyInputs`]; maps are sorted
@@ -35,6 +37,11 @@ pub fn node_key(k: &KeyInputs) -> String {
     for (path, hash) in k.files {
         field(&mut h, path.as_bytes());
         field(&mut h, hash.as_bytes());
+    }
+    // Appended only when present, so kinds without one keep their keys.
+    if let Some(env) = k.environment {
+        field(&mut h, b"environment");
+        field(&mut h, env.as_bytes());
     }
     h.finalize().to_hex().to_string()
 }
@@ -97,7 +104,15 @@ mod tests {
     fn key_with_code(code: &str, params: serde_json::Value, inputs: &[(&str, &str)], files: &[(&str, &str)]) -> String {
         let inputs = inputs.iter().map(|(a, b)| (a.to_string(), b.to_string())).collect();
         let files = files.iter().map(|(a, b)| (a.to_string(), b.to_string())).collect();
-        node_key(&KeyInputs { kind: "resize", version: 1, code, params: &params, inputs: &inputs, files: &files })
+        node_key(&KeyInputs {
+            kind: "resize",
+            version: 1,
+            code,
+            params: &params,
+            inputs: &inputs,
+            files: &files,
+            environment: None,
+        })
     }
 
     #[test]
@@ -116,6 +131,23 @@ mod tests {
         assert_ne!(base, key(json!({"width": 4}), &[("image", "h1")], &[("/a.png", "f2")]));
         assert_ne!(base, key(json!({"width": 4}), &[("image", "h1")], &[]));
         assert_ne!(base, key_with_code("c2", json!({"width": 4}), &[("image", "h1")], &[("/a.png", "f1")]));
+        let inputs = BTreeMap::from([("image".to_string(), "h1".to_string())]);
+        let files = BTreeMap::from([("/a.png".to_string(), "f1".to_string())]);
+        let params = json!({"width": 4});
+        let with_env = |environment| {
+            node_key(&KeyInputs {
+                kind: "resize",
+                version: 1,
+                code: "c1",
+                params: &params,
+                inputs: &inputs,
+                files: &files,
+                environment,
+            })
+        };
+        assert_eq!(base, with_env(None), "no environment keeps the key");
+        assert_ne!(base, with_env(Some("raster=cpu")));
+        assert_ne!(with_env(Some("raster=cpu")), with_env(Some("raster=gpu")));
         // Length prefixes keep field boundaries apart.
         assert_ne!(key(json!({}), &[("ab", "c")], &[]), key(json!({}), &[("a", "bc")], &[]));
     }

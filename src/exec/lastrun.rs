@@ -21,6 +21,9 @@ pub struct NodeRecord {
     pub params: serde_json::Value,
     pub inputs: BTreeMap<String, String>,
     pub files: BTreeMap<String, String>,
+    /// `NodeKind::environment` when the kind has one (absent in older records).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub environment: Option<String>,
 }
 
 #[derive(Default, Serialize, Deserialize)]

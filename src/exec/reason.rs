@@ -14,6 +14,11 @@ pub enum Reason {
     },
     /// The source the kind's code reaches (or a dependency version) changed.
     CodeChanged,
+    /// What of the machine the node depends on changed (say, the rasteriser backend).
+    EnvironmentChanged {
+        old: String,
+        new: String,
+    },
     ParamChanged {
         name: String,
         old: String,
@@ -54,6 +59,7 @@ impl fmt::Display for Reason {
                 write!(f, "kind version changed {old} -> {new}")
             }
             Reason::CodeChanged => write!(f, "node code changed"),
+            Reason::EnvironmentChanged { old, new } => write!(f, "environment {old} -> {new}"),
             Reason::ParamChanged { name, old, new } => write!(f, "param {name}: {old} -> {new}"),
             Reason::InputChanged { port, from } => write!(f, "input {port} (from {from}) changed"),
             Reason::InputFileChanged { path } => write!(f, "input file {path} changed"),
@@ -84,6 +90,10 @@ pub fn diff(last: Option<&NodeRecord>, now: &NodeRecord, from: &dyn Fn(&str) -> 
     }
     if last.code != now.code {
         out.push(Reason::CodeChanged);
+    }
+    if last.environment != now.environment {
+        let show = |e: &Option<String>| e.clone().unwrap_or_else(|| "none".to_string());
+        out.push(Reason::EnvironmentChanged { old: show(&last.environment), new: show(&now.environment) });
     }
     diff_json("", &last.params, &now.params, &mut out);
     let ports: std::collections::BTreeSet<&String> = last.inputs.keys().chain(now.inputs.keys()).collect();
@@ -138,6 +148,7 @@ mod tests {
             params,
             inputs: BTreeMap::from([("image".into(), input.into())]),
             files: BTreeMap::from([("/a.png".into(), file.into())]),
+            environment: None,
         }
     }
 
@@ -154,5 +165,8 @@ mod tests {
         assert_eq!(diff(Some(&old), &gone, &from), vec![Reason::InputFileMissing { path: "/a.png".into() }]);
         let rebuilt = NodeRecord { code: "c2".into(), ..old.clone() };
         assert_eq!(diff(Some(&old), &rebuilt, &from), vec![Reason::CodeChanged]);
+        let elsewhere = NodeRecord { environment: Some("raster=gpu".into()), ..old.clone() };
+        let reasons: Vec<String> = diff(Some(&old), &elsewhere, &from).iter().map(|r| r.to_string()).collect();
+        assert_eq!(reasons, ["environment none -> raster=gpu"]);
     }
 }

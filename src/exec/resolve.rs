@@ -76,8 +76,17 @@ impl<'a> Resolver<'a> {
         let kind = node.kind.name();
         let version = node.kind.version();
         let code = node.kind.code_fingerprint();
-        let key = node_key(&KeyInputs { kind, version, code, params: &params, inputs: &inputs, files: &files });
-        NodeRecord { kind: kind.to_string(), version, code: code.to_string(), key, params, inputs, files }
+        let environment = node.kind.environment(&node.params);
+        let key = node_key(&KeyInputs {
+            kind,
+            version,
+            code,
+            params: &params,
+            inputs: &inputs,
+            files: &files,
+            environment: environment.as_deref(),
+        });
+        NodeRecord { kind: kind.to_string(), version, code: code.to_string(), key, params, inputs, files, environment }
     }
 
     pub fn lookup(&self, graph: &FlatGraph, node: &NodeInstance, rec: &NodeRecord) -> Lookup {
