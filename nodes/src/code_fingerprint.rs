@@ -139,8 +139,12 @@ fn normalise(p: &Path) -> PathBuf {
         match c {
             std::path::Component::CurDir => {}
             std::path::Component::ParentDir => {
-                if !out.pop() {
+                // Past the start, `..` piles up (popping a `..` would climb back down).
+                let above_start = out.components().next_back().is_none_or(|l| l == std::path::Component::ParentDir);
+                if above_start {
                     out.push("..");
+                } else {
+                    out.pop();
                 }
             }
             other => out.push(other),
@@ -433,6 +437,12 @@ mod tests {
         assert_eq!(after["blur"], before["blur"]);
         assert_eq!(after["copy"], before["copy"]);
         assert!(after.contains_key("fresh"));
+    }
+
+    #[test]
+    fn parent_steps_past_the_start_pile_up() {
+        assert_eq!(normalise(Path::new("raster/gpu/../../../../shaders/a.wgsl")), PathBuf::from("../../shaders/a.wgsl"));
+        assert_eq!(normalise(Path::new("a/./b/../c")), PathBuf::from("a/c"));
     }
 
     #[test]
