@@ -9,3 +9,11 @@ pub mod layout;
 
 /// Source of `shaders/common.wgsl`, prepended to every rasteriser kernel.
 pub const COMMON_WGSL: &str = include_str!("../../../../shaders/common.wgsl");
+pub mod bin;
+pub mod composite;
+pub mod forward;
+#[cfg(test)]
+mod forward_parity;
+pub mod project;
+pub mod scan;
+pub mod sort;
