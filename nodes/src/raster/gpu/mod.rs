@@ -9,3 +9,5 @@ pub mod layout;
 
 /// Source of `shaders/common.wgsl`, prepended to every rasteriser kernel.
 pub const COMMON_WGSL: &str = include_str!("../../../../shaders/common.wgsl");
+pub mod backward;
+pub mod from_cpu;
