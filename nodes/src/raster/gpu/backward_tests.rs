@@ -11,7 +11,8 @@ use crate::raster::{CpuRasterizer, OutputGrads, Rasterizer, RenderSettings};
 use crate::splat::Gaussians;
 
 /// Max |gpu - cpu| over a group relative to the group's max |cpu|.
-const TOLERANCE: f64 = 1e-4;
+/// Observed worst: 1.5e-6 (means, off-screen scene) on llvmpipe.
+const TOLERANCE: f64 = 1e-5;
 
 struct Case {
     cam: Camera,
@@ -324,26 +325,95 @@ fn cpu_pair_records(cam: &Camera, settings: &RenderSettings, saved: &crate::rast
 }
 
 #[test]
-fn debug_one() {
-    let ctx = shared().unwrap();
-    let cam = camera(32, 16, 40.0);
-    let mut case = Case::new(cam.clone(), &SceneSpec::covering(&cam, 2, 2.0, 0), 5);
-    case.alpha_grad = false;
+fn pair_records_match_the_cpu_tile_kernel() {
+    let ctx = shared().expect("a wgpu adapter");
+    let cam = camera(50, 40, 50.0);
+    let case = Case::new(cam.clone(), &SceneSpec::covering(&cam, 300, 8.0, 1), 101);
     let (_, saved) = CpuRasterizer.forward(&case.g, &cam, &case.settings, None);
-    let d_color = random(32 * 16 * 3, 2);
+    let d_color = random(50 * 40 * 3, 2);
     let gsaved = saved_from_cpu(ctx, &case.g, &cam, &case.settings, None, &saved).unwrap();
     let gg = GpuGaussians::upload(ctx, &case.g);
     let dc = buffers::upload(ctx, "d_color", &d_color);
     let out = backward(ctx, &gg, &gsaved, &dc, None, None).unwrap();
-    let pg: Vec<f32> = buffers::read(ctx, &out.pair_grads, saved.pair_count() * 9).unwrap();
-    eprintln!("bins {:?} {:?} scene {:?}", saved.bins.offsets, saved.bins.ids, saved.scene_ids);
-    eprintln!("gpu pairs {pg:?}");
-    eprintln!("cpu pairs {:?}", cpu_pair_records(&cam, &case.settings, &saved, &d_color));
-    let grads = OutputGrads { color: &d_color, alpha: None, features: None };
-    let cpu = CpuRasterizer.backward(&case.g, &cam, &case.settings, None, &saved, &grads);
-    eprintln!("cpu mean2d {:?} sh {:?}", cpu.mean2d, cpu.params.sh);
-    let gpu = out.download(ctx).unwrap();
-    eprintln!("gpu mean2d {:?} sh {:?}", gpu.mean2d, gpu.params.sh);
-    let g2: Vec<f32> = buffers::read(ctx, &out.grad2d, 2 * 9).unwrap();
-    eprintln!("gpu g2 {g2:?} last {:?}", saved.last);
+    let got: Vec<f32> = buffers::read(ctx, &out.pair_grads, saved.pair_count() * PAIR_GRAD_FIXED).unwrap();
+    let want = cpu_pair_records(&cam, &case.settings, &saved, &d_color);
+    for v in 0..PAIR_GRAD_FIXED {
+        let pick = |r: &[f32]| r.iter().skip(v).step_by(PAIR_GRAD_FIXED).copied().collect::<Vec<_>>();
+        let e = rel_err(&pick(&got), &pick(&want));
+        assert!(e < TOLERANCE, "record value {v}: relative error {e:e}");
+    }
+}
+
+/// Tile-boundary means and radii (m +- r a multiple of 16, just below, just above) and tied
+/// depths: the reduction must find every pair bin.rs made and add them in the CPU's order.
+#[test]
+fn the_reduction_finds_every_pair_and_adds_in_the_cpu_order_bit_for_bit() {
+    use crate::raster::bin::bin;
+    use crate::raster::project::Splat2d;
+    let ctx = shared().expect("a wgpu adapter");
+    let kernels = BackwardKernels::shared().unwrap();
+    let (w, h) = (150u32, 90u32);
+    let mut rng = Pcg64::seed_from_u64(7);
+    let n = 4000;
+    let splats: Vec<Splat2d<f32>> = (0..n)
+        .map(|k| {
+            let radius = rng.random_range(1..40u32);
+            let edge = |rng: &mut Pcg64, extent: u32| -> f32 {
+                let base = (rng.random_range(-2..(extent as i32 / 16 + 3)) * 16) as f32;
+                match k % 4 {
+                    0 => base + radius as f32,
+                    1 => (base + radius as f32).next_down(),
+                    2 => (base - radius as f32).next_up(),
+                    _ => rng.random_range(-30.0..extent as f32 + 30.0),
+                }
+            };
+            Splat2d {
+                mean: [edge(&mut rng, w), edge(&mut rng, h)],
+                depth: rng.random_range(0..5) as f32 * 0.75 + 0.5,
+                radius,
+                ..Default::default()
+            }
+        })
+        .collect();
+    let ids: Vec<u32> = (0..n as u32).collect();
+    let bins = bin(&splats, &ids, w, h);
+    let pairs = bins.ids.len();
+    let records: Vec<f32> = (0..pairs * PAIR_GRAD_FIXED)
+        .map(|_| rng.random_range(-1.0f32..1.0) * 10f32.powi(rng.random_range(-5..4)))
+        .collect();
+    let mut want = vec![0.0f32; n * PAIR_GRAD_FIXED];
+    for (pair, &id) in bins.ids.iter().enumerate() {
+        for v in 0..PAIR_GRAD_FIXED {
+            want[id as usize * PAIR_GRAD_FIXED + v] += records[pair * PAIR_GRAD_FIXED + v];
+        }
+    }
+    let mut view = crate::raster::gpu::layout::GpuView::new(&camera(w, h, 100.0), &RenderSettings::default(), 0, 1, n as u32, 0);
+    view.tiles_x = bins.tiles_x;
+    let gpu_splats: Vec<GpuSplat> = splats.iter().map(GpuSplat::from).collect();
+    let offsets: Vec<u32> = bins.offsets.iter().map(|&o| o as u32).collect();
+    let grad2d = buffers::zeros(ctx, "grad2d", (n * PAIR_GRAD_FIXED * 4) as u64);
+    let (m, norm, unused) = (buffers::zeros(ctx, "m", n as u64 * 8), buffers::zeros(ctx, "n", n as u64 * 4), buffers::zeros(ctx, "u", 16));
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    kernels.reduce.dispatch(
+        ctx,
+        &mut enc,
+        &[
+            &buffers::uniform(ctx, "view", &view),
+            &buffers::uniform(ctx, "opts", &Opts::default()),
+            &buffers::upload(ctx, "splats", &gpu_splats),
+            &buffers::upload(ctx, "offsets", &offsets),
+            &buffers::upload(ctx, "ids", &bins.ids),
+            &buffers::upload(ctx, "records", &records),
+            &grad2d,
+            &unused,
+            &m,
+            &norm,
+        ],
+        buffers::groups_1d(n, PER_GAUSSIAN_WG),
+    );
+    ctx.queue.submit([enc.finish()]);
+    let got: Vec<f32> = buffers::read(ctx, &grad2d, n * PAIR_GRAD_FIXED).unwrap();
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert!(pairs > 3 * n, "splats span several tiles");
+    assert_eq!(bits(&got), bits(&want));
 }
