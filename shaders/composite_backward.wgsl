@@ -1,9 +1,12 @@
 // Per-tile backward of compositing (raster::composite::backward_tile_scalar): one workgroup
-// per 16x16 tile, one invocation per pixel. Each pixel walks its tile list back to front
-// from `last`, recovering T_i = T_{i+1} / (1 - alpha_i) from the final transmittance; per
-// list entry the pixels' terms are summed by a fixed tree in workgroup memory (no float
-// atomics, so the same bits every run) into that (tile, Gaussian) pair's record:
-// d mean2d (2), d conic (3), d opacity, d colour (3), then d features (channels).
+// per 16x16 tile, 64 invocations of 4 pixels each (rows y, y + 4, y + 8, y + 12). Each pixel
+// walks its tile list back to front from `last`, recovering T_i = T_{i+1} / (1 - alpha_i)
+// from the final transmittance. Entries go in batches of BATCH: each invocation sums its 4
+// pixels' terms per entry, then invocation u sums value u of the batch over the 64
+// invocations in index order (no float atomics: the same bits every run) into the
+// (tile, Gaussian) pair's record: d mean2d (2), d conic (3), d opacity, d colour (3), then
+// d features (channels). Batching keeps barriers (slow on every GPU, very slow on CPU
+// drivers) to two per batch.
 
 struct Opts {
     // 1 when an alpha-output gradient is bound.
@@ -30,12 +33,18 @@ struct Opts {
 @group(0) @binding(11) var<storage, read_write> feature_behind: array<f32>;
 @group(0) @binding(12) var<storage, read_write> pair_grads: array<f32>;
 
-const PIXELS: u32 = 256u;
+const LANES: u32 = 64u;
+const PER_LANE: u32 = 4u;
 const FIXED: u32 = 9u;
+// BATCH * FIXED values of 64 lanes fit WebGPU's minimum 16 KiB of workgroup memory, and
+// each of the 63 values has its own summing lane.
+const BATCH: u32 = 7u;
+const VALUES: u32 = 63u; // BATCH * FIXED
 
-var<workgroup> sums: array<f32, 2304>; // FIXED * PIXELS, value-major
+// Lane k's value u at k * VALUES + u: both the writes (stride 63) and the summing reads
+// (consecutive) avoid bank conflicts.
+var<workgroup> sums: array<f32, 4032>; // LANES * VALUES
 var<workgroup> max_last_atomic: atomic<u32>;
-var<workgroup> hits_atomic: atomic<u32>;
 var<workgroup> shared_word: u32;
 
 // raster::fastmath::exp_f32 step by step, so alphas match the CPU's closely. n comes from
@@ -50,154 +59,164 @@ fn exp_fast(x_in: f32) -> f32 {
     return p * scale;
 }
 
-// Sums sums[v * PIXELS + 0..PIXELS] for v < count into sums[v * PIXELS] by a fixed tree.
-// Called in uniform control flow; every invocation passes the same count.
-fn tree_sum(lid: u32, count: u32) {
+// Lane `lane` sums value `lane` of the batch over all lanes, in lane order, into the record
+// of pair `first_pair + b` at offset `offset + v` (value lane = b * per_entry + v).
+// Called in uniform control flow with the same arguments everywhere.
+fn sum_lanes(lane: u32, entries: u32, per_entry: u32, first_pair: u32, stride: u32, offset: u32) {
     workgroupBarrier();
-    for (var stride = PIXELS / 2u; stride > 0u; stride = stride / 2u) {
-        if lid < stride {
-            for (var v = 0u; v < count; v++) {
-                sums[v * PIXELS + lid] += sums[v * PIXELS + lid + stride];
-            }
+    if lane < entries * per_entry {
+        var total = 0.0;
+        for (var k = 0u; k < LANES; k++) {
+            total += sums[k * VALUES + lane];
         }
-        workgroupBarrier();
+        let b = lane / per_entry;
+        let v = lane % per_entry;
+        pair_grads[(first_pair + b) * stride + offset + v] = total;
     }
+    workgroupBarrier();
 }
 
-@compute @workgroup_size(16, 16)
-fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>,
-        @builtin(local_invocation_index) lid: u32) {
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lane: u32) {
     let tile = wg.y * view.tiles_x + wg.x;
-    let px = wg.x * TILE_SIZE + li.x;
-    let py = wg.y * TILE_SIZE + li.y;
-    let inside = px < view.width && py < view.height;
-    let pix = py * view.width + px;
     let ch = opts.channels;
     let stride = FIXED + ch;
     let tile_x0 = i32(wg.x * TILE_SIZE);
     let tile_y0 = i32(wg.y * TILE_SIZE);
     let tile_x1 = min(tile_x0 + i32(TILE_SIZE), i32(view.width)) - 1;
     let tile_y1 = min(tile_y0 + i32(TILE_SIZE), i32(view.height)) - 1;
+    let background = vec3<f32>(view.bg_r, view.bg_g, view.bg_b);
 
-    // Pixels outside the image: transmittance 1, nothing walked, zero gradients.
-    var trans = 1.0;
-    var t_final = 1.0;
-    var my_last = 0u;
-    var v_color = vec3<f32>(0.0);
-    var v_out_alpha = 0.0;
-    if inside {
-        trans = final_trans[pix];
-        t_final = trans;
-        my_last = last[pix];
-        v_color = vec3<f32>(d_color[pix * 3u], d_color[pix * 3u + 1u], d_color[pix * 3u + 2u]);
-        if opts.has_alpha != 0u {
-            v_out_alpha = d_alpha[pix];
+    // Per pixel of this lane; pixels outside the image: transmittance 1, nothing walked.
+    var px: array<u32, 4>;
+    var py: array<u32, 4>;
+    var pix: array<u32, 4>;
+    var inside: array<bool, 4>;
+    var trans = array<f32, 4>(1.0, 1.0, 1.0, 1.0);
+    var t_final = array<f32, 4>(1.0, 1.0, 1.0, 1.0);
+    var my_last = array<u32, 4>();
+    var v_color = array<vec3<f32>, 4>();
+    var v_out_alpha = array<f32, 4>();
+    var behind = array<vec3<f32>, 4>();
+    var lane_max = 0u;
+    for (var m = 0u; m < PER_LANE; m++) {
+        px[m] = wg.x * TILE_SIZE + lane % TILE_SIZE;
+        py[m] = wg.y * TILE_SIZE + lane / TILE_SIZE + 4u * m;
+        inside[m] = px[m] < view.width && py[m] < view.height;
+        pix[m] = py[m] * view.width + px[m];
+        if inside[m] {
+            let q = pix[m];
+            trans[m] = final_trans[q];
+            t_final[m] = trans[m];
+            my_last[m] = last[q];
+            v_color[m] = vec3<f32>(d_color[q * 3u], d_color[q * 3u + 1u], d_color[q * 3u + 2u]);
+            if opts.has_alpha != 0u {
+                v_out_alpha[m] = d_alpha[q];
+            }
+            lane_max = max(lane_max, my_last[m]);
         }
     }
-    let background = vec3<f32>(view.bg_r, view.bg_g, view.bg_b);
-    var behind = vec3<f32>(0.0);
 
-    if lid == 0u {
+    if lane == 0u {
         atomicStore(&max_last_atomic, 0u);
-        atomicStore(&hits_atomic, 0u);
     }
     workgroupBarrier();
-    atomicMax(&max_last_atomic, my_last);
+    atomicMax(&max_last_atomic, lane_max);
     workgroupBarrier();
-    if lid == 0u {
+    if lane == 0u {
         shared_word = atomicLoad(&max_last_atomic);
     }
     let max_last = workgroupUniformLoad(&shared_word);
     let start = tile_offsets[tile];
 
-    for (var k = 0u; k < max_last; k++) {
-        let slot = max_last - 1u - k;
-        let id = tile_ids[start + slot];
-        let s = splats[id];
-        // The splat's pixel box clipped to the tile (the same for every invocation).
-        let bx0 = max(s.box_x0, tile_x0);
-        let bx1 = min(s.box_x1, tile_x1);
-        let by0 = max(s.box_y0, tile_y0);
-        let by1 = min(s.box_y1, tile_y1);
-        if bx0 > bx1 || by0 > by1 {
-            continue;
-        }
-        let in_box = inside && i32(px) >= bx0 && i32(px) <= bx1 && i32(py) >= by0 && i32(py) <= by1;
-        let dx = s.mean_x - (f32(px) + 0.5);
-        let dy = s.mean_y - (f32(py) + 0.5);
-        let power = -(0.5 * (s.conic_a * dx * dx + s.conic_c * dy * dy)) - s.conic_b * dx * dy;
-        let raw = s.opacity * exp_fast(max(power, -80.0));
-        let alpha = min(raw, ALPHA_CAP);
-        let hit = in_box && power <= 0.0 && alpha >= ALPHA_MIN && slot < my_last;
-
-        var rec = array<f32, 9>();
-        var w = 0.0;
-        if hit {
-            let one_minus = 1.0 - alpha;
-            let t_before = trans / one_minus;
-            w = alpha * t_before;
-            let c = vec3<f32>(s.color_r, s.color_g, s.color_b);
-            var v_alpha = 0.0;
-            for (var i = 0u; i < 3u; i++) {
-                rec[6u + i] = w * v_color[i];
-                let b = behind[i] + t_final * background[i];
-                v_alpha = v_alpha + v_color[i] * (c[i] * t_before - b / one_minus);
-                behind[i] = behind[i] + w * c[i];
+    // Blend weights of this batch per (entry, pixel), for the feature records.
+    var weights: array<f32, 28>; // BATCH * PER_LANE
+    var hi = max_last;
+    while hi > 0u {
+        let lo = hi - min(hi, BATCH);
+        let entries = hi - lo;
+        for (var k = 0u; k < entries; k++) {
+            let slot = hi - 1u - k;
+            let b = slot - lo;
+            let id = tile_ids[start + slot];
+            let s = splats[id];
+            var rec = array<f32, 9>();
+            // The splat's pixel box clipped to the tile (the same for every invocation).
+            let bx0 = max(s.box_x0, tile_x0);
+            let bx1 = min(s.box_x1, tile_x1);
+            let by0 = max(s.box_y0, tile_y0);
+            let by1 = min(s.box_y1, tile_y1);
+            for (var m = 0u; m < PER_LANE; m++) {
+                weights[b * PER_LANE + m] = 0.0;
+                let x = i32(px[m]);
+                let y = i32(py[m]);
+                if !inside[m] || x < bx0 || x > bx1 || y < by0 || y > by1 || slot >= my_last[m] {
+                    continue;
+                }
+                let dx = s.mean_x - (f32(px[m]) + 0.5);
+                let dy = s.mean_y - (f32(py[m]) + 0.5);
+                let power = -(0.5 * (s.conic_a * dx * dx + s.conic_c * dy * dy)) - s.conic_b * dx * dy;
+                let raw = s.opacity * exp_fast(max(power, -80.0));
+                let alpha = min(raw, ALPHA_CAP);
+                if power > 0.0 || alpha < ALPHA_MIN {
+                    continue;
+                }
+                let one_minus = 1.0 - alpha;
+                let t_before = trans[m] / one_minus;
+                let w = alpha * t_before;
+                weights[b * PER_LANE + m] = w;
+                let c = vec3<f32>(s.color_r, s.color_g, s.color_b);
+                let vc = v_color[m];
+                var v_alpha = 0.0;
+                for (var i = 0u; i < 3u; i++) {
+                    rec[6u + i] += w * vc[i];
+                    let bh = behind[m][i] + t_final[m] * background[i];
+                    v_alpha = v_alpha + vc[i] * (c[i] * t_before - bh / one_minus);
+                }
+                behind[m] += w * c;
+                if opts.has_alpha != 0u {
+                    v_alpha = v_alpha + v_out_alpha[m] * t_final[m] / one_minus;
+                }
+                for (var f = 0u; f < ch; f++) {
+                    let q = pix[m] * ch + f;
+                    let v = d_features[q];
+                    let feat = features[id * ch + f];
+                    v_alpha = v_alpha + v * (feat * t_before - feature_behind[q] / one_minus);
+                    feature_behind[q] = feature_behind[q] + w * feat;
+                }
+                trans[m] = t_before;
+                if raw < ALPHA_CAP {
+                    rec[5] += v_alpha * (raw / s.opacity);
+                    let v_power = v_alpha * alpha;
+                    rec[0] -= v_power * (s.conic_a * dx + s.conic_b * dy);
+                    rec[1] -= v_power * (s.conic_b * dx + s.conic_c * dy);
+                    rec[2] -= v_power * 0.5 * dx * dx;
+                    rec[3] -= v_power * dx * dy;
+                    rec[4] -= v_power * 0.5 * dy * dy;
+                }
             }
-            if opts.has_alpha != 0u {
-                v_alpha = v_alpha + v_out_alpha * t_final / one_minus;
+            for (var v = 0u; v < FIXED; v++) {
+                sums[lane * VALUES + b * FIXED + v] = rec[v];
             }
-            for (var f = 0u; f < ch; f++) {
-                let q = pix * ch + f;
-                let v = d_features[q];
-                let feat = features[id * ch + f];
-                v_alpha = v_alpha + v * (feat * t_before - feature_behind[q] / one_minus);
-                feature_behind[q] = feature_behind[q] + w * feat;
-            }
-            trans = t_before;
-            if raw < ALPHA_CAP {
-                rec[5] = v_alpha * (raw / s.opacity);
-                let v_power = v_alpha * alpha;
-                rec[0] = -(v_power * (s.conic_a * dx + s.conic_b * dy));
-                rec[1] = -(v_power * (s.conic_b * dx + s.conic_c * dy));
-                rec[2] = -(v_power * 0.5 * dx * dx);
-                rec[3] = -(v_power * dx * dy);
-                rec[4] = -(v_power * 0.5 * dy * dy);
-            }
-            atomicAdd(&hits_atomic, 1u);
         }
-        workgroupBarrier();
-        if lid == 0u {
-            shared_word = atomicLoad(&hits_atomic);
-            atomicStore(&hits_atomic, 0u);
-        }
-        // No pixel touched this entry: its record stays zero and the tree is skipped.
-        if workgroupUniformLoad(&shared_word) == 0u {
-            continue;
-        }
-        let out = (start + slot) * stride;
-        for (var v = 0u; v < FIXED; v++) {
-            sums[v * PIXELS + lid] = rec[v];
-        }
-        tree_sum(lid, FIXED);
-        if lid < FIXED {
-            pair_grads[out + lid] = sums[lid * PIXELS];
-        }
-        // Feature records, FIXED channels per tree.
+        sum_lanes(lane, entries, FIXED, start + lo, stride, 0u);
+        // Feature records, FIXED channels of every entry per round.
         for (var f0 = 0u; f0 < ch; f0 += FIXED) {
             let n = min(FIXED, ch - f0);
-            workgroupBarrier();
-            for (var v = 0u; v < n; v++) {
-                var term = 0.0;
-                if hit {
-                    term = w * d_features[pix * ch + f0 + v];
+            for (var b = 0u; b < entries; b++) {
+                for (var v = 0u; v < n; v++) {
+                    var term = 0.0;
+                    for (var m = 0u; m < PER_LANE; m++) {
+                        let w = weights[b * PER_LANE + m];
+                        if w != 0.0 {
+                            term += w * d_features[pix[m] * ch + f0 + v];
+                        }
+                    }
+                    sums[lane * VALUES + b * n + v] = term;
                 }
-                sums[v * PIXELS + lid] = term;
             }
-            tree_sum(lid, n);
-            if lid < n {
-                pair_grads[out + FIXED + f0 + lid] = sums[lid * PIXELS];
-            }
+            sum_lanes(lane, entries, n, start + lo, stride, FIXED + f0);
         }
+        hi = lo;
     }
 }
