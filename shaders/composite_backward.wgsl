@@ -32,6 +32,9 @@ struct Opts {
 // Per-pixel feature sums behind the current entry (h * w * channels, starts at zero).
 @group(0) @binding(11) var<storage, read_write> feature_behind: array<f32>;
 @group(0) @binding(12) var<storage, read_write> pair_grads: array<f32>;
+// Blend weight per (pixel, entry of the batch), h * w * BATCH, only when features have a
+// gradient (their records are summed after the batch's fixed ones).
+@group(0) @binding(13) var<storage, read_write> batch_weights: array<f32>;
 
 const LANES: u32 = 64u;
 const PER_LANE: u32 = 4u;
@@ -57,6 +60,93 @@ fn exp_fast(x_in: f32) -> f32 {
     let p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
     let scale = bitcast<f32>(u32(i32(n) + 127) << 23u);
     return p * scale;
+}
+
+// One pixel's saved state and running sums (four per lane, each its own variable: drivers
+// keep those in registers, where an array indexed in a loop may go to memory).
+struct Pixel {
+    x: u32,
+    y: u32,
+    index: u32,
+    inside: bool,
+    trans: f32,
+    t_final: f32,
+    last: u32,
+    v_color: vec3<f32>,
+    v_alpha: f32,
+    behind: vec3<f32>,
+}
+
+// One entry's terms summed over a lane's pixels.
+struct Rec {
+    mean: vec2<f32>,
+    conic: vec3<f32>,
+    opacity: f32,
+    color: vec3<f32>,
+}
+
+fn load_pixel(x: u32, y: u32) -> Pixel {
+    var p = Pixel(x, y, y * view.width + x, x < view.width && y < view.height, 1.0, 1.0, 0u,
+        vec3<f32>(0.0), 0.0, vec3<f32>(0.0));
+    if p.inside {
+        let q = p.index;
+        p.trans = final_trans[q];
+        p.t_final = p.trans;
+        p.last = last[q];
+        p.v_color = vec3<f32>(d_color[q * 3u], d_color[q * 3u + 1u], d_color[q * 3u + 2u]);
+        if opts.has_alpha != 0u {
+            p.v_alpha = d_alpha[q];
+        }
+    }
+    return p;
+}
+
+// Pixel p's step back over entry `slot` (splat s, scene index id, pixel box clipped to the
+// tile): adds its terms to rec, updates p's running state, returns its blend weight.
+fn step(p: ptr<function, Pixel>, rec: ptr<function, Rec>, s: Splat, id: u32, slot: u32, bx: vec4<i32>) -> f32 {
+    let x = i32((*p).x);
+    let y = i32((*p).y);
+    if !(*p).inside || x < bx.x || x > bx.y || y < bx.z || y > bx.w || slot >= (*p).last {
+        return 0.0;
+    }
+    let dx = s.mean_x - (f32((*p).x) + 0.5);
+    let dy = s.mean_y - (f32((*p).y) + 0.5);
+    let power = -(0.5 * (s.conic_a * dx * dx + s.conic_c * dy * dy)) - s.conic_b * dx * dy;
+    let raw = s.opacity * exp_fast(max(power, -80.0));
+    let alpha = min(raw, ALPHA_CAP);
+    if power > 0.0 || alpha < ALPHA_MIN {
+        return 0.0;
+    }
+    let one_minus = 1.0 - alpha;
+    let t_before = (*p).trans / one_minus;
+    let t_final = (*p).t_final;
+    let w = alpha * t_before;
+    let c = vec3<f32>(s.color_r, s.color_g, s.color_b);
+    let vc = (*p).v_color;
+    (*rec).color += w * vc;
+    let bh = (*p).behind + t_final * vec3<f32>(view.bg_r, view.bg_g, view.bg_b);
+    let terms = vc * (c * t_before - bh / one_minus);
+    var v_alpha = terms.x + terms.y + terms.z;
+    (*p).behind += w * c;
+    if opts.has_alpha != 0u {
+        v_alpha = v_alpha + (*p).v_alpha * t_final / one_minus;
+    }
+    let ch = opts.channels;
+    for (var f = 0u; f < ch; f++) {
+        let q = (*p).index * ch + f;
+        let v = d_features[q];
+        let feat = features[id * ch + f];
+        v_alpha = v_alpha + v * (feat * t_before - feature_behind[q] / one_minus);
+        feature_behind[q] = feature_behind[q] + w * feat;
+    }
+    (*p).trans = t_before;
+    if raw < ALPHA_CAP {
+        (*rec).opacity += v_alpha * (raw / s.opacity);
+        let v_power = v_alpha * alpha;
+        (*rec).mean -= v_power * vec2<f32>(s.conic_a * dx + s.conic_b * dy, s.conic_b * dx + s.conic_c * dy);
+        (*rec).conic -= v_power * vec3<f32>(0.5 * dx * dx, dx * dy, 0.5 * dy * dy);
+    }
+    return w;
 }
 
 // Lane `lane` sums value `lane` of the batch over all lanes, in lane order, into the record
@@ -85,43 +175,19 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let tile_y0 = i32(wg.y * TILE_SIZE);
     let tile_x1 = min(tile_x0 + i32(TILE_SIZE), i32(view.width)) - 1;
     let tile_y1 = min(tile_y0 + i32(TILE_SIZE), i32(view.height)) - 1;
-    let background = vec3<f32>(view.bg_r, view.bg_g, view.bg_b);
 
-    // Per pixel of this lane; pixels outside the image: transmittance 1, nothing walked.
-    var px: array<u32, 4>;
-    var py: array<u32, 4>;
-    var pix: array<u32, 4>;
-    var inside: array<bool, 4>;
-    var trans = array<f32, 4>(1.0, 1.0, 1.0, 1.0);
-    var t_final = array<f32, 4>(1.0, 1.0, 1.0, 1.0);
-    var my_last = array<u32, 4>();
-    var v_color = array<vec3<f32>, 4>();
-    var v_out_alpha = array<f32, 4>();
-    var behind = array<vec3<f32>, 4>();
-    var lane_max = 0u;
-    for (var m = 0u; m < PER_LANE; m++) {
-        px[m] = wg.x * TILE_SIZE + lane % TILE_SIZE;
-        py[m] = wg.y * TILE_SIZE + lane / TILE_SIZE + 4u * m;
-        inside[m] = px[m] < view.width && py[m] < view.height;
-        pix[m] = py[m] * view.width + px[m];
-        if inside[m] {
-            let q = pix[m];
-            trans[m] = final_trans[q];
-            t_final[m] = trans[m];
-            my_last[m] = last[q];
-            v_color[m] = vec3<f32>(d_color[q * 3u], d_color[q * 3u + 1u], d_color[q * 3u + 2u]);
-            if opts.has_alpha != 0u {
-                v_out_alpha[m] = d_alpha[q];
-            }
-            lane_max = max(lane_max, my_last[m]);
-        }
-    }
+    let x = wg.x * TILE_SIZE + lane % TILE_SIZE;
+    let y = wg.y * TILE_SIZE + lane / TILE_SIZE;
+    var p0 = load_pixel(x, y);
+    var p1 = load_pixel(x, y + 4u);
+    var p2 = load_pixel(x, y + 8u);
+    var p3 = load_pixel(x, y + 12u);
 
     if lane == 0u {
         atomicStore(&max_last_atomic, 0u);
     }
     workgroupBarrier();
-    atomicMax(&max_last_atomic, lane_max);
+    atomicMax(&max_last_atomic, max(max(p0.last, p1.last), max(p2.last, p3.last)));
     workgroupBarrier();
     if lane == 0u {
         shared_word = atomicLoad(&max_last_atomic);
@@ -129,8 +195,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let max_last = workgroupUniformLoad(&shared_word);
     let start = tile_offsets[tile];
 
-    // Blend weights of this batch per (entry, pixel), for the feature records.
-    var weights: array<f32, 28>; // BATCH * PER_LANE
     var hi = max_last;
     while hi > 0u {
         let lo = hi - min(hi, BATCH);
@@ -140,63 +204,28 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             let b = slot - lo;
             let id = tile_ids[start + slot];
             let s = splats[id];
-            var rec = array<f32, 9>();
-            // The splat's pixel box clipped to the tile (the same for every invocation).
-            let bx0 = max(s.box_x0, tile_x0);
-            let bx1 = min(s.box_x1, tile_x1);
-            let by0 = max(s.box_y0, tile_y0);
-            let by1 = min(s.box_y1, tile_y1);
-            for (var m = 0u; m < PER_LANE; m++) {
-                weights[b * PER_LANE + m] = 0.0;
-                let x = i32(px[m]);
-                let y = i32(py[m]);
-                if !inside[m] || x < bx0 || x > bx1 || y < by0 || y > by1 || slot >= my_last[m] {
-                    continue;
-                }
-                let dx = s.mean_x - (f32(px[m]) + 0.5);
-                let dy = s.mean_y - (f32(py[m]) + 0.5);
-                let power = -(0.5 * (s.conic_a * dx * dx + s.conic_c * dy * dy)) - s.conic_b * dx * dy;
-                let raw = s.opacity * exp_fast(max(power, -80.0));
-                let alpha = min(raw, ALPHA_CAP);
-                if power > 0.0 || alpha < ALPHA_MIN {
-                    continue;
-                }
-                let one_minus = 1.0 - alpha;
-                let t_before = trans[m] / one_minus;
-                let w = alpha * t_before;
-                weights[b * PER_LANE + m] = w;
-                let c = vec3<f32>(s.color_r, s.color_g, s.color_b);
-                let vc = v_color[m];
-                var v_alpha = 0.0;
-                for (var i = 0u; i < 3u; i++) {
-                    rec[6u + i] += w * vc[i];
-                    let bh = behind[m][i] + t_final[m] * background[i];
-                    v_alpha = v_alpha + vc[i] * (c[i] * t_before - bh / one_minus);
-                }
-                behind[m] += w * c;
-                if opts.has_alpha != 0u {
-                    v_alpha = v_alpha + v_out_alpha[m] * t_final[m] / one_minus;
-                }
-                for (var f = 0u; f < ch; f++) {
-                    let q = pix[m] * ch + f;
-                    let v = d_features[q];
-                    let feat = features[id * ch + f];
-                    v_alpha = v_alpha + v * (feat * t_before - feature_behind[q] / one_minus);
-                    feature_behind[q] = feature_behind[q] + w * feat;
-                }
-                trans[m] = t_before;
-                if raw < ALPHA_CAP {
-                    rec[5] += v_alpha * (raw / s.opacity);
-                    let v_power = v_alpha * alpha;
-                    rec[0] -= v_power * (s.conic_a * dx + s.conic_b * dy);
-                    rec[1] -= v_power * (s.conic_b * dx + s.conic_c * dy);
-                    rec[2] -= v_power * 0.5 * dx * dx;
-                    rec[3] -= v_power * dx * dy;
-                    rec[4] -= v_power * 0.5 * dy * dy;
-                }
-            }
-            for (var v = 0u; v < FIXED; v++) {
-                sums[lane * VALUES + b * FIXED + v] = rec[v];
+            let bx = vec4<i32>(max(s.box_x0, tile_x0), min(s.box_x1, tile_x1), max(s.box_y0, tile_y0),
+                min(s.box_y1, tile_y1));
+            var rec = Rec();
+            let w0 = step(&p0, &rec, s, id, slot, bx);
+            let w1 = step(&p1, &rec, s, id, slot, bx);
+            let w2 = step(&p2, &rec, s, id, slot, bx);
+            let w3 = step(&p3, &rec, s, id, slot, bx);
+            let at = lane * VALUES + b * FIXED;
+            sums[at] = rec.mean.x;
+            sums[at + 1u] = rec.mean.y;
+            sums[at + 2u] = rec.conic.x;
+            sums[at + 3u] = rec.conic.y;
+            sums[at + 4u] = rec.conic.z;
+            sums[at + 5u] = rec.opacity;
+            sums[at + 6u] = rec.color.x;
+            sums[at + 7u] = rec.color.y;
+            sums[at + 8u] = rec.color.z;
+            if ch > 0u {
+                batch_weights[p0.index * BATCH + b] = w0;
+                batch_weights[p1.index * BATCH + b] = w1;
+                batch_weights[p2.index * BATCH + b] = w2;
+                batch_weights[p3.index * BATCH + b] = w3;
             }
         }
         sum_lanes(lane, entries, FIXED, start + lo, stride, 0u);
@@ -205,13 +234,12 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             let n = min(FIXED, ch - f0);
             for (var b = 0u; b < entries; b++) {
                 for (var v = 0u; v < n; v++) {
+                    let f = f0 + v;
                     var term = 0.0;
-                    for (var m = 0u; m < PER_LANE; m++) {
-                        let w = weights[b * PER_LANE + m];
-                        if w != 0.0 {
-                            term += w * d_features[pix[m] * ch + f0 + v];
-                        }
-                    }
+                    term += feature_term(p0, b, f);
+                    term += feature_term(p1, b, f);
+                    term += feature_term(p2, b, f);
+                    term += feature_term(p3, b, f);
                     sums[lane * VALUES + b * n + v] = term;
                 }
             }
@@ -219,4 +247,16 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         }
         hi = lo;
     }
+}
+
+// Pixel p's term of feature channel f for entry b of the batch: w * dL/d(feature).
+fn feature_term(p: Pixel, b: u32, f: u32) -> f32 {
+    if !p.inside {
+        return 0.0;
+    }
+    let w = batch_weights[p.index * BATCH + b];
+    if w == 0.0 {
+        return 0.0;
+    }
+    return w * d_features[p.index * opts.channels + f];
 }

@@ -11,6 +11,7 @@
 //! every sum has one fixed order, so a run gives the same bits every time.
 
 use std::sync::OnceLock;
+use std::time::Instant;
 
 use anyhow::{Result, anyhow, bail};
 use bytemuck::{Pod, Zeroable};
@@ -19,11 +20,15 @@ use super::buffers::{self, Kernel};
 use super::context::GpuContext;
 use super::layout::{GpuGaussians, GpuSaved, GpuSplat};
 use crate::raster::GaussianGrads;
+use crate::raster::cpu::BackwardTimes;
 use crate::raster::composite::PAIR_GRAD_FIXED;
 
 const COMPOSITE_WGSL: &str = include_str!("../../../../shaders/composite_backward.wgsl");
 const REDUCE_WGSL: &str = include_str!("../../../../shaders/reduce_pairs.wgsl");
 const PROJECT_WGSL: &str = include_str!("../../../../shaders/project_backward.wgsl");
+
+/// `BATCH` of composite_backward.wgsl: list entries per round of sums.
+const COMPOSITE_BATCH: usize = 7;
 
 /// Invocations per workgroup of the per-Gaussian kernels (their `@workgroup_size`).
 const PER_GAUSSIAN_WG: u32 = 64;
@@ -139,6 +144,34 @@ impl BackwardKernels {
         d_alpha: Option<&wgpu::Buffer>,
         d_features: Option<&wgpu::Buffer>,
     ) -> Result<GpuGrads> {
+        Ok(self.run_inner(ctx, gaussians, saved, d_color, d_alpha, d_features, false)?.0)
+    }
+
+    /// [`Self::run`], waiting for each kernel in turn and returning its wall time (a
+    /// benchmark's per-stage split; slower than `run`, which submits all three at once).
+    pub fn run_timed(
+        &self,
+        ctx: &GpuContext,
+        gaussians: &GpuGaussians,
+        saved: &GpuSaved,
+        d_color: &wgpu::Buffer,
+        d_alpha: Option<&wgpu::Buffer>,
+        d_features: Option<&wgpu::Buffer>,
+    ) -> Result<(GpuGrads, BackwardTimes)> {
+        self.run_inner(ctx, gaussians, saved, d_color, d_alpha, d_features, true)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn run_inner(
+        &self,
+        ctx: &GpuContext,
+        gaussians: &GpuGaussians,
+        saved: &GpuSaved,
+        d_color: &wgpu::Buffer,
+        d_alpha: Option<&wgpu::Buffer>,
+        d_features: Option<&wgpu::Buffer>,
+        timed: bool,
+    ) -> Result<(GpuGrads, BackwardTimes)> {
         let view = &saved.view;
         let n = gaussians.count;
         let pixels = view.width as usize * view.height as usize;
@@ -194,6 +227,9 @@ impl BackwardKernels {
         let unused = buffers::zeros(ctx, "unused", 16);
         let pair_grads = buffers::zeros(ctx, "pair_grads", pair_bytes);
         let feature_behind = buffers::zeros(ctx, "feature_behind", (pixels * channels * 4) as u64);
+        // Unbound when no feature has a gradient (a minimal buffer: bindings are never empty).
+        let weight_bytes = if channels > 0 { pixels * COMPOSITE_BATCH * 4 } else { 0 };
+        let batch_weights = buffers::zeros(ctx, "batch_weights", weight_bytes as u64);
         let grad2d = buffers::zeros(ctx, "grad2d", (n * PAIR_GRAD_FIXED * 4) as u64);
         let feature_grads =
             feature_buffer.map(|_| buffers::zeros(ctx, "feature_grads", (n * f_all * 4) as u64));
@@ -202,6 +238,19 @@ impl BackwardKernels {
         let params = GpuGaussians::zeros_like(ctx, n, gaussians.sh_degree);
 
         let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("backward") });
+        let mut times = [0.0f64; 3];
+        let mut clock = Instant::now();
+        // In timed runs: submits what is recorded, waits, and books the time to `stage`.
+        let mut mark = |enc: &mut wgpu::CommandEncoder, stage: usize| -> Result<()> {
+            if timed {
+                let done = std::mem::replace(enc, ctx.device.create_command_encoder(&Default::default()));
+                ctx.queue.submit([done.finish()]);
+                ctx.wait()?;
+                times[stage] = clock.elapsed().as_secs_f64();
+                clock = Instant::now();
+            }
+            Ok(())
+        };
         if saved.pair_count > 0 {
             self.composite.dispatch(
                 ctx,
@@ -220,10 +269,12 @@ impl BackwardKernels {
                     d_features.unwrap_or(&unused),
                     &feature_behind,
                     &pair_grads,
+                    &batch_weights,
                 ],
                 [view.tiles_x, view.tiles_y, 1],
             );
         }
+        mark(&mut enc, 0)?;
         if n > 0 {
             let groups = buffers::groups_1d(n, PER_GAUSSIAN_WG);
             self.reduce.dispatch(
@@ -243,6 +294,7 @@ impl BackwardKernels {
                 ],
                 groups,
             );
+            mark(&mut enc, 1)?;
             self.project.dispatch(
                 ctx,
                 &mut enc,
@@ -264,8 +316,10 @@ impl BackwardKernels {
                 groups,
             );
         }
+        mark(&mut enc, 2)?;
         ctx.queue.submit([enc.finish()]);
-        Ok(GpuGrads {
+        let times = BackwardTimes { tiles: times[0], reduce: times[1], project: times[2] };
+        let grads = GpuGrads {
             params,
             mean2d,
             mean2d_norm,
@@ -274,7 +328,8 @@ impl BackwardKernels {
             splats: saved.splats.clone(),
             grad2d,
             pair_grads,
-        })
+        };
+        Ok((grads, times))
     }
 }
 

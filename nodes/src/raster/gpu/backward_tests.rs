@@ -274,6 +274,8 @@ fn time_backward() {
         let gsaved = saved_from_cpu(ctx, &case.g, &cam, &case.settings, None, &saved).unwrap();
         let gg = GpuGaussians::upload(ctx, &case.g);
         let dc = buffers::upload(ctx, "d_color", &d_color);
+        let (_, stages) = BackwardKernels::shared().unwrap().run_timed(ctx, &gg, &gsaved, &dc, None, None).unwrap();
+        eprintln!("  GPU stages (s): {stages:?}");
         let (mut gpu_best, mut cpu_best) = (f64::MAX, f64::MAX);
         for _ in 0..3 {
             ctx.wait().unwrap();
