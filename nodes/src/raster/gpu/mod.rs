@@ -17,3 +17,5 @@ mod forward_parity;
 pub mod project;
 pub mod scan;
 pub mod sort;
+pub mod backward;
+pub mod from_cpu;
