@@ -21,7 +21,11 @@ fn moments_rows(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
     let w = i32(params.width);
     let x = i32(p % params.width);
     let row = p - u32(x);
-    var acc = array<f32, 5>(0.0, 0.0, 0.0, 0.0, 0.0);
+    var mx = 0.0;
+    var my = 0.0;
+    var exx = 0.0;
+    var eyy = 0.0;
+    var exy = 0.0;
     for (var k = 0u; k < 11u; k = k + 1u) {
         let sx = x + i32(k) - RADIUS;
         if sx < 0 || sx >= w {
@@ -31,15 +35,17 @@ fn moments_rows(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
         let a = pred[j];
         let b = target_rgb[j];
         let g = tap(k);
-        acc[0] = acc[0] + g * a;
-        acc[1] = acc[1] + g * b;
-        acc[2] = acc[2] + g * (a * a);
-        acc[3] = acc[3] + g * (b * b);
-        acc[4] = acc[4] + g * (a * b);
+        mx = mx + g * a;
+        my = my + g * b;
+        exx = exx + g * (a * a);
+        eyy = eyy + g * (b * b);
+        exy = exy + g * (a * b);
     }
-    for (var q = 0u; q < 5u; q = q + 1u) {
-        moments[plane(q, c) + p] = acc[q];
-    }
+    moments[plane(0u, c) + p] = mx;
+    moments[plane(1u, c) + p] = my;
+    moments[plane(2u, c) + p] = exx;
+    moments[plane(3u, c) + p] = eyy;
+    moments[plane(4u, c) + p] = exy;
 }
 
 // Column blur of the moments, the SSIM map (terms = weight * SSIM) and its weighted
@@ -62,7 +68,12 @@ fn ssim_map(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
         let h = i32(params.height);
         let x = p % params.width;
         let y = i32(p / params.width);
-        var acc = array<f32, 5>(0.0, 0.0, 0.0, 0.0, 0.0);
+        // Scalar sums (not an indexed array), so they stay in registers.
+        var mx = 0.0;
+        var my = 0.0;
+        var exx = 0.0;
+        var eyy = 0.0;
+        var exy = 0.0;
         for (var k = 0u; k < 11u; k = k + 1u) {
             let sy = y + i32(k) - RADIUS;
             if sy < 0 || sy >= h {
@@ -70,16 +81,16 @@ fn ssim_map(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
             }
             let j = u32(sy) * params.width + x;
             let g = tap(k);
-            for (var q = 0u; q < 5u; q = q + 1u) {
-                acc[q] = acc[q] + g * moments[plane(q, c) + j];
-            }
+            mx = mx + g * moments[plane(0u, c) + j];
+            my = my + g * moments[plane(1u, c) + j];
+            exx = exx + g * moments[plane(2u, c) + j];
+            eyy = eyy + g * moments[plane(3u, c) + j];
+            exy = exy + g * moments[plane(4u, c) + j];
         }
-        let mx = acc[0];
-        let my = acc[1];
         let a1 = 2.0 * mx * my + params.c1;
-        let a2 = 2.0 * (acc[4] - mx * my) + params.c2;
+        let a2 = 2.0 * (exy - mx * my) + params.c2;
         let b1 = mx * mx + my * my + params.c1;
-        let b2 = (acc[2] - mx * mx) + (acc[3] - my * my) + params.c2;
+        let b2 = (exx - mx * mx) + (eyy - my * my) + params.c2;
         let b = b1 * b2;
         let s = a1 * a2 / b;
         t = wp * s;
@@ -107,20 +118,23 @@ fn grad_rows(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     let w = i32(params.width);
     let x = i32(p % params.width);
     let row = p - u32(x);
-    var acc = array<f32, 3>(0.0, 0.0, 0.0);
+    var gm = 0.0;
+    var ge = 0.0;
+    var gc = 0.0;
     for (var k = 0u; k < 11u; k = k + 1u) {
         let sx = x + i32(k) - RADIUS;
         if sx < 0 || sx >= w {
             continue;
         }
         let g = tap(k);
-        for (var q = 0u; q < 3u; q = q + 1u) {
-            acc[q] = acc[q] + g * dplanes[plane(q, c) + row + u32(sx)];
-        }
+        let j = row + u32(sx);
+        gm = gm + g * dplanes[plane(0u, c) + j];
+        ge = ge + g * dplanes[plane(1u, c) + j];
+        gc = gc + g * dplanes[plane(2u, c) + j];
     }
-    for (var q = 0u; q < 3u; q = q + 1u) {
-        moments[plane(q, c) + p] = acc[q];
-    }
+    moments[plane(0u, c) + p] = gm;
+    moments[plane(1u, c) + p] = ge;
+    moments[plane(2u, c) + p] = gc;
 }
 
 // Column blur, then dSSIM/dx = G*dm + 2x G*de + y G*dc, added to grad scaled by -lambda.
@@ -136,7 +150,9 @@ fn grad_cols(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     let h = i32(params.height);
     let x = p % params.width;
     let y = i32(p / params.width);
-    var acc = array<f32, 3>(0.0, 0.0, 0.0);
+    var gm = 0.0;
+    var ge = 0.0;
+    var gc = 0.0;
     for (var k = 0u; k < 11u; k = k + 1u) {
         let sy = y + i32(k) - RADIUS;
         if sy < 0 || sy >= h {
@@ -144,11 +160,11 @@ fn grad_cols(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
         }
         let j = u32(sy) * params.width + x;
         let g = tap(k);
-        for (var q = 0u; q < 3u; q = q + 1u) {
-            acc[q] = acc[q] + g * moments[plane(q, c) + j];
-        }
+        gm = gm + g * moments[plane(0u, c) + j];
+        ge = ge + g * moments[plane(1u, c) + j];
+        gc = gc + g * moments[plane(2u, c) + j];
     }
     let e = p * 3u + c;
-    let v = acc[0] + 2.0 * pred[e] * acc[1] + target_rgb[e] * acc[2];
+    let v = gm + 2.0 * pred[e] * ge + target_rgb[e] * gc;
     grad[e] = grad[e] + params.neg_lambda * v;
 }

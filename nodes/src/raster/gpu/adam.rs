@@ -203,6 +203,8 @@ impl GpuAdam {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::raster::gpu::layout::GpuSplat;
+    use crate::raster::gpu::stats::{GpuDensifyStats, Mean2dGrad};
     use crate::splat::Gaussians;
     use crate::train::adam::zeros_like;
     use rand::{Rng, SeedableRng};
@@ -384,5 +386,42 @@ mod tests {
 
     fn params_like(ctx: &GpuContext, g: &Gaussians<f32>) -> GpuGaussians {
         GpuGaussians::upload(ctx, &zeros_like(g))
+    }
+
+    /// Milliseconds per Adam step and per statistics update at 100k Gaussians, SH degree 3
+    /// (a measurement, not a check): `-- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn time_a_step_at_100k_gaussians() {
+        let ctx = crate::raster::gpu::shared().expect("a wgpu adapter");
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
+        let g = random_gaussians(100_000, 3, &mut rng);
+        let grads = random_grads(&g, &mut rng);
+        let (params, device_grads) = (GpuGaussians::upload(ctx, &g), GpuGaussians::upload(ctx, &grads));
+        let mask = buffers::upload(ctx, "mask", &vec![1u32; g.len()]);
+        let mut adam = GpuAdam::new(ctx, &params, config()).unwrap();
+        let mut stats = GpuDensifyStats::new(ctx, g.len()).unwrap();
+        let splats = buffers::upload(ctx, "splats", &vec![GpuSplat { radius: 3, ..Default::default() }; g.len()]);
+        let mean2d = buffers::zeros(ctx, "mean2d", g.len() as u64 * 8);
+        let mut best = [f64::INFINITY; 3];
+        for _ in 0..6 {
+            for (k, b) in best.iter_mut().enumerate() {
+                let start = std::time::Instant::now();
+                match k {
+                    0 => adam.step(ctx, &params, &device_grads, None).unwrap(),
+                    1 => adam.step(ctx, &params, &device_grads, Some(&mask)).unwrap(),
+                    _ => stats.accumulate(ctx, &splats, Mean2dGrad::Vector(&mean2d), 800, 800, None).unwrap(),
+                }
+                ctx.wait().unwrap();
+                *b = b.min(start.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        eprintln!("on {}, 100k Gaussians SH 3: Adam {:.1} ms, masked Adam {:.1} ms, densify stats {:.2} ms (best of 6)",
+            ctx.describe(), best[0], best[1], best[2]);
+        let mut cpu = Adam::new(config(), &g);
+        let mut p = g.clone();
+        let start = std::time::Instant::now();
+        cpu.step(&mut p, &grads);
+        eprintln!("CPU Adam step: {:.1} ms (one run)", start.elapsed().as_secs_f64() * 1e3);
     }
 }

@@ -333,8 +333,9 @@ mod tests {
                     let rel = (gpu.value as f64 - cpu_value).abs() / cpu_value.abs();
                     let gerr = grad_error(&gpu.grad, &cpu_grad);
                     let case = format!("{w}x{h} lambda {lambda} weighted {weighted}");
-                    assert!(rel < 1e-5, "{case}: value {} vs {cpu_value} (rel {rel:e})", gpu.value);
-                    assert!(gerr < 1e-5, "{case}: gradient error {gerr:e} of its scale");
+                    eprintln!("{case}: value rel error {rel:e}, gradient error {gerr:e} of its scale");
+                    assert!(rel < 1e-6, "{case}: value {} vs {cpu_value} (rel {rel:e})", gpu.value);
+                    assert!(gerr < 1e-6, "{case}: gradient error {gerr:e} of its scale");
                 }
             }
         }
@@ -420,5 +421,47 @@ mod tests {
         assert!(loss.l_gs(ctx, &good, &good, None, 1.5).is_err());
         assert!(loss.psnr(ctx, &good, &short).is_err());
         assert!(loss.l_gs(ctx, &good, &good, None, 0.2).is_ok());
+    }
+
+    /// Milliseconds per call at 800x800 (a measurement, not a check): run with
+    /// `cargo test -p iceg-nodes --lib raster::gpu::loss -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn time_l_gs_and_psnr_at_800x800() {
+        let ctx = crate::raster::gpu::shared().expect("a wgpu adapter");
+        let (w, h) = (800u32, 800u32);
+        let n = (w * h) as usize;
+        let (p, t) = (buffers::upload(ctx, "pred", &random(n * 3, 1)), buffers::upload(ctx, "target", &random(n * 3, 2)));
+        let wb = buffers::upload(ctx, "weight", &weights(n, 3));
+        let mut loss = GpuLoss::new(ctx, w, h).unwrap();
+        let mut time = |label: &str, f: &mut dyn FnMut(&mut GpuLoss)| {
+            f(&mut loss);
+            ctx.wait().unwrap();
+            let mut best = f64::INFINITY;
+            for _ in 0..5 {
+                let start = std::time::Instant::now();
+                f(&mut loss);
+                ctx.wait().unwrap();
+                best = best.min(start.elapsed().as_secs_f64() * 1e3);
+            }
+            eprintln!("{label} at {w}x{h} on {}: {best:.1} ms (best of 5)", ctx.describe());
+        };
+        time("l_gs lambda 0.2", &mut |l| {
+            l.l_gs(ctx, &p, &t, None, 0.2).unwrap();
+        });
+        time("l_gs lambda 0.2 weighted", &mut |l| {
+            l.l_gs(ctx, &p, &t, Some(&wb), 0.2).unwrap();
+        });
+        time("l_gs lambda 0 (L1)", &mut |l| {
+            l.l_gs(ctx, &p, &t, None, 0.0).unwrap();
+        });
+        time("psnr", &mut |l| {
+            l.psnr(ctx, &p, &t).unwrap();
+        });
+        let target = Image { width: w, height: h, channels: 3, data: random(n * 3, 2) };
+        let pred = random(n * 3, 1);
+        let start = std::time::Instant::now();
+        GsLoss::default().eval(&pred, &target, None).unwrap();
+        eprintln!("CPU GsLoss at {w}x{h}: {:.1} ms (one run)", start.elapsed().as_secs_f64() * 1e3);
     }
 }
