@@ -2,25 +2,27 @@
 // Gaussian blur along rows then columns with zero padding, taps added in the same order as
 // the CPU blur (so sums round alike), the SSIM map and its derivatives per pixel, then the
 // same blur on the derivative planes (the blur is its own adjoint). Prepended with
-// image_loss.wgsl. One invocation per (channel, pixel): i = c * pixels + p.
+// image_loss.wgsl. One invocation per (x, y, channel), dispatched as an image (no integer
+// division per invocation); channel-major element i = c * pixels + p.
 
 fn plane(q: u32, c: u32) -> u32 {
     return (q * 3u + c) * params.pixels;
 }
 
+
 // Row blur of x, y, x^2, y^2, xy into `moments`.
-@compute @workgroup_size(256)
-fn moments_rows(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+@compute @workgroup_size(64, 1, 1)
+fn moments_rows(@builtin(global_invocation_id) gid: vec3<u32>) {
     bind_all();
-    let i = flat_index(gid, nwg);
-    if i >= 3u * params.pixels {
+    if gid.x >= params.width {
         return;
     }
-    let c = i / params.pixels;
-    let p = i % params.pixels;
+    let c = gid.z;
+    let p = gid.y * params.width + gid.x;
+    let i = c * params.pixels + p;
     let w = i32(params.width);
-    let x = i32(p % params.width);
-    let row = p - u32(x);
+    let x = i32(gid.x);
+    let row = p - gid.x;
     var mx = 0.0;
     var my = 0.0;
     var exx = 0.0;
@@ -50,15 +52,15 @@ fn moments_rows(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
 
 // Column blur of the moments, the SSIM map (terms = weight * SSIM) and its weighted
 // derivatives d/d(mu_x), d/d(E[x^2]), d/d(E[xy]) into `dplanes`.
-@compute @workgroup_size(256)
-fn ssim_map(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+@compute @workgroup_size(64, 1, 1)
+fn ssim_map(@builtin(global_invocation_id) gid: vec3<u32>) {
     bind_all();
-    let i = flat_index(gid, nwg);
-    if i >= 3u * params.pixels {
+    if gid.x >= params.width {
         return;
     }
-    let c = i / params.pixels;
-    let p = i % params.pixels;
+    let c = gid.z;
+    let p = gid.y * params.width + gid.x;
+    let i = c * params.pixels + p;
     let wp = weights[p];
     var dm = 0.0;
     var de = 0.0;
@@ -66,8 +68,8 @@ fn ssim_map(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
     var t = 0.0;
     if wp != 0.0 {
         let h = i32(params.height);
-        let x = p % params.width;
-        let y = i32(p / params.width);
+        let x = gid.x;
+        let y = i32(gid.y);
         // Scalar sums (not an indexed array), so they stay in registers.
         var mx = 0.0;
         var my = 0.0;
@@ -106,18 +108,18 @@ fn ssim_map(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
 }
 
 // Row blur of the derivative planes into the first three `moments` planes.
-@compute @workgroup_size(256)
-fn grad_rows(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+@compute @workgroup_size(64, 1, 1)
+fn grad_rows(@builtin(global_invocation_id) gid: vec3<u32>) {
     bind_all();
-    let i = flat_index(gid, nwg);
-    if i >= 3u * params.pixels {
+    if gid.x >= params.width {
         return;
     }
-    let c = i / params.pixels;
-    let p = i % params.pixels;
+    let c = gid.z;
+    let p = gid.y * params.width + gid.x;
+    let i = c * params.pixels + p;
     let w = i32(params.width);
-    let x = i32(p % params.width);
-    let row = p - u32(x);
+    let x = i32(gid.x);
+    let row = p - gid.x;
     var gm = 0.0;
     var ge = 0.0;
     var gc = 0.0;
@@ -138,18 +140,18 @@ fn grad_rows(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
 }
 
 // Column blur, then dSSIM/dx = G*dm + 2x G*de + y G*dc, added to grad scaled by -lambda.
-@compute @workgroup_size(256)
-fn grad_cols(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+@compute @workgroup_size(64, 1, 1)
+fn grad_cols(@builtin(global_invocation_id) gid: vec3<u32>) {
     bind_all();
-    let i = flat_index(gid, nwg);
-    if i >= 3u * params.pixels {
+    if gid.x >= params.width {
         return;
     }
-    let c = i / params.pixels;
-    let p = i % params.pixels;
+    let c = gid.z;
+    let p = gid.y * params.width + gid.x;
+    let i = c * params.pixels + p;
     let h = i32(params.height);
-    let x = p % params.width;
-    let y = i32(p / params.width);
+    let x = gid.x;
+    let y = i32(gid.y);
     var gm = 0.0;
     var ge = 0.0;
     var gc = 0.0;

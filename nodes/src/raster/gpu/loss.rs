@@ -105,6 +105,8 @@ impl GpuLoss {
     pub fn new(ctx: &GpuContext, width: u32, height: u32) -> Result<GpuLoss> {
         ensure!(width > 0 && height > 0, "GPU loss image size {width}x{height} is empty");
         let pixels = width as usize * height as usize;
+        let max_groups = ctx.limits.max_compute_workgroups_per_dimension;
+        ensure!(height <= max_groups, "GPU loss image height {height} passes the {max_groups}-workgroup limit");
         ensure!(pixels * 3 < (1 << 31), "GPU loss image {width}x{height} is too large to index in u32");
         // The largest scratch: 5 row-blurred planes per channel.
         let largest = pixels as u64 * 15 * 4;
@@ -239,6 +241,8 @@ impl GpuLoss {
         let all = self.bindings(pred, target, weight);
         let pixel_groups = buffers::groups_1d(self.pixels(), WORKGROUP);
         let element_groups = buffers::groups_1d(self.pixels() * 3, WORKGROUP);
+        // The SSIM kernels run as an image: 64-wide rows, one layer per channel.
+        let image_groups = [self.width.div_ceil(64), self.height, 3];
         let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("l_gs") });
         let e = &mut enc;
         self.prepare_weights.dispatch(ctx, e, &all, pixel_groups);
@@ -246,11 +250,11 @@ impl GpuLoss {
         self.l1.dispatch(ctx, e, &all, element_groups);
         self.reducer.record(ctx, e, &self.l1_sum, &self.terms, &self.partials, &self.scalars);
         if lambda > 0.0 {
-            self.moments_rows.dispatch(ctx, e, &all, element_groups);
-            self.ssim_map.dispatch(ctx, e, &all, element_groups);
+            self.moments_rows.dispatch(ctx, e, &all, image_groups);
+            self.ssim_map.dispatch(ctx, e, &all, image_groups);
             self.reducer.record(ctx, e, &self.ssim_sum, &self.terms, &self.partials, &self.scalars);
-            self.grad_rows.dispatch(ctx, e, &all, element_groups);
-            self.grad_cols.dispatch(ctx, e, &all, element_groups);
+            self.grad_rows.dispatch(ctx, e, &all, image_groups);
+            self.grad_cols.dispatch(ctx, e, &all, image_groups);
         }
         self.value_kernel.dispatch(ctx, e, &all, [1, 1, 1]);
         enc.copy_buffer_to_buffer(&self.scalars, SLOT_VALUE as u64 * 4, &self.value, 0, 4);
