@@ -276,7 +276,8 @@ mod tests {
         let mut cpu = Adam::new(config.clone(), &start);
         let gpu_params = GpuGaussians::upload(ctx, &start);
         let mut gpu = GpuAdam::new(ctx, &gpu_params, config).unwrap();
-        let mask = trainable.map(|t| buffers::upload(ctx, "trainable", &t.iter().map(|&b| b as u32).collect::<Vec<_>>()));
+        let mask =
+            trainable.map(|t| buffers::upload(ctx, "trainable", &t.iter().map(|&b| b as u32).collect::<Vec<_>>()));
         for _ in 0..steps {
             let grads = random_grads(&start, &mut rng);
             gpu.step(ctx, &gpu_params, &GpuGaussians::upload(ctx, &grads), mask.as_ref()).unwrap();
@@ -331,9 +332,9 @@ mod tests {
         assert_eq!(bits(gpu.params.means.as_flattened()), bits(start.means.as_flattened()));
         assert_eq!(bits(&gpu.params.opacity_logits), bits(&start.opacity_logits));
         let k = start.coeffs_per_channel() * 3;
-        for i in 0..1000 {
+        for (i, &trains) in trainable.iter().enumerate() {
             let sh = |g: &Gaussians<f32>| bits(&g.sh[i * k..(i + 1) * k]);
-            if trainable[i] {
+            if trains {
                 assert_ne!(sh(&gpu.params)[..3], sh(&start)[..3], "Gaussian {i}: DC trains");
                 assert_eq!(sh(&gpu.params)[3..], sh(&start)[3..], "Gaussian {i}: bands 1..3 are frozen");
             } else {
@@ -350,8 +351,10 @@ mod tests {
     fn steps_repeat_bit_for_bit_and_state_round_trips() {
         let (_, a, _) = run_both(config(), None, 3, 3);
         let (_, b, _) = run_both(config(), None, 3, 3);
-        assert_eq!(flat(&a.params).iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-            flat(&b.params).iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        assert_eq!(
+            flat(&a.params).iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            flat(&b.params).iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
         let ctx = crate::raster::gpu::shared().expect("a wgpu adapter");
         let gpu = GpuAdam::upload(ctx, &a.adam).unwrap();
         let back = gpu.download(ctx).unwrap();
@@ -416,8 +419,13 @@ mod tests {
                 *b = b.min(start.elapsed().as_secs_f64() * 1e3);
             }
         }
-        eprintln!("on {}, 100k Gaussians SH 3: Adam {:.1} ms, masked Adam {:.1} ms, densify stats {:.2} ms (best of 6)",
-            ctx.describe(), best[0], best[1], best[2]);
+        eprintln!(
+            "on {}, 100k Gaussians SH 3: Adam {:.1} ms, masked Adam {:.1} ms, densify stats {:.2} ms (best of 6)",
+            ctx.describe(),
+            best[0],
+            best[1],
+            best[2]
+        );
         let mut cpu = Adam::new(config(), &g);
         let mut p = g.clone();
         let start = std::time::Instant::now();

@@ -111,7 +111,7 @@ impl GpuLoss {
         // The largest scratch: 5 row-blurred planes per channel.
         let largest = pixels as u64 * 15 * 4;
         ensure!(
-            largest <= ctx.limits.max_storage_buffer_binding_size as u64,
+            largest <= ctx.limits.max_storage_buffer_binding_size,
             "GPU loss at {width}x{height} needs a {largest}-byte storage buffer but {} allows {}",
             ctx.info.name,
             ctx.limits.max_storage_buffer_binding_size
@@ -123,9 +123,16 @@ impl GpuLoss {
             ctx.limits.max_storage_buffers_per_shader_stage
         );
         let prelude = include_str!("../../../../shaders/image_loss.wgsl");
-        let loss = buffers::shader(ctx, "loss.wgsl", &format!("{prelude}\n{}", include_str!("../../../../shaders/loss.wgsl")))?;
-        let ssim_module =
-            buffers::shader(ctx, "ssim.wgsl", &format!("{prelude}\n{}", include_str!("../../../../shaders/ssim.wgsl")))?;
+        let loss = buffers::shader(
+            ctx,
+            "loss.wgsl",
+            &format!("{prelude}\n{}", include_str!("../../../../shaders/loss.wgsl")),
+        )?;
+        let ssim_module = buffers::shader(
+            ctx,
+            "ssim.wgsl",
+            &format!("{prelude}\n{}", include_str!("../../../../shaders/ssim.wgsl")),
+        )?;
         let reducer = Reducer::new(ctx)?;
         let f = |n: usize| (n * 4) as u64;
         let n3 = pixels * 3;
@@ -295,7 +302,19 @@ mod tests {
 
     /// Weights in 0..1 with exact zeros and negatives (which count as zero).
     fn weights(n: usize, seed: u64) -> Vec<f32> {
-        random(n, seed).iter().enumerate().map(|(i, &v)| if i % 7 == 3 { 0.0 } else if i % 11 == 5 { -v } else { v }).collect()
+        random(n, seed)
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| {
+                if i % 7 == 3 {
+                    0.0
+                } else if i % 11 == 5 {
+                    -v
+                } else {
+                    v
+                }
+            })
+            .collect()
     }
 
     struct Gpu {
@@ -435,7 +454,8 @@ mod tests {
         let ctx = crate::raster::gpu::shared().expect("a wgpu adapter");
         let (w, h) = (800u32, 800u32);
         let n = (w * h) as usize;
-        let (p, t) = (buffers::upload(ctx, "pred", &random(n * 3, 1)), buffers::upload(ctx, "target", &random(n * 3, 2)));
+        let (p, t) =
+            (buffers::upload(ctx, "pred", &random(n * 3, 1)), buffers::upload(ctx, "target", &random(n * 3, 2)));
         let wb = buffers::upload(ctx, "weight", &weights(n, 3));
         let mut loss = GpuLoss::new(ctx, w, h).unwrap();
         let mut time = |label: &str, f: &mut dyn FnMut(&mut GpuLoss)| {

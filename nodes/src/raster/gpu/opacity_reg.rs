@@ -42,7 +42,8 @@ impl GpuOpacityPenalty {
         }
         let cfg = Penalty { count: n as u32, k: (weight / n as f64) as f32, _pad: [0; 2] };
         ctx.queue.write_buffer(&self.cfg, 0, bytemuck::bytes_of(&cfg));
-        let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("opacity penalty") });
+        let mut enc =
+            ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("opacity penalty") });
         let bound = [&self.cfg, &grads.opacity_logits, &params.opacity_logits];
         self.kernel.dispatch(ctx, &mut enc, &bound, buffers::groups_1d(n, 256));
         ctx.queue.submit([enc.finish()]);

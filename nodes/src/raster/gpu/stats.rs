@@ -114,7 +114,8 @@ impl GpuDensifyStats {
             ..Default::default()
         };
         ctx.queue.write_buffer(&self.cfg, 0, bytemuck::bytes_of(&cfg));
-        let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("densify stats") });
+        let mut enc =
+            ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("densify stats") });
         let bound = [
             &self.cfg,
             splats,
@@ -149,13 +150,21 @@ mod tests {
 
     fn random_view(n: usize, rng: &mut impl Rng) -> (Vec<GpuSplat>, Vec<[f32; 2]>) {
         let splats = (0..n)
-            .map(|_| GpuSplat { radius: if rng.random::<f32>() < 0.3 { 0 } else { rng.random_range(2..60) }, ..Default::default() })
+            .map(|_| GpuSplat {
+                radius: if rng.random::<f32>() < 0.3 { 0 } else { rng.random_range(2..60) },
+                ..Default::default()
+            })
             .collect();
         let mean2d = (0..n).map(|_| [rng.random::<f32>() * 2e-4 - 1e-4, rng.random::<f32>() * 2e-4 - 1e-4]).collect();
         (splats, mean2d)
     }
 
-    fn cpu_grads(splats: &[GpuSplat], mean2d: &[[f32; 2]], with_vector: bool, trainable: Option<&[bool]>) -> GaussianGrads<f32> {
+    fn cpu_grads(
+        splats: &[GpuSplat],
+        mean2d: &[[f32; 2]],
+        with_vector: bool,
+        trainable: Option<&[bool]>,
+    ) -> GaussianGrads<f32> {
         let n = splats.len();
         let g = crate::splat::Gaussians::<f32>::with_capacity(0, 0);
         let mut grads = GaussianGrads {
@@ -203,14 +212,14 @@ mod tests {
             let got = gpu.read(ctx).unwrap();
             assert_eq!(got.count, cpu.count, "vector {with_vector} masked {masked}");
             assert_eq!(got.max_radius, cpu.max_radius);
-            for i in 0..n {
+            for (i, &trains) in trainable.iter().enumerate() {
                 let (a, b) = (got.grad_sum[i], cpu.grad_sum[i]);
                 assert!((a - b).abs() <= 1e-6 * b.abs(), "Gaussian {i}: {a} vs {b}");
-                if masked && !trainable[i] {
+                if masked && !trains {
                     assert_eq!(a, 0.0);
                 }
             }
-            assert!(cpu.count.iter().any(|&c| c == 3) && cpu.count.contains(&0));
+            assert!(cpu.count.contains(&3) && cpu.count.contains(&0));
         }
     }
 
