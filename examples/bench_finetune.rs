@@ -75,6 +75,7 @@ fn main() {
             freeze_geometry: true,
             cache,
             cache_limit_bytes: 8 << 30,
+            raster: iceg_nodes::raster::backend::AnyRasterizer::CPU,
         };
         let r = finetune(&g, &views, None, &opts, &NoProgress).expect("fine-tune runs");
         let m = &r.metrics;

@@ -132,3 +132,41 @@ fn never_renders_over_the_dataset_images() {
     assert_eq!(std::fs::read(dir.path().join("frames/a_front.png")).unwrap(), before);
     assert!(!dir.path().join("frames/b_back.npy").exists());
 }
+
+#[test]
+fn backend_flag_picks_the_rasteriser() {
+    let dir = tempfile::tempdir().unwrap();
+    write_dataset(dir.path());
+    write_splat(&dir.path().join("scene.ply"));
+    let render = |backend: &str, out: &str| {
+        iceg()
+            .arg("render")
+            .arg(dir.path().join("scene.ply"))
+            .arg("--cameras")
+            .arg(dir.path().join("transforms.json"))
+            .arg("--out")
+            .arg(dir.path().join(out))
+            .args(["--npy", "--backend", backend])
+            .output()
+            .unwrap()
+    };
+    for (backend, out) in [("cpu", "cpu"), ("gpu", "gpu")] {
+        let o = render(backend, out);
+        assert!(o.status.success(), "--backend {backend}: {}", String::from_utf8_lossy(&o.stderr));
+    }
+    let floats = |out: &str| -> Vec<f32> {
+        let npy = std::fs::read(dir.path().join(out).join("a_front.npy")).unwrap();
+        let header_len = u16::from_le_bytes([npy[8], npy[9]]) as usize;
+        npy[10 + header_len..].chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect()
+    };
+    let (cpu, gpu) = (floats("cpu"), floats("gpu"));
+    let diff = cpu.iter().zip(&gpu).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    assert!(diff < 1e-4, "GPU render differs from the CPU one by {diff}");
+    let bad = render("tpu", "bad");
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("cpu, gpu or auto"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
+}

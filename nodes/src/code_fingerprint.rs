@@ -441,7 +441,10 @@ mod tests {
 
     #[test]
     fn parent_steps_past_the_start_pile_up() {
-        assert_eq!(normalise(Path::new("raster/gpu/../../../../shaders/a.wgsl")), PathBuf::from("../../shaders/a.wgsl"));
+        assert_eq!(
+            normalise(Path::new("raster/gpu/../../../../shaders/a.wgsl")),
+            PathBuf::from("../../shaders/a.wgsl")
+        );
         assert_eq!(normalise(Path::new("a/./b/../c")), PathBuf::from("a/c"));
     }
 

@@ -96,3 +96,9 @@ pub fn report(err: &anyhow::Error) {
         eprintln!("  caused by: {cause}");
     }
 }
+
+/// `--backend cpu|gpu|auto`, spelled as the kinds' `backend` param.
+pub fn backend_flag(s: &str) -> Result<iceg_nodes::raster::backend::Backend, String> {
+    serde_json::from_value(serde_json::Value::String(s.to_string()))
+        .map_err(|_| format!("\"{s}\" is not a backend (cpu, gpu or auto)"))
+}

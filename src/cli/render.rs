@@ -1,5 +1,5 @@
 //! `iceg render SPLAT --cameras PATH --out DIR [--npy] [--background R,G,B] [--sh-degree N]`:
-//! one PNG (and optionally one float32 .npy) per camera of a dataset, with the CPU rasteriser.
+//! `[--backend cpu|gpu|auto]`: one PNG (and optionally one float32 .npy) per camera of a dataset.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -12,6 +12,7 @@ use iceg_nodes::camera::{DatasetOptions, open_dataset};
 use iceg_nodes::imaging::io::write_image;
 use iceg_nodes::kinds::render_views::render_view;
 use iceg_nodes::raster::RenderSettings;
+use iceg_nodes::raster::backend::Backend;
 use iceg_nodes::splat;
 
 #[derive(Args)]
@@ -33,6 +34,9 @@ pub struct RenderArgs {
     /// Highest SH degree to evaluate (0 to 3); default: all the splat has.
     #[arg(long, value_parser = clap::value_parser!(u32).range(0..=3))]
     pub sh_degree: Option<u32>,
+    /// Rasteriser: cpu, gpu, or auto (a GPU when one exists that is not a software one).
+    #[arg(long, default_value = "auto", value_parser = super::backend_flag)]
+    pub backend: Backend,
 }
 
 fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
@@ -85,8 +89,9 @@ fn render(args: &RenderArgs) -> Result<usize> {
     super::refuse_overwrite("--out", outputs.iter().map(PathBuf::as_path), &inputs)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create folder {}", args.out.display()))?;
     let settings = RenderSettings { background: args.background.map(f64::from), active_sh_degree: args.sh_degree };
+    let raster = args.backend.rasterizer()?;
     for (view, stem) in views.iter().zip(&stems) {
-        let img = render_view(&g, view, &settings)?;
+        let img = render_view(&raster, &g, view, &settings)?;
         write_image(&img, &args.out.join(format!("{stem}.png")), false)?;
         if args.npy {
             write_npy(&img, &args.out.join(format!("{stem}.npy")))?;

@@ -12,7 +12,7 @@ use iceg_nodes::camera::downscale::DOWNSCALE_FACTORS;
 use iceg_nodes::imaging::color::{Color, parse_hex};
 use iceg_nodes::kinds::train::TrainParams;
 use iceg_nodes::node::Progress;
-use iceg_nodes::raster::cpu::CpuRasterizer;
+use iceg_nodes::raster::backend::Backend;
 use iceg_nodes::splat;
 use iceg_nodes::train::session::{self, SessionOptions, Start};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -76,6 +76,9 @@ pub struct TrainArgs {
     /// Train on every view (no held-out PSNR).
     #[arg(long)]
     pub no_holdout: bool,
+    /// Rasteriser: cpu, gpu, or auto (a GPU when one exists that is not a software one).
+    #[arg(long, default_value = "auto", value_parser = super::backend_flag)]
+    pub backend: Backend,
     /// Print the final metrics as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -207,7 +210,7 @@ fn train(args: &TrainArgs) -> Result<()> {
     };
     let progress = TrainProgress::new();
     let t0 = Instant::now();
-    let result = session::run(&CpuRasterizer, start, &ds.views, &session_opts, &progress);
+    let result = session::run(&args.backend.rasterizer()?, start, &ds.views, &session_opts, &progress);
     progress.finish();
     let result = result?;
     let seconds = t0.elapsed().as_secs_f64();

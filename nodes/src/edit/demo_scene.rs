@@ -10,6 +10,7 @@
 //! The scene itself is nearly grey, so the edit is plain to see. Parts correspond by place and
 //! size within the silhouette and by shape, which weight-free features can find.
 
+use crate::raster::backend::AnyRasterizer;
 use anyhow::{Result, ensure};
 use rand::{RngCore, SeedableRng};
 
@@ -109,7 +110,7 @@ pub fn build(opts: &DemoOptions) -> Result<DemoScene> {
         .enumerate()
         .map(|(i, camera)| {
             let mut v = View { name: format!("view_{i:03}"), camera, image: None, mask: None };
-            v.image = Some(render_view_rgba(&splat, &v, &settings)?);
+            v.image = Some(render_view_rgba(&AnyRasterizer::CPU, &splat, &v, &settings)?);
             Ok(v)
         })
         .collect::<Result<Vec<_>>>()?;
@@ -140,7 +141,7 @@ fn style_image(opts: &DemoOptions) -> Result<(Image, LabelMap)> {
     let parts = render_parts(&g, &labels, PART_NAMES.len() as u32, &camera).label_map("style", 0.5);
     // The object's own shading, relative to each part's mean, modulates the painted value a little.
     let view = View { name: "style".into(), camera, image: None, mask: None };
-    let shaded = render_view_rgba(&g, &view, &RenderSettings::default())?;
+    let shaded = render_view_rgba(&AnyRasterizer::CPU, &g, &view, &RenderSettings::default())?;
     let lum: Vec<f32> = shaded.data.chunks_exact(4).map(|p| 0.3 * p[0] + 0.59 * p[1] + 0.11 * p[2]).collect();
     let mut mean = [(0.0f64, 0usize); 4];
     for (&l, &p) in lum.iter().zip(&parts.data) {

@@ -12,7 +12,8 @@ use crate::camera::Camera;
 use crate::edit::finetune_cache::CachedColorRaster;
 use crate::edit::matching::Assignment;
 use crate::node::Progress;
-use crate::raster::{CpuRasterizer, GaussianGrads, OutputGrads, Rasterizer, RenderSettings, Rendered};
+use crate::raster::backend::AnyRasterizer;
+use crate::raster::{GaussianGrads, OutputGrads, Rasterizer, RenderSettings, Rendered};
 use crate::splat::Gaussians;
 use crate::train::session::{self, SessionOptions, Start};
 
@@ -27,6 +28,9 @@ pub struct FinetuneOptions {
     /// Replay cached blend weights (only with frozen geometry).
     pub cache: bool,
     pub cache_limit_bytes: usize,
+    /// The rasteriser for full steps. The blend-weight cache replays CPU weights, so it is
+    /// used only with the CPU one (a GPU rasterises every step faster than the replay).
+    pub raster: AnyRasterizer,
 }
 
 /// A rasteriser whose gradients are zero outside `trainable` (None: everywhere trainable).
@@ -100,8 +104,8 @@ pub fn finetune(
         ..SessionOptions::default()
     };
     let started = Instant::now();
-    let mut how = "full";
-    let cached = if opts.cache && opts.freeze_geometry {
+    let mut how = if matches!(opts.raster, AnyRasterizer::Cpu(_)) { "full" } else { "gpu" };
+    let cached = if opts.cache && opts.freeze_geometry && matches!(opts.raster, AnyRasterizer::Cpu(_)) {
         let cams: Vec<&Camera> = views.iter().map(|v| &v.camera).collect();
         match CachedColorRaster::build(splat, &cams, opts.cache_limit_bytes) {
             Ok(c) => {
@@ -120,7 +124,7 @@ pub fn finetune(
     let train_start = Instant::now();
     let result = match cached {
         Some(c) => session::run(&Masked { inner: c, trainable }, Start::Splat(splat), &views, &so, progress)?,
-        None => session::run(&Masked { inner: CpuRasterizer, trainable }, Start::Splat(splat), &views, &so, progress)?,
+        None => session::run(&Masked { inner: opts.raster, trainable }, Start::Splat(splat), &views, &so, progress)?,
     };
     let train_s = train_start.elapsed().as_secs_f64();
     let k = splat.coeffs_per_channel() * 3;

@@ -9,7 +9,8 @@ use rayon::prelude::*;
 
 use crate::artifact::{GaussianLabels, LabelMap, NO_LABEL};
 use crate::camera::Camera;
-use crate::raster::{CpuRasterizer, OutputGrads, Rasterizer, RenderSettings};
+use crate::raster::backend::AnyRasterizer;
+use crate::raster::{OutputGrads, Rasterizer, RenderSettings};
 use crate::splat::Gaussians;
 
 /// Pixels whose coverage (the view's alpha) is below this count as unlabelled when lifting.
@@ -81,7 +82,7 @@ fn check_view(g: &Gaussians<f32>, v: &LiftView) -> Result<()> {
 }
 
 /// Lifts one view's part map: per Gaussian, its blend weight summed over each part's pixels.
-pub fn lift_view(g: &Gaussians<f32>, view: &LiftView) -> Result<LabelWeights> {
+pub fn lift_view(raster: &AnyRasterizer, g: &Gaussians<f32>, view: &LiftView) -> Result<LabelWeights> {
     check_view(g, view)?;
     let count = view.labels.count;
     let ch = count as usize + 1;
@@ -95,16 +96,16 @@ pub fn lift_view(g: &Gaussians<f32>, view: &LiftView) -> Result<LabelWeights> {
     // Zero features: the values do not matter for d/d(features), only the weights do.
     let features = vec![0.0f32; g.len() * ch];
     let rs = RenderSettings::default();
-    let (_, saved) = CpuRasterizer.forward(g, view.camera, &rs, Some((&features, ch)));
+    let (_, saved) = raster.forward(g, view.camera, &rs, Some((&features, ch)));
     let zeros = vec![0.0f32; px * 3];
     let grads = OutputGrads { color: &zeros, alpha: None, features: Some(&one_hot) };
-    let out = CpuRasterizer.backward(g, view.camera, &rs, Some((&features, ch)), &saved, &grads);
+    let out = raster.backward(g, view.camera, &rs, Some((&features, ch)), &saved, &grads);
     let data = out.features.expect("features were rendered");
     Ok(LabelWeights { count, data })
 }
 
 /// Lifts several views that share label ids (summing their weights).
-pub fn lift(g: &Gaussians<f32>, views: &[LiftView]) -> Result<LabelWeights> {
+pub fn lift(raster: &AnyRasterizer, g: &Gaussians<f32>, views: &[LiftView]) -> Result<LabelWeights> {
     ensure!(!views.is_empty(), "no views to lift labels from");
     let count = views[0].labels.count;
     let mut total = LabelWeights::zeros(g.len(), count);
@@ -116,7 +117,7 @@ pub fn lift(g: &Gaussians<f32>, views: &[LiftView]) -> Result<LabelWeights> {
             v.labels.count,
             views[0].labels.name
         );
-        let w = lift_view(g, v)?;
+        let w = lift_view(raster, g, v)?;
         for (t, x) in total.data.iter_mut().zip(&w.data) {
             *t += x;
         }
@@ -161,6 +162,7 @@ pub fn one_hot_features(labels: &GaussianLabels) -> Vec<f32> {
 /// Renders Gaussian parts into `camera`: per pixel the part with the largest composited
 /// weight, where the labelled Gaussians cover at least `min_coverage`; [`NO_LABEL`] elsewhere.
 pub fn render_labels(
+    raster: &AnyRasterizer,
     g: &Gaussians<f32>,
     labels: &GaussianLabels,
     camera: &Camera,
@@ -179,7 +181,7 @@ pub fn render_labels(
         return Ok(map);
     }
     let features = one_hot_features(labels);
-    let (r, _) = CpuRasterizer.forward(g, camera, &RenderSettings::default(), Some((&features, ch)));
+    let (r, _) = raster.forward(g, camera, &RenderSettings::default(), Some((&features, ch)));
     let f = r.features.expect("features were rendered");
     map.data.par_iter_mut().zip(f.par_chunks(ch)).for_each(|(out, px)| {
         let covered: f32 = px.iter().sum();
@@ -214,9 +216,10 @@ mod tests {
         // rendered alpha over those pixels (sum_i alpha_i T_i = 1 - T_final).
         let s = PartsScene::new(3, 48);
         let cam = &s.cameras[0];
-        let truth = render_labels(&s.splat, &s.truth, cam, 0.5, "v0").unwrap();
-        let w = lift_view(&s.splat, &LiftView { camera: cam, labels: &truth, coverage: None }).unwrap();
-        let (r, _) = CpuRasterizer.forward(&s.splat, cam, &RenderSettings::default(), None);
+        let truth = render_labels(&AnyRasterizer::CPU, &s.splat, &s.truth, cam, 0.5, "v0").unwrap();
+        let w = lift_view(&AnyRasterizer::CPU, &s.splat, &LiftView { camera: cam, labels: &truth, coverage: None })
+            .unwrap();
+        let (r, _) = crate::raster::CpuRasterizer.forward(&s.splat, cam, &RenderSettings::default(), None);
         for k in 0..=truth.count {
             let direct: f64 = truth
                 .data
@@ -239,16 +242,16 @@ mod tests {
             .cameras
             .iter()
             .enumerate()
-            .map(|(i, c)| render_labels(&s.splat, &s.truth, c, 0.5, &format!("v{i}")).unwrap())
+            .map(|(i, c)| render_labels(&AnyRasterizer::CPU, &s.splat, &s.truth, c, 0.5, &format!("v{i}")).unwrap())
             .collect();
         let views: Vec<LiftView> =
             (0..8).step_by(2).map(|i| LiftView { camera: &s.cameras[i], labels: &maps[i], coverage: None }).collect();
-        let lifted = assign(&lift(&s.splat, &views).unwrap(), &AssignOptions::default());
+        let lifted = assign(&lift(&AnyRasterizer::CPU, &s.splat, &views).unwrap(), &AssignOptions::default());
         // Gaussians: the ones the views saw carry their true part.
         let agree = lifted.labels.iter().zip(&s.truth.labels).filter(|(a, b)| a == b).count();
         assert!(agree as f64 >= 0.9 * s.splat.len() as f64, "{agree} of {} Gaussians", s.splat.len());
         for i in (1..8).step_by(2) {
-            let back = render_labels(&s.splat, &lifted, &s.cameras[i], 0.5, "back").unwrap();
+            let back = render_labels(&AnyRasterizer::CPU, &s.splat, &lifted, &s.cameras[i], 0.5, "back").unwrap();
             for k in 0..3 {
                 let iou = part_iou(&back, k, &maps[i], k);
                 assert!(iou >= 0.95, "view {i} part {k}: IoU {iou}");
@@ -260,13 +263,14 @@ mod tests {
     fn background_bias_and_coverage_keep_unlabelled_pixels_out() {
         let s = PartsScene::new(3, 48);
         let cam = &s.cameras[0];
-        let mut map = render_labels(&s.splat, &s.truth, cam, 0.5, "v0").unwrap();
+        let mut map = render_labels(&AnyRasterizer::CPU, &s.splat, &s.truth, cam, 0.5, "v0").unwrap();
         // Only part 1 is labelled; the rest is "no part".
         for l in map.data.iter_mut() {
             *l = if *l == 1 { 0 } else { NO_LABEL };
         }
         map.count = 1;
-        let w = lift_view(&s.splat, &LiftView { camera: cam, labels: &map, coverage: None }).unwrap();
+        let w =
+            lift_view(&AnyRasterizer::CPU, &s.splat, &LiftView { camera: cam, labels: &map, coverage: None }).unwrap();
         let lab = assign(&w, &AssignOptions::default());
         // One view cannot see behind the part: Gaussians hidden behind it are lifted with it,
         // but with little weight. By weight, the lifted part is the true part.
@@ -282,11 +286,14 @@ mod tests {
         assert!(none.labels.iter().enumerate().all(|(i, &l)| l == NO_LABEL || w.row(i)[1] == 0.0));
         // Zero coverage everywhere: everything is unlabelled.
         let zero = vec![0.0; map.data.len()];
-        let w = lift_view(&s.splat, &LiftView { camera: cam, labels: &map, coverage: Some(&zero) }).unwrap();
+        let w =
+            lift_view(&AnyRasterizer::CPU, &s.splat, &LiftView { camera: cam, labels: &map, coverage: Some(&zero) })
+                .unwrap();
         assert!(assign(&w, &AssignOptions::default()).labels.iter().all(|&l| l == NO_LABEL));
         // A map of the wrong size is an error naming it.
         let small = LabelMap::new("tiny", 3, 3, 1);
-        let err = lift_view(&s.splat, &LiftView { camera: cam, labels: &small, coverage: None }).unwrap_err();
+        let err = lift_view(&AnyRasterizer::CPU, &s.splat, &LiftView { camera: cam, labels: &small, coverage: None })
+            .unwrap_err();
         assert!(err.to_string().contains("'tiny' is 3x3"), "{err}");
     }
 }

@@ -8,6 +8,7 @@
 // Index loops read like the per-channel math they implement.
 #![allow(clippy::needless_range_loop)]
 
+use crate::raster::backend::AnyRasterizer;
 use anyhow::{Result, ensure};
 
 use crate::artifact::{GaussianLabels, NO_LABEL};
@@ -54,7 +55,8 @@ impl UnionFind {
 pub fn scene_parts(g: &Gaussians<f32>, views: &[LiftView], opts: &ScenePartOptions) -> Result<GaussianLabels> {
     ensure!(!views.is_empty(), "no views to build scene parts from");
     let n = g.len();
-    let lifted: Vec<LabelWeights> = views.iter().map(|v| lift_view(g, v)).collect::<Result<_>>()?;
+    let lifted: Vec<LabelWeights> =
+        views.iter().map(|v| lift_view(&AnyRasterizer::CPU, g, v)).collect::<Result<_>>()?;
     let per_view: Vec<GaussianLabels> = lifted.iter().map(|w| assign(w, &opts.assign)).collect();
     // Node index of (view, part).
     let mut first = Vec::with_capacity(views.len() + 1);
@@ -170,7 +172,7 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(i, c)| {
-                let mut m = render_labels(&s.splat, &s.truth, c, 0.5, &format!("v{i}")).unwrap();
+                let mut m = render_labels(&AnyRasterizer::CPU, &s.splat, &s.truth, c, 0.5, &format!("v{i}")).unwrap();
                 for l in m.data.iter_mut().filter(|l| **l != NO_LABEL) {
                     *l = (*l + i as u32) % 3;
                 }
@@ -189,8 +191,8 @@ mod tests {
             let pure = members.iter().filter(|&&m| m == t).count() as f64 / members.len() as f64;
             assert!(pure > 0.95, "scene part {k}: {pure}");
             for (i, c) in s.cameras.iter().enumerate() {
-                let truth_map = render_labels(&s.splat, &s.truth, c, 0.5, "t").unwrap();
-                let back = render_labels(&s.splat, &parts, c, 0.5, "b").unwrap();
+                let truth_map = render_labels(&AnyRasterizer::CPU, &s.splat, &s.truth, c, 0.5, "t").unwrap();
+                let back = render_labels(&AnyRasterizer::CPU, &s.splat, &parts, c, 0.5, "b").unwrap();
                 let iou = part_iou(&back, k, &truth_map, t);
                 assert!(iou > 0.95, "view {i} scene part {k}: IoU {iou}");
             }
@@ -205,7 +207,7 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(i, c)| {
-                let mut m = render_labels(&s.splat, &s.truth, c, 0.5, &format!("v{i}")).unwrap();
+                let mut m = render_labels(&AnyRasterizer::CPU, &s.splat, &s.truth, c, 0.5, &format!("v{i}")).unwrap();
                 if i == 3 {
                     // Under-segmented: parts 1 and 2 are one part here.
                     for l in m.data.iter_mut().filter(|l| **l == 2) {

@@ -26,7 +26,8 @@ use crate::edit::finetune_cache::CachedColorRaster;
 use crate::edit::hs_correct::{HsCorrection, HsStats};
 use crate::edit::matching::{Assignment, Entry};
 use crate::node::Progress;
-use crate::raster::{CpuRasterizer, Rasterizer, RenderSettings};
+use crate::raster::backend::AnyRasterizer;
+use crate::raster::{Rasterizer, RenderSettings};
 use crate::splat::{Gaussians, SH_C0};
 use crate::train::adam::Group;
 use crate::train::densify::DensifyConfig;
@@ -239,9 +240,9 @@ impl ViewLoss for TextureLoss<'_> {
     }
 }
 
-fn render_rgb(g: &Gaussians<f32>, camera: &Camera, background: [f32; 3]) -> Vec<f32> {
+fn render_rgb(raster: &AnyRasterizer, g: &Gaussians<f32>, camera: &Camera, background: [f32; 3]) -> Vec<f32> {
     let rs = RenderSettings { background: background.map(f64::from), active_sh_degree: None };
-    CpuRasterizer.forward(g, camera, &rs, None).0.color
+    raster.forward(g, camera, &rs, None).0.color
 }
 
 /// Edit weight of each pixel (first channel of the view's mask; 1 everywhere without one).
@@ -344,7 +345,7 @@ pub fn finetune_textured(
     }
     let pixels: Vec<usize> = views.iter().map(|v| v.camera.width as usize * v.camera.height as usize).collect();
     let weights: Vec<Vec<f32>> = views.iter().zip(&pixels).map(|(v, &n)| edit_weights(v, n)).collect();
-    let original: Vec<Vec<f32>> = views.iter().map(|v| render_rgb(splat, &v.camera, bg)).collect();
+    let original: Vec<Vec<f32>> = views.iter().map(|v| render_rgb(&opts.raster, splat, &v.camera, bg)).collect();
     let edited_rgb: Vec<Image> = views.iter().map(|v| rgb_target(v, bg)).collect::<Result<_>>()?;
     let texture_targets: Vec<Image> = edited_rgb
         .iter()
@@ -399,20 +400,22 @@ pub fn finetune_textured(
         color: tex_opts.nnfm_color,
     };
     let cams: Vec<&Camera> = views.iter().map(|v| &v.camera).collect();
+    // The blend-weight cache replays CPU weights: only with the CPU rasteriser.
+    let cpu = matches!(opts.raster, AnyRasterizer::Cpu(_));
     let (tex_summary, grown, tex_s, tex_how) = if tex_opts.texture_iters == 0 {
         (TrainSummary { gaussians: g.len(), ..Default::default() }, train_only, 0.0, "none")
-    } else if frozen && opts.cache {
+    } else if frozen && opts.cache && cpu {
         let c = CachedColorRaster::build(&g, &cams, opts.cache_limit_bytes)?;
         let (s, t, secs) = run_stage(&c, &mut g, &tviews, &loss, &cfg, progress)?;
         (s, t, secs, "cached")
     } else {
-        let (s, t, secs) = run_stage(&CpuRasterizer, &mut g, &tviews, &loss, &cfg, progress)?;
-        (s, t, secs, "full")
+        let (s, t, secs) = run_stage(&opts.raster, &mut g, &tviews, &loss, &cfg, progress)?;
+        (s, t, secs, if cpu { "full" } else { "gpu" })
     };
 
     // Stage 2: colour, on hue/saturation-corrected texture-stage renders.
     let t2 = Instant::now();
-    let renders: Vec<Vec<f32>> = views.iter().map(|v| render_rgb(&g, &v.camera, bg)).collect();
+    let renders: Vec<Vec<f32>> = views.iter().map(|v| render_rgb(&opts.raster, &g, &v.camera, bg)).collect();
     let mut stats: std::collections::BTreeMap<u32, (HsStats, HsStats)> = Default::default();
     let mut labelled: Vec<Vec<bool>> = Vec::with_capacity(views.len());
     for (vi, v) in views.iter().enumerate() {
@@ -464,13 +467,13 @@ pub fn finetune_textured(
     let plain = PlainLoss(&gs);
     let cams: Vec<&Camera> = views.iter().map(|v| &v.camera).collect();
     let color_setup = t2.elapsed().as_secs_f64();
-    let (col_summary, col_s, col_how) = if opts.cache {
+    let (col_summary, col_s, col_how) = if opts.cache && cpu {
         let c = CachedColorRaster::build(&g, &cams, opts.cache_limit_bytes)?;
         let (s, _, secs) = run_stage(&c, &mut g, &cviews, &plain, &cfg, progress)?;
         (s, secs, "cached")
     } else {
-        let (s, _, secs) = run_stage(&CpuRasterizer, &mut g, &cviews, &plain, &cfg, progress)?;
-        (s, secs, "full")
+        let (s, _, secs) = run_stage(&opts.raster, &mut g, &cviews, &plain, &cfg, progress)?;
+        (s, secs, if cpu { "full" } else { "gpu" })
     };
     let mut tex_json = stage_json(&tex_summary, tex_s, tex_how);
     tex_json["gaussians_before"] = json!(splat.len());
@@ -616,6 +619,7 @@ mod tests {
             freeze_geometry: true,
             cache: true,
             cache_limit_bytes: usize::MAX,
+            raster: AnyRasterizer::CPU,
         }
     }
 
@@ -651,7 +655,7 @@ mod tests {
         let target = NnfmTarget::new(edit.net.as_ref(), &seen(&s.textures[0].image)).unwrap();
         let mut sum = 0.0;
         for v in &s.views {
-            let rgb = render_rgb(g, &v.camera, [0.0; 3]);
+            let rgb = render_rgb(&AnyRasterizer::CPU, g, &v.camera, [0.0; 3]);
             let c = &edit.crops(&v.name, 4).unwrap()[0];
             let crop = seen(&crop_rgb(&rgb, v.camera.width as usize, c));
             sum += nnfm_distance(edit.net.as_ref(), &target, &crop, Some(&c.mask)).unwrap();

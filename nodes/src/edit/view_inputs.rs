@@ -2,6 +2,7 @@
 //! other, and the per-view matching steps both matchers share (`mask_matcher`'s `dino`,
 //! `lift_mask`'s `dino`).
 
+use crate::raster::backend::AnyRasterizer;
 use anyhow::{Context, Result, ensure};
 
 use crate::artifact::{FeatureMap, GaussianLabels, Image, LabelMap, View};
@@ -107,6 +108,7 @@ pub fn cheapest(costs: &[f64]) -> usize {
 /// Per Gaussian, the label its pixels took in `maps` (one per scene view, sharing ids),
 /// lifted through every view at once.
 pub fn lift_view_maps(
+    raster: &AnyRasterizer,
     splat: &Gaussians,
     scene: &[SceneInput],
     maps: &[LabelMap],
@@ -117,6 +119,6 @@ pub fn lift_view_maps(
         .zip(maps)
         .map(|(s, m)| LiftView { camera: &s.view.camera, labels: m, coverage: s.coverage.as_deref() })
         .collect();
-    let w = lift::lift(splat, &views)?;
+    let w = lift::lift(raster, splat, &views)?;
     Ok(lift::assign(&w, &AssignOptions { background_bias, ..Default::default() }))
 }

@@ -1,5 +1,6 @@
 use std::path::{Path, PathBuf};
 
+use crate::raster::backend::AnyRasterizer;
 use anyhow::{Context, Result, ensure};
 use rayon::prelude::*;
 use schemars::JsonSchema;
@@ -196,7 +197,12 @@ to a temp file and renamed.";
         ctx.progress.set_steps((heldout.len() + p.turntable_frames) as u64);
         let pairs: Vec<(Image, Image)> = heldout
             .par_iter()
-            .map(|v| Ok((render_view(original, v, &settings)?, render_view(edited, v, &settings)?)))
+            .map(|v| {
+                Ok((
+                    render_view(&AnyRasterizer::CPU, original, v, &settings)?,
+                    render_view(&AnyRasterizer::CPU, edited, v, &settings)?,
+                ))
+            })
             .collect::<Result<_>>()?;
         ctx.progress.step(heldout.len() as u64, "held-out renders");
         let up = p.up.or_else(|| mean_up(heldout)).unwrap_or([0.0, -1.0, 0.0]);
@@ -208,6 +214,7 @@ to a temp file and renamed.";
             .par_iter()
             .map(|c| {
                 render_view(
+                    &AnyRasterizer::CPU,
                     edited,
                     &View { name: "turntable".into(), camera: c.clone(), image: None, mask: None },
                     &settings,

@@ -1,6 +1,7 @@
 // Index loops read like the per-channel math they implement.
 #![allow(clippy::needless_range_loop)]
 
+use crate::raster::backend::{AnyRasterizer, Backend};
 use anyhow::{Context, Result};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -98,6 +99,9 @@ pub struct FinetuneParams {
     /// Seed of the random conv bank (without `vgg`).
     #[serde(default)]
     pub net_seed: u64,
+    /// Rasteriser: `cpu`, `gpu`, or `auto` (a GPU when one exists that is not a software one).
+    #[serde(default)]
+    pub backend: Backend,
 }
 
 fn default_nnfm_weight() -> f64 {
@@ -197,6 +201,9 @@ the original splat's renders in both. Without `textures` the result is the colou
             Port::output("metrics", ArtifactType::Json, "steps, loss, train_psnr, seconds, gaussians_updated, ..."),
         ]
     }
+    fn environment(p: &FinetuneParams) -> Option<String> {
+        Some(p.backend.environment())
+    }
     fn check(p: &FinetuneParams) -> Result<(), (String, String)> {
         // Ranges come from the schema attributes (checked by the engine); they have no upper
         // bound for lr_scale (1e999 reads as infinity) and let NaN through.
@@ -237,7 +244,7 @@ the original splat's renders in both. Without `textures` the result is the colou
         } else {
             None
         };
-        let r = finetune(splat, views, trainable.as_deref(), &options(p), ctx.progress)?;
+        let r = finetune(splat, views, trainable.as_deref(), &options(p, p.backend.rasterizer()?), ctx.progress)?;
         ctx.progress.log(&format!(
             "{} steps, train PSNR {:.2} dB, {} Gaussians updated",
             r.metrics["steps"], r.metrics["train_psnr"], r.metrics["gaussians_updated"]
@@ -251,7 +258,7 @@ pub fn vgg_path(vgg: &Option<InputPath>) -> Option<&std::path::Path> {
     vgg.as_ref().map(|v| v.0.as_path()).filter(|p| !p.as_os_str().is_empty())
 }
 
-fn options(p: &FinetuneParams) -> FinetuneOptions {
+fn options(p: &FinetuneParams, raster: AnyRasterizer) -> FinetuneOptions {
     FinetuneOptions {
         iters: p.iters,
         seed: p.seed,
@@ -261,6 +268,7 @@ fn options(p: &FinetuneParams) -> FinetuneOptions {
         freeze_geometry: p.freeze_geometry,
         cache: p.cache,
         cache_limit_bytes: (p.cache_limit_mb as usize).saturating_mul(1 << 20),
+        raster,
     }
 }
 
@@ -293,7 +301,16 @@ fn run_textured(p: &FinetuneParams, inputs: &Inputs, ctx: &RunContext) -> Result
         diffuse: p.texture_diffuse,
         start_at_mean: p.texture_start_mean,
     };
-    let r = finetune_textured(splat, views, edited.as_deref(), p.edited_only, &options(p), &tex, &edit, ctx.progress)?;
+    let r = finetune_textured(
+        splat,
+        views,
+        edited.as_deref(),
+        p.edited_only,
+        &options(p, p.backend.rasterizer()?),
+        &tex,
+        &edit,
+        ctx.progress,
+    )?;
     ctx.progress.log(&format!(
         "texture stage {} steps ({} s), colour stage {} steps ({} s), {} -> {} Gaussians",
         r.metrics["texture_stage"]["steps"],

@@ -1,3 +1,4 @@
+use crate::raster::backend::{AnyRasterizer, Backend};
 use anyhow::{Context, Result, bail, ensure};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -57,6 +58,9 @@ pub struct LiftMaskParams {
     /// dino: scale each descriptor to unit length before comparing.
     #[serde(default = "yes")]
     pub normalize: bool,
+    /// Rasteriser: `cpu`, `gpu`, or `auto` (a GPU when one exists that is not a software one).
+    #[serde(default)]
+    pub backend: Backend,
 }
 
 fn lift3d() -> LiftStrategy {
@@ -145,6 +149,9 @@ its Gaussians.";
             Port::output("gaussian_parts", ArtifactType::GaussianLabels, "0 for the part's Gaussians"),
         ]
     }
+    fn environment(p: &LiftMaskParams) -> Option<String> {
+        Some(p.backend.environment())
+    }
     fn check(p: &LiftMaskParams) -> Result<(), (String, String)> {
         // Ranges come from the schema attributes (checked by the engine), which let NaN through.
         for (field, v) in [
@@ -167,12 +174,13 @@ its Gaussians.";
         let mask = inputs.get::<Image>("mask")?;
         let map = mask_labels(mask, view)?;
         let labels = inputs.opt::<Vec<LabelMap>>("labels")?;
+        let raster = p.backend.rasterizer()?;
         let (parts, gparts) = match p.strategy {
             LiftStrategy::Lift3d => {
-                let gparts = lift3d_part(p, splat, view, &map, views, labels, ctx)?;
+                let gparts = lift3d_part(p, &raster, splat, view, &map, views, labels, ctx)?;
                 let parts = views
                     .iter()
-                    .map(|v| lift::render_labels(splat, &gparts, &v.camera, p.min_coverage, &v.name))
+                    .map(|v| lift::render_labels(&raster, splat, &gparts, &v.camera, p.min_coverage, &v.name))
                     .collect::<Result<Vec<_>>>()?;
                 (parts, gparts)
             }
@@ -198,7 +206,7 @@ its Gaussians.";
                     mask_labels(&resized, scene[drawn].view).context("the mask at the sampled view's size")?
                 };
                 let maps = mask_parts::match_segments(&scene, drawn, &small, p.metric, p.normalize)?;
-                let gparts = lift_view_maps(splat, &scene, &maps, p.background_bias)?;
+                let gparts = lift_view_maps(&raster, splat, &scene, &maps, p.background_bias)?;
                 (maps, gparts)
             }
         };
@@ -212,8 +220,10 @@ its Gaussians.";
 /// lift3d: the mask lifted from its view; with segments (and `grow`), the part rendered into
 /// every sampled view, snapped to the segments it covers there, and lifted again from the mask
 /// and every sampled view together (views where nothing joined vote against the part).
+#[allow(clippy::too_many_arguments)]
 fn lift3d_part(
     p: &LiftMaskParams,
+    raster: &AnyRasterizer,
     splat: &Gaussians,
     view: &View,
     map: &LabelMap,
@@ -222,9 +232,9 @@ fn lift3d_part(
     ctx: &RunContext,
 ) -> Result<GaussianLabels> {
     let assign = AssignOptions { background_bias: p.background_bias, ..Default::default() };
-    let w = lift::lift_view(splat, &LiftView { camera: &view.camera, labels: map, coverage: None })?;
+    let w = lift::lift_view(raster, splat, &LiftView { camera: &view.camera, labels: map, coverage: None })?;
     let mut gparts = lift::assign(&w, &assign);
-    drop_occluded(splat, &w, views, &mut gparts)?;
+    drop_occluded(raster, splat, &w, views, &mut gparts)?;
     let Some(labels) = labels.filter(|_| p.grow) else { return Ok(gparts) };
     let before = gparts.labels.iter().filter(|&&l| l == 0).count();
     let coverages: Vec<Option<Vec<f32>>> = views.iter().map(coverage).collect();
@@ -239,13 +249,14 @@ fn lift3d_part(
             .zip(&coverages)
             .map(|(v, c)| {
                 let segments = labels_of(v, labels)?;
-                let rendered = lift::render_labels(splat, &gparts, &v.camera, p.min_coverage, &v.name)?;
+                let rendered = lift::render_labels(raster, splat, &gparts, &v.camera, p.min_coverage, &v.name)?;
                 Ok(mask_parts::grow(segments, &rendered, c.as_deref(), p.grow_overlap))
             })
             .collect::<Result<Vec<_>>>()?;
         let mut votes = drawn_votes.clone();
         for ((v, g), c) in views.iter().zip(&grown).zip(&coverages) {
-            let lv = lift::lift_view(splat, &LiftView { camera: &v.camera, labels: g, coverage: c.as_deref() })?;
+            let lv =
+                lift::lift_view(raster, splat, &LiftView { camera: &v.camera, labels: g, coverage: c.as_deref() })?;
             votes.iter_mut().zip(&lv.data).for_each(|(t, x)| *t += x);
         }
         // Abstaining weight counts for neither the part nor the background.
@@ -279,6 +290,7 @@ const CONVERGED_SHARE: f64 = 0.01;
 const OCCLUSION_RATIO: f32 = 0.02;
 
 fn drop_occluded(
+    raster: &AnyRasterizer,
     splat: &Gaussians,
     drawn: &lift::LabelWeights,
     views: &[View],
@@ -293,7 +305,7 @@ fn drop_occluded(
             count: 1,
             data: vec![0; v.camera.width as usize * v.camera.height as usize],
         };
-        let w = lift::lift_view(splat, &LiftView { camera: &v.camera, labels: &all, coverage: None })?;
+        let w = lift::lift_view(raster, splat, &LiftView { camera: &v.camera, labels: &all, coverage: None })?;
         for (i, b) in best.iter_mut().enumerate() {
             *b = b.max(w.row(i).iter().sum());
         }
@@ -352,7 +364,8 @@ mod tests {
         let mut labels = Vec::new();
         let mut features = Vec::new();
         for (i, v) in views.iter().enumerate() {
-            let truth = render_labels(&scene.splat, &scene.truth, &v.camera, 0.5, &v.name).unwrap();
+            let truth =
+                render_labels(&AnyRasterizer::CPU, &scene.splat, &scene.truth, &v.camera, 0.5, &v.name).unwrap();
             features.push(features_of(&truth, |l| l as usize, 4));
             let mut m = LabelMap::new(v.name.clone(), truth.width, truth.height, 2 * k);
             for (p, (o, &t)) in m.data.iter_mut().zip(&truth.data).enumerate() {
@@ -368,7 +381,7 @@ mod tests {
 
     /// Part 1 as seen from camera `cam`, as a white mask.
     fn mask_of_part(s: &PartsScene, cam: usize) -> Image {
-        let truth = render_labels(&s.splat, &s.truth, &s.cameras[cam], 0.5, "m").unwrap();
+        let truth = render_labels(&AnyRasterizer::CPU, &s.splat, &s.truth, &s.cameras[cam], 0.5, "m").unwrap();
         let (w, h) = (s.cameras[cam].width, s.cameras[cam].height);
         let mut mask = Image::new(w, h, 3);
         for (i, &l) in truth.data.iter().enumerate() {
@@ -399,7 +412,7 @@ mod tests {
     fn a_mask_on_one_view_renders_as_the_part_in_the_others() {
         let s = PartsScene::new(3, 48);
         // The mask: part 1 as seen from camera 2.
-        let truth2 = render_labels(&s.splat, &s.truth, &s.cameras[2], 0.5, "m").unwrap();
+        let truth2 = render_labels(&AnyRasterizer::CPU, &s.splat, &s.truth, &s.cameras[2], 0.5, "m").unwrap();
         let mut mask = Image::new(48, 48, 3);
         for (i, &l) in truth2.data.iter().enumerate() {
             if l == 1 {
@@ -411,7 +424,7 @@ mod tests {
         assert_eq!(parts.len(), 8);
         // Views near the drawn one see the part where the truth has it.
         for i in [1, 2, 3] {
-            let t = render_labels(&s.splat, &s.truth, &s.cameras[i], 0.5, "t").unwrap();
+            let t = render_labels(&AnyRasterizer::CPU, &s.splat, &s.truth, &s.cameras[i], 0.5, "t").unwrap();
             let iou = part_iou(&parts[i], 0, &t, 1);
             assert!(iou > 0.85, "view {i}: IoU {iou}");
         }
@@ -439,7 +452,7 @@ mod tests {
         assert!(iou1 > 0.8 && iou1 > iou0, "IoU {iou0} -> {iou1}");
         // The far view (5, opposite the drawn 2 across the circle) sees the part where the truth has it.
         let Artifact::Labels(parts) = &grown.map["parts"] else { panic!() };
-        let t = render_labels(&s.splat, &s.truth, &s.cameras[5], 0.5, "t").unwrap();
+        let t = render_labels(&AnyRasterizer::CPU, &s.splat, &s.truth, &s.cameras[5], 0.5, "t").unwrap();
         assert!(part_iou(&parts[2], 0, &t, 1) > 0.85, "far view IoU {}", part_iou(&parts[2], 0, &t, 1));
     }
 
@@ -452,7 +465,7 @@ mod tests {
         let out = run_with(&p, &s, mask_of_part(&s, 2), &sampled, true).unwrap();
         let Artifact::Labels(parts) = &out.map["parts"] else { panic!() };
         for (m, &i) in parts.iter().zip(&sampled) {
-            let t = render_labels(&s.splat, &s.truth, &s.cameras[i], 0.5, "t").unwrap();
+            let t = render_labels(&AnyRasterizer::CPU, &s.splat, &s.truth, &s.cameras[i], 0.5, "t").unwrap();
             let iou = part_iou(m, 0, &t, 1);
             assert!(iou > 0.9, "view {i}: IoU {iou}");
         }

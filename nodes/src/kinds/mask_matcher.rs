@@ -1,3 +1,4 @@
+use crate::raster::backend::AnyRasterizer;
 use anyhow::{Context, Result, bail, ensure};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -184,7 +185,8 @@ fn run_lift3d(
             s.features.name,
             s.features.dim
         );
-        let map = lift::render_labels(splat, &gparts, &s.view.camera, p.min_coverage, &s.view.name)?;
+        let map =
+            lift::render_labels(&AnyRasterizer::CPU, splat, &gparts, &s.view.camera, p.min_coverage, &s.view.name)?;
         matching::accumulate(&map, s.features, s.coverage.as_deref(), p.normalize, |l| Some(l as usize), &mut stats)?;
         maps.push(map);
     }
@@ -243,7 +245,7 @@ fn run_dino(
     }
     // Per Gaussian, the style part its pixels took (so a fine-tune can tell edited Gaussians).
     let gparts = match splat {
-        Some(g) => lift_view_maps(g, scene, &style_maps, p.background_bias)?,
+        Some(g) => lift_view_maps(&AnyRasterizer::CPU, g, scene, &style_maps, p.background_bias)?,
         None => {
             warnings.push("no splat linked: gaussian_parts is empty".into());
             GaussianLabels::default()
@@ -386,7 +388,8 @@ pub(crate) mod tests {
         let mut labels = Vec::new();
         let mut feats = Vec::new();
         for (i, c) in scene.cameras.iter().enumerate() {
-            let mut m = render_labels(&scene.splat, &scene.truth, c, 0.5, &format!("v{i}")).unwrap();
+            let mut m =
+                render_labels(&AnyRasterizer::CPU, &scene.splat, &scene.truth, c, 0.5, &format!("v{i}")).unwrap();
             let full = features_of(&m, |l| l as usize, 4);
             // Coarse 24x24 grid.
             let mut coarse = FeatureMap { width: 24, height: 24, data: vec![0.0; 24 * 24 * 4], ..full.clone() };
@@ -477,7 +480,9 @@ pub(crate) mod tests {
             .cameras
             .iter()
             .enumerate()
-            .map(|(i, c)| render_labels(&scene.splat, &scene.truth, c, 0.5, &format!("v{i}")).unwrap())
+            .map(|(i, c)| {
+                render_labels(&AnyRasterizer::CPU, &scene.splat, &scene.truth, c, 0.5, &format!("v{i}")).unwrap()
+            })
             .collect();
         let feats: Vec<FeatureMap> = maps.iter().map(|m| features_of(m, |l| l as usize, 4)).collect();
         let (mut simg, smap, sfeat) = style(&[[0.5, 0.2, 0.2], [0.5, 0.2, 0.2]], |k| k as usize);

@@ -6,7 +6,7 @@ use crate::artifact::{ArtifactType, View};
 use crate::imaging::color::Color;
 use crate::node::{Example, Inputs, Node, Outputs, Port, RunContext};
 use crate::raster::Rasterizer;
-use crate::raster::cpu::CpuRasterizer;
+use crate::raster::backend::Backend;
 use crate::splat::Gaussians;
 use crate::train::session::{self, SessionOptions, Start};
 
@@ -56,6 +56,8 @@ pub struct TrainParams {
     /// when training from scratch; 0 for fine-tuning, where every Gaussian is wanted.
     #[schemars(range(min = 0.0))]
     pub opacity_reg: f64,
+    /// Rasteriser: `cpu`, `gpu`, or `auto` (a GPU when one exists that is not a software one).
+    pub backend: Backend,
 }
 
 impl Default for TrainParams {
@@ -77,6 +79,7 @@ impl Default for TrainParams {
             random_background: s.random_background,
             means_lr_decay_steps: s.means_lr_decay_steps,
             opacity_reg: s.opacity_reg,
+            backend: Backend::default(),
         }
     }
 }
@@ -141,6 +144,9 @@ random cube of points, usually with densify.";
             Port::output("metrics", ArtifactType::Json, "steps, final loss, PSNR, Gaussian count, held-out PSNR"),
         ]
     }
+    fn environment(p: &TrainParams) -> Option<String> {
+        Some(p.backend.environment())
+    }
     fn check(p: &TrainParams) -> Result<(), (String, String)> {
         if p.densify && p.freeze_geometry {
             return Err(("densify".into(), "densify needs geometry to train; drop freeze_geometry".into()));
@@ -148,7 +154,7 @@ random cube of points, usually with densify.";
         Ok(())
     }
     fn run(p: &TrainParams, inputs: &Inputs, ctx: &RunContext) -> Result<Outputs> {
-        run_with(&CpuRasterizer, p, inputs, ctx)
+        run_with(&p.backend.rasterizer()?, p, inputs, ctx)
     }
     fn examples() -> Vec<Example> {
         vec![

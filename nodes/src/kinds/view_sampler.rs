@@ -1,3 +1,4 @@
+use crate::raster::backend::AnyRasterizer;
 use anyhow::{Context, Result, bail, ensure};
 use rayon::prelude::*;
 use schemars::JsonSchema;
@@ -270,7 +271,7 @@ cameras with RGBA renders of the splat, for evaluation. `width` renders everythi
                 } else {
                     let camera = p.width.map_or_else(|| v.camera.clone(), |w| rescale_camera(&v.camera, w));
                     let mut view = View { name: v.name.clone(), camera, image: None, mask: None };
-                    view.image = Some(render_view_rgba(splat, &view, &settings)?);
+                    view.image = Some(render_view_rgba(&AnyRasterizer::CPU, splat, &view, &settings)?);
                     view
                 };
                 let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;

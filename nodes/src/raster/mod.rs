@@ -6,6 +6,7 @@ use crate::splat::Gaussians;
 use composite::{TileGradIn, TileRect, TileScratch};
 use project::Splat2d;
 
+pub mod backend;
 pub mod bin;
 #[cfg(target_arch = "x86_64")]
 mod blend_x86;
@@ -189,4 +190,10 @@ pub trait Rasterizer<T: Real>: Send + Sync {
         saved: &Self::Saved,
         grads: &OutputGrads<T>,
     ) -> GaussianGrads<T>;
+
+    /// The GPU rasteriser behind this one, when whole training steps can stay on its device
+    /// (`train::device`); None makes the trainer drive each step through `forward`/`backward`.
+    fn device(&self) -> Option<&gpu::GpuRasterizer> {
+        None
+    }
 }

@@ -2,6 +2,7 @@
 
 pub mod adam;
 pub mod densify;
+pub mod device;
 pub mod init;
 pub mod loss;
 pub mod session;

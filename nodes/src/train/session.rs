@@ -207,7 +207,10 @@ pub fn run<R: Rasterizer<f32>>(
         });
     }
     let loss = GsLoss { lambda: opts.lambda };
-    let summary = trainer::train(raster, &mut g, &train_views, &loss, &cfg, progress)?;
+    let summary = match raster.device() {
+        Some(gpu) => crate::train::device::train_on_device(gpu, &mut g, &train_views, loss.lambda, &cfg, progress)?,
+        None => trainer::train(raster, &mut g, &train_views, &loss, &cfg, progress)?,
+    };
     let heldout_psnr = if test_views.is_empty() {
         None
     } else {

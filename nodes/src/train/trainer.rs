@@ -102,7 +102,7 @@ pub fn holdout_split(n: usize) -> (Vec<usize>, Vec<usize>) {
     (0..n).partition(|i| i % 8 != 0)
 }
 
-fn check_views(views: &[TrainView]) -> Result<()> {
+pub(crate) fn check_views(views: &[TrainView]) -> Result<()> {
     ensure!(!views.is_empty(), "no views to train on");
     for (i, v) in views.iter().enumerate() {
         let (w, h) = (v.camera.width, v.camera.height);
@@ -135,7 +135,7 @@ fn check_views(views: &[TrainView]) -> Result<()> {
     Ok(())
 }
 
-fn settings(cfg: &TrainConfig, g: &Gaussians<f32>, step: u64) -> RenderSettings {
+pub(crate) fn settings(cfg: &TrainConfig, g: &Gaussians<f32>, step: u64) -> RenderSettings {
     let active = step.checked_div(cfg.sh_degree_interval).map(|d| (d as u32).min(g.sh_degree));
     RenderSettings { background: cfg.background, active_sh_degree: active }
 }
@@ -310,7 +310,7 @@ fn add_opacity_penalty(grad: &mut [f32], logits: &[f32], weight: f64) {
 
 /// `target` (composited over `old`) moved onto `new`: where coverage is `alpha`, the
 /// background shows through by 1 - alpha. Writes into `out`, reusing its buffer.
-fn recomposite(target: &Image, alpha: &Image, old: [f64; 3], new: [f64; 3], out: &mut Image) {
+pub(crate) fn recomposite(target: &Image, alpha: &Image, old: [f64; 3], new: [f64; 3], out: &mut Image) {
     let shift = [0, 1, 2].map(|c| (new[c] - old[c]) as f32);
     out.width = target.width;
     out.height = target.height;

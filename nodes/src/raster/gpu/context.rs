@@ -48,15 +48,29 @@ pub fn shared() -> Result<&'static GpuContext> {
     CONTEXT.get_or_init(|| create().map_err(|e| format!("{e:#}"))).as_ref().map_err(|e| anyhow!("{e}"))
 }
 
-/// Whether a GPU that is not a software one is available (the `auto` backend's test).
+/// Whether the adapter `shared()` would choose is a GPU, not a software one (the `auto`
+/// backend's test). Looks at the adapters only: no device is created for a software one.
 pub fn hardware_available() -> bool {
-    shared().map(|c| !c.is_software()).unwrap_or(false)
+    static HARDWARE: OnceLock<bool> = OnceLock::new();
+    *HARDWARE.get_or_init(|| choose(adapters()).is_ok_and(|a| a.get_info().device_type != wgpu::DeviceType::Cpu))
+}
+
+fn instance() -> &'static wgpu::Instance {
+    static INSTANCE: OnceLock<wgpu::Instance> = OnceLock::new();
+    INSTANCE.get_or_init(|| wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env()))
+}
+
+fn backends() -> wgpu::Backends {
+    wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all())
+}
+
+fn adapters() -> Vec<wgpu::Adapter> {
+    pollster::block_on(instance().enumerate_adapters(backends()))
 }
 
 fn create() -> Result<GpuContext> {
-    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-    let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all());
-    let adapters = pollster::block_on(instance.enumerate_adapters(backends));
+    let backends = backends();
+    let adapters = adapters();
     if adapters.is_empty() {
         bail!("no GPU adapter found for backends {backends:?}: {HOW_TO_GET_ONE}");
     }
@@ -91,5 +105,8 @@ fn choose(adapters: Vec<wgpu::Adapter>) -> Result<wgpu::Adapter> {
         wgpu::DeviceType::Other => 3,
         wgpu::DeviceType::Cpu => 4,
     };
-    Ok(adapters.into_iter().min_by_key(|a| rank(a.get_info().device_type)).expect("adapters is not empty"))
+    adapters
+        .into_iter()
+        .min_by_key(|a| rank(a.get_info().device_type))
+        .ok_or_else(|| anyhow!("no GPU adapter found for backends {:?}: {HOW_TO_GET_ONE}", backends()))
 }
