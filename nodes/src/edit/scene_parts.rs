@@ -52,11 +52,16 @@ impl UnionFind {
 
 /// Scene parts of `g` from the part maps of `views`: one label per Gaussian, ids ordered by
 /// decreasing weight mass, and how many (view, part) pairs went into each.
-pub fn scene_parts(g: &Gaussians<f32>, views: &[LiftView], opts: &ScenePartOptions) -> Result<GaussianLabels> {
+pub fn scene_parts(
+    raster: &AnyRasterizer,
+    g: &Gaussians<f32>,
+    views: &[LiftView],
+    opts: &ScenePartOptions,
+) -> Result<GaussianLabels> {
     ensure!(!views.is_empty(), "no views to build scene parts from");
     let n = g.len();
     let lifted: Vec<LabelWeights> =
-        views.iter().map(|v| lift_view(&AnyRasterizer::CPU, g, v)).collect::<Result<_>>()?;
+        views.iter().map(|v| lift_view(raster, g, v)).collect::<Result<_>>()?;
     let per_view: Vec<GaussianLabels> = lifted.iter().map(|w| assign(w, &opts.assign)).collect();
     // Node index of (view, part).
     let mut first = Vec::with_capacity(views.len() + 1);
@@ -181,7 +186,7 @@ mod tests {
             .collect();
         let views: Vec<LiftView> =
             s.cameras.iter().zip(&maps).map(|(c, m)| LiftView { camera: c, labels: m, coverage: None }).collect();
-        let parts = scene_parts(&s.splat, &views, &ScenePartOptions::default()).unwrap();
+        let parts = scene_parts(&AnyRasterizer::CPU, &s.splat, &views, &ScenePartOptions::default()).unwrap();
         assert_eq!(parts.count, 3, "three scene parts");
         // Each scene part is one true part, and it renders as that part in every view.
         for k in 0..3u32 {
@@ -220,7 +225,7 @@ mod tests {
             .collect();
         let views: Vec<LiftView> =
             s.cameras.iter().zip(&maps).map(|(c, m)| LiftView { camera: c, labels: m, coverage: None }).collect();
-        let parts = scene_parts(&s.splat, &views, &ScenePartOptions::default()).unwrap();
+        let parts = scene_parts(&AnyRasterizer::CPU, &s.splat, &views, &ScenePartOptions::default()).unwrap();
         assert!(parts.count >= 3, "{} scene parts", parts.count);
         let purity = |k: u32| {
             let m: Vec<u32> =

@@ -1,4 +1,4 @@
-use crate::raster::backend::AnyRasterizer;
+use crate::raster::backend::{AnyRasterizer, Backend};
 use anyhow::{Context, Result, bail, ensure};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -57,6 +57,10 @@ pub struct MaskMatcherParams {
     #[serde(default = "half")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub min_coverage: f32,
+    /// Rasteriser for lifting parts: `cpu`, `gpu`, or `auto` (a GPU when one exists that is
+    /// not a software one).
+    #[serde(default)]
+    pub backend: Backend,
 }
 
 fn lift3d() -> Strategy {
@@ -159,6 +163,7 @@ fn entry(view: Option<&str>, part: u32, style: &Style, k: usize, cost: f64) -> E
 
 fn run_lift3d(
     p: &MaskMatcherParams,
+    raster: &AnyRasterizer,
     splat: &Gaussians,
     scene: &[SceneInput],
     style: &Style,
@@ -173,7 +178,7 @@ fn run_lift3d(
         merge_overlap: p.merge_overlap,
         min_part_fraction: p.min_part_fraction,
     };
-    let gparts = scene_parts(splat, &views, &opts)?;
+    let gparts = scene_parts(raster, splat, &views, &opts)?;
     let count = gparts.count as usize;
     let dim = style.stats[0].sum.len();
     let mut stats = vec![PartStats::new(dim); count];
@@ -186,7 +191,7 @@ fn run_lift3d(
             s.features.dim
         );
         let map =
-            lift::render_labels(&AnyRasterizer::CPU, splat, &gparts, &s.view.camera, p.min_coverage, &s.view.name)?;
+            lift::render_labels(raster, splat, &gparts, &s.view.camera, p.min_coverage, &s.view.name)?;
         matching::accumulate(&map, s.features, s.coverage.as_deref(), p.normalize, |l| Some(l as usize), &mut stats)?;
         maps.push(map);
     }
@@ -210,6 +215,7 @@ fn run_lift3d(
 
 fn run_dino(
     p: &MaskMatcherParams,
+    raster: &AnyRasterizer,
     splat: Option<&Gaussians>,
     scene: &[SceneInput],
     style: &Style,
@@ -245,7 +251,7 @@ fn run_dino(
     }
     // Per Gaussian, the style part its pixels took (so a fine-tune can tell edited Gaussians).
     let gparts = match splat {
-        Some(g) => lift_view_maps(&AnyRasterizer::CPU, g, scene, &style_maps, p.background_bias)?,
+        Some(g) => lift_view_maps(raster, g, scene, &style_maps, p.background_bias)?,
         None => {
             warnings.push("no splat linked: gaussian_parts is empty".into());
             GaussianLabels::default()
@@ -293,6 +299,9 @@ parts (the same Gaussians from every angle), renders those into every view and m
             Port::output("assignment", ArtifactType::Json, "matched parts with hue/saturation, and warnings"),
         ]
     }
+    fn environment(p: &MaskMatcherParams) -> Option<String> {
+        Some(p.backend.environment())
+    }
     fn check(p: &MaskMatcherParams) -> Result<(), (String, String)> {
         // Ranges come from the schema attributes (checked by the engine), which let NaN through.
         for (field, v) in [
@@ -317,12 +326,13 @@ parts (the same Gaussians from every angle), renders those into every view and m
             style_parts(style_img, style_labels, inputs.get::<Vec<FeatureMap>>("style_features")?, p, &mut warnings)
                 .context("style image")?;
         let splat = inputs.opt::<Gaussians>("splat")?;
+        let raster = p.backend.rasterizer()?;
         let (parts, gparts, entries) = match p.strategy {
             Strategy::Lift3d => {
                 let Some(g) = splat else { bail!("strategy lift3d needs the `splat` input linked") };
-                run_lift3d(p, g, &scene, &style, &mut warnings)?
+                run_lift3d(p, &raster, g, &scene, &style, &mut warnings)?
             }
-            Strategy::Dino => run_dino(p, splat, &scene, &style, &mut warnings)?,
+            Strategy::Dino => run_dino(p, &raster, splat, &scene, &style, &mut warnings)?,
         };
         for w in &warnings {
             ctx.progress.log(&format!("warning: {w}"));
