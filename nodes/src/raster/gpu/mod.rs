@@ -6,6 +6,7 @@ pub mod context;
 
 pub use context::{GpuContext, shared};
 pub mod adam;
+pub mod background;
 pub mod layout;
 pub mod loss;
 pub mod opacity_reg;

@@ -212,13 +212,16 @@ mod tests {
             let got = gpu.read(ctx).unwrap();
             assert_eq!(got.count, cpu.count, "vector {with_vector} masked {masked}");
             assert_eq!(got.max_radius, cpu.max_radius);
+            let mut worst = 0.0f64;
             for (i, &trains) in trainable.iter().enumerate() {
                 let (a, b) = (got.grad_sum[i], cpu.grad_sum[i]);
                 assert!((a - b).abs() <= 1e-6 * b.abs(), "Gaussian {i}: {a} vs {b}");
+                worst = worst.max(if b == 0.0 { 0.0 } else { (a - b).abs() / b });
                 if masked && !trains {
                     assert_eq!(a, 0.0);
                 }
             }
+            eprintln!("vector {with_vector} masked {masked}: grad sums within {worst:e} (relative) of the CPU's f64");
             assert!(cpu.count.contains(&3) && cpu.count.contains(&0));
         }
     }
