@@ -92,7 +92,7 @@ mod tests {
             let want = target[i] + (1.0 - alpha[i / 3]) * shift[i % 3];
             assert!((g - want).abs() <= 1e-7, "entry {i}: {g} vs {want}");
         }
-        let e = r.run(ctx, &t, &t, old, new).err().expect("an RGB-sized alpha");
+        let e = r.run(ctx, &t, &t, old, new).unwrap_err();
         assert!(e.to_string().contains("alpha"), "{e}");
     }
 }
