@@ -19,7 +19,6 @@ fn moments_rows(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let c = gid.z;
     let p = gid.y * params.width + gid.x;
-    let i = c * params.pixels + p;
     let w = i32(params.width);
     let x = i32(gid.x);
     let row = p - gid.x;
@@ -116,7 +115,6 @@ fn grad_rows(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let c = gid.z;
     let p = gid.y * params.width + gid.x;
-    let i = c * params.pixels + p;
     let w = i32(params.width);
     let x = i32(gid.x);
     let row = p - gid.x;
@@ -148,7 +146,6 @@ fn grad_cols(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let c = gid.z;
     let p = gid.y * params.width + gid.x;
-    let i = c * params.pixels + p;
     let h = i32(params.height);
     let x = gid.x;
     let y = i32(gid.y);
