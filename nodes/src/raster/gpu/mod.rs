@@ -2,6 +2,7 @@
 //! specification (`raster::cpu`).
 
 pub mod adam;
+pub mod background;
 pub mod backward;
 pub mod bin;
 pub mod buffers;
