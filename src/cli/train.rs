@@ -1,4 +1,4 @@
-//! `iceg train DATASET --out scene.ply`: train a splat from posed images on the CPU,
+//! `iceg train DATASET --out scene.ply [--backend cpu|gpu|auto]`: train a splat from posed images,
 //! with INRIA's densification; views 0, 8, 16, ... are held out and measured at the end.
 
 use std::io::IsTerminal;

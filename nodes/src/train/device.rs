@@ -16,10 +16,10 @@ use anyhow::{Result, bail, ensure};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 
-use crate::artifact::Image;
 use crate::node::Progress;
 use crate::raster::gpu::GpuContext;
 use crate::raster::gpu::adam::GpuAdam;
+use crate::raster::gpu::background::GpuRecomposite;
 use crate::raster::gpu::backward;
 use crate::raster::gpu::buffers;
 use crate::raster::gpu::forward;
@@ -91,11 +91,16 @@ pub fn train_on_device(
         .iter()
         .map(|v| v.mask.map(|m| buffers::upload(ctx, "loss weight", &pixel_weights(Some(m), v.target.pixel_count()).0)))
         .collect();
-    let mut losses: BTreeMap<(u32, u32), GpuLoss> = BTreeMap::new();
+    let alphas: Vec<Option<wgpu::Buffer>> = views
+        .iter()
+        .map(|v| v.alpha.filter(|_| cfg.random_background).map(|a| buffers::upload(ctx, "target alpha", &a.data)))
+        .collect();
+    // Kernels and scratch per image size.
+    let mut losses: BTreeMap<(u32, u32), (GpuLoss, GpuRecomposite)> = BTreeMap::new();
     for v in views {
         let size = (v.camera.width, v.camera.height);
         if let std::collections::btree_map::Entry::Vacant(e) = losses.entry(size) {
-            e.insert(GpuLoss::new(ctx, size.0, size.1)?);
+            e.insert((GpuLoss::new(ctx, size.0, size.1)?, GpuRecomposite::new(ctx, size.0, size.1)?));
         }
     }
     let mut penalty = if cfg.opacity_reg > 0.0 { Some(GpuOpacityPenalty::new(ctx)?) } else { None };
@@ -113,7 +118,6 @@ pub fn train_on_device(
     let mut totals = densify::DensifyReport::default();
     let mut order: Vec<usize> = Vec::new();
     let white = cfg.background.iter().all(|&b| b >= 1.0);
-    let mut recomposited = Image { width: 0, height: 0, channels: 3, data: Vec::new() };
     // The host copy is stale between read-backs; only its length and SH degree are used.
     let mut count = gaussians.len();
     progress.set_steps(cfg.iters);
@@ -125,20 +129,18 @@ pub fn train_on_device(
         let view_index = order.pop().expect("refilled above");
         let view = views[view_index];
         let mut rs = trainer::settings(cfg, gaussians, step);
-        let random_target = match view.alpha {
-            Some(alpha) if cfg.random_background => {
+        let (loss, recomposite) = losses.get_mut(&(view.camera.width, view.camera.height)).expect("kernels per view size");
+        let target = match &alphas[view_index] {
+            Some(alpha) => {
                 let bg: [f64; 3] = std::array::from_fn(|_| background_rng.random());
-                trainer::recomposite(view.target, alpha, cfg.background, bg, &mut recomposited);
                 rs.background = bg;
-                Some(buffers::upload(ctx, "target", &recomposited.data))
+                &*recomposite.run(ctx, &targets[view_index], alpha, cfg.background, bg)?
             }
-            _ => None,
+            None => &targets[view_index],
         };
-        let target = random_target.as_ref().unwrap_or(&targets[view_index]);
         let degree = rs.active_sh_degree.map_or(gaussians.sh_degree, |d| d.min(gaussians.sh_degree));
         let gv = GpuView::new(view.camera, &rs, degree, gaussians.coeffs_per_channel() as u32, count as u32, 0);
         let (frame, saved) = forward::forward(ctx, &state.params, &gv, None)?;
-        let loss = losses.get_mut(&(view.camera.width, view.camera.height)).expect("a loss per view size");
         let out = loss.l_gs(ctx, &frame.color, target, weights[view_index].as_ref(), lambda)?;
         let grads = backward::backward(ctx, &state.params, &saved, out.grad, None, None)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());

@@ -249,11 +249,12 @@ pub fn train_views<R: Rasterizer<f32>>(
         ema = if step == 0 { value } else { 0.4 * value + 0.6 * ema };
         let out = OutputGrads { color: &grad, alpha: None, features: None };
         let mut grads = raster.backward(gaussians, view.camera, &rs, None, &saved, &out);
-        if let Some(t) = &trainable {
-            keep_trainable(&mut grads, t);
-        }
         if cfg.opacity_reg > 0.0 {
             add_opacity_penalty(&mut grads.params.opacity_logits, &gaussians.opacity_logits, cfg.opacity_reg);
+        }
+        // After the penalty, so Gaussians outside the trainable set keep their exact bytes.
+        if let Some(t) = &trainable {
+            keep_trainable(&mut grads, t);
         }
         let s = step + 1;
         if let Some(d) = &cfg.densify
@@ -310,7 +311,7 @@ fn add_opacity_penalty(grad: &mut [f32], logits: &[f32], weight: f64) {
 
 /// `target` (composited over `old`) moved onto `new`: where coverage is `alpha`, the
 /// background shows through by 1 - alpha. Writes into `out`, reusing its buffer.
-pub(crate) fn recomposite(target: &Image, alpha: &Image, old: [f64; 3], new: [f64; 3], out: &mut Image) {
+fn recomposite(target: &Image, alpha: &Image, old: [f64; 3], new: [f64; 3], out: &mut Image) {
     let shift = [0, 1, 2].map(|c| (new[c] - old[c]) as f32);
     out.width = target.width;
     out.height = target.height;
@@ -559,6 +560,8 @@ pub(crate) mod tests {
         let loss = Counting(Default::default());
         let mut cfg = TrainConfig::new(9, 3, 1.0);
         cfg.trainable = Some(vec![true, false, true, false, false, false]);
+        // The opacity penalty must not reach the frozen Gaussians either.
+        cfg.opacity_reg = 0.5;
         let mut g = truth.clone();
         let (_, t) = train_views(&BlobRaster, &mut g, &views, &loss, &cfg, &NoProgress).unwrap();
         assert_eq!(t, cfg.trainable);
