@@ -207,10 +207,17 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             let bx = vec4<i32>(max(s.box_x0, tile_x0), min(s.box_x1, tile_x1), max(s.box_y0, tile_y0),
                 min(s.box_y1, tile_y1));
             var rec = Rec();
-            let w0 = step(&p0, &rec, s, id, slot, bx);
-            let w1 = step(&p1, &rec, s, id, slot, bx);
-            let w2 = step(&p2, &rec, s, id, slot, bx);
-            let w3 = step(&p3, &rec, s, id, slot, bx);
+            var w0 = 0.0;
+            var w1 = 0.0;
+            var w2 = 0.0;
+            var w3 = 0.0;
+            // Tiles come from the radius; the box (alpha >= 1/255) often misses this one.
+            if bx.x <= bx.y && bx.z <= bx.w {
+                w0 = step(&p0, &rec, s, id, slot, bx);
+                w1 = step(&p1, &rec, s, id, slot, bx);
+                w2 = step(&p2, &rec, s, id, slot, bx);
+                w3 = step(&p3, &rec, s, id, slot, bx);
+            }
             let at = lane * VALUES + b * FIXED;
             sums[at] = rec.mean.x;
             sums[at + 1u] = rec.mean.y;

@@ -61,7 +61,11 @@ fn tile_range(m: f32, r: u32, tiles: u32) -> vec2<u32> {
         hi = hi + 1;
     }
     let t = i32(tiles);
-    return vec2<u32>(u32(clamp(lo, 0, t)), u32(clamp(hi, 0, t)));
+    // Also cover the range plain f32 arithmetic gives (a forward binning that way differs
+    // only at exact boundaries); tiles without the Gaussian are skipped by the search.
+    let lo_f32 = i32(clamp(floor((m - f32(r)) / 16.0), -1.0, f32(tiles)));
+    let hi_f32 = i32(clamp(ceil((m + f32(r)) / 16.0), 0.0, f32(tiles) + 1.0));
+    return vec2<u32>(u32(clamp(min(lo, lo_f32), 0, t)), u32(clamp(max(hi, hi_f32), 0, t)));
 }
 
 @compute @workgroup_size(64)

@@ -20,8 +20,8 @@ use super::buffers::{self, Kernel};
 use super::context::GpuContext;
 use super::layout::{GpuGaussians, GpuSaved, GpuSplat};
 use crate::raster::GaussianGrads;
-use crate::raster::cpu::BackwardTimes;
 use crate::raster::composite::PAIR_GRAD_FIXED;
+use crate::raster::cpu::BackwardTimes;
 
 const COMPOSITE_WGSL: &str = include_str!("../../../../shaders/composite_backward.wgsl");
 const REDUCE_WGSL: &str = include_str!("../../../../shaders/reduce_pairs.wgsl");
@@ -66,7 +66,10 @@ impl BackwardKernels {
     pub fn shared() -> Result<&'static BackwardKernels> {
         static KERNELS: OnceLock<std::result::Result<BackwardKernels, String>> = OnceLock::new();
         let ctx = super::shared()?;
-        KERNELS.get_or_init(|| BackwardKernels::new(ctx).map_err(|e| format!("{e:#}"))).as_ref().map_err(|e| anyhow!("{e}"))
+        KERNELS
+            .get_or_init(|| BackwardKernels::new(ctx).map_err(|e| format!("{e:#}")))
+            .as_ref()
+            .map_err(|e| anyhow!("{e}"))
     }
 }
 
@@ -207,7 +210,7 @@ impl BackwardKernels {
         let stride = PAIR_GRAD_FIXED + channels;
         let limits = &ctx.limits;
         let pair_bytes = (saved.pair_count * stride * 4) as u64;
-        if pair_bytes > limits.max_storage_buffer_binding_size as u64 || pair_bytes > limits.max_buffer_size {
+        if pair_bytes > limits.max_storage_buffer_binding_size || pair_bytes > limits.max_buffer_size {
             bail!(
                 "backward: {} (tile, Gaussian) pairs x {stride} gradients ({pair_bytes} bytes) exceed the GPU's \
                  storage buffer limit ({} bytes) on {}",
@@ -218,7 +221,11 @@ impl BackwardKernels {
         }
         let max_groups = limits.max_compute_workgroups_per_dimension;
         if view.tiles_x > max_groups || view.tiles_y > max_groups {
-            bail!("backward: {}x{} tiles exceed the GPU's {max_groups} workgroups per dimension", view.tiles_x, view.tiles_y);
+            bail!(
+                "backward: {}x{} tiles exceed the GPU's {max_groups} workgroups per dimension",
+                view.tiles_x,
+                view.tiles_y
+            );
         }
 
         let view_buf = buffers::uniform(ctx, "view", view);
@@ -231,8 +238,7 @@ impl BackwardKernels {
         let weight_bytes = if channels > 0 { pixels * COMPOSITE_BATCH * 4 } else { 0 };
         let batch_weights = buffers::zeros(ctx, "batch_weights", weight_bytes as u64);
         let grad2d = buffers::zeros(ctx, "grad2d", (n * PAIR_GRAD_FIXED * 4) as u64);
-        let feature_grads =
-            feature_buffer.map(|_| buffers::zeros(ctx, "feature_grads", (n * f_all * 4) as u64));
+        let feature_grads = feature_buffer.map(|_| buffers::zeros(ctx, "feature_grads", (n * f_all * 4) as u64));
         let mean2d = buffers::zeros(ctx, "mean2d", (n * 2 * 4) as u64);
         let mean2d_norm = buffers::zeros(ctx, "mean2d_norm", (n * 4) as u64);
         let params = GpuGaussians::zeros_like(ctx, n, gaussians.sh_degree);

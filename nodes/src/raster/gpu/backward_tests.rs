@@ -66,15 +66,8 @@ fn both(case: &Case) -> (GaussianGrads<f32>, GaussianGrads<f32>, usize) {
     let dc = buffers::upload(ctx, "d_color", &d_color);
     let da = buffers::upload(ctx, "d_alpha", &d_alpha);
     let df = buffers::upload(ctx, "d_features", &d_feat);
-    let out = backward(
-        ctx,
-        &gg,
-        &gsaved,
-        &dc,
-        case.alpha_grad.then_some(&da),
-        case.feature_grad.then_some(&df),
-    )
-    .unwrap();
+    let out =
+        backward(ctx, &gg, &gsaved, &dc, case.alpha_grad.then_some(&da), case.feature_grad.then_some(&df)).unwrap();
     (cpu, out.download(ctx).unwrap(), saved.pair_count())
 }
 
@@ -250,7 +243,8 @@ fn bad_inputs_are_errors_naming_them() {
     assert!(format!("{e}").contains("colour gradient"), "{e}");
     let e = backward(ctx, &gg, &gsaved, &full, None, Some(&full)).err().expect("features were not rendered");
     assert!(format!("{e}").contains("no features"), "{e}");
-    let other = GpuGaussians::upload(ctx, &random_gaussians(&cam, &SceneSpec::covering(&cam, 7, 1.0, 1), 1).map(|v| v as f32));
+    let other =
+        GpuGaussians::upload(ctx, &random_gaussians(&cam, &SceneSpec::covering(&cam, 7, 1.0, 1), 1).map(|v| v as f32));
     let e = backward(ctx, &other, &gsaved, &full, None, None).err().expect("another scene");
     assert!(format!("{e}").contains("7 given"), "{e}");
     let mut wrong = case.g.clone();
@@ -298,7 +292,12 @@ fn time_backward() {
 }
 
 /// The CPU's per-(tile, Gaussian) records (scalar tile kernel), laid out like `bins.ids`.
-fn cpu_pair_records(cam: &Camera, settings: &RenderSettings, saved: &crate::raster::CpuSaved<f32>, d_color: &[f32]) -> Vec<f32> {
+fn cpu_pair_records(
+    cam: &Camera,
+    settings: &RenderSettings,
+    saved: &crate::raster::CpuSaved<f32>,
+    d_color: &[f32],
+) -> Vec<f32> {
     use crate::raster::composite::{TILE_PIXELS, TileGradIn, TileRect, TileScratch, backward_tile_scalar};
     let bins = &saved.bins;
     let mut out = vec![0.0f32; bins.ids.len() * PAIR_GRAD_FIXED];
@@ -319,7 +318,14 @@ fn cpu_pair_records(cam: &Camera, settings: &RenderSettings, saved: &crate::rast
                 }
             }
         }
-        let gin = TileGradIn { final_trans: &ft, last: &last, v_color: &vc, v_alpha: None, v_features: None, background: settings.background.map(|v| v as f32) };
+        let gin = TileGradIn {
+            final_trans: &ft,
+            last: &last,
+            v_color: &vc,
+            v_alpha: None,
+            v_features: None,
+            background: settings.background.map(|v| v as f32),
+        };
         let range = bins.offsets[t] * PAIR_GRAD_FIXED..bins.offsets[t + 1] * PAIR_GRAD_FIXED;
         backward_tile_scalar(r, bins.tile(t), &saved.splats, None, &gin, &mut sc, &mut out[range]);
     }
@@ -389,12 +395,14 @@ fn the_reduction_finds_every_pair_and_adds_in_the_cpu_order_bit_for_bit() {
             want[id as usize * PAIR_GRAD_FIXED + v] += records[pair * PAIR_GRAD_FIXED + v];
         }
     }
-    let mut view = crate::raster::gpu::layout::GpuView::new(&camera(w, h, 100.0), &RenderSettings::default(), 0, 1, n as u32, 0);
+    let mut view =
+        crate::raster::gpu::layout::GpuView::new(&camera(w, h, 100.0), &RenderSettings::default(), 0, 1, n as u32, 0);
     view.tiles_x = bins.tiles_x;
     let gpu_splats: Vec<GpuSplat> = splats.iter().map(GpuSplat::from).collect();
     let offsets: Vec<u32> = bins.offsets.iter().map(|&o| o as u32).collect();
     let grad2d = buffers::zeros(ctx, "grad2d", (n * PAIR_GRAD_FIXED * 4) as u64);
-    let (m, norm, unused) = (buffers::zeros(ctx, "m", n as u64 * 8), buffers::zeros(ctx, "n", n as u64 * 4), buffers::zeros(ctx, "u", 16));
+    let (m, norm, unused) =
+        (buffers::zeros(ctx, "m", n as u64 * 8), buffers::zeros(ctx, "n", n as u64 * 4), buffers::zeros(ctx, "u", 16));
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     kernels.reduce.dispatch(
         ctx,

@@ -40,8 +40,7 @@ pub fn saved_from_cpu(
         bail!("features: {} values for {n} Gaussians x {ch} channels", f.len());
     }
     let channels = features.map_or(0, |(_, c)| c) as u32;
-    let view =
-        GpuView::new(camera, settings, saved.degree, gaussians.coeffs_per_channel() as u32, n as u32, channels);
+    let view = GpuView::new(camera, settings, saved.degree, gaussians.coeffs_per_channel() as u32, n as u32, channels);
     let mut splats = vec![GpuSplat::default(); n];
     for (s, &id) in saved.splats.iter().zip(&saved.scene_ids) {
         splats[id as usize] = GpuSplat::from(s);
