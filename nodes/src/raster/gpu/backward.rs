@@ -2,7 +2,7 @@
 //! the output gradients to raw-parameter gradients in the host layout. Three kernels, as
 //! the CPU backward's three stages (raster::cpu):
 //! 1. `composite_backward.wgsl`, one workgroup per tile: back-to-front walks per pixel, each
-//!    (tile, Gaussian) pair's pixel terms summed by a fixed tree in workgroup memory;
+//!    (tile, Gaussian) pair's pixel terms summed in lane order in workgroup memory;
 //! 2. `reduce_pairs.wgsl`, one invocation per Gaussian: its pair records summed in ascending
 //!    tile order, each found by binary search in the tile's sorted list (no second sort);
 //! 3. `project_backward.wgsl`, one invocation per Gaussian: chain rule through projection/SH.
@@ -53,7 +53,7 @@ impl BackwardKernels {
     pub fn new(ctx: &GpuContext) -> Result<BackwardKernels> {
         let compile = |name: &str, src: &str, entry: &'static str| -> Result<Kernel> {
             let module = buffers::shader(ctx, name, &format!("{}\n{src}", super::COMMON_WGSL))?;
-            Ok(Kernel::new(ctx, &module, entry))
+            checked(ctx, name, || Kernel::new(ctx, &module, entry))
         };
         Ok(BackwardKernels {
             composite: compile("composite_backward.wgsl", COMPOSITE_WGSL, "main")?,
@@ -126,6 +126,20 @@ pub fn backward(
     BackwardKernels::shared()?.run(ctx, gaussians, saved, d_color, d_alpha, d_features)
 }
 
+/// Runs `f` with the device's validation and out-of-memory errors returned as an error
+/// naming `what` (wgpu would otherwise panic in its uncaptured-error handler).
+fn checked<T>(ctx: &GpuContext, what: &str, f: impl FnOnce() -> T) -> Result<T> {
+    let validation = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let memory = ctx.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+    let out = f();
+    let oom = pollster::block_on(memory.pop());
+    let invalid = pollster::block_on(validation.pop());
+    match oom.or(invalid) {
+        Some(e) => Err(anyhow!("{what} on {}: {e}", ctx.info.name)),
+        None => Ok(out),
+    }
+}
+
 /// Buffer of at least `count` f32, or an error naming it.
 fn check_len(name: &str, b: &wgpu::Buffer, count: usize) -> Result<()> {
     if b.size() < (count * 4) as u64 {
@@ -166,6 +180,20 @@ impl BackwardKernels {
 
     #[allow(clippy::too_many_arguments)]
     fn run_inner(
+        &self,
+        ctx: &GpuContext,
+        gaussians: &GpuGaussians,
+        saved: &GpuSaved,
+        d_color: &wgpu::Buffer,
+        d_alpha: Option<&wgpu::Buffer>,
+        d_features: Option<&wgpu::Buffer>,
+        timed: bool,
+    ) -> Result<(GpuGrads, BackwardTimes)> {
+        checked(ctx, "GPU backward", || self.record(ctx, gaussians, saved, d_color, d_alpha, d_features, timed))?
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn record(
         &self,
         ctx: &GpuContext,
         gaussians: &GpuGaussians,
