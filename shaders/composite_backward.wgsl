@@ -228,11 +228,12 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             sums[at + 6u] = rec.color.x;
             sums[at + 7u] = rec.color.y;
             sums[at + 8u] = rec.color.z;
+            // Only pixels in the image: the index of one outside aliases another tile's pixel.
             if ch > 0u {
-                batch_weights[p0.index * BATCH + b] = w0;
-                batch_weights[p1.index * BATCH + b] = w1;
-                batch_weights[p2.index * BATCH + b] = w2;
-                batch_weights[p3.index * BATCH + b] = w3;
+                store_weight(p0, b, w0);
+                store_weight(p1, b, w1);
+                store_weight(p2, b, w2);
+                store_weight(p3, b, w3);
             }
         }
         sum_lanes(lane, entries, FIXED, start + lo, stride, 0u);
@@ -253,6 +254,12 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             sum_lanes(lane, entries, n, start + lo, stride, FIXED + f0);
         }
         hi = lo;
+    }
+}
+
+fn store_weight(p: Pixel, b: u32, w: f32) {
+    if p.inside {
+        batch_weights[p.index * BATCH + b] = w;
     }
 }
 
