@@ -19,6 +19,7 @@ struct Setup {
     start: Gaussians<f32>,
     cameras: Vec<Camera>,
     targets: Vec<Image>,
+    alphas: Vec<Image>,
 }
 
 /// A random scene seen from five cameras around it, and a start with its colours, opacities
@@ -34,19 +35,22 @@ fn setup() -> Setup {
         })
         .collect();
     let settings = RenderSettings { background: [0.0; 3], active_sh_degree: None };
-    let targets = cameras
+    let (targets, alphas) = cameras
         .iter()
         .map(|c| {
             let (r, _) = CpuRasterizer.forward(&truth, c, &settings, None);
-            Image { width: 48, height: 48, channels: 3, data: r.color }
+            (
+                Image { width: 48, height: 48, channels: 3, data: r.color },
+                Image { width: 48, height: 48, channels: 1, data: r.alpha },
+            )
         })
-        .collect();
+        .unzip();
     let mut rng = rand_pcg::Pcg64::seed_from_u64(9);
     let mut start = truth.clone();
     start.sh.iter_mut().for_each(|v| *v += rng.random_range(-0.6..0.6));
     start.opacity_logits.iter_mut().for_each(|v| *v += rng.random_range(-1.0..1.0));
     start.means.iter_mut().for_each(|m| m.iter_mut().for_each(|v| *v += rng.random_range(-0.03..0.03)));
-    Setup { start, cameras, targets }
+    Setup { start, cameras, targets, alphas }
 }
 
 fn mean_psnr(g: &Gaussians<f32>, views: &[TrainView]) -> f64 {
@@ -60,8 +64,8 @@ fn compare(cfg: &TrainConfig, gain: f64) -> (f64, f64, usize, usize) {
     let views: Vec<TrainView> = s
         .cameras
         .iter()
-        .zip(&s.targets)
-        .map(|(c, t)| TrainView { camera: c, target: t, mask: None, alpha: None })
+        .zip(s.targets.iter().zip(&s.alphas))
+        .map(|(c, (t, a))| TrainView { camera: c, target: t, mask: None, alpha: Some(a) })
         .collect();
     let gpu = match Backend::Gpu.rasterizer().expect("a GPU adapter (install mesa-vulkan-drivers)") {
         AnyRasterizer::Gpu(g) => g,
@@ -87,6 +91,8 @@ fn compare(cfg: &TrainConfig, gain: f64) -> (f64, f64, usize, usize) {
 fn gpu_training_reaches_the_cpu_psnr() {
     let mut cfg = TrainConfig::new(300, 1, 1.0);
     cfg.sh_degree_interval = 100;
+    // Targets re-composited on a random background each step (on the device for the GPU).
+    cfg.random_background = true;
     let (cpu, gpu, _, _) = compare(&cfg, 3.0);
     assert!((cpu - gpu).abs() <= 0.2, "CPU {cpu:.3} dB vs GPU {gpu:.3} dB");
 }

@@ -60,8 +60,7 @@ pub fn scene_parts(
 ) -> Result<GaussianLabels> {
     ensure!(!views.is_empty(), "no views to build scene parts from");
     let n = g.len();
-    let lifted: Vec<LabelWeights> =
-        views.iter().map(|v| lift_view(raster, g, v)).collect::<Result<_>>()?;
+    let lifted: Vec<LabelWeights> = views.iter().map(|v| lift_view(raster, g, v)).collect::<Result<_>>()?;
     let per_view: Vec<GaussianLabels> = lifted.iter().map(|w| assign(w, &opts.assign)).collect();
     // Node index of (view, part).
     let mut first = Vec::with_capacity(views.len() + 1);

@@ -190,8 +190,7 @@ fn run_lift3d(
             s.features.name,
             s.features.dim
         );
-        let map =
-            lift::render_labels(raster, splat, &gparts, &s.view.camera, p.min_coverage, &s.view.name)?;
+        let map = lift::render_labels(raster, splat, &gparts, &s.view.camera, p.min_coverage, &s.view.name)?;
         matching::accumulate(&map, s.features, s.coverage.as_deref(), p.normalize, |l| Some(l as usize), &mut stats)?;
         maps.push(map);
     }

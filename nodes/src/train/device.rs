@@ -129,12 +129,13 @@ pub fn train_on_device(
         let view_index = order.pop().expect("refilled above");
         let view = views[view_index];
         let mut rs = trainer::settings(cfg, gaussians, step);
-        let (loss, recomposite) = losses.get_mut(&(view.camera.width, view.camera.height)).expect("kernels per view size");
+        let (loss, recomposite) =
+            losses.get_mut(&(view.camera.width, view.camera.height)).expect("kernels per view size");
         let target = match &alphas[view_index] {
             Some(alpha) => {
                 let bg: [f64; 3] = std::array::from_fn(|_| background_rng.random());
                 rs.background = bg;
-                &*recomposite.run(ctx, &targets[view_index], alpha, cfg.background, bg)?
+                recomposite.run(ctx, &targets[view_index], alpha, cfg.background, bg)?
             }
             None => &targets[view_index],
         };
