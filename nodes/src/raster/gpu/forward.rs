@@ -86,17 +86,16 @@ impl ForwardKernels {
         Ok(kernels)
     }
 
-    /// The kernels for `ctx`, compiled on its first use and kept for the process.
+    /// The kernels for `ctx`'s device, compiled on its first use and kept for the process.
     pub fn cached(ctx: &GpuContext) -> Result<Arc<ForwardKernels>> {
-        // Keyed by the context's address: contexts live for the process (`gpu::shared`).
-        static CACHE: Mutex<Vec<(usize, Arc<ForwardKernels>)>> = Mutex::new(Vec::new());
-        let key = ctx as *const GpuContext as usize;
+        // Keyed by the device (wgpu compares devices by identity); pipelines belong to one.
+        static CACHE: Mutex<Vec<(wgpu::Device, Arc<ForwardKernels>)>> = Mutex::new(Vec::new());
         let mut cache = CACHE.lock().map_err(|_| anyhow!("the GPU kernel cache was poisoned by a panic"))?;
-        if let Some((_, k)) = cache.iter().find(|(k, _)| *k == key) {
+        if let Some((_, k)) = cache.iter().find(|(d, _)| *d == ctx.device) {
             return Ok(k.clone());
         }
         let kernels = Arc::new(ForwardKernels::new(ctx)?);
-        cache.push((key, kernels.clone()));
+        cache.push((ctx.device.clone(), kernels.clone()));
         Ok(kernels)
     }
 

@@ -209,9 +209,9 @@ fn check(
             radius_edges.push(i);
             edge = true;
         }
-        for k in 0..4 {
+        for (k, pre) in box_pre.iter().enumerate() {
             if d.pixel_box[k] != c.pixel_box[k] {
-                let near = off_integer(box_pre[k]) < 1e-3 && (d.pixel_box[k] - c.pixel_box[k]).abs() == 1;
+                let near = off_integer(*pre) < 1e-3 && (d.pixel_box[k] - c.pixel_box[k]).abs() == 1;
                 assert!(near, "{name}: Gaussian {i} pixel box GPU {:?} CPU {:?}", d.pixel_box, c.pixel_box);
                 edge = true;
             }
@@ -387,4 +387,80 @@ fn two_forwards_give_the_same_bytes() {
     };
     let a = bytes(&run_gpu(&cam, &g, &s, Some((&f, 2))));
     assert_eq!(a, bytes(&run_gpu(&cam, &g, &s, Some((&f, 2)))));
+}
+
+#[test]
+fn inconsistent_inputs_are_errors_naming_the_problem() {
+    let ctx = ctx();
+    let cam = camera(32, 32, 30.0);
+    let g = scene(&cam, &SceneSpec::covering(&cam, 10, 4.0, 1), 1);
+    let dg = GpuGaussians::upload(ctx, &g);
+    let s = RenderSettings::default();
+    let view = |deg: u32, coeffs: u32, n: u32, ch: u32| GpuView::new(&cam, &s, deg, coeffs, n, ch);
+    let err = |v: GpuView, f: Option<&wgpu::Buffer>| format!("{:#}", forward(ctx, &dg, &v, f).err().expect("an error"));
+    assert!(err(view(1, 4, 11, 0), None).contains("for 11 Gaussians but 10"));
+    assert!(err(view(1, 9, 10, 0), None).contains("SH coefficients"));
+    assert!(err(view(2, 4, 10, 0), None).contains("SH degree 2"));
+    assert!(err(view(1, 4, 10, 3), None).contains("no features"));
+    let small = buffers::upload(ctx, "features", &[0.0f32; 20]);
+    assert!(err(view(1, 4, 10, 3), Some(&small)).contains("features hold 80 bytes"));
+    assert!(err(view(1, 4, 10, 0), Some(&small)).contains("0 feature channels"));
+}
+
+#[test]
+fn scenes_past_the_device_limits_are_clear_errors() {
+    let real = ctx();
+    // The same device, told it may bind only 64 KiB per storage buffer.
+    let mut limits = real.limits.clone();
+    limits.max_storage_buffer_binding_size = 64 * 1024;
+    let tight = GpuContext { device: real.device.clone(), queue: real.queue.clone(), info: real.info.clone(), limits };
+    let cam = camera(64, 64, 60.0);
+    let s = RenderSettings::default();
+    // 2000 splats of 64 bytes need 128 KiB.
+    let g = scene(&cam, &SceneSpec::covering(&cam, 2000, 4.0, 0), 2);
+    let view = GpuView::new(&cam, &s, 0, 1, g.len() as u32, 0);
+    let e = format!("{:#}", forward(&tight, &GpuGaussians::upload(real, &g), &view, None).err().expect("an error"));
+    assert!(e.contains("projected splats") && e.contains("65536-byte storage buffer limit"), "{e}");
+    // A small scene with a large image: the colour image is 12 bytes a pixel.
+    let g = scene(&cam, &SceneSpec::covering(&cam, 10, 4.0, 0), 2);
+    let big = camera(100, 100, 60.0);
+    let view = GpuView::new(&big, &s, 0, 1, g.len() as u32, 0);
+    let e = format!("{:#}", forward(&tight, &GpuGaussians::upload(real, &g), &view, None).err().expect("an error"));
+    assert!(e.contains("colour image"), "{e}");
+    // Within the limits the same context renders.
+    let view = GpuView::new(&cam, &s, 0, 1, g.len() as u32, 0);
+    assert!(forward(&tight, &GpuGaussians::upload(real, &g), &view, None).is_ok());
+}
+
+/// Forward wall time on this machine's adapter (not a test of speed: run with
+/// `cargo test --release -p iceg-nodes --lib forward_timing -- --ignored --nocapture`).
+#[test]
+#[ignore]
+fn forward_timing() {
+    let ctx = ctx();
+    for (w, h, n) in [(256u32, 256u32, 10_000usize), (800, 800, 100_000)] {
+        let cam = camera(w, h, w as f64);
+        let g = scene(&cam, &SceneSpec::covering(&cam, n, 12.0, 3), 4);
+        let dg = GpuGaussians::upload(ctx, &g);
+        let s = RenderSettings::default();
+        let view = GpuView::new(&cam, &s, 3, 16, n as u32, 0);
+        let mut best = f64::MAX;
+        let mut best_cpu = f64::MAX;
+        for _ in 0..5 {
+            let t = std::time::Instant::now();
+            let (frame, _saved) = forward(ctx, &dg, &view, None).unwrap();
+            // Reading one value back waits for the whole forward.
+            buffers::read::<f32>(ctx, &frame.alpha, 1).unwrap();
+            best = best.min(t.elapsed().as_secs_f64());
+            let t = std::time::Instant::now();
+            let _ = CpuRasterizer.forward(&g, &cam, &s, None);
+            best_cpu = best_cpu.min(t.elapsed().as_secs_f64());
+        }
+        eprintln!(
+            "{w}x{h}, {n} Gaussians (SH 3): GPU forward {:.1} ms on {}, CPU forward {:.1} ms (best of 5)",
+            best * 1e3,
+            ctx.describe(),
+            best_cpu * 1e3
+        );
+    }
 }
