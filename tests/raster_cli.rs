@@ -170,3 +170,33 @@ fn backend_flag_picks_the_rasteriser() {
         String::from_utf8_lossy(&bad.stderr)
     );
 }
+
+#[cfg(target_os = "linux")]
+#[test]
+fn without_an_adapter_gpu_is_a_clear_error_and_auto_falls_back() {
+    // DX12 does not exist on Linux: the instance finds no adapter.
+    let dir = tempfile::tempdir().unwrap();
+    write_dataset(dir.path());
+    write_splat(&dir.path().join("scene.ply"));
+    let render = |backend: &str, out: &str| {
+        iceg()
+            .env("WGPU_BACKEND", "dx12")
+            .arg("render")
+            .arg(dir.path().join("scene.ply"))
+            .arg("--cameras")
+            .arg(dir.path().join("transforms.json"))
+            .arg("--out")
+            .arg(dir.path().join(out))
+            .args(["--backend", backend])
+            .output()
+            .unwrap()
+    };
+    let gpu = render("gpu", "gpu");
+    assert_eq!(gpu.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&gpu.stderr);
+    assert!(err.contains("no GPU adapter") && err.contains("mesa-vulkan-drivers"), "{err}");
+    assert!(!dir.path().join("gpu").exists(), "nothing written without an adapter");
+    let auto = render("auto", "auto");
+    assert!(auto.status.success(), "{}", String::from_utf8_lossy(&auto.stderr));
+    assert!(dir.path().join("auto").join("a_front.png").exists());
+}

@@ -87,9 +87,10 @@ fn render(args: &RenderArgs) -> Result<usize> {
     let mut inputs = dataset.files;
     inputs.push(args.splat.clone());
     super::refuse_overwrite("--out", outputs.iter().map(PathBuf::as_path), &inputs)?;
+    // Before the folder exists: a missing GPU leaves nothing behind.
+    let raster = args.backend.rasterizer()?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create folder {}", args.out.display()))?;
     let settings = RenderSettings { background: args.background.map(f64::from), active_sh_degree: args.sh_degree };
-    let raster = args.backend.rasterizer()?;
     for (view, stem) in views.iter().zip(&stems) {
         let img = render_view(&raster, &g, view, &settings)?;
         write_image(&img, &args.out.join(format!("{stem}.png")), false)?;
