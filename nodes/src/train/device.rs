@@ -31,8 +31,9 @@ use crate::raster::gpu::stats::{GpuDensifyStats, Mean2dGrad};
 use crate::splat::Gaussians;
 use crate::train::adam::Adam;
 use crate::train::densify;
+use crate::train::densify::DensifyStats;
 use crate::train::loss::{pixel_weights, target_rgb};
-use crate::train::trainer::{self, TrainConfig, TrainSummary, TrainView, density_stop};
+use crate::train::trainer::{self, DensityStep, TrainConfig, TrainSummary, TrainView};
 
 /// Losses and PSNRs are read back (one small copy) this often.
 const READ_EVERY: u64 = 100;
@@ -117,7 +118,6 @@ pub fn train_on_device(
     let (mut values, mut psnrs): (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
     let mut totals = densify::DensifyReport::default();
     let mut order: Vec<usize> = Vec::new();
-    let white = cfg.background.iter().all(|&b| b >= 1.0);
     // The host copy is stale between read-backs; only its length and SH degree are used.
     let mut count = gaussians.len();
     progress.set_steps(cfg.iters);
@@ -168,42 +168,19 @@ pub fn train_on_device(
             )?;
         }
         state.adam.step(ctx, &state.params, &grads.params, state.trainable.as_ref())?;
-        if let Some(d) = &cfg.densify
-            && s <= density_stop(d, cfg.iters)
-        {
-            let densify_now = d.densifies_at(s);
-            let reset_now = d.resets_opacity_at(s) || (white && s == d.from_step);
-            if densify_now || reset_now {
-                // Density control on the host, exactly as the CPU trainer runs it.
-                let mut g = state.params.download(ctx)?;
-                let mut adam = state.adam.download(ctx)?;
-                if densify_now {
-                    let mut stats = state.stats.read(ctx)?;
-                    let prune_large = s > d.opacity_reset_interval;
-                    let r = densify::densify_and_prune_in(
-                        &mut g,
-                        &mut adam,
-                        &mut stats,
-                        d,
-                        cfg.extent,
-                        prune_large,
-                        &mut rng,
-                        trainable.as_mut(),
-                    );
-                    totals.cloned += r.cloned;
-                    totals.split += r.split;
-                    totals.pruned += r.pruned;
-                }
-                if reset_now {
-                    densify::reset_opacity_in(&mut g, &mut adam, d.reset_opacity, trainable.as_deref());
-                }
-                count = g.len();
-                let adam = GpuAdam::upload(ctx, &adam)?;
-                // Density control starts the statistics afresh; an opacity reset alone keeps them.
-                let stats = if densify_now { None } else { Some(state.stats) };
-                state = DeviceState::upload(ctx, &g, adam, stats, trainable.as_deref())?;
-                *gaussians = g;
-            }
+        if let Some(due) = DensityStep::after(cfg, s) {
+            // Density control on the host, with the CPU trainer's code.
+            let mut g = state.params.download(ctx)?;
+            let mut adam = state.adam.download(ctx)?;
+            // Read back only when densifying (an opacity reset alone does not use them).
+            let mut stats = if due.densify { state.stats.read(ctx)? } else { DensifyStats::new(0) };
+            due.apply(cfg, s, &mut g, &mut adam, &mut stats, &mut rng, trainable.as_mut(), &mut totals);
+            count = g.len();
+            let adam = GpuAdam::upload(ctx, &adam)?;
+            // Density control starts the statistics afresh; an opacity reset alone keeps them.
+            let stats = if due.densify { None } else { Some(state.stats) };
+            state = DeviceState::upload(ctx, &g, adam, stats, trainable.as_deref())?;
+            *gaussians = g;
         }
         if s % READ_EVERY == 0 || s == cfg.iters {
             let from = values.len();

@@ -217,7 +217,6 @@ pub fn train_views<R: Rasterizer<f32>>(
     // PSNR of the last views.len() steps, oldest first.
     let mut recent_psnr: std::collections::VecDeque<f64> = std::collections::VecDeque::with_capacity(views.len());
     let mut ema = 0.0;
-    let white = cfg.background.iter().all(|&b| b >= 1.0);
     progress.set_steps(cfg.iters);
     for step in 0..cfg.iters {
         if order.is_empty() {
@@ -263,28 +262,8 @@ pub fn train_views<R: Rasterizer<f32>>(
             stats.add(&grads, view.camera.width, view.camera.height);
         }
         adam.step(gaussians, &grads.params);
-        if let Some(d) = &cfg.densify
-            && s <= density_stop(d, cfg.iters)
-        {
-            if d.densifies_at(s) {
-                let prune_large = s > d.opacity_reset_interval;
-                let r = densify::densify_and_prune_in(
-                    gaussians,
-                    &mut adam,
-                    &mut stats,
-                    d,
-                    cfg.extent,
-                    prune_large,
-                    &mut rng,
-                    trainable.as_mut(),
-                );
-                totals.cloned += r.cloned;
-                totals.split += r.split;
-                totals.pruned += r.pruned;
-            }
-            if d.resets_opacity_at(s) || (white && s == d.from_step) {
-                densify::reset_opacity_in(gaussians, &mut adam, d.reset_opacity, trainable.as_deref());
-            }
+        if let Some(due) = DensityStep::after(cfg, s) {
+            due.apply(cfg, s, gaussians, &mut adam, &mut stats, &mut rng, trainable.as_mut(), &mut totals);
         }
         progress.step(s, &format!("loss {ema:.4}  psnr {:.2}  gaussians {}", view_psnr, gaussians.len()));
     }
@@ -298,6 +277,62 @@ pub fn train_views<R: Rasterizer<f32>>(
         pruned: totals.pruned,
     };
     Ok((summary, trainable))
+}
+
+/// What density control does after step `s` (1-based), shared by the CPU and GPU loops.
+pub(crate) struct DensityStep {
+    /// Clone, split and prune (the statistics start afresh).
+    pub densify: bool,
+    /// Cap the opacities (INRIA's reset; with a white background also once at the start).
+    pub reset_opacity: bool,
+}
+
+impl DensityStep {
+    /// None when nothing is due after step `s`.
+    pub(crate) fn after(cfg: &TrainConfig, s: u64) -> Option<DensityStep> {
+        let d = cfg.densify.as_ref().filter(|d| s <= density_stop(d, cfg.iters))?;
+        let white = cfg.background.iter().all(|&b| b >= 1.0);
+        let due = DensityStep {
+            densify: d.densifies_at(s),
+            reset_opacity: d.resets_opacity_at(s) || (white && s == d.from_step),
+        };
+        (due.densify || due.reset_opacity).then_some(due)
+    }
+
+    /// Runs it on host Gaussians and optimiser; `stats` is used only when densifying.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn apply(
+        &self,
+        cfg: &TrainConfig,
+        s: u64,
+        g: &mut Gaussians<f32>,
+        adam: &mut Adam,
+        stats: &mut DensifyStats,
+        rng: &mut rand_pcg::Pcg64,
+        mut trainable: Option<&mut Vec<bool>>,
+        totals: &mut DensifyReport,
+    ) {
+        let d = cfg.densify.as_ref().expect("a density step implies a densify config");
+        if self.densify {
+            let prune_large = s > d.opacity_reset_interval;
+            let r = densify::densify_and_prune_in(
+                g,
+                adam,
+                stats,
+                d,
+                cfg.extent,
+                prune_large,
+                rng,
+                trainable.as_deref_mut(),
+            );
+            totals.cloned += r.cloned;
+            totals.split += r.split;
+            totals.pruned += r.pruned;
+        }
+        if self.reset_opacity {
+            densify::reset_opacity_in(g, adam, d.reset_opacity, trainable.as_deref().map(Vec::as_slice));
+        }
+    }
 }
 
 /// Adds the gradient of `weight * mean(sigmoid(logit))` to `grad`.
