@@ -87,6 +87,22 @@ struct Row {
     overdraw: f64,
 }
 
+/// Writes the image and every gradient as little-endian f32, for comparing two builds
+/// (`--dump DIR`: DIR/LABEL.f32 holds colour, then d means, log-scales, rotations, opacity logits, SH).
+fn dump(dir: &std::path::Path, label: &str, color: &[f32], out: &iceg_nodes::raster::GaussianGrads<f32>) {
+    let p = &out.params;
+    let all = color
+        .iter()
+        .chain(p.means.iter().flatten())
+        .chain(p.log_scales.iter().flatten())
+        .chain(p.rotations.iter().flatten())
+        .chain(&p.opacity_logits)
+        .chain(&p.sh);
+    let bytes: Vec<u8> = all.flat_map(|v| v.to_le_bytes()).collect();
+    std::fs::create_dir_all(dir).expect("--dump folder");
+    std::fs::write(dir.join(format!("{label}.f32")), bytes).expect("--dump write");
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let value = |flag: &str| args.iter().position(|a| a == flag).and_then(|i| args.get(i + 1));
@@ -140,6 +156,28 @@ fn main() {
             let (out, bt) = CpuRasterizer.backward_timed(&g, &cam, &settings, None, &saved, &grads);
             let (t2, c2) = (Instant::now(), cpu_ms());
             std::hint::black_box((&img.color, &out.params.means));
+            if let Some(dir) = value("--dump") {
+                dump(std::path::Path::new(dir), &format!("{size}x{size}_{n}"), &img.color, &out);
+                if args.iter().any(|a| a == "--dump-f64") {
+                    // The same scene in f64, as the reference both f32 builds are judged by.
+                    let g64 = g.map(|v| v as f64);
+                    let s64 = settings.clone();
+                    let (img64, saved64) = CpuRasterizer.forward(&g64, &cam, &s64, None);
+                    let v64: Vec<f64> = v_color.iter().map(|&v| v as f64).collect();
+                    let grads64 = OutputGrads { color: &v64, alpha: None, features: None };
+                    let out64 = CpuRasterizer.backward(&g64, &cam, &s64, None, &saved64, &grads64);
+                    let color32: Vec<f32> = img64.color.iter().map(|&v| v as f32).collect();
+                    let out32 = iceg_nodes::raster::GaussianGrads {
+                        params: out64.params.map(|v| v as f32),
+                        mean2d_norm: Vec::new(),
+                        mean2d: Vec::new(),
+                        visible: Vec::new(),
+                        radius: Vec::new(),
+                        features: None,
+                    };
+                    dump(std::path::Path::new(dir), &format!("{size}x{size}_{n}.f64ref"), &color32, &out32);
+                }
+            }
             fwd_cpu.push(c1 - c0);
             both_cpu.push(c2 - c0);
             fwd.push((t1 - t0).as_secs_f64() * 1e3);

@@ -4,10 +4,10 @@
 //!
 //! Same bytes as the scalar code: per lane the same operations in the same order (separate
 //! multiply and add, never FMA; IEEE division; `fastmath::exp_f32` step by step; min/max
-//! with the constant second so NaN resolves as Rust's f32::min/max do), and the backward
-//! adds each pixel's terms to a Gaussian's sums one pixel at a time in row-major order, as
-//! the scalar loop does (masked lanes contribute +0, which leaves a sum unchanged: the sums
-//! start at +0 and so are never -0).
+//! with the constant second so NaN resolves as Rust's f32::min/max do). The backward keeps
+//! one sum per tile column in a lane, adding rows top to bottom as the scalar loop does, and
+//! combines the columns with the same `column_tree` (masked lanes add +0, which leaves a sum
+//! unchanged: the sums start at +0 and so are never -0).
 //!
 //! Safety: every `unsafe` here is either a call of a `#[target_feature]` function, made only
 //! after `Isa::supported` confirmed the CPU has the feature, or a vector load/store at
@@ -19,7 +19,7 @@
 
 use std::arch::x86_64::*;
 
-use super::composite::{PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, local_box};
+use super::composite::{PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, column_tree, local_box};
 use super::consts::{ALPHA_CAP, ALPHA_MIN, TILE_SIZE, TRANSMITTANCE_MIN};
 use super::fastmath::{C6, C24, C120, C720, EXP_HI, EXP_LO, LN2_HI, LN2_LO, LOG2E, ROUND};
 use super::lit;
@@ -311,7 +311,7 @@ unsafe fn exp<V: Lanes>(x: V::F) -> V::F {
     }
 }
 
-/// composite.rs `falloff` lane-wise at dx (per lane) and dy: (alpha, raw, keep). `c_dy2` is
+/// composite.rs `falloff` lane-wise at dx (per lane) and dy: (alpha, exp(power), keep). `c_dy2` is
 /// c dy dy, computed once per row in scalar (the same rounding as per pixel).
 #[inline(always)]
 unsafe fn falloff<V: Lanes>(s: &Splat<V>, dx: V::F, dy: V::F, c_dy2: V::F) -> (V::F, V::F, V::M) {
@@ -319,10 +319,10 @@ unsafe fn falloff<V: Lanes>(s: &Splat<V>, dx: V::F, dy: V::F, c_dy2: V::F) -> (V
         let quad = V::add(V::mul(V::mul(s.a, dx), dx), c_dy2);
         let cross = V::mul(V::mul(s.b, dx), dy);
         let power = V::sub(V::neg(V::mul(V::splat(0.5), quad)), cross);
-        let raw = V::mul(s.opacity, exp::<V>(V::max(power, V::splat(-80.0))));
-        let alpha = V::min(raw, V::splat(lit(ALPHA_CAP)));
+        let e = exp::<V>(V::max(power, V::splat(-80.0)));
+        let alpha = V::min(V::mul(s.opacity, e), V::splat(lit(ALPHA_CAP)));
         let keep = V::and(V::le(power, V::splat(0.0)), V::ge(alpha, V::splat(lit(ALPHA_MIN))));
-        (alpha, raw, keep)
+        (alpha, e, keep)
     }
 }
 
@@ -357,8 +357,7 @@ fn check_lengths(sc: &TileScratch<f32>, channels: usize) {
             && sc.depth.len() == TILE_PIXELS
             && sc.color.len() == 3 * TILE_PIXELS
             && sc.features.len() >= channels * TILE_PIXELS
-            && sc.feat_acc.len() >= channels
-            && sc.feat_terms.len() >= 16 * channels,
+            && sc.feat_cols.len() >= 16 * channels,
         "tile scratch sized for fewer channels than {channels}"
     );
 }
@@ -500,15 +499,13 @@ struct BackwardTile<'a> {
     trans: *mut f32,
     behind: *mut f32,
     feat_behind: *mut f32,
-    feat_terms: *mut f32,
-    feat_acc: *mut f32,
+    feat_cols: *mut f32,
     t_final: *const f32,
     last: *const u32,
     v_color: *const f32,
     v_alpha: Option<&'a [f32]>,
     v_features: Option<&'a [f32]>,
     background: [f32; 3],
-    channels: usize,
 }
 
 /// Software prefetch distance in list entries: splats are read in list order but lie
@@ -554,18 +551,16 @@ unsafe fn backward<V: Lanes>(
         trans: sc.trans.as_mut_ptr(),
         behind: sc.color.as_mut_ptr(),
         feat_behind: sc.features.as_mut_ptr(),
-        feat_terms: sc.feat_terms.as_mut_ptr(),
-        feat_acc: sc.feat_acc.as_mut_ptr(),
+        feat_cols: sc.feat_cols.as_mut_ptr(),
         t_final: g.final_trans.as_ptr(),
         last: g.last.as_ptr(),
         v_color: g.v_color.as_ptr(),
         v_alpha: g.v_alpha,
         v_features: g.v_features,
         background: g.background,
-        channels: ch,
     };
-    // Per-pixel terms of one window: d mean (2), d conic (3), d opacity, d colour (3).
-    let mut terms = [Row([0.0; 16]); PAIR_GRAD_FIXED];
+    // One record's column sums: d mean (2), d conic (3), d opacity, d colour (3).
+    let mut cols = [Row([0.0; 16]); PAIR_GRAD_FIXED];
     unsafe {
         for slot in (0..max_last).rev() {
             prefetch_splat(splats, list, slot.wrapping_sub(PREFETCH_AHEAD));
@@ -575,25 +570,28 @@ unsafe fn backward<V: Lanes>(
                 continue;
             };
             let feat = features.map(|(f, c)| &f[id * c..id * c + c]).filter(|_| g.v_features.is_some());
-            for k in 0..ch {
-                *tile.feat_acc.add(k) = 0.0;
-            }
+            std::ptr::write_bytes(tile.feat_cols, 0, 16 * ch);
             // Boxes narrower than 8 columns take 8-lane windows even on 16-lane machines:
             // half the divisions for the same pixels.
-            let acc = if V::N > 8 && bx.1 - bx.0 < 8 {
-                backward_splat::<V::Narrow>(&tile, s, slot as u32, feat, bx, &mut terms)
+            if V::N > 8 && bx.1 - bx.0 < 8 {
+                backward_splat::<V::Narrow>(&tile, s, slot as u32, feat, bx, &mut cols);
             } else {
-                backward_splat::<V>(&tile, s, slot as u32, feat, bx, &mut terms)
-            };
+                backward_splat::<V>(&tile, s, slot as u32, feat, bx, &mut cols);
+            }
             let rec = &mut out[slot * stride..(slot + 1) * stride];
-            rec[..PAIR_GRAD_FIXED].copy_from_slice(&acc);
-            rec[PAIR_GRAD_FIXED..].copy_from_slice(std::slice::from_raw_parts(tile.feat_acc, ch));
+            for (k, row) in cols.iter().enumerate() {
+                rec[k] = column_tree(&row.0);
+            }
+            for k in 0..ch {
+                rec[PAIR_GRAD_FIXED + k] = column_tree(std::slice::from_raw_parts(tile.feat_cols.add(16 * k), 16));
+            }
         }
     }
 }
 
 /// One splat's back-to-front step over its box in tile `t`: updates the pixel state and
-/// returns its gradient sums (feature sums land in `t.feat_acc`).
+/// leaves its record's column sums in `cols` (features in `t.feat_cols`), one sum per lane
+/// kept in a register across the rows.
 #[inline(always)]
 unsafe fn backward_splat<V: Lanes>(
     t: &BackwardTile,
@@ -601,22 +599,22 @@ unsafe fn backward_splat<V: Lanes>(
     slot: u32,
     feat: Option<&[f32]>,
     (x0, x1, y0, y1): (u32, u32, u32, u32),
-    terms: &mut [Row; PAIR_GRAD_FIXED],
-) -> [f32; PAIR_GRAD_FIXED] {
-    let mut acc = [0.0f32; PAIR_GRAD_FIXED];
+    cols: &mut [Row; PAIR_GRAD_FIXED],
+) {
     let lane_bits = (1u32 << V::N) - 1;
     let box_bits = (2u32 << x1) - (1u32 << x0);
     let (starts, n_windows) = windows::<V>(x0, x1);
     let [_, b, c] = s.conic;
     unsafe {
         let (zero, one, half, cap) = (V::splat(0.0), V::splat(1.0), V::splat(0.5), V::splat(lit(ALPHA_CAP)));
+        let mut acc = [[zero; PAIR_GRAD_FIXED]; 2];
         let bg = [V::splat(t.background[0]), V::splat(t.background[1]), V::splat(t.background[2])];
         let v = Splat::<V>::new(s);
         for ly in y0..=y1 {
             let dy = s.mean[1] - lit::<f32>((t.r.y0 + ly) as f64 + 0.5);
             let (dy_v, c_dy2) = (V::splat(dy), V::splat(c * dy * dy));
             let (b_dy, c_dy) = (V::splat(b * dy), V::splat(c * dy));
-            for &col0 in &starts[..n_windows] {
+            for (wi, &col0) in starts[..n_windows].iter().enumerate() {
                 let lanes = (box_bits >> col0) & lane_bits;
                 let p0 = ly as usize * TS + col0;
                 let walked = V::and(V::below(slot, t.last.add(p0)), V::from_bits(lanes));
@@ -624,13 +622,14 @@ unsafe fn backward_splat<V: Lanes>(
                     continue;
                 }
                 let dx = V::sub(v.mean_x, V::load(t.cx.0.as_ptr().add(col0)));
-                let (alpha, raw, keep) = falloff::<V>(&v, dx, dy_v, c_dy2);
+                let (alpha, e, keep) = falloff::<V>(&v, dx, dy_v, c_dy2);
                 let active = V::and(walked, keep);
-                let active_bits = V::bits(active);
-                if active_bits == 0 {
+                if V::bits(active) == 0 {
                     continue;
                 }
+                let sums = &mut acc[wi];
                 let one_minus = V::sub(one, alpha);
+                let inv = V::div(one, one_minus);
                 let t_old = V::load(t.trans.add(p0));
                 let t_before = V::div(t_old, one_minus);
                 let tf = V::load(t.t_final.add(p0));
@@ -639,64 +638,60 @@ unsafe fn backward_splat<V: Lanes>(
                 for k in 0..3 {
                     let q = k * TILE_PIXELS + p0;
                     let vc = V::load(t.v_color.add(q));
-                    V::store(terms[6 + k].0.as_mut_ptr(), V::select(active, V::mul(w, vc), zero));
+                    sums[6 + k] = V::add(sums[6 + k], V::select(active, V::mul(w, vc), zero));
                     let acc_behind = V::load(t.behind.add(q));
                     let bh = V::add(acc_behind, V::mul(tf, bg[k]));
-                    let d = V::sub(V::mul(v.color[k], t_before), V::div(bh, one_minus));
+                    let d = V::sub(V::mul(v.color[k], t_before), V::mul(bh, inv));
                     v_alpha = V::add(v_alpha, V::mul(vc, d));
                     let updated = V::add(acc_behind, V::mul(w, v.color[k]));
                     V::store(t.behind.add(q), V::select(active, updated, acc_behind));
                 }
                 if let Some(va) = t.v_alpha {
                     let va = V::load(va.as_ptr().add(p0));
-                    v_alpha = V::add(v_alpha, V::div(V::mul(va, tf), one_minus));
+                    v_alpha = V::add(v_alpha, V::mul(V::mul(va, tf), inv));
                 }
                 if let (Some(f), Some(vf)) = (feat, t.v_features) {
                     for (k, &fk) in f.iter().enumerate() {
                         let q = k * TILE_PIXELS + p0;
                         let vk = V::load(vf.as_ptr().add(q));
-                        V::store(t.feat_terms.add(k * 16), V::select(active, V::mul(w, vk), zero));
+                        let fc = t.feat_cols.add(k * 16 + col0);
+                        V::store(fc, V::add(V::load(fc), V::select(active, V::mul(w, vk), zero)));
                         let fb = V::load(t.feat_behind.add(q));
                         let fk = V::splat(fk);
-                        let d = V::sub(V::mul(fk, t_before), V::div(fb, one_minus));
+                        let d = V::sub(V::mul(fk, t_before), V::mul(fb, inv));
                         v_alpha = V::add(v_alpha, V::mul(vk, d));
                         V::store(t.feat_behind.add(q), V::select(active, V::add(fb, V::mul(w, fk)), fb));
                     }
                 }
                 V::store(t.trans.add(p0), V::select(active, t_before, t_old));
-                let uncapped = V::and(active, V::lt(raw, cap));
-                let g_exp = V::div(raw, v.opacity);
+                let uncapped = V::and(active, V::lt(V::mul(v.opacity, e), cap));
                 let v_power = V::mul(v_alpha, alpha);
                 let vp_half = V::mul(v_power, half);
-                // The scalar code subtracts the first five; x - y is x + (-y) to the bit, so
-                // negated terms let one add per lane update all sums.
+                // The scalar code subtracts the first five; x - y is x + (-y) to the bit.
                 let grads = [
                     V::neg(V::mul(v_power, V::add(V::mul(v.a, dx), b_dy))),
                     V::neg(V::mul(v_power, V::add(V::mul(v.b, dx), c_dy))),
                     V::neg(V::mul(V::mul(vp_half, dx), dx)),
                     V::neg(V::mul(V::mul(v_power, dx), dy_v)),
                     V::neg(V::mul(V::mul(vp_half, dy_v), dy_v)),
-                    V::mul(v_alpha, g_exp),
+                    V::mul(v_alpha, e),
                 ];
+                // Masked lanes add +0, which leaves a column sum unchanged (sums start at +0
+                // and so are never -0).
                 for (k, d) in grads.into_iter().enumerate() {
-                    V::store(terms[k].0.as_mut_ptr(), V::select(uncapped, d, zero));
-                }
-                // Pixel by pixel, as the scalar loop sums (lanes outside `active` hold +0).
-                let (lo, hi) = (active_bits.trailing_zeros() as usize, 31 - active_bits.leading_zeros() as usize);
-                for lane in lo..=hi {
-                    for k in 0..PAIR_GRAD_FIXED {
-                        acc[k] += terms[k].0[lane];
-                    }
-                    if feat.is_some() {
-                        for k in 0..t.channels {
-                            *t.feat_acc.add(k) += *t.feat_terms.add(k * 16 + lane);
-                        }
-                    }
+                    sums[k] = V::add(sums[k], V::select(uncapped, d, zero));
                 }
             }
         }
+        for row in cols.iter_mut() {
+            *row = Row([0.0; 16]);
+        }
+        for (wi, &col0) in starts[..n_windows].iter().enumerate() {
+            for (k, row) in cols.iter_mut().enumerate() {
+                V::store(row.0.as_mut_ptr().add(col0), acc[wi][k]);
+            }
+        }
     }
-    acc
 }
 
 #[target_feature(enable = "avx2")]

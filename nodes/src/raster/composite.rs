@@ -23,44 +23,45 @@ pub struct TileRect {
 }
 
 /// Alpha of splat `s` at pixel centre (px + 0.5, py + 0.5), or None when skipped
-/// (power > 0, or alpha < ALPHA_MIN). Returns (alpha, raw = opacity * exp(power), dx, dy).
+/// (power > 0, or alpha < ALPHA_MIN). Returns (alpha, exp(power), dx, dy).
 /// The per-pixel form of [`row_alphas`], bit-identical to it.
 #[inline(always)]
 pub fn eval_alpha<T: Real>(s: &Splat2d<T>, px: T, py: T) -> Option<(T, T, T, T)> {
     let dx = s.mean[0] - px;
     let dy = s.mean[1] - py;
-    let (alpha, raw) = falloff(s, dx, dy);
-    (alpha > T::zero()).then_some((alpha, raw, dx, dy))
+    let (alpha, e) = falloff(s, dx, dy);
+    (alpha > T::zero()).then_some((alpha, e, dx, dy))
 }
 
-/// (alpha, raw) with alpha = 0 where the pixel is skipped. Branch-free so rows vectorise.
+/// (alpha, exp(power)) with alpha = 0 where the pixel is skipped; alpha = min(opacity exp(power),
+/// ALPHA_CAP). Branch-free so rows vectorise.
 #[inline(always)]
 fn falloff<T: Real>(s: &Splat2d<T>, dx: T, dy: T) -> (T, T) {
     let [a, b, c] = s.conic;
     let half: T = lit(0.5);
     let power = -(half * (a * dx * dx + c * dy * dy)) - b * dx * dy;
-    let raw = s.opacity * power.max(lit(-80.0)).exp_fast();
-    let alpha = raw.min(lit(ALPHA_CAP));
+    let e = power.max(lit(-80.0)).exp_fast();
+    let alpha = (s.opacity * e).min(lit(ALPHA_CAP));
     let keep = power <= T::zero() && alpha >= lit(ALPHA_MIN);
-    (if keep { alpha } else { T::zero() }, raw)
+    (if keep { alpha } else { T::zero() }, e)
 }
 
 /// Falloff of `s` at the pixel centres x0 + k (k < N) of row y: alpha (0 where skipped)
-/// and raw = opacity * exp(power). A fixed lane count lets the loop vectorise.
+/// and exp(power). A fixed lane count lets the loop vectorise.
 #[inline(always)]
-fn row_lanes<T: Real, const N: usize>(s: &Splat2d<T>, x0: u32, y: u32, alpha: &mut [T], raw: &mut [T]) {
+fn row_lanes<T: Real, const N: usize>(s: &Splat2d<T>, x0: u32, y: u32, alpha: &mut [T], exp: &mut [T]) {
     let dy = s.mean[1] - lit::<T>(y as f64 + 0.5);
-    let (alpha, raw) = (&mut alpha[..N], &mut raw[..N]);
+    let (alpha, exp) = (&mut alpha[..N], &mut exp[..N]);
     for k in 0..N {
         let dx = s.mean[0] - lit::<T>((x0 + k as u32) as f64 + 0.5);
-        let (al, r) = falloff(s, dx, dy);
+        let (al, e) = falloff(s, dx, dy);
         alpha[k] = al;
-        raw[k] = r;
+        exp[k] = e;
     }
 }
 
 /// Falloff of `s` along tile row y for local columns lx0..=lx1 of the tile starting at
-/// pixel x `tile_x0`; results land at `alpha[lx]`, `raw[lx]` (other entries are stale).
+/// pixel x `tile_x0`; results land at `alpha[lx]`, `exp[lx]` (other entries are stale).
 /// Narrow boxes evaluate 8 lanes instead of 16.
 #[inline(always)]
 pub fn row_alphas<T: Real>(
@@ -69,14 +70,14 @@ pub fn row_alphas<T: Real>(
     y: u32,
     (lx0, lx1): (u32, u32),
     alpha: &mut [T; 16],
-    raw: &mut [T; 16],
+    exp: &mut [T; 16],
 ) {
     if lx1 - lx0 < 8 {
         let start = lx0.min(8);
         let at = start as usize;
-        row_lanes::<T, 8>(s, tile_x0 + start, y, &mut alpha[at..], &mut raw[at..]);
+        row_lanes::<T, 8>(s, tile_x0 + start, y, &mut alpha[at..], &mut exp[at..]);
     } else {
-        row_lanes::<T, 16>(s, tile_x0, y, alpha, raw);
+        row_lanes::<T, 16>(s, tile_x0, y, alpha, exp);
     }
 }
 
@@ -136,11 +137,10 @@ pub struct TileScratch<T> {
     pub color: Aligned<T>,
     pub depth: Aligned<T>,
     pub features: Aligned<T>,
-    pub feat_acc: Vec<T>,
-    /// Backward of the SIMD kernels: one row's per-pixel feature-gradient terms per channel.
-    pub feat_terms: Aligned<T>,
+    /// Backward: per feature channel, the 16 column sums of the current record.
+    pub feat_cols: Aligned<T>,
     row_alpha: [T; 16],
-    row_raw: [T; 16],
+    row_exp: [T; 16],
 }
 
 impl<T: Real> TileScratch<T> {
@@ -152,10 +152,9 @@ impl<T: Real> TileScratch<T> {
             color: Aligned::new(TILE_PIXELS * 3, T::zero()),
             depth: Aligned::new(TILE_PIXELS, T::zero()),
             features: Aligned::new(TILE_PIXELS * channels, T::zero()),
-            feat_acc: vec![T::zero(); channels],
-            feat_terms: Aligned::new(16 * channels, T::zero()),
+            feat_cols: Aligned::new(16 * channels, T::zero()),
             row_alpha: [T::zero(); 16],
-            row_raw: [T::zero(); 16],
+            row_exp: [T::zero(); 16],
         }
     }
 
@@ -210,7 +209,7 @@ pub fn forward_tile_scalar<T: Real>(
         };
         let feat = features.map(|(f, ch)| (&f[id as usize * ch..id as usize * ch + ch], ch));
         for ly in y0..=y1 {
-            row_alphas(s, r.x0, r.y0 + ly, (x0, x1), &mut sc.row_alpha, &mut sc.row_raw);
+            row_alphas(s, r.x0, r.y0 + ly, (x0, x1), &mut sc.row_alpha, &mut sc.row_exp);
             for lx in x0..=x1 {
                 let p = ly as usize * ts + lx as usize;
                 let alpha = sc.row_alpha[lx as usize];
@@ -272,7 +271,26 @@ pub fn backward_tile<T: Real>(
     T::backward_tile_kernel(isa, r, list, splats, features, g, sc, out)
 }
 
+/// A record's 16 column sums combined in a fixed tree: columns k and k + 8, then k and k + 4,
+/// k and k + 2, 0 and 1. The backward sums each column top to bottom and then combines them so,
+/// which lets the SIMD kernels keep one sum per lane in a register (a pixel-by-pixel order
+/// put a dependent scalar add per pixel per sum on the critical path).
+#[inline(always)]
+pub fn column_tree<T: Real>(c: &[T]) -> T {
+    let mut s: [T; 8] = std::array::from_fn(|k| c[k] + c[k + 8]);
+    for half in [4, 2, 1] {
+        for k in 0..half {
+            s[k] = s[k] + s[k + half];
+        }
+    }
+    s[0]
+}
+
 /// The scalar backward, one pixel at a time: the specification the SIMD kernels match.
+/// Each record term is summed per tile column, rows top to bottom, and the columns are then
+/// combined by [`column_tree`]. Divisions by 1 - alpha: the transmittance is restored by a
+/// division (the pixel state stays exactly as the forward's inverse), the other terms multiply
+/// by its reciprocal (one division per pixel instead of five).
 pub fn backward_tile_scalar<T: Real>(
     r: TileRect,
     list: &[u32],
@@ -299,20 +317,23 @@ pub fn backward_tile_scalar<T: Real>(
             continue;
         };
         let feat = features.map(|(f, c)| &f[id * c..id * c + c]);
-        let mut acc = [zero; PAIR_GRAD_FIXED];
-        sc.feat_acc.fill(zero);
+        // Per record term, one running sum per tile column.
+        let mut cols = [[zero; 16]; PAIR_GRAD_FIXED];
+        sc.feat_cols.fill(zero);
         for ly in y0..=y1 {
-            row_alphas(s, r.x0, r.y0 + ly, (x0, x1), &mut sc.row_alpha, &mut sc.row_raw);
+            row_alphas(s, r.x0, r.y0 + ly, (x0, x1), &mut sc.row_alpha, &mut sc.row_exp);
             let dy = s.mean[1] - lit::<T>((r.y0 + ly) as f64 + 0.5);
             for lx in x0..=x1 {
                 let p = ly as usize * ts + lx as usize;
-                let alpha = sc.row_alpha[lx as usize];
+                let col = lx as usize;
+                let alpha = sc.row_alpha[col];
                 if alpha == T::zero() || slot as u32 >= g.last[p] {
                     continue;
                 }
-                let raw = sc.row_raw[lx as usize];
+                let e = sc.row_exp[col];
                 let dx = s.mean[0] - lit::<T>((r.x0 + lx) as f64 + 0.5);
                 let one_minus = T::one() - alpha;
+                let inv = T::one() / one_minus;
                 let t_before = sc.trans[p] / one_minus;
                 let t_final = g.final_trans[p];
                 let w = alpha * t_before;
@@ -320,39 +341,66 @@ pub fn backward_tile_scalar<T: Real>(
                 for c in 0..3 {
                     let q = c * TILE_PIXELS + p;
                     let vc = g.v_color[q];
-                    acc[6 + c] = acc[6 + c] + w * vc;
+                    cols[6 + c][col] = cols[6 + c][col] + w * vc;
                     let behind = sc.color[q] + t_final * g.background[c];
-                    v_alpha = v_alpha + vc * (s.color[c] * t_before - behind / one_minus);
+                    v_alpha = v_alpha + vc * (s.color[c] * t_before - behind * inv);
                     sc.color[q] = sc.color[q] + w * s.color[c];
                 }
                 if let Some(va) = g.v_alpha {
-                    v_alpha = v_alpha + va[p] * t_final / one_minus;
+                    v_alpha = v_alpha + va[p] * t_final * inv;
                 }
                 if let (Some(f), Some(vf)) = (feat, g.v_features) {
                     for k in 0..ch {
                         let q = k * TILE_PIXELS + p;
                         let v = vf[q];
-                        sc.feat_acc[k] = sc.feat_acc[k] + w * v;
-                        v_alpha = v_alpha + v * (f[k] * t_before - sc.features[q] / one_minus);
+                        let at = k * 16 + col;
+                        sc.feat_cols[at] = sc.feat_cols[at] + w * v;
+                        v_alpha = v_alpha + v * (f[k] * t_before - sc.features[q] * inv);
                         sc.features[q] = sc.features[q] + w * f[k];
                     }
                 }
                 sc.trans[p] = t_before;
-                if raw < cap {
-                    let g_exp = raw / s.opacity;
-                    acc[5] = acc[5] + v_alpha * g_exp;
+                if s.opacity * e < cap {
+                    // d alpha / d opacity below the cap.
+                    cols[5][col] = cols[5][col] + v_alpha * e;
                     let v_power = v_alpha * alpha;
                     let [a, b, c] = s.conic;
-                    acc[0] = acc[0] - v_power * (a * dx + b * dy);
-                    acc[1] = acc[1] - v_power * (b * dx + c * dy);
-                    acc[2] = acc[2] - v_power * half * dx * dx;
-                    acc[3] = acc[3] - v_power * dx * dy;
-                    acc[4] = acc[4] - v_power * half * dy * dy;
+                    cols[0][col] = cols[0][col] - v_power * (a * dx + b * dy);
+                    cols[1][col] = cols[1][col] - v_power * (b * dx + c * dy);
+                    cols[2][col] = cols[2][col] - v_power * half * dx * dx;
+                    cols[3][col] = cols[3][col] - v_power * dx * dy;
+                    cols[4][col] = cols[4][col] - v_power * half * dy * dy;
                 }
             }
         }
         let rec = &mut out[slot * stride..(slot + 1) * stride];
-        rec[..PAIR_GRAD_FIXED].copy_from_slice(&acc);
-        rec[PAIR_GRAD_FIXED..].copy_from_slice(&sc.feat_acc);
+        for k in 0..PAIR_GRAD_FIXED {
+            rec[k] = column_tree(&cols[k]);
+        }
+        for k in 0..ch {
+            rec[PAIR_GRAD_FIXED + k] = column_tree(&sc.feat_cols[k * 16..k * 16 + 16]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::column_tree;
+
+    #[test]
+    fn column_tree_adds_in_its_documented_order() {
+        // 2^24 + 1 is not an f32: which pairs meet first decides what survives.
+        let big = 16_777_216.0f32;
+        let mut c = [0.0f32; 16];
+        c[0] = big;
+        c[8] = 1.0;
+        c[4] = 1.0;
+        c[12] = -big;
+        // (big + 1) rounds to big, (1 - big) to 1 - big exactly; their sum is 1.
+        assert_eq!(column_tree(&c), 1.0);
+        // Left to right the ones would be absorbed by big first: 0.
+        assert_eq!(c.iter().fold(0.0f32, |a, &b| a + b), 0.0);
+        let ramp: [f64; 16] = std::array::from_fn(|k| k as f64);
+        assert_eq!(column_tree(&ramp), 120.0);
     }
 }
