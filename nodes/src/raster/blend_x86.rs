@@ -65,6 +65,9 @@ trait Lanes {
     unsafe fn store_u32_where(p: *mut u32, m: Self::M, v: u32);
     /// slot < p[k] per lane (values below 2^31).
     unsafe fn below(slot: u32, p: *const u32) -> Self::M;
+    /// The first level of `column_tree` (column k plus column k + 8, k < 8) of a record term
+    /// whose column sums sit in the lanes of windows `starts[..n]` (other columns +0).
+    unsafe fn column_pairs(acc: &[Self::F; 2], starts: [usize; 2], n: usize) -> __m256;
 }
 
 struct Avx512;
@@ -161,6 +164,11 @@ impl Lanes for Avx512 {
     #[inline(always)]
     unsafe fn below(slot: u32, p: *const u32) -> __mmask16 {
         unsafe { _mm512_cmplt_epu32_mask(_mm512_set1_epi32(slot as i32), _mm512_loadu_si512(p as *const _)) }
+    }
+    #[inline(always)]
+    unsafe fn column_pairs(acc: &[__m512; 2], _: [usize; 2], _: usize) -> __m256 {
+        // One 16-lane window holds all 16 columns.
+        unsafe { _mm256_add_ps(_mm512_castps512_ps256(acc[0]), _mm512_extractf32x8_ps::<1>(acc[0])) }
     }
 }
 
@@ -264,6 +272,24 @@ impl Lanes for Avx2 {
             _mm256_castsi256_ps(_mm256_cmpgt_epi32(last, _mm256_set1_epi32(slot as i32)))
         }
     }
+    #[inline(always)]
+    unsafe fn column_pairs(acc: &[__m256; 2], starts: [usize; 2], n: usize) -> __m256 {
+        unsafe {
+            if n == 2 {
+                // Columns 0..8 and 8..16.
+                return _mm256_add_ps(acc[0], acc[1]);
+            }
+            // One window at col0: column k + col0 is lane k, so column k pairs a lane with a
+            // +0 column, and adding +0 leaves it as it is (sums are never -0): pair k is lane
+            // (k - col0) mod 8.
+            let col0 = starts[0] as i32;
+            let idx = _mm256_and_si256(
+                _mm256_sub_epi32(_mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), _mm256_set1_epi32(col0)),
+                _mm256_set1_epi32(7),
+            );
+            _mm256_permutevar8x32_ps(acc[0], idx)
+        }
+    }
 }
 
 /// One Gaussian's constants in lanes.
@@ -336,6 +362,16 @@ fn windows<V: Lanes>(x0: u32, x1: u32) -> ([usize; 2], usize) {
         ([x0.min(8) as usize, 0], 1)
     } else {
         ([0, 8], 2)
+    }
+}
+
+/// The rest of `column_tree` from its first level: (k, k + 4), then (k, k + 2), then (0, 1).
+#[inline(always)]
+unsafe fn pairs_tree(s8: __m256) -> f32 {
+    unsafe {
+        let s4 = _mm_add_ps(_mm256_castps256_ps128(s8), _mm256_extractf128_ps::<1>(s8));
+        let s2 = _mm_add_ps(s4, _mm_movehl_ps(s4, s4));
+        _mm_cvtss_f32(_mm_add_ss(s2, _mm_shuffle_ps::<0b01>(s2, s2)))
     }
 }
 
@@ -559,8 +595,6 @@ unsafe fn backward<V: Lanes>(
         v_features: g.v_features,
         background: g.background,
     };
-    // One record's column sums: d mean (2), d conic (3), d opacity, d colour (3).
-    let mut cols = [Row([0.0; 16]); PAIR_GRAD_FIXED];
     unsafe {
         for slot in (0..max_last).rev() {
             prefetch_splat(splats, list, slot.wrapping_sub(PREFETCH_AHEAD));
@@ -573,15 +607,13 @@ unsafe fn backward<V: Lanes>(
             std::ptr::write_bytes(tile.feat_cols, 0, 16 * ch);
             // Boxes narrower than 8 columns take 8-lane windows even on 16-lane machines:
             // half the divisions for the same pixels.
-            if V::N > 8 && bx.1 - bx.0 < 8 {
-                backward_splat::<V::Narrow>(&tile, s, slot as u32, feat, bx, &mut cols);
+            let sums = if V::N > 8 && bx.1 - bx.0 < 8 {
+                backward_splat::<V::Narrow>(&tile, s, slot as u32, feat, bx)
             } else {
-                backward_splat::<V>(&tile, s, slot as u32, feat, bx, &mut cols);
-            }
+                backward_splat::<V>(&tile, s, slot as u32, feat, bx)
+            };
             let rec = &mut out[slot * stride..(slot + 1) * stride];
-            for (k, row) in cols.iter().enumerate() {
-                rec[k] = column_tree(&row.0);
-            }
+            rec[..PAIR_GRAD_FIXED].copy_from_slice(&sums);
             for k in 0..ch {
                 rec[PAIR_GRAD_FIXED + k] = column_tree(std::slice::from_raw_parts(tile.feat_cols.add(16 * k), 16));
             }
@@ -590,8 +622,8 @@ unsafe fn backward<V: Lanes>(
 }
 
 /// One splat's back-to-front step over its box in tile `t`: updates the pixel state and
-/// leaves its record's column sums in `cols` (features in `t.feat_cols`), one sum per lane
-/// kept in a register across the rows.
+/// returns its record's sums (features land in `t.feat_cols` as column sums). The column sums
+/// stay in registers across the rows and are combined there in `column_tree`'s order.
 #[inline(always)]
 unsafe fn backward_splat<V: Lanes>(
     t: &BackwardTile,
@@ -599,8 +631,7 @@ unsafe fn backward_splat<V: Lanes>(
     slot: u32,
     feat: Option<&[f32]>,
     (x0, x1, y0, y1): (u32, u32, u32, u32),
-    cols: &mut [Row; PAIR_GRAD_FIXED],
-) {
+) -> [f32; PAIR_GRAD_FIXED] {
     let lane_bits = (1u32 << V::N) - 1;
     let box_bits = (2u32 << x1) - (1u32 << x0);
     let (starts, n_windows) = windows::<V>(x0, x1);
@@ -683,14 +714,12 @@ unsafe fn backward_splat<V: Lanes>(
                 }
             }
         }
-        for row in cols.iter_mut() {
-            *row = Row([0.0; 16]);
+        // A loop, not array::from_fn: a closure would be compiled without the target features.
+        let mut sums = [0.0f32; PAIR_GRAD_FIXED];
+        for k in 0..PAIR_GRAD_FIXED {
+            sums[k] = pairs_tree(V::column_pairs(&[acc[0][k], acc[1][k]], starts, n_windows));
         }
-        for (wi, &col0) in starts[..n_windows].iter().enumerate() {
-            for (k, row) in cols.iter_mut().enumerate() {
-                V::store(row.0.as_mut_ptr().add(col0), acc[wi][k]);
-            }
-        }
+        sums
     }
 }
 
