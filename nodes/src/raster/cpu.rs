@@ -393,10 +393,18 @@ impl CpuRasterizer {
             .zip(p.opacity_logits.par_iter_mut())
             .enumerate()
             .for_each(|(i, ((((sh, mean), log_scale), rotation), logit))| {
-                if !saved.visible[i] {
+                let d = &g2[i];
+                // No pixel sent it a gradient (not visible, or hidden behind saturated pixels):
+                // every raw gradient is zero, which the buffers already hold.
+                let untouched = d.mean == [T::zero(); 2]
+                    && d.conic == [T::zero(); 3]
+                    && d.opacity == T::zero()
+                    && d.color == [T::zero(); 3];
+                if !saved.visible[i] || untouched {
                     return;
                 }
-                let raw = project_backward(gaussians, i, &cam, saved.degree, &g2[i], sh);
+                let color = saved.splats[saved.splat_of_scene[i] as usize].color;
+                let raw = project_backward(gaussians, i, &cam, saved.degree, d, color, sh);
                 *mean = raw.mean;
                 *log_scale = raw.log_scale;
                 *rotation = raw.rotation;

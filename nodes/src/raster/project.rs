@@ -240,13 +240,15 @@ pub struct RawGrad<T> {
     pub opacity_logit: T,
 }
 
-/// Chains `g2` back to raw parameters of visible Gaussian `i`.
+/// Chains `g2` back to raw parameters of visible Gaussian `i`; `color` is its projected
+/// colour (forward's `Splat2d::color`), whose zeros mark the channels the clamp cut.
 pub fn backward<T: Real>(
     g: &Gaussians<T>,
     i: usize,
     cam: &Cam<T>,
     degree: u32,
     g2: &Grad2d<T>,
+    color: [T; 3],
     sh_out: &mut [T],
 ) -> RawGrad<T> {
     let zero = T::zero();
@@ -258,8 +260,8 @@ pub fn backward<T: Real>(
     let (n, len) = view_dir(g, i, cam);
     let mut bas = [zero; 16];
     sh::basis(degree, n, &mut bas);
-    let raw = raw_color(g, i, degree, &bas);
-    let v_raw = [0, 1, 2].map(|ch| if raw[ch] > zero { g2.color[ch] } else { zero });
+    // colour = max(raw, 0), so raw > 0 exactly where colour > 0 (a NaN raw gave 0).
+    let v_raw = [0, 1, 2].map(|ch| if color[ch] > zero { g2.color[ch] } else { zero });
     let count = sh::sh_count(degree);
     for (k, &b) in bas.iter().enumerate().take(count) {
         for ch in 0..3 {
