@@ -10,6 +10,7 @@ use rayon::prelude::*;
 
 use super::Real;
 use super::consts::TILE_SIZE;
+use super::fastmath::{ceil_f64, floor_f64};
 use super::project::Splat2d;
 
 /// Per-tile Gaussian lists in one flat array; tile t owns `ids[offsets[t]..offsets[t + 1]]`.
@@ -49,10 +50,10 @@ pub fn tile_rect<T: Real>(s: &Splat2d<T>, tiles_x: u32, tiles_y: u32) -> [u32; 4
         if v.is_nan() { 0 } else { v.clamp(0.0, hi as f64) as u32 }
     };
     [
-        clampi(((mx - r) / ts).floor(), tiles_x),
-        clampi(((mx + r) / ts).ceil(), tiles_x),
-        clampi(((my - r) / ts).floor(), tiles_y),
-        clampi(((my + r) / ts).ceil(), tiles_y),
+        clampi(floor_f64((mx - r) / ts), tiles_x),
+        clampi(ceil_f64((mx + r) / ts), tiles_x),
+        clampi(floor_f64((my - r) / ts), tiles_y),
+        clampi(ceil_f64((my + r) / ts), tiles_y),
     ]
 }
 
@@ -126,8 +127,8 @@ pub fn spatial_order<T: Real>(projected: &[Option<Splat2d<T>>], width: u32, heig
     let tiles_y = height.div_ceil(TILE_SIZE);
     let ts = TILE_SIZE as f64;
     let centre_tile = |s: &Splat2d<T>| {
-        let tx = (s.mean[0].to_f64().unwrap_or(0.0) / ts).floor().clamp(0.0, (tiles_x - 1) as f64) as u32;
-        let ty = (s.mean[1].to_f64().unwrap_or(0.0) / ts).floor().clamp(0.0, (tiles_y - 1) as f64) as u32;
+        let tx = floor_f64(s.mean[0].to_f64().unwrap_or(0.0) / ts).clamp(0.0, (tiles_x - 1) as f64) as u32;
+        let ty = floor_f64(s.mean[1].to_f64().unwrap_or(0.0) / ts).clamp(0.0, (tiles_y - 1) as f64) as u32;
         [tx, tx + 1, ty, ty + 1]
     };
     let rects: Vec<[u32; 4]> = projected.par_iter().map(|p| p.as_ref().map_or([0; 4], centre_tile)).collect();

@@ -18,6 +18,22 @@ pub fn exp_f32(x: f32) -> f32 {
     p * scale
 }
 
+/// `v.floor()` for the tile and pixel arithmetic, without a libm call (baseline x86-64 has no
+/// rounding instruction, and `floor` was a call per use). Exact for |v| < 2^63; beyond, and
+/// for NaN, it gives a value every caller clamps to the same bound as `floor`'s.
+#[inline(always)]
+pub fn floor_f64(v: f64) -> f64 {
+    let t = v as i64 as f64;
+    if t > v { t - 1.0 } else { t }
+}
+
+/// `v.ceil()` as [`floor_f64`] does floor.
+#[inline(always)]
+pub fn ceil_f64(v: f64) -> f64 {
+    let t = v as i64 as f64;
+    if t < v { t + 1.0 } else { t }
+}
+
 pub const EXP_LO: f32 = -87.0;
 pub const EXP_HI: f32 = 88.0;
 pub const LOG2E: f32 = std::f32::consts::LOG2_E;
@@ -34,6 +50,20 @@ pub const C720: f32 = 1.0 / 720.0;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn floor_and_ceil_match_std_where_callers_use_them() {
+        let mut v = vec![0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 2.999_999, -2.000_001, 1e15 + 0.5, -1e15 - 0.5, 4.5e15];
+        v.extend((-2000..2000).map(|k| k as f64 * 0.37 + 0.011));
+        for x in v {
+            // Zeros may differ in sign only; callers cast to integers.
+            assert_eq!(floor_f64(x), x.floor(), "floor({x})");
+            assert_eq!(ceil_f64(x), x.ceil(), "ceil({x})");
+        }
+        // Out of range and NaN: values that clamp like std's.
+        assert!(floor_f64(f64::INFINITY) > 9e18 && ceil_f64(f64::NEG_INFINITY) < -9e18);
+        assert_eq!(floor_f64(f64::NAN), 0.0);
+    }
 
     #[test]
     fn matches_std_exp_closely() {

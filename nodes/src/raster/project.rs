@@ -3,6 +3,7 @@
 // Index loops read like the matrix algebra they implement; `!(x > y)` forms also reject NaN.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
+use super::fastmath::{ceil_f64, floor_f64};
 use super::sh;
 use super::{Real, consts, lit};
 use crate::camera::Camera;
@@ -193,9 +194,10 @@ pub fn project<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>, degree: u32) -
     let mean = [cam.fx * geo.t[0] / z + cam.cx, cam.fy * geo.t[1] / z + cam.cy];
     let mid = lit::<T>(0.5) * (a + c);
     let lambda_max = mid + (mid * mid - det).max(lit(0.1)).sqrt();
-    let radius_f = (lit::<T>(3.0) * lambda_max.sqrt()).ceil();
+    // Ceil in f64 is ceil in T: the integer above a T value is a T value.
+    let r = ceil_f64((lit::<T>(3.0) * lambda_max.sqrt()).to_f64()?);
     let (w, h) = (cam.width as f64, cam.height as f64);
-    let (mx, my, r) = (mean[0].to_f64()?, mean[1].to_f64()?, radius_f.to_f64()?);
+    let (mx, my) = (mean[0].to_f64()?, mean[1].to_f64()?);
     if !(mx + r > 0.0 && mx - r < w && my + r > 0.0 && my - r < h) {
         return None;
     }
@@ -213,10 +215,10 @@ pub fn project<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>, degree: u32) -
             let ex = (2.0 * reach * a.to_f64()?).sqrt() + 1.0;
             let ey = (2.0 * reach * c.to_f64()?).sqrt() + 1.0;
             [
-                (mx - ex - 0.5).floor().max(-1.0) as i32,
-                (mx + ex - 0.5).ceil().min(w) as i32,
-                (my - ey - 0.5).floor().max(-1.0) as i32,
-                (my + ey - 0.5).ceil().min(h) as i32,
+                floor_f64(mx - ex - 0.5).max(-1.0) as i32,
+                ceil_f64(mx + ex - 0.5).min(w) as i32,
+                floor_f64(my - ey - 0.5).max(-1.0) as i32,
+                ceil_f64(my + ey - 0.5).min(h) as i32,
             ]
         }
     };
