@@ -2,12 +2,13 @@
 //! AVX-512 vector or two AVX2 ones, with lane masks for "outside the box", "alpha below
 //! 1/255" (or power > 0), "done" (forward) and "past its last contributor" (backward).
 //!
-//! Same bytes as the scalar code: per lane the same operations in the same order (separate
-//! multiply and add, never FMA; IEEE division; `fastmath::exp_f32` step by step; min/max
-//! with the constant second so NaN resolves as Rust's f32::min/max do). The backward keeps
-//! one sum per tile column in a lane, adding rows top to bottom as the scalar loop does, and
-//! combines the columns with the same `column_tree` (masked lanes add +0, which leaves a sum
-//! unchanged: the sums start at +0 and so are never -0).
+//! Same bytes as the scalar code: per lane the same operations in the same order (a fused
+//! multiply-add exactly where the scalar code calls `mul_add`: the exp polynomial, the falloff's
+//! quadratic and the forward's blend; elsewhere separate multiply and add; IEEE division;
+//! `fastmath::exp_f32` step by step; min/max with the constant second so NaN resolves as Rust's
+//! f32::min/max do). The backward keeps one sum per tile column in a lane, adding rows top to
+//! bottom as the scalar loop does, and combines the columns in `column_tree`'s order (masked
+//! lanes add +0, which leaves a sum unchanged: the sums start at +0 and so are never -0).
 //!
 //! Safety: every `unsafe` here is either a call of a `#[target_feature]` function, made only
 //! after `Isa::supported` confirmed the CPU has the feature, or a vector load/store at
@@ -43,6 +44,8 @@ trait Lanes {
     unsafe fn sub(a: Self::F, b: Self::F) -> Self::F;
     unsafe fn mul(a: Self::F, b: Self::F) -> Self::F;
     unsafe fn div(a: Self::F, b: Self::F) -> Self::F;
+    /// a b + c rounded once.
+    unsafe fn fma(a: Self::F, b: Self::F, c: Self::F) -> Self::F;
     /// min(a, b), b when a is NaN.
     unsafe fn min(a: Self::F, b: Self::F) -> Self::F;
     /// max(a, b), b when a is NaN.
@@ -105,6 +108,10 @@ impl Lanes for Avx512 {
     #[inline(always)]
     unsafe fn div(a: __m512, b: __m512) -> __m512 {
         unsafe { _mm512_div_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn fma(a: __m512, b: __m512, c: __m512) -> __m512 {
+        unsafe { _mm512_fmadd_ps(a, b, c) }
     }
     #[inline(always)]
     unsafe fn min(a: __m512, b: __m512) -> __m512 {
@@ -205,6 +212,10 @@ impl Lanes for Avx2 {
     #[inline(always)]
     unsafe fn div(a: __m256, b: __m256) -> __m256 {
         unsafe { _mm256_div_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn fma(a: __m256, b: __m256, c: __m256) -> __m256 {
+        unsafe { _mm256_fmadd_ps(a, b, c) }
     }
     #[inline(always)]
     unsafe fn min(a: __m256, b: __m256) -> __m256 {
@@ -327,12 +338,12 @@ unsafe fn exp<V: Lanes>(x: V::F) -> V::F {
         let n = V::sub(shifted, V::splat(ROUND));
         let r = V::sub(V::sub(x, V::mul(n, V::splat(LN2_HI))), V::mul(n, V::splat(LN2_LO)));
         let one = V::splat(1.0);
-        let mut p = V::add(V::splat(C120), V::mul(r, V::splat(C720)));
-        p = V::add(V::splat(C24), V::mul(r, p));
-        p = V::add(V::splat(C6), V::mul(r, p));
-        p = V::add(V::splat(0.5), V::mul(r, p));
-        p = V::add(one, V::mul(r, p));
-        p = V::add(one, V::mul(r, p));
+        let mut p = V::fma(r, V::splat(C720), V::splat(C120));
+        p = V::fma(r, p, V::splat(C24));
+        p = V::fma(r, p, V::splat(C6));
+        p = V::fma(r, p, V::splat(0.5));
+        p = V::fma(r, p, one);
+        p = V::fma(r, p, one);
         V::mul(p, V::exp_scale(shifted))
     }
 }
@@ -342,7 +353,7 @@ unsafe fn exp<V: Lanes>(x: V::F) -> V::F {
 #[inline(always)]
 unsafe fn falloff<V: Lanes>(s: &Splat<V>, dx: V::F, dy: V::F, c_dy2: V::F) -> (V::F, V::F, V::M) {
     unsafe {
-        let quad = V::add(V::mul(V::mul(s.a, dx), dx), c_dy2);
+        let quad = V::fma(V::mul(s.a, dx), dx, c_dy2);
         let cross = V::mul(V::mul(s.b, dx), dy);
         let power = V::sub(V::neg(V::mul(V::splat(0.5), quad)), cross);
         let e = exp::<V>(V::max(power, V::splat(-80.0)));
@@ -403,7 +414,7 @@ fn check_lengths(sc: &TileScratch<f32>, channels: usize) {
 unsafe fn blend_into<V: Lanes>(p: *mut f32, blend: V::M, w: V::F, value: V::F) {
     unsafe {
         let old = V::load(p);
-        V::store(p, V::select(blend, V::add(old, V::mul(w, value)), old));
+        V::store(p, V::select(blend, V::fma(w, value, old), old));
     }
 }
 
@@ -723,7 +734,7 @@ unsafe fn backward_splat<V: Lanes>(
     }
 }
 
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 unsafe fn forward_avx2(
     r: TileRect,
     list: &[u32],
@@ -734,7 +745,7 @@ unsafe fn forward_avx2(
     unsafe { forward::<Avx2>(r, list, splats, features, sc) }
 }
 
-#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl")]
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,fma")]
 unsafe fn forward_avx512(
     r: TileRect,
     list: &[u32],
@@ -745,7 +756,7 @@ unsafe fn forward_avx512(
     unsafe { forward::<Avx512>(r, list, splats, features, sc) }
 }
 
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 unsafe fn backward_avx2(
     r: TileRect,
     list: &[u32],
@@ -758,7 +769,7 @@ unsafe fn backward_avx2(
     unsafe { backward::<Avx2>(r, list, splats, features, g, sc, out) }
 }
 
-#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl")]
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,fma")]
 unsafe fn backward_avx512(
     r: TileRect,
     list: &[u32],

@@ -39,7 +39,7 @@ pub fn eval_alpha<T: Real>(s: &Splat2d<T>, px: T, py: T) -> Option<(T, T, T, T)>
 fn falloff<T: Real>(s: &Splat2d<T>, dx: T, dy: T) -> (T, T) {
     let [a, b, c] = s.conic;
     let half: T = lit(0.5);
-    let power = -(half * (a * dx * dx + c * dy * dy)) - b * dx * dy;
+    let power = -(half * (a * dx).mul_add(dx, c * dy * dy)) - b * dx * dy;
     let e = power.max(lit(-80.0)).exp_fast();
     let alpha = (s.opacity * e).min(lit(ALPHA_CAP));
     let keep = power <= T::zero() && alpha >= lit(ALPHA_MIN);
@@ -226,13 +226,13 @@ pub fn forward_tile_scalar<T: Real>(
                 let w = alpha * t;
                 for c in 0..3 {
                     let q = c * TILE_PIXELS + p;
-                    sc.color[q] = sc.color[q] + w * s.color[c];
+                    sc.color[q] = w.mul_add(s.color[c], sc.color[q]);
                 }
-                sc.depth[p] = sc.depth[p] + w * s.depth;
+                sc.depth[p] = w.mul_add(s.depth, sc.depth[p]);
                 if let Some((f, ch)) = feat {
                     for k in 0..ch {
                         let q = k * TILE_PIXELS + p;
-                        sc.features[q] = sc.features[q] + w * f[k];
+                        sc.features[q] = w.mul_add(f[k], sc.features[q]);
                     }
                 }
                 sc.trans[p] = next;
@@ -256,7 +256,8 @@ pub struct TileGradIn<'a, T> {
 /// Back-to-front pass over one tile with the kernels for `isa` (every choice gives the same
 /// bits). `sc.trans`, `sc.color` (colour accumulated behind) and `sc.features` are used as
 /// running state. Writes one gradient record per list entry into `out` (stride
-/// PAIR_GRAD_FIXED + channels); each record sums its pixels in row-major order.
+/// PAIR_GRAD_FIXED + channels); each record sums its pixels per tile column, rows top to
+/// bottom, and combines the columns by [`column_tree`].
 #[allow(clippy::too_many_arguments)]
 pub fn backward_tile<T: Real>(
     isa: Isa,

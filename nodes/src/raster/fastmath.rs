@@ -13,7 +13,11 @@ pub fn exp_f32(x: f32) -> f32 {
     // int cast would be a saturating, non-vectorised conversion).
     let n_int = (shifted.to_bits() as i32).wrapping_sub(ROUND.to_bits() as i32);
     let r = (x - n * LN2_HI) - n * LN2_LO;
-    let p = 1.0 + r * (1.0 + r * (0.5 + r * (C6 + r * (C24 + r * (C120 + r * C720)))));
+    // Horner with fused multiply-adds (the SIMD kernels' vfmadd, one rounding per step).
+    let mut p = r.mul_add(C720, C120);
+    for c in [C24, C6, 0.5, 1.0, 1.0] {
+        p = r.mul_add(p, c);
+    }
     let scale = f32::from_bits((n_int.wrapping_add(127) as u32) << 23);
     p * scale
 }
