@@ -200,3 +200,27 @@ fn without_an_adapter_gpu_is_a_clear_error_and_auto_falls_back() {
     assert!(auto.status.success(), "{}", String::from_utf8_lossy(&auto.stderr));
     assert!(dir.path().join("auto").join("a_front.png").exists());
 }
+
+#[cfg(target_os = "linux")]
+#[test]
+fn a_headless_run_prints_no_wayland_noise() {
+    // Without XDG_RUNTIME_DIR, listing Mesa's Vulkan adapters made libwayland print
+    // "error: XDG_RUNTIME_DIR is invalid..." on every successful run.
+    let dir = tempfile::tempdir().unwrap();
+    write_dataset(dir.path());
+    write_splat(&dir.path().join("scene.ply"));
+    let o = iceg()
+        .env_remove("XDG_RUNTIME_DIR")
+        .arg("render")
+        .arg(dir.path().join("scene.ply"))
+        .arg("--cameras")
+        .arg(dir.path().join("transforms.json"))
+        .arg("--out")
+        .arg(dir.path().join("out"))
+        .args(["--backend", "auto"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(!err.contains("XDG_RUNTIME_DIR") && !err.contains("error"), "{err}");
+}
