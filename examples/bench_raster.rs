@@ -114,8 +114,16 @@ fn main() {
     // Nominal clock of this machine's cores (/proc/cpuinfo), for the peak.
     let ghz: f64 = value("--ghz").map_or(2.6, |s| s.parse().expect("--ghz F"));
     let threads = rayon::current_num_threads();
-    // Baseline x86-64 build: SSE, 4 f32 lanes, one add and one multiply issued per cycle (no FMA).
-    let peak_gflops = threads as f64 * ghz * 4.0 * 2.0;
+    // The peak of the kernels in use: f32 lanes x FLOPs per lane per cycle. SSE (the scalar
+    // build's baseline): one add and one multiply; AVX2 and AVX-512 (with FMA): two fused
+    // multiply-adds of two FLOPs each.
+    let isa = iceg_nodes::raster::simd::active();
+    let (lanes, per_lane) = match isa.name() {
+        "avx512" => (16.0, 4.0),
+        "avx2" => (8.0, 4.0),
+        _ => (4.0, 2.0),
+    };
+    let peak_gflops = threads as f64 * ghz * lanes * per_lane;
     let mut rows = Vec::new();
     for &size in if quick { &[256][..] } else { &[256, 800][..] } {
         for &count in if quick { &[10_000, 100_000][..] } else { &[10_000, 100_000, 1_000_000][..] } {
@@ -131,8 +139,8 @@ fn main() {
         rows.retain(|r| only.iter().any(|o| **o == format!("{}:{}", r.size, r.count)));
     }
     println!(
-        "threads {threads}, SH degree 3, minimum of {reps}; peak {peak_gflops:.1} GFLOP/s ({threads} cores x {ghz} GHz x 4 lanes x 2); tile kernels: {} (ICEG_SIMD=scalar|avx2|avx512)",
-        iceg_nodes::raster::simd::active().name()
+        "threads {threads}, SH degree 3, minimum of {reps}; peak {peak_gflops:.1} GFLOP/s ({threads} cores x {ghz} GHz x {lanes} lanes x {per_lane}); tile kernels: {} (ICEG_SIMD=scalar|avx2|avx512)",
+        isa.name()
     );
     let mut stage_lines = Vec::new();
     println!(
