@@ -89,8 +89,7 @@ struct Row {
 
 /// Writes the image and every gradient as little-endian f32, for comparing two builds
 /// (`--dump DIR`: DIR/LABEL.f32 holds colour, then d means, log-scales, rotations, opacity logits, SH).
-fn dump(dir: &std::path::Path, label: &str, color: &[f32], out: &iceg_nodes::raster::GaussianGrads<f32>) {
-    let p = &out.params;
+fn dump(dir: &std::path::Path, label: &str, color: &[f32], p: &iceg_nodes::splat::Gaussians<f32>) {
     let all = color
         .iter()
         .chain(p.means.iter().flatten())
@@ -165,25 +164,17 @@ fn main() {
             let (t2, c2) = (Instant::now(), cpu_ms());
             std::hint::black_box((&img.color, &out.params.means));
             if let Some(dir) = value("--dump") {
-                dump(std::path::Path::new(dir), &format!("{size}x{size}_{n}"), &img.color, &out);
+                dump(std::path::Path::new(dir), &format!("{size}x{size}_{n}"), &img.color, &out.params);
                 if args.iter().any(|a| a == "--dump-f64") {
                     // The same scene in f64, as the reference both f32 builds are judged by.
                     let g64 = g.map(|v| v as f64);
-                    let s64 = settings.clone();
-                    let (img64, saved64) = CpuRasterizer.forward(&g64, &cam, &s64, None);
+                    let (img64, saved64) = CpuRasterizer.forward(&g64, &cam, &settings, None);
                     let v64: Vec<f64> = v_color.iter().map(|&v| v as f64).collect();
                     let grads64 = OutputGrads { color: &v64, alpha: None, features: None };
-                    let out64 = CpuRasterizer.backward(&g64, &cam, &s64, None, &saved64, &grads64);
+                    let out64 = CpuRasterizer.backward(&g64, &cam, &settings, None, &saved64, &grads64);
                     let color32: Vec<f32> = img64.color.iter().map(|&v| v as f32).collect();
-                    let out32 = iceg_nodes::raster::GaussianGrads {
-                        params: out64.params.map(|v| v as f32),
-                        mean2d_norm: Vec::new(),
-                        mean2d: Vec::new(),
-                        visible: Vec::new(),
-                        radius: Vec::new(),
-                        features: None,
-                    };
-                    dump(std::path::Path::new(dir), &format!("{size}x{size}_{n}.f64ref"), &color32, &out32);
+                    let params32 = out64.params.map(|v| v as f32);
+                    dump(std::path::Path::new(dir), &format!("{size}x{size}_{n}.f64ref"), &color32, &params32);
                 }
             }
             fwd_cpu.push(c1 - c0);

@@ -10,6 +10,13 @@ fn iceg() -> Command {
     Command::new(env!("CARGO_BIN_EXE_iceg"))
 }
 
+/// `iceg render SPLAT --cameras CAMERAS --out OUT`; callers add flags.
+fn render(splat: &Path, cameras: &Path, out: &Path) -> Command {
+    let mut c = iceg();
+    c.arg("render").arg(splat).arg("--cameras").arg(cameras).arg("--out").arg(out);
+    c
+}
+
 /// Two cameras 4 units from the origin looking at it (OpenGL camera-to-world), 40x30.
 fn write_dataset(dir: &Path) {
     let frames = [("./frames/a_front", 4.0), ("./frames/b_back", -4.0)]
@@ -48,13 +55,7 @@ fn renders_png_and_npy_per_frame() {
     write_dataset(dir.path());
     write_splat(&dir.path().join("scene.ply"));
     let out = dir.path().join("out");
-    let status = iceg()
-        .arg("render")
-        .arg(dir.path().join("scene.ply"))
-        .arg("--cameras")
-        .arg(dir.path().join("transforms.json"))
-        .arg("--out")
-        .arg(&out)
+    let status = render(&dir.path().join("scene.ply"), &dir.path().join("transforms.json"), &out)
         .args(["--npy", "--background", "0,0.5,1"])
         .output()
         .unwrap();
@@ -87,13 +88,7 @@ fn bad_arguments_and_files_fail_with_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
     write_dataset(dir.path());
     let run = |splat: &Path, bg: &str| {
-        iceg()
-            .arg("render")
-            .arg(splat)
-            .arg("--cameras")
-            .arg(dir.path().join("transforms.json"))
-            .arg("--out")
-            .arg(dir.path().join("out"))
+        render(splat, &dir.path().join("transforms.json"), &dir.path().join("out"))
             .args(["--background", bg])
             .output()
             .unwrap()
@@ -116,15 +111,7 @@ fn never_renders_over_the_dataset_images() {
     let before = std::fs::read(dir.path().join("frames/a_front.png")).unwrap();
     // The frames are named after their images, so --out frames/ would replace them.
     for out in [dir.path().join("frames"), dir.path().join("x/../frames")] {
-        let run = iceg()
-            .arg("render")
-            .arg(dir.path().join("scene.ply"))
-            .arg("--cameras")
-            .arg(dir.path())
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap();
+        let run = render(&dir.path().join("scene.ply"), dir.path(), &out).output().unwrap();
         let err = String::from_utf8_lossy(&run.stderr);
         assert!(!run.status.success());
         assert!(err.contains("would overwrite the input file") && err.contains("a_front.png"), "{err}");
@@ -139,13 +126,7 @@ fn backend_flag_picks_the_rasteriser() {
     write_dataset(dir.path());
     write_splat(&dir.path().join("scene.ply"));
     let render = |backend: &str, out: &str| {
-        iceg()
-            .arg("render")
-            .arg(dir.path().join("scene.ply"))
-            .arg("--cameras")
-            .arg(dir.path().join("transforms.json"))
-            .arg("--out")
-            .arg(dir.path().join(out))
+        render(&dir.path().join("scene.ply"), &dir.path().join("transforms.json"), &dir.path().join(out))
             .args(["--npy", "--backend", backend])
             .output()
             .unwrap()
@@ -179,14 +160,8 @@ fn without_an_adapter_gpu_is_a_clear_error_and_auto_falls_back() {
     write_dataset(dir.path());
     write_splat(&dir.path().join("scene.ply"));
     let render = |backend: &str, out: &str| {
-        iceg()
+        render(&dir.path().join("scene.ply"), &dir.path().join("transforms.json"), &dir.path().join(out))
             .env("WGPU_BACKEND", "dx12")
-            .arg("render")
-            .arg(dir.path().join("scene.ply"))
-            .arg("--cameras")
-            .arg(dir.path().join("transforms.json"))
-            .arg("--out")
-            .arg(dir.path().join(out))
             .args(["--backend", backend])
             .output()
             .unwrap()
@@ -209,14 +184,8 @@ fn a_headless_run_prints_no_wayland_noise() {
     let dir = tempfile::tempdir().unwrap();
     write_dataset(dir.path());
     write_splat(&dir.path().join("scene.ply"));
-    let o = iceg()
+    let o = render(&dir.path().join("scene.ply"), &dir.path().join("transforms.json"), &dir.path().join("out"))
         .env_remove("XDG_RUNTIME_DIR")
-        .arg("render")
-        .arg(dir.path().join("scene.ply"))
-        .arg("--cameras")
-        .arg(dir.path().join("transforms.json"))
-        .arg("--out")
-        .arg(dir.path().join("out"))
         .args(["--backend", "auto"])
         .output()
         .unwrap();

@@ -6,14 +6,20 @@ use iceg_nodes::splat;
 mod support;
 use support::data_dir;
 
+/// Centre of a scene's bounding box and its largest side, to frame orbit cameras.
+fn framing(g: &splat::Gaussians) -> ([f64; 3], f64) {
+    let b = g.bounds().expect("non-empty scene");
+    let center = [0, 1, 2].map(|a| (b.min[a] as f64 + b.max[a] as f64) / 2.0);
+    let radius = (0..3).map(|a| (b.max[a] - b.min[a]) as f64).fold(0.0, f64::max);
+    (center, radius)
+}
+
 #[test]
 #[ignore = "needs ../shared/data; run by .ci/run"]
 fn real_scene_renders_finite_covering_images_and_f32_matches_f64() {
     let path = data_dir().join("fruit_drops/fruit_drops_minimal.ply");
     let (g, _) = splat::read(&path).unwrap_or_else(|e| panic!("{e:#}"));
-    let b = g.bounds().expect("non-empty scene");
-    let center = [0, 1, 2].map(|a| (b.min[a] as f64 + b.max[a] as f64) / 2.0);
-    let radius = (0..3).map(|a| (b.max[a] - b.min[a]) as f64).fold(0.0, f64::max);
+    let (center, radius) = framing(&g);
     let spec = OrbitSpec {
         center,
         up: [0.0, -1.0, 0.0],
@@ -65,9 +71,7 @@ fn the_gpu_renders_real_splats_as_the_cpu_does() {
         iceg_nodes::raster::backend::Backend::Gpu.rasterizer().expect("a GPU adapter (Mesa's software Vulkan in CI)");
     for name in ["biker.spz", "guitar.compressed.ply", "lod3_tile_0.ply"] {
         let (g, _) = splat::read(&data_dir().join("splats").join(name)).unwrap_or_else(|e| panic!("{name}: {e:#}"));
-        let b = g.bounds().expect("non-empty scene");
-        let center = [0, 1, 2].map(|a| (b.min[a] as f64 + b.max[a] as f64) / 2.0);
-        let radius = (0..3).map(|a| (b.max[a] - b.min[a]) as f64).fold(0.0, f64::max);
+        let (center, radius) = framing(&g);
         let spec = OrbitSpec {
             center,
             up: [0.0, -1.0, 0.0],

@@ -13,7 +13,6 @@
 use std::collections::BTreeMap;
 
 use anyhow::{Result, bail, ensure};
-use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 
 use crate::node::Progress;
@@ -117,16 +116,12 @@ pub fn train_on_device(
     let (loss_history, psnr_history) = (history("loss history"), history("psnr history"));
     let (mut values, mut psnrs): (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
     let mut totals = densify::DensifyReport::default();
-    let mut order: Vec<usize> = Vec::new();
+    let mut order = trainer::ViewOrder::default();
     // The host copy is stale between read-backs; only its length and SH degree are used.
     let mut count = gaussians.len();
     progress.set_steps(cfg.iters);
     for step in 0..cfg.iters {
-        if order.is_empty() {
-            order.extend(0..views.len());
-            order.shuffle(&mut rng);
-        }
-        let view_index = order.pop().expect("refilled above");
+        let view_index = order.next(views.len(), &mut rng);
         let view = views[view_index];
         let mut rs = trainer::settings(cfg, gaussians, step);
         let (loss, recomposite) =

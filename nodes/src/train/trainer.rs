@@ -213,17 +213,13 @@ pub fn train_views<R: Rasterizer<f32>>(
     let mut adam = Adam::new(cfg.adam.clone(), gaussians);
     let mut stats = DensifyStats::new(gaussians.len());
     let mut totals = DensifyReport::default();
-    let mut order: Vec<usize> = Vec::new();
+    let mut order = ViewOrder::default();
     // PSNR of the last views.len() steps, oldest first.
     let mut recent_psnr: std::collections::VecDeque<f64> = std::collections::VecDeque::with_capacity(views.len());
     let mut ema = 0.0;
     progress.set_steps(cfg.iters);
     for step in 0..cfg.iters {
-        if order.is_empty() {
-            order.extend(0..views.len());
-            order.shuffle(&mut rng);
-        }
-        let view_index = order.pop().expect("refilled above");
+        let view_index = order.next(views.len(), &mut rng);
         let view = views[view_index];
         let mut rs = settings(cfg, gaussians, step);
         let target = match view.alpha {
@@ -277,6 +273,22 @@ pub fn train_views<R: Rasterizer<f32>>(
         pruned: totals.pruned,
     };
     Ok((summary, trainable))
+}
+
+/// The views a run visits: every view once per shuffled pass. Shared by the CPU and GPU
+/// loops, which must draw the same order from the same seed.
+#[derive(Default)]
+pub(crate) struct ViewOrder(Vec<usize>);
+
+impl ViewOrder {
+    /// The next view of `n`, starting a new pass when the last one is used up.
+    pub(crate) fn next(&mut self, n: usize, rng: &mut rand_pcg::Pcg64) -> usize {
+        if self.0.is_empty() {
+            self.0.extend(0..n);
+            self.0.shuffle(rng);
+        }
+        self.0.pop().expect("refilled above")
+    }
 }
 
 /// What density control does after step `s` (1-based), shared by the CPU and GPU loops.

@@ -127,16 +127,11 @@ pub fn backward(
 }
 
 /// Runs `f` with the device's validation and out-of-memory errors returned as an error
-/// naming `what` (wgpu would otherwise panic in its uncaptured-error handler).
+/// naming `what`.
 fn checked<T>(ctx: &GpuContext, what: &str, f: impl FnOnce() -> T) -> Result<T> {
-    let validation = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
-    let memory = ctx.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
-    let out = f();
-    let oom = pollster::block_on(memory.pop());
-    let invalid = pollster::block_on(validation.pop());
-    match oom.or(invalid) {
-        Some(e) => Err(anyhow!("{what} on {}: {e}", ctx.info.name)),
-        None => Ok(out),
+    match buffers::with_device_errors(ctx, f) {
+        (_, Some(e)) => Err(anyhow!("{what} on {}: {e}", ctx.info.name)),
+        (out, None) => Ok(out),
     }
 }
 
@@ -161,7 +156,7 @@ impl BackwardKernels {
         d_alpha: Option<&wgpu::Buffer>,
         d_features: Option<&wgpu::Buffer>,
     ) -> Result<GpuGrads> {
-        Ok(self.run_inner(ctx, gaussians, saved, d_color, d_alpha, d_features, false)?.0)
+        Ok(checked(ctx, "GPU backward", || self.record(ctx, gaussians, saved, d_color, d_alpha, d_features, false))??.0)
     }
 
     /// [`Self::run`], waiting for each kernel in turn and returning its wall time (a
@@ -175,21 +170,7 @@ impl BackwardKernels {
         d_alpha: Option<&wgpu::Buffer>,
         d_features: Option<&wgpu::Buffer>,
     ) -> Result<(GpuGrads, BackwardTimes)> {
-        self.run_inner(ctx, gaussians, saved, d_color, d_alpha, d_features, true)
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn run_inner(
-        &self,
-        ctx: &GpuContext,
-        gaussians: &GpuGaussians,
-        saved: &GpuSaved,
-        d_color: &wgpu::Buffer,
-        d_alpha: Option<&wgpu::Buffer>,
-        d_features: Option<&wgpu::Buffer>,
-        timed: bool,
-    ) -> Result<(GpuGrads, BackwardTimes)> {
-        checked(ctx, "GPU backward", || self.record(ctx, gaussians, saved, d_color, d_alpha, d_features, timed))?
+        checked(ctx, "GPU backward", || self.record(ctx, gaussians, saved, d_color, d_alpha, d_features, true))?
     }
 
     #[allow(clippy::too_many_arguments)]

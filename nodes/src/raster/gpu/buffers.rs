@@ -128,6 +128,18 @@ impl Kernel {
     }
 }
 
+/// Runs `f` with the device's validation and out-of-memory errors captured (wgpu would
+/// otherwise panic in its uncaptured-error handler); returns f's result and the first error,
+/// out of memory before validation.
+pub fn with_device_errors<T>(ctx: &GpuContext, f: impl FnOnce() -> T) -> (T, Option<wgpu::Error>) {
+    let validation = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let memory = ctx.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+    let out = f();
+    let oom = pollster::block_on(memory.pop());
+    let invalid = pollster::block_on(validation.pop());
+    (out, oom.or(invalid))
+}
+
 /// A WGSL module, with wgpu's validation errors turned into an error naming the file.
 pub fn shader(ctx: &GpuContext, name: &str, source: &str) -> Result<wgpu::ShaderModule> {
     let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);

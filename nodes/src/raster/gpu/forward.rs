@@ -111,13 +111,9 @@ impl ForwardKernels {
     ) -> Result<(GpuFrame, GpuSaved)> {
         check_inputs(ctx, g, view, features)?;
         // Device errors (validation, out of memory) become errors of this call.
-        let oom = ctx.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
-        let validation = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let result = self.record_and_run(ctx, g, view, features);
-        let validation = pollster::block_on(validation.pop());
-        let oom = pollster::block_on(oom.pop());
+        let (result, error) = buffers::with_device_errors(ctx, || self.record_and_run(ctx, g, view, features));
         let out = result?;
-        if let Some(e) = oom.or(validation) {
+        if let Some(e) = error {
             bail!("GPU forward on {} failed: {e}", ctx.describe());
         }
         Ok(out)
