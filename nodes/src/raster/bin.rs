@@ -43,17 +43,18 @@ impl TileBins {
 
 /// Tile range [x0, x1) x [y0, y1) covered by a splat's radius box (gsplat's rule).
 pub fn tile_rect<T: Real>(s: &Splat2d<T>, tiles_x: u32, tiles_y: u32) -> [u32; 4] {
-    let ts = TILE_SIZE as f64;
+    // Times 1/16 is division by 16 exactly (a power of two), without a division.
+    const PER_TILE: f64 = 1.0 / TILE_SIZE as f64;
     let (mx, my) = (s.mean[0].to_f64().unwrap_or(f64::NAN), s.mean[1].to_f64().unwrap_or(f64::NAN));
     let r = s.radius as f64;
     let clampi = |v: f64, hi: u32| {
         if v.is_nan() { 0 } else { v.clamp(0.0, hi as f64) as u32 }
     };
     [
-        clampi(floor_f64((mx - r) / ts), tiles_x),
-        clampi(ceil_f64((mx + r) / ts), tiles_x),
-        clampi(floor_f64((my - r) / ts), tiles_y),
-        clampi(ceil_f64((my + r) / ts), tiles_y),
+        clampi(floor_f64((mx - r) * PER_TILE), tiles_x),
+        clampi(ceil_f64((mx + r) * PER_TILE), tiles_x),
+        clampi(floor_f64((my - r) * PER_TILE), tiles_y),
+        clampi(ceil_f64((my + r) * PER_TILE), tiles_y),
     ]
 }
 
@@ -72,9 +73,11 @@ pub fn bin<T: Real>(splats: &[Splat2d<T>], orig_ids: &[u32], width: u32, height:
     let n_tiles = (tiles_x * tiles_y) as usize;
     // Rects in splat order (sequential reads), carried through the sort as payload so that
     // nothing is fetched from the splat array in depth order (random, cache and TLB misses).
-    let items: Vec<(u32, [u32; 4])> =
-        splats.par_iter().enumerate().map(|(i, s)| (i as u32, tile_rect(s, tiles_x, tiles_y))).collect();
-    let depths: Vec<u64> = splats.par_iter().map(|s| depth_key(s.depth.to_f64().unwrap_or(f64::NAN))).collect();
+    let (items, depths): (Vec<(u32, [u32; 4])>, Vec<u64>) = splats
+        .par_iter()
+        .enumerate()
+        .map(|(i, s)| ((i as u32, tile_rect(s, tiles_x, tiles_y)), depth_key(s.depth.to_f64().unwrap_or(f64::NAN))))
+        .unzip();
     let (order, rects): (Vec<u32>, Vec<[u32; 4]>) =
         front_to_back(&depths, &items, |&(i, _)| orig_ids[i as usize]).into_par_iter().unzip();
     let placed = bucket_sort(&rects, &order, tiles_x, n_tiles, true);
@@ -93,30 +96,102 @@ pub fn bin<T: Real>(splats: &[Splat2d<T>], orig_ids: &[u32], width: u32, height:
     }
 }
 
-/// `items` ordered by (depth key, tie): a radix sort on the depths (stable, so equal depths
-/// keep slice order), then each run of equal depths is sorted by its ties (runs are rare
-/// and short, and this keeps the scene-index tie-break without sorting on it).
-pub fn front_to_back<V: Copy + Send + Sync>(depths: &[u64], items: &[V], tie: impl Fn(&V) -> u32) -> Vec<V> {
+/// `items` ordered by (depth key, tie): a stable radix sort of slice positions on the depths
+/// (equal depths keep slice order), then each run of equal depths is sorted by its ties (runs
+/// are rare and short, and this keeps the scene-index tie-break without sorting on it), then
+/// one gather. Positions travel instead of items so every pass moves 8 bytes per item.
+pub fn front_to_back<V: Copy + Send + Sync>(depths: &[u64], items: &[V], tie: impl Fn(&V) -> u32 + Sync) -> Vec<V> {
     assert_eq!(depths.len(), items.len(), "one depth per item");
+    assert!(items.len() <= u32::MAX as usize, "more than 2^32 items to sort");
     let varying = depths.first().map_or(0, |&k0| depths.par_iter().map(|&k| k ^ k0).reduce(|| 0, |a, b| a | b));
     let low = varying.trailing_zeros().min(63);
-    // Depth keys whose varying bits fit 32 sort as u32 (f32 depths in any sane range do).
+    // Depth keys whose varying bits fit 32 (f32 depths in any sane range) share a u64 with the
+    // position: key in the high half.
     let span = if varying == 0 { 0 } else { 64 - varying.leading_zeros() - low };
-    if span <= 32 {
-        let keyed = depths.par_iter().zip(items).map(|(&d, &v)| ((d >> low) as u32, v)).collect();
-        break_ties(radix_sort(keyed), tie)
+    let (order, keys): (Vec<u32>, Vec<u64>) = if span <= 32 {
+        let packed: Vec<u64> =
+            depths.par_iter().enumerate().map(|(i, &d)| ((d >> low) & 0xffff_ffff) << 32 | i as u64).collect();
+        let sorted = radix_sort_by(packed, |p| p >> 32, (varying >> low) & 0xffff_ffff);
+        sorted.par_iter().map(|&p| (p as u32, p >> 32)).unzip()
     } else {
-        break_ties(radix_sort(depths.par_iter().copied().zip(items.par_iter().copied()).collect()), tie)
+        let keyed: Vec<(u64, u32)> = depths.par_iter().enumerate().map(|(i, &d)| (d, i as u32)).collect();
+        radix_sort_by(keyed, |(d, _)| d, varying).into_par_iter().map(|(d, i)| (i, d)).unzip()
+    };
+    let mut order = order;
+    let mut at = 0;
+    while at < order.len() {
+        let run = keys[at..].iter().take_while(|&&k| k == keys[at]).count();
+        if run > 1 {
+            order[at..at + run].sort_by_key(|&i| tie(&items[i as usize]));
+        }
+        at += run;
     }
+    order.par_iter().map(|&i| items[i as usize]).collect()
 }
 
-fn break_ties<K: RadixKey, V>(mut sorted: Vec<(K, V)>, tie: impl Fn(&V) -> u32) -> Vec<V> {
-    for run in sorted.chunk_by_mut(|a, b| a.0 == b.0) {
-        if run.len() > 1 {
-            run.sort_by_key(|(_, v)| tie(v));
-        }
+/// Stable LSD radix sort of `items` on `key`, 11-bit digits, skipping the digits on which
+/// `varying` (the bits where keys differ) says all keys agree. Each pass counts and scatters
+/// fixed chunks in parallel; chunk k's items of digit d go after every smaller digit and after
+/// the earlier chunks' items of digit d, so the result is the one stable order whatever the
+/// thread count. Hand-written: the radix crates' parallel sorts are unstable.
+fn radix_sort_by<I: Copy + Send + Sync>(mut items: Vec<I>, key: impl Fn(I) -> u64 + Sync, varying: u64) -> Vec<I> {
+    const BITS: u32 = 11;
+    const RADIX: usize = 1 << BITS;
+    let shifts: Vec<u32> =
+        (0..64).step_by(BITS as usize).filter(|&s| (varying >> s) & (RADIX as u64 - 1) != 0).collect();
+    if shifts.is_empty() {
+        return items;
     }
-    sorted.into_iter().map(|(_, v)| v).collect()
+    // Few chunks: the prefix over (digit, chunk) costs RADIX x chunks per pass.
+    let chunk = items.len().div_ceil(8).max(8192);
+    let mut spare = items.clone();
+    for shift in shifts {
+        let digit = |it: I| ((key(it) >> shift) as usize) & (RADIX - 1);
+        let counts: Vec<Vec<u32>> = items
+            .par_chunks(chunk)
+            .map(|c| {
+                let mut h = vec![0u32; RADIX];
+                for &it in c {
+                    h[digit(it)] += 1;
+                }
+                h
+            })
+            .collect();
+        let mut starts = vec![vec![0usize; RADIX]; counts.len()];
+        let mut sum = 0;
+        for d in 0..RADIX {
+            for (k, c) in counts.iter().enumerate() {
+                starts[k][d] = sum;
+                sum += c[d] as usize;
+            }
+        }
+        let out = Scatter(spare.as_mut_ptr(), spare.len());
+        items.par_chunks(chunk).zip(starts).for_each(|(c, mut at)| {
+            for &it in c {
+                let d = digit(it);
+                // SAFETY: the starts give every item its own position below items.len().
+                unsafe { out.write(at[d], it) };
+                at[d] += 1;
+            }
+        });
+        std::mem::swap(&mut items, &mut spare);
+    }
+    items
+}
+
+/// The destination of a parallel scatter in which every index is written once.
+struct Scatter<I>(*mut I, usize);
+// SAFETY: writers touch disjoint indices (see radix_sort_by), and I is Send.
+unsafe impl<I: Send> Sync for Scatter<I> {}
+unsafe impl<I: Send> Send for Scatter<I> {}
+
+impl<I> Scatter<I> {
+    /// # Safety
+    /// No other writer may use index `i`.
+    unsafe fn write(&self, i: usize, v: I) {
+        assert!(i < self.1, "scatter index {i} out of {}", self.1);
+        unsafe { self.0.add(i).write(v) }
+    }
 }
 
 /// Visible Gaussians in the order of the tile holding their centre (then by index): tile
@@ -134,50 +209,6 @@ pub fn spatial_order<T: Real>(projected: &[Option<Splat2d<T>>], width: u32, heig
     let rects: Vec<[u32; 4]> = projected.par_iter().map(|p| p.as_ref().map_or([0; 4], centre_tile)).collect();
     let scene: Vec<u32> = (0..projected.len() as u32).collect();
     bucket_sort(&rects, &scene, tiles_x, (tiles_x * tiles_y) as usize, false).values
-}
-
-/// A radix-sortable unsigned key.
-pub trait RadixKey: Copy + Eq + Send + Sync {
-    fn bits(self) -> u64;
-}
-impl RadixKey for u32 {
-    fn bits(self) -> u64 {
-        self as u64
-    }
-}
-impl RadixKey for u64 {
-    fn bits(self) -> u64 {
-        self
-    }
-}
-
-/// Stable LSD radix sort on the key, 11-bit digits, skipping digits on which all keys agree.
-pub fn radix_sort<K: RadixKey, V: Copy + Send + Sync>(mut items: Vec<(K, V)>) -> Vec<(K, V)> {
-    const BITS: u32 = 11;
-    const RADIX: usize = 1 << BITS;
-    let Some(&(k0, _)) = items.first() else { return items };
-    let varying = items.par_iter().map(|&(k, _)| k.bits() ^ k0.bits()).reduce(|| 0, |a, b| a | b);
-    let shifts: Vec<u32> =
-        (0..64).step_by(BITS as usize).filter(|&s| (varying >> s) & (RADIX as u64 - 1) != 0).collect();
-    let mut spare = items.clone();
-    for shift in shifts {
-        let digit = |k: K| ((k.bits() >> shift) as usize) & (RADIX - 1);
-        let mut start = vec![0usize; RADIX];
-        for &(k, _) in &items {
-            start[digit(k)] += 1;
-        }
-        let mut sum = 0;
-        for s in &mut start {
-            (*s, sum) = (sum, sum + *s);
-        }
-        for &item in &items {
-            let d = digit(item.0);
-            spare[start[d]] = item;
-            start[d] += 1;
-        }
-        std::mem::swap(&mut items, &mut spare);
-    }
-    items
 }
 
 /// Result of [`bucket_sort`].
@@ -434,7 +465,10 @@ mod tests {
             for ties in [&distinct, &repeated] {
                 let mut want = items.clone();
                 want.sort_by_key(|&i| (keys[i as usize], ties[i as usize]));
-                assert_eq!(front_to_back(&keys, &items, |&i| ties[i as usize]), want, "n {n}");
+                for threads in [1, 2, 3] {
+                    let got = pool(threads).install(|| front_to_back(&keys, &items, |&i| ties[i as usize]));
+                    assert_eq!(got, want, "n {n}, {threads} threads");
+                }
             }
         }
         assert!(

@@ -71,6 +71,23 @@ trait Lanes {
     /// The first level of `column_tree` (column k plus column k + 8, k < 8) of a record term
     /// whose column sums sit in the lanes of windows `starts[..n]` (other columns +0).
     unsafe fn column_pairs(acc: &[Self::F; 2], starts: [usize; 2], n: usize) -> __m256;
+    /// The forward of one splat whose box is narrower than 8 columns.
+    unsafe fn forward_narrow(
+        t: &ForwardTile,
+        done: &mut [u16; TS],
+        s: &Splat2d<f32>,
+        slot: u32,
+        feat: Option<&[f32]>,
+        bx: (u32, u32, u32, u32),
+    ) -> usize;
+    /// The backward of one splat whose box is narrower than 8 columns.
+    unsafe fn backward_narrow(
+        t: &BackwardTile,
+        s: &Splat2d<f32>,
+        slot: u32,
+        feat: Option<&[f32]>,
+        bx: (u32, u32, u32, u32),
+    ) -> [f32; PAIR_GRAD_FIXED];
 }
 
 struct Avx512;
@@ -176,6 +193,27 @@ impl Lanes for Avx512 {
     unsafe fn column_pairs(acc: &[__m512; 2], _: [usize; 2], _: usize) -> __m256 {
         // One 16-lane window holds all 16 columns.
         unsafe { _mm256_add_ps(_mm512_castps512_ps256(acc[0]), _mm512_extractf32x8_ps::<1>(acc[0])) }
+    }
+    #[inline(always)]
+    unsafe fn forward_narrow(
+        t: &ForwardTile,
+        done: &mut [u16; TS],
+        s: &Splat2d<f32>,
+        slot: u32,
+        feat: Option<&[f32]>,
+        bx: (u32, u32, u32, u32),
+    ) -> usize {
+        unsafe { forward_splat_two_rows(t, done, s, slot, feat, bx) }
+    }
+    #[inline(always)]
+    unsafe fn backward_narrow(
+        t: &BackwardTile,
+        s: &Splat2d<f32>,
+        slot: u32,
+        feat: Option<&[f32]>,
+        bx: (u32, u32, u32, u32),
+    ) -> [f32; PAIR_GRAD_FIXED] {
+        unsafe { backward_splat_two_rows(t, s, slot, feat, bx) }
     }
 }
 
@@ -301,6 +339,122 @@ impl Lanes for Avx2 {
             _mm256_permutevar8x32_ps(acc[0], idx)
         }
     }
+    #[inline(always)]
+    unsafe fn forward_narrow(
+        t: &ForwardTile,
+        done: &mut [u16; TS],
+        s: &Splat2d<f32>,
+        slot: u32,
+        feat: Option<&[f32]>,
+        bx: (u32, u32, u32, u32),
+    ) -> usize {
+        unsafe { forward_splat::<Avx2>(t, done, s, slot, feat, bx) }
+    }
+    #[inline(always)]
+    unsafe fn backward_narrow(
+        t: &BackwardTile,
+        s: &Splat2d<f32>,
+        slot: u32,
+        feat: Option<&[f32]>,
+        bx: (u32, u32, u32, u32),
+    ) -> [f32; PAIR_GRAD_FIXED] {
+        unsafe { backward_splat::<Avx2>(t, s, slot, feat, bx) }
+    }
+}
+
+/// How a window's pixel state is reached: one tile row per register ([`OneRow`]) or, for boxes
+/// narrower than 8 columns on 16 lanes, two rows of 8 ([`TwoRows`]: lanes 8..16 are the row
+/// below, same columns), so that narrow boxes fill the register. Per lane the arithmetic is
+/// the same either way.
+trait Access<V: Lanes> {
+    /// A record term's running column sums.
+    type Acc: Copy;
+    unsafe fn load(p: *const f32) -> V::F;
+    unsafe fn store(p: *mut f32, v: V::F);
+    unsafe fn store_u32_where(p: *mut u32, m: V::M, v: u32);
+    unsafe fn below(slot: u32, p: *const u32) -> V::M;
+    /// acc plus the window's rows, top to bottom (the scalar code's order per column).
+    unsafe fn accumulate(acc: Self::Acc, v: V::F) -> Self::Acc;
+    /// The same for column sums kept in memory at p.
+    unsafe fn accumulate_at(p: *mut f32, v: V::F);
+}
+
+struct OneRow<V>(std::marker::PhantomData<V>);
+
+impl<V: Lanes> Access<V> for OneRow<V> {
+    type Acc = V::F;
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> V::F {
+        unsafe { V::load(p) }
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: V::F) {
+        unsafe { V::store(p, v) }
+    }
+    #[inline(always)]
+    unsafe fn store_u32_where(p: *mut u32, m: V::M, v: u32) {
+        unsafe { V::store_u32_where(p, m, v) }
+    }
+    #[inline(always)]
+    unsafe fn below(slot: u32, p: *const u32) -> V::M {
+        unsafe { V::below(slot, p) }
+    }
+    #[inline(always)]
+    unsafe fn accumulate(acc: V::F, v: V::F) -> V::F {
+        unsafe { V::add(acc, v) }
+    }
+    #[inline(always)]
+    unsafe fn accumulate_at(p: *mut f32, v: V::F) {
+        unsafe { V::store(p, V::add(V::load(p), v)) }
+    }
+}
+
+struct TwoRows;
+
+impl Access<Avx512> for TwoRows {
+    type Acc = __m256;
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> __m512 {
+        unsafe { _mm512_insertf32x8::<1>(_mm512_castps256_ps512(_mm256_loadu_ps(p)), _mm256_loadu_ps(p.add(TS))) }
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: __m512) {
+        unsafe {
+            _mm256_storeu_ps(p, _mm512_castps512_ps256(v));
+            _mm256_storeu_ps(p.add(TS), _mm512_extractf32x8_ps::<1>(v));
+        }
+    }
+    #[inline(always)]
+    unsafe fn store_u32_where(p: *mut u32, m: __mmask16, v: u32) {
+        unsafe {
+            let v = _mm256_set1_epi32(v as i32);
+            _mm256_mask_storeu_epi32(p as *mut i32, m as u8, v);
+            _mm256_mask_storeu_epi32(p.add(TS) as *mut i32, (m >> 8) as u8, v);
+        }
+    }
+    #[inline(always)]
+    unsafe fn below(slot: u32, p: *const u32) -> __mmask16 {
+        unsafe {
+            let lo = _mm256_loadu_si256(p as *const __m256i);
+            let hi = _mm256_loadu_si256(p.add(TS) as *const __m256i);
+            let last = _mm512_inserti32x8::<1>(_mm512_castsi256_si512(lo), hi);
+            _mm512_cmplt_epu32_mask(_mm512_set1_epi32(slot as i32), last)
+        }
+    }
+    #[inline(always)]
+    unsafe fn accumulate(acc: __m256, v: __m512) -> __m256 {
+        unsafe { _mm256_add_ps(_mm256_add_ps(acc, _mm512_castps512_ps256(v)), _mm512_extractf32x8_ps::<1>(v)) }
+    }
+    #[inline(always)]
+    unsafe fn accumulate_at(p: *mut f32, v: __m512) {
+        unsafe { _mm256_storeu_ps(p, TwoRows::accumulate(_mm256_loadu_ps(p), v)) }
+    }
+}
+
+/// Lanes 0..8 a, lanes 8..16 b.
+#[inline(always)]
+unsafe fn halves(a: f32, b: f32) -> __m512 {
+    unsafe { _mm512_insertf32x8::<1>(_mm512_set1_ps(a), _mm256_set1_ps(b)) }
 }
 
 /// One Gaussian's constants in lanes.
@@ -411,10 +565,10 @@ fn check_lengths(sc: &TileScratch<f32>, channels: usize) {
 
 /// *p += w value where `blend` (no closure: it would be compiled without the target features).
 #[inline(always)]
-unsafe fn blend_into<V: Lanes>(p: *mut f32, blend: V::M, w: V::F, value: V::F) {
+unsafe fn blend_into<V: Lanes, A: Access<V>>(p: *mut f32, blend: V::M, w: V::F, value: V::F) {
     unsafe {
-        let old = V::load(p);
-        V::store(p, V::select(blend, V::fma(w, value, old), old));
+        let old = A::load(p);
+        A::store(p, V::select(blend, V::fma(w, value, old), old));
     }
 }
 
@@ -450,9 +604,10 @@ unsafe fn forward<V: Lanes>(
             };
             let feat = features.map(|(f, c)| &f[id as usize * c..id as usize * c + c]);
             // Boxes narrower than 8 columns take 8-lane windows even on 16-lane machines
-            // (measured: 16-lane rows composited 1M tiny splats at half the speed).
+            // (measured: 16-lane rows composited 1M tiny splats at half the speed), two rows
+            // per register there.
             remaining -= if V::N > 8 && bx.1 - bx.0 < 8 {
-                forward_splat::<V::Narrow>(&tile, &mut sc.done, s, slot as u32, feat, bx)
+                V::forward_narrow(&tile, &mut sc.done, s, slot as u32, feat, bx)
             } else {
                 forward_splat::<V>(&tile, &mut sc.done, s, slot as u32, feat, bx)
             };
@@ -487,55 +642,124 @@ unsafe fn forward_splat<V: Lanes>(
     let (starts, n_windows) = windows::<V>(x0, x1);
     let mut saturated_count = 0;
     unsafe {
-        let (one, t_min) = (V::splat(1.0), V::splat(lit(TRANSMITTANCE_MIN)));
         let v = Splat::<V>::new(s);
         for ly in y0..=y1 {
             let open = box_bits & !(done[ly as usize] as u32);
             if open == 0 {
                 continue;
             }
-            let dy = s.mean[1] - lit::<f32>((t.r.y0 + ly) as f64 + 0.5);
+            let dy = row_dy(s, t.r, ly);
             let (dy_v, c_dy2) = (V::splat(dy), V::splat(s.conic[2] * dy * dy));
             for &col0 in &starts[..n_windows] {
                 let lanes = (open >> col0) & lane_bits;
                 if lanes == 0 {
                     continue;
                 }
-                let p0 = ly as usize * TS + col0;
                 let dx = V::sub(v.mean_x, V::load(t.cx.0.as_ptr().add(col0)));
-                let (alpha, _, keep) = falloff::<V>(&v, dx, dy_v, c_dy2);
-                let active = V::and(keep, V::from_bits(lanes));
-                if V::bits(active) == 0 {
-                    continue;
-                }
-                let tr = V::load(t.trans.add(p0));
-                let next = V::mul(tr, V::sub(one, alpha));
-                let saturated = V::and(active, V::lt(next, t_min));
-                let blend = V::and_not(active, saturated);
-                let sat_bits = V::bits(saturated);
+                let p0 = ly as usize * TS + col0;
+                let sat_bits = forward_window::<V, OneRow<V>>(t, &v, slot, feat, p0, lanes, dx, dy_v, c_dy2);
                 if sat_bits != 0 {
                     done[ly as usize] |= (sat_bits << col0) as u16;
                     saturated_count += sat_bits.count_ones() as usize;
                 }
-                if V::bits(blend) == 0 {
-                    continue;
-                }
-                let w = V::mul(alpha, tr);
-                for c in 0..3 {
-                    blend_into::<V>(t.color.add(c * TILE_PIXELS + p0), blend, w, v.color[c]);
-                }
-                blend_into::<V>(t.depth.add(p0), blend, w, v.depth);
-                if let Some(f) = feat {
-                    for (k, &fk) in f.iter().enumerate() {
-                        blend_into::<V>(t.features.add(k * TILE_PIXELS + p0), blend, w, V::splat(fk));
-                    }
-                }
-                V::store(t.trans.add(p0), V::select(blend, next, tr));
-                V::store_u32_where(t.last.add(p0), blend, slot + 1);
             }
         }
     }
     saturated_count
+}
+
+/// `forward_splat` for a box narrower than 8 columns on 16 lanes: rows ly and ly + 1 in one
+/// register (the 8-lane window at min(x0, 8)), a last odd row alone in 8 lanes.
+#[inline(always)]
+unsafe fn forward_splat_two_rows(
+    t: &ForwardTile,
+    done: &mut [u16; TS],
+    s: &Splat2d<f32>,
+    slot: u32,
+    feat: Option<&[f32]>,
+    (x0, x1, y0, y1): (u32, u32, u32, u32),
+) -> usize {
+    let box_bits = (2u32 << x1) - (1u32 << x0);
+    let col0 = x0.min(8) as usize;
+    let mut saturated_count = 0;
+    unsafe {
+        let centres = _mm256_loadu_ps(t.cx.0.as_ptr().add(col0));
+        let v = Splat::<Avx512>::new(s);
+        let dx = Avx512::sub(v.mean_x, _mm512_broadcast_f32x8(centres));
+        let c = s.conic[2];
+        let mut ly = y0;
+        while ly < y1 {
+            let (r0, r1) = (ly as usize, ly as usize + 1);
+            let open = [r0, r1].map(|r| ((box_bits & !(done[r] as u32)) >> col0) & 0xff);
+            let lanes = open[0] | open[1] << 8;
+            if lanes != 0 {
+                let (dy0, dy1) = (row_dy(s, t.r, ly), row_dy(s, t.r, ly + 1));
+                let (dy_v, c_dy2) = (halves(dy0, dy1), halves(c * dy0 * dy0, c * dy1 * dy1));
+                let p0 = r0 * TS + col0;
+                let sat = forward_window::<Avx512, TwoRows>(t, &v, slot, feat, p0, lanes, dx, dy_v, c_dy2);
+                if sat != 0 {
+                    done[r0] |= ((sat & 0xff) << col0) as u16;
+                    done[r1] |= ((sat >> 8) << col0) as u16;
+                    saturated_count += sat.count_ones() as usize;
+                }
+            }
+            ly += 2;
+        }
+        if ly == y1 {
+            saturated_count += forward_splat::<Avx2>(t, done, s, slot, feat, (x0, x1, ly, ly));
+        }
+    }
+    saturated_count
+}
+
+/// Pixel-centre dy of tile row ly (the scalar code's rounding).
+#[inline(always)]
+fn row_dy(s: &Splat2d<f32>, r: TileRect, ly: u32) -> f32 {
+    s.mean[1] - lit::<f32>((r.y0 + ly) as f64 + 0.5)
+}
+
+/// Blends one window (lanes `lanes` open) at p0; returns the lanes that saturated.
+#[inline(always)]
+unsafe fn forward_window<V: Lanes, A: Access<V>>(
+    t: &ForwardTile,
+    v: &Splat<V>,
+    slot: u32,
+    feat: Option<&[f32]>,
+    p0: usize,
+    lanes: u32,
+    dx: V::F,
+    dy_v: V::F,
+    c_dy2: V::F,
+) -> u32 {
+    unsafe {
+        let (one, t_min) = (V::splat(1.0), V::splat(lit(TRANSMITTANCE_MIN)));
+        let (alpha, _, keep) = falloff::<V>(v, dx, dy_v, c_dy2);
+        let active = V::and(keep, V::from_bits(lanes));
+        if V::bits(active) == 0 {
+            return 0;
+        }
+        let tr = A::load(t.trans.add(p0));
+        let next = V::mul(tr, V::sub(one, alpha));
+        let saturated = V::and(active, V::lt(next, t_min));
+        let blend = V::and_not(active, saturated);
+        let sat_bits = V::bits(saturated);
+        if V::bits(blend) == 0 {
+            return sat_bits;
+        }
+        let w = V::mul(alpha, tr);
+        for c in 0..3 {
+            blend_into::<V, A>(t.color.add(c * TILE_PIXELS + p0), blend, w, v.color[c]);
+        }
+        blend_into::<V, A>(t.depth.add(p0), blend, w, v.depth);
+        if let Some(f) = feat {
+            for (k, &fk) in f.iter().enumerate() {
+                blend_into::<V, A>(t.features.add(k * TILE_PIXELS + p0), blend, w, V::splat(fk));
+            }
+        }
+        A::store(t.trans.add(p0), V::select(blend, next, tr));
+        A::store_u32_where(t.last.add(p0), blend, slot + 1);
+        sat_bits
+    }
 }
 
 /// Where the backward of one tile keeps its state (raw pointers into buffers whose lengths
@@ -616,10 +840,10 @@ unsafe fn backward<V: Lanes>(
             };
             let feat = features.map(|(f, c)| &f[id * c..id * c + c]).filter(|_| g.v_features.is_some());
             std::ptr::write_bytes(tile.feat_cols, 0, 16 * ch);
-            // Boxes narrower than 8 columns take 8-lane windows even on 16-lane machines:
-            // half the divisions for the same pixels.
+            // Boxes narrower than 8 columns take 8-lane windows even on 16-lane machines
+            // (half the divisions for the same pixels), two rows per register there.
             let sums = if V::N > 8 && bx.1 - bx.0 < 8 {
-                backward_splat::<V::Narrow>(&tile, s, slot as u32, feat, bx)
+                V::backward_narrow(&tile, s, slot as u32, feat, bx)
             } else {
                 backward_splat::<V>(&tile, s, slot as u32, feat, bx)
             };
@@ -648,81 +872,22 @@ unsafe fn backward_splat<V: Lanes>(
     let (starts, n_windows) = windows::<V>(x0, x1);
     let [_, b, c] = s.conic;
     unsafe {
-        let (zero, one, half, cap) = (V::splat(0.0), V::splat(1.0), V::splat(0.5), V::splat(lit(ALPHA_CAP)));
+        let zero = V::splat(0.0);
         let mut acc = [[zero; PAIR_GRAD_FIXED]; 2];
-        let bg = [V::splat(t.background[0]), V::splat(t.background[1]), V::splat(t.background[2])];
         let v = Splat::<V>::new(s);
         for ly in y0..=y1 {
-            let dy = s.mean[1] - lit::<f32>((t.r.y0 + ly) as f64 + 0.5);
-            let (dy_v, c_dy2) = (V::splat(dy), V::splat(c * dy * dy));
-            let (b_dy, c_dy) = (V::splat(b * dy), V::splat(c * dy));
+            let dy = row_dy(s, t.r, ly);
+            let rows = RowTerms {
+                dy: V::splat(dy),
+                c_dy2: V::splat(c * dy * dy),
+                b_dy: V::splat(b * dy),
+                c_dy: V::splat(c * dy),
+            };
             for (wi, &col0) in starts[..n_windows].iter().enumerate() {
                 let lanes = (box_bits >> col0) & lane_bits;
-                let p0 = ly as usize * TS + col0;
-                let walked = V::and(V::below(slot, t.last.add(p0)), V::from_bits(lanes));
-                if V::bits(walked) == 0 {
-                    continue;
-                }
                 let dx = V::sub(v.mean_x, V::load(t.cx.0.as_ptr().add(col0)));
-                let (alpha, e, keep) = falloff::<V>(&v, dx, dy_v, c_dy2);
-                let active = V::and(walked, keep);
-                if V::bits(active) == 0 {
-                    continue;
-                }
-                let sums = &mut acc[wi];
-                let one_minus = V::sub(one, alpha);
-                let inv = V::div(one, one_minus);
-                let t_old = V::load(t.trans.add(p0));
-                let t_before = V::div(t_old, one_minus);
-                let tf = V::load(t.t_final.add(p0));
-                let w = V::mul(alpha, t_before);
-                let mut v_alpha = zero;
-                for k in 0..3 {
-                    let q = k * TILE_PIXELS + p0;
-                    let vc = V::load(t.v_color.add(q));
-                    sums[6 + k] = V::add(sums[6 + k], V::select(active, V::mul(w, vc), zero));
-                    let acc_behind = V::load(t.behind.add(q));
-                    let bh = V::add(acc_behind, V::mul(tf, bg[k]));
-                    let d = V::sub(V::mul(v.color[k], t_before), V::mul(bh, inv));
-                    v_alpha = V::add(v_alpha, V::mul(vc, d));
-                    let updated = V::add(acc_behind, V::mul(w, v.color[k]));
-                    V::store(t.behind.add(q), V::select(active, updated, acc_behind));
-                }
-                if let Some(va) = t.v_alpha {
-                    let va = V::load(va.as_ptr().add(p0));
-                    v_alpha = V::add(v_alpha, V::mul(V::mul(va, tf), inv));
-                }
-                if let (Some(f), Some(vf)) = (feat, t.v_features) {
-                    for (k, &fk) in f.iter().enumerate() {
-                        let q = k * TILE_PIXELS + p0;
-                        let vk = V::load(vf.as_ptr().add(q));
-                        let fc = t.feat_cols.add(k * 16 + col0);
-                        V::store(fc, V::add(V::load(fc), V::select(active, V::mul(w, vk), zero)));
-                        let fb = V::load(t.feat_behind.add(q));
-                        let fk = V::splat(fk);
-                        let d = V::sub(V::mul(fk, t_before), V::mul(fb, inv));
-                        v_alpha = V::add(v_alpha, V::mul(vk, d));
-                        V::store(t.feat_behind.add(q), V::select(active, V::add(fb, V::mul(w, fk)), fb));
-                    }
-                }
-                V::store(t.trans.add(p0), V::select(active, t_before, t_old));
-                let uncapped = V::and(active, V::lt(V::mul(v.opacity, e), cap));
-                let v_power = V::mul(v_alpha, alpha);
-                let vp_half = V::mul(v_power, half);
-                // The scalar code subtracts the first five; x - y is x + (-y) to the bit.
-                let grads = [
-                    V::neg(V::mul(v_power, V::add(V::mul(v.a, dx), b_dy))),
-                    V::neg(V::mul(v_power, V::add(V::mul(v.b, dx), c_dy))),
-                    V::neg(V::mul(V::mul(vp_half, dx), dx)),
-                    V::neg(V::mul(V::mul(v_power, dx), dy_v)),
-                    V::neg(V::mul(V::mul(vp_half, dy_v), dy_v)),
-                    V::mul(v_alpha, e),
-                ];
-                // Masked lanes add +0, which leaves a column sum unchanged (sums start at +0
-                // and so are never -0).
-                for (k, d) in grads.into_iter().enumerate() {
-                    sums[k] = V::add(sums[k], V::select(uncapped, d, zero));
-                }
+                let p0 = ly as usize * TS + col0;
+                backward_window::<V, OneRow<V>>(t, &v, slot, feat, p0, col0, lanes, dx, &rows, &mut acc[wi]);
             }
         }
         // A loop, not array::from_fn: a closure would be compiled without the target features.
@@ -731,6 +896,151 @@ unsafe fn backward_splat<V: Lanes>(
             sums[k] = pairs_tree(V::column_pairs(&[acc[0][k], acc[1][k]], starts, n_windows));
         }
         sums
+    }
+}
+
+/// `backward_splat` for a box narrower than 8 columns on 16 lanes: rows ly and ly + 1 in one
+/// register, a last odd row alone in 8 lanes. Both add into the same 8 column sums, upper row
+/// first, so every column keeps the scalar code's top-to-bottom order.
+#[inline(always)]
+unsafe fn backward_splat_two_rows(
+    t: &BackwardTile,
+    s: &Splat2d<f32>,
+    slot: u32,
+    feat: Option<&[f32]>,
+    (x0, x1, y0, y1): (u32, u32, u32, u32),
+) -> [f32; PAIR_GRAD_FIXED] {
+    let col0 = x0.min(8) as usize;
+    let lanes = (((2u32 << x1) - (1u32 << x0)) >> col0) & 0xff;
+    let [_, b, c] = s.conic;
+    unsafe {
+        let mut acc = [_mm256_setzero_ps(); PAIR_GRAD_FIXED];
+        let centres = _mm256_loadu_ps(t.cx.0.as_ptr().add(col0));
+        let v = Splat::<Avx512>::new(s);
+        let dx = Avx512::sub(v.mean_x, _mm512_broadcast_f32x8(centres));
+        let mut ly = y0;
+        while ly < y1 {
+            let (dy0, dy1) = (row_dy(s, t.r, ly), row_dy(s, t.r, ly + 1));
+            let rows = RowTerms {
+                dy: halves(dy0, dy1),
+                c_dy2: halves(c * dy0 * dy0, c * dy1 * dy1),
+                b_dy: halves(b * dy0, b * dy1),
+                c_dy: halves(c * dy0, c * dy1),
+            };
+            let p0 = ly as usize * TS + col0;
+            backward_window::<Avx512, TwoRows>(t, &v, slot, feat, p0, col0, lanes | lanes << 8, dx, &rows, &mut acc);
+            ly += 2;
+        }
+        if ly == y1 {
+            let v = Splat::<Avx2>::new(s);
+            let dx = Avx2::sub(v.mean_x, centres);
+            let dy = row_dy(s, t.r, ly);
+            let rows = RowTerms {
+                dy: Avx2::splat(dy),
+                c_dy2: Avx2::splat(c * dy * dy),
+                b_dy: Avx2::splat(b * dy),
+                c_dy: Avx2::splat(c * dy),
+            };
+            let p0 = ly as usize * TS + col0;
+            backward_window::<Avx2, OneRow<Avx2>>(t, &v, slot, feat, p0, col0, lanes, dx, &rows, &mut acc);
+        }
+        let zero = _mm256_setzero_ps();
+        let mut sums = [0.0f32; PAIR_GRAD_FIXED];
+        for k in 0..PAIR_GRAD_FIXED {
+            sums[k] = pairs_tree(Avx2::column_pairs(&[acc[k], zero], [col0, 0], 1));
+        }
+        sums
+    }
+}
+
+/// Per-row values of the falloff and its gradient: dy, c dy dy, b dy and c dy (computed in
+/// scalar per row, the same rounding as per pixel).
+struct RowTerms<F> {
+    dy: F,
+    c_dy2: F,
+    b_dy: F,
+    c_dy: F,
+}
+
+/// One window (lanes `lanes` of the box) of `backward_splat` at p0: updates the pixel state and
+/// adds the record terms into `sums`.
+#[inline(always)]
+unsafe fn backward_window<V: Lanes, A: Access<V>>(
+    t: &BackwardTile,
+    v: &Splat<V>,
+    slot: u32,
+    feat: Option<&[f32]>,
+    p0: usize,
+    col0: usize,
+    lanes: u32,
+    dx: V::F,
+    rows: &RowTerms<V::F>,
+    sums: &mut [A::Acc; PAIR_GRAD_FIXED],
+) {
+    unsafe {
+        let walked = V::and(A::below(slot, t.last.add(p0)), V::from_bits(lanes));
+        if V::bits(walked) == 0 {
+            return;
+        }
+        let (zero, one, half, cap) = (V::splat(0.0), V::splat(1.0), V::splat(0.5), V::splat(lit(ALPHA_CAP)));
+        let dy_v = rows.dy;
+        let (alpha, e, keep) = falloff::<V>(v, dx, dy_v, rows.c_dy2);
+        let active = V::and(walked, keep);
+        if V::bits(active) == 0 {
+            return;
+        }
+        let one_minus = V::sub(one, alpha);
+        let inv = V::div(one, one_minus);
+        let t_old = A::load(t.trans.add(p0));
+        let t_before = V::div(t_old, one_minus);
+        let tf = A::load(t.t_final.add(p0));
+        let w = V::mul(alpha, t_before);
+        let mut v_alpha = zero;
+        for k in 0..3 {
+            let q = k * TILE_PIXELS + p0;
+            let vc = A::load(t.v_color.add(q));
+            sums[6 + k] = A::accumulate(sums[6 + k], V::select(active, V::mul(w, vc), zero));
+            let acc_behind = A::load(t.behind.add(q));
+            let bh = V::add(acc_behind, V::mul(tf, V::splat(t.background[k])));
+            let d = V::sub(V::mul(v.color[k], t_before), V::mul(bh, inv));
+            v_alpha = V::add(v_alpha, V::mul(vc, d));
+            let updated = V::add(acc_behind, V::mul(w, v.color[k]));
+            A::store(t.behind.add(q), V::select(active, updated, acc_behind));
+        }
+        if let Some(va) = t.v_alpha {
+            let va = A::load(va.as_ptr().add(p0));
+            v_alpha = V::add(v_alpha, V::mul(V::mul(va, tf), inv));
+        }
+        if let (Some(f), Some(vf)) = (feat, t.v_features) {
+            for (k, &fk) in f.iter().enumerate() {
+                let q = k * TILE_PIXELS + p0;
+                let vk = A::load(vf.as_ptr().add(q));
+                A::accumulate_at(t.feat_cols.add(k * 16 + col0), V::select(active, V::mul(w, vk), zero));
+                let fb = A::load(t.feat_behind.add(q));
+                let fk = V::splat(fk);
+                let d = V::sub(V::mul(fk, t_before), V::mul(fb, inv));
+                v_alpha = V::add(v_alpha, V::mul(vk, d));
+                A::store(t.feat_behind.add(q), V::select(active, V::add(fb, V::mul(w, fk)), fb));
+            }
+        }
+        A::store(t.trans.add(p0), V::select(active, t_before, t_old));
+        let uncapped = V::and(active, V::lt(V::mul(v.opacity, e), cap));
+        let v_power = V::mul(v_alpha, alpha);
+        let vp_half = V::mul(v_power, half);
+        // The scalar code subtracts the first five; x - y is x + (-y) to the bit.
+        let grads = [
+            V::neg(V::mul(v_power, V::add(V::mul(v.a, dx), rows.b_dy))),
+            V::neg(V::mul(v_power, V::add(V::mul(v.b, dx), rows.c_dy))),
+            V::neg(V::mul(V::mul(vp_half, dx), dx)),
+            V::neg(V::mul(V::mul(v_power, dx), dy_v)),
+            V::neg(V::mul(V::mul(vp_half, dy_v), dy_v)),
+            V::mul(v_alpha, e),
+        ];
+        // Masked lanes add +0, which leaves a column sum unchanged (sums start at +0 and so
+        // are never -0).
+        for (k, d) in grads.into_iter().enumerate() {
+            sums[k] = A::accumulate(sums[k], V::select(uncapped, d, zero));
+        }
     }
 }
 
