@@ -211,7 +211,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             var w1 = 0.0;
             var w2 = 0.0;
             var w3 = 0.0;
-            // Tiles come from the radius; the box (alpha >= 1/255) often misses this one.
+            // Binning keeps only tiles the box (alpha >= 1/255) reaches; a guard all the same.
             if bx.x <= bx.y && bx.z <= bx.w {
                 w0 = step(&p0, &rec, s, id, slot, bx);
                 w1 = step(&p1, &rec, s, id, slot, bx);

@@ -1,7 +1,8 @@
 // Projection and SH colour of every Gaussian (raster/project.rs and raster/sh.rs in f32, the
 // same operations in the same order), one invocation per Gaussian, writing in scene order:
 // its Splat (radius 0 when culled), its depth sort key and scene index (the depth sort's
-// input) and its tile rectangle (bin.rs's tile_rect; empty when culled).
+// input) and its tile rectangle (bin.rs's tile_rect; empty when culled or when no pixel
+// reaches alpha 1/255).
 // Needs common.wgsl and the SH constants (SH_C0.., generated from raster/sh.rs) before it.
 
 @group(0) @binding(0) var<uniform> view: View;
@@ -74,6 +75,12 @@ fn tile_span(m: f32, r: f32, tiles: u32) -> vec2<u32> {
         hi = i32(ceil((m + r) / 16.0));
     }
     return vec2<u32>(u32(clamp(lo, 0, i32(tiles))), u32(clamp(hi, 0, i32(tiles))));
+}
+
+// Tiles holding pixels lo..=hi: [lo div 16, hi div 16 + 1) (arithmetic shifts floor), clamped.
+fn box_span(lo: i32, hi: i32, tiles: u32) -> vec2<u32> {
+    let t = i32(tiles);
+    return vec2<u32>(u32(clamp(lo >> 4u, 0, t)), u32(clamp((hi >> 4u) + 1, 0, t)));
 }
 
 // raster/sh.rs basis, degree 0..3, into b (entries past the degree are left 0).
@@ -235,7 +242,16 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     splats[i] = s;
     // Depths of visible splats are >= NEAR_PLANE > 0, whose bits order like the floats.
     depth_keys[i] = bitcast<u32>(z);
+    // bin.rs's tile_rect: the radius box's tiles less those the pixel box misses.
+    if s.box_x0 > s.box_x1 || s.box_y0 > s.box_y1 {
+        rects[i] = vec4<u32>(0u);
+        return;
+    }
     let xs = tile_span(mx, r, view.tiles_x);
     let ys = tile_span(my, r, view.tiles_y);
-    rects[i] = vec4<u32>(xs.x, xs.y, ys.x, ys.y);
+    let bx = box_span(s.box_x0, s.box_x1, view.tiles_x);
+    let by = box_span(s.box_y0, s.box_y1, view.tiles_y);
+    let x0 = max(xs.x, bx.x);
+    let y0 = max(ys.x, by.x);
+    rects[i] = vec4<u32>(x0, max(min(xs.y, bx.y), x0), y0, max(min(ys.y, by.y), y0));
 }

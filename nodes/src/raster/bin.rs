@@ -41,8 +41,27 @@ impl TileBins {
     }
 }
 
-/// Tile range [x0, x1) x [y0, y1) covered by a splat's radius box (gsplat's rule).
+/// Tile range [x0, x1) x [y0, y1) of a splat: the tiles its radius box (gsplat's rule) covers,
+/// less those its pixel box (alpha >= 1/255) misses, where it could add nothing (12% of a
+/// random scene's pairs, 17% of a trained lego's). Empty for an empty pixel box.
 pub fn tile_rect<T: Real>(s: &Splat2d<T>, tiles_x: u32, tiles_y: u32) -> [u32; 4] {
+    let r = radius_tile_rect(s, tiles_x, tiles_y);
+    let [bx0, bx1, by0, by1] = s.pixel_box;
+    if bx0 > bx1 || by0 > by1 {
+        return [0; 4];
+    }
+    // Tiles holding pixels lo..=hi: lo div 16 ..= hi div 16 (floor division).
+    let ts = TILE_SIZE as i32;
+    let span = |lo: i32, hi: i32, n: u32| {
+        [lo.div_euclid(ts).clamp(0, n as i32) as u32, (hi.div_euclid(ts) + 1).clamp(0, n as i32) as u32]
+    };
+    let (px, py) = (span(bx0, bx1, tiles_x), span(by0, by1, tiles_y));
+    let (x0, y0) = (r[0].max(px[0]), r[2].max(py[0]));
+    [x0, r[1].min(px[1]).max(x0), y0, r[3].min(py[1]).max(y0)]
+}
+
+/// The tiles of a splat's radius box, [floor((m - r) / 16), ceil((m + r) / 16)) per axis.
+pub fn radius_tile_rect<T: Real>(s: &Splat2d<T>, tiles_x: u32, tiles_y: u32) -> [u32; 4] {
     // Times 1/16 is division by 16 exactly (a power of two), without a division.
     const PER_TILE: f64 = 1.0 / TILE_SIZE as f64;
     let (mx, my) = (s.mean[0].to_f64().unwrap_or(f64::NAN), s.mean[1].to_f64().unwrap_or(f64::NAN));
@@ -370,11 +389,24 @@ mod tests {
             ids.swap(i, rng.random_range(0..=i));
         }
         let s = (0..n)
-            .map(|_| Splat2d {
-                mean: [rng.random_range(-40.0..width as f32 + 40.0), rng.random_range(-40.0..height as f32 + 40.0)],
-                depth: rng.random_range(0..6) as f32 * 0.5 + 0.25,
-                radius: rng.random_range(0..48),
-                ..Default::default()
+            .map(|_| {
+                let mean =
+                    [rng.random_range(-40.0..width as f32 + 40.0), rng.random_range(-40.0..height as f32 + 40.0)];
+                let radius = rng.random_range(0..48);
+                // Pixel boxes inside, around or (one in eight) without any pixel.
+                let reach = |m: f32, rng: &mut Pcg64| {
+                    let e = rng.random_range(0..radius as i32 + 12);
+                    [m as i32 - e, m as i32 + e]
+                };
+                let ([x0, x1], [y0, y1]) = (reach(mean[0], &mut rng), reach(mean[1], &mut rng));
+                let pixel_box = if rng.random_range(0..8) == 0 { [0, -1, 0, -1] } else { [x0, x1, y0, y1] };
+                Splat2d {
+                    mean,
+                    depth: rng.random_range(0..6) as f32 * 0.5 + 0.25,
+                    radius,
+                    pixel_box,
+                    ..Default::default()
+                }
             })
             .collect();
         (s, ids)
@@ -395,6 +427,30 @@ mod tests {
                 assert_eq!(got.ids, want, "n {n}, {threads} threads");
             }
         }
+    }
+
+    #[test]
+    fn tile_rect_is_the_radius_tiles_that_the_pixel_box_reaches() {
+        let (w, h) = (150u32, 90u32);
+        let (tiles_x, tiles_y) = (w.div_ceil(16), h.div_ceil(16));
+        let (s, _) = splats(3000, w, h, 12);
+        let (mut kept, mut dropped) = (0, 0);
+        for splat in &s {
+            let (t, r, b) =
+                (tile_rect(splat, tiles_x, tiles_y), radius_tile_rect(splat, tiles_x, tiles_y), splat.pixel_box);
+            for ty in 0..tiles_y {
+                for tx in 0..tiles_x {
+                    let inside = |q: [u32; 4]| (q[0]..q[1]).contains(&tx) && (q[2]..q[3]).contains(&ty);
+                    let (x0, y0) = (tx as i32 * 16, ty as i32 * 16);
+                    let reaches =
+                        b[0] <= x0 + 15 && b[1] >= x0 && b[2] <= y0 + 15 && b[3] >= y0 && b[0] <= b[1] && b[2] <= b[3];
+                    assert_eq!(inside(t), inside(r) && reaches, "{splat:?} tile {tx},{ty}");
+                    kept += inside(t) as usize;
+                    dropped += (inside(r) && !reaches) as usize;
+                }
+            }
+        }
+        assert!(kept > 1000 && dropped > 1000, "{kept} pairs kept, {dropped} dropped");
     }
 
     #[test]

@@ -375,10 +375,15 @@ fn the_reduction_finds_every_pair_and_adds_in_the_cpu_order_bit_for_bit() {
                     _ => rng.random_range(-30.0..extent as f32 + 30.0),
                 }
             };
+            let mean = [edge(&mut rng, w), edge(&mut rng, h)];
+            // A pixel box past the radius box, so that the radius alone decides the tiles.
+            let reach = |m: f32| [m as i32 - radius as i32 - 17, m as i32 + radius as i32 + 17];
+            let ([x0, x1], [y0, y1]) = (reach(mean[0]), reach(mean[1]));
             Splat2d {
-                mean: [edge(&mut rng, w), edge(&mut rng, h)],
+                mean,
                 depth: rng.random_range(0..5) as f32 * 0.75 + 0.5,
                 radius,
+                pixel_box: [x0, x1, y0, y1],
                 ..Default::default()
             }
         })

@@ -8,10 +8,11 @@
 //!   before ceil/floor lies within 1e-3 of an integer (a rounding edge; counted in the report).
 //!   Splat floats: relative 1e-5 (conic relative to |a| + |c|), mean 1e-4 pixels.
 //! - Tile offsets and lists: identical (the same sets, sorted the same way), unless a radius
-//!   was on a rounding edge.
+//!   was on a rounding edge or a pixel box edge on one moved it into another tile.
 //! - Images (colour, alpha, depth, features) and `final_trans`: 1e-4 absolute, the issue's
-//!   bound; `last`: identical. Both at every pixel except threshold edges: compositing has
-//!   three discontinuous decisions (alpha >= 1/255, T (1 - alpha) >= 1e-4, tile membership),
+//!   bound; `last` (as the last contributor's scene index): identical. Both at every pixel
+//!   except threshold edges: compositing has three discontinuous decisions (alpha >= 1/255,
+//!   T (1 - alpha) >= 1e-4, tile membership),
 //!   and an alpha within 1e-4 relative of a threshold may go either way when its inputs differ
 //!   by an ulp; one such choice rescales everything behind it. `edge_pixels` finds those
 //!   pixels by walking the CPU's lists; they must be under 1% of the image (observed: a handful).
@@ -158,6 +159,12 @@ fn edge_pixels(cam: &Camera, cpu: &CpuSaved<f32>, rounding_edge: &[usize]) -> Ve
     edge
 }
 
+/// Whether two pixel boxes reach different tiles (binning keeps the tiles the box reaches).
+fn box_tiles_differ(a: [i32; 4], b: [i32; 4]) -> bool {
+    let empty = |q: [i32; 4]| q[0] > q[1] || q[2] > q[3];
+    empty(a) != empty(b) || (!empty(a) && a.iter().zip(&b).any(|(x, y)| x.div_euclid(16) != y.div_euclid(16)))
+}
+
 /// Largest |a - b| over pixels not marked in `skip` (`channels` values per pixel).
 fn max_abs_where(a: &[f32], b: &[f32], channels: usize, skip: &[bool]) -> f64 {
     assert_eq!(a.len(), b.len(), "image sizes");
@@ -194,7 +201,7 @@ fn check(
     for (k, &i) in cpu.scene_ids.iter().enumerate() {
         cpu_splat[i as usize] = Some(&cpu.splats[k]);
     }
-    let mut radius_edges = Vec::new();
+    let mut tile_edges = Vec::new();
     for (i, (c, d)) in cpu_splat.iter().zip(&got.splats).enumerate() {
         let Some(c) = c else {
             assert_eq!(d.radius, 0, "{name}: Gaussian {i} is culled on the CPU but not on the GPU: {d:?}");
@@ -206,7 +213,7 @@ fn check(
         if d.radius != c.radius {
             let near = off_integer(radius_pre) < 1e-3 && d.radius.abs_diff(c.radius) == 1;
             assert!(near, "{name}: Gaussian {i} radius GPU {} CPU {}", d.radius, c.radius);
-            radius_edges.push(i);
+            tile_edges.push(i);
             edge = true;
         }
         for (k, pre) in box_pre.iter().enumerate() {
@@ -215,6 +222,9 @@ fn check(
                 assert!(near, "{name}: Gaussian {i} pixel box GPU {:?} CPU {:?}", d.pixel_box, c.pixel_box);
                 edge = true;
             }
+        }
+        if box_tiles_differ(d.pixel_box, c.pixel_box) && tile_edges.last() != Some(&i) {
+            tile_edges.push(i);
         }
         rep.edge_splats += edge as usize;
         for k in 0..2 {
@@ -236,8 +246,8 @@ fn check(
         rep.max_rel_splat = rep.max_rel_splat.max(worst);
     }
 
-    // Tile lists: the same scene indices in the same order (unless a radius was on an edge).
-    if radius_edges.is_empty() {
+    // Tile lists: the same scene indices in the same order (unless binning was on an edge).
+    if tile_edges.is_empty() {
         let cpu_offsets: Vec<u32> = cpu.bins.offsets.iter().map(|&o| o as u32).collect();
         assert_eq!(got.offsets, cpu_offsets, "{name}: tile offsets");
         let cpu_ids: Vec<u32> = cpu.bins.ids.iter().map(|&k| cpu.scene_ids[k as usize]).collect();
@@ -246,7 +256,7 @@ fn check(
     assert_eq!(got.saved.pair_count, got.ids.len());
 
     // Images, transmittance and `last`, away from threshold edges.
-    let edge = edge_pixels(cam, &cpu, &radius_edges);
+    let edge = edge_pixels(cam, &cpu, &tile_edges);
     rep.edge_pixels = edge.iter().filter(|&&e| e).count();
     assert!(rep.edge_pixels <= edge.len() / 100 + 2, "{name}: too many pixels on a threshold edge: {rep:?}");
     let img = &got.image;
@@ -270,7 +280,20 @@ fn check(
     assert!(rep.max_image <= 1e-4, "{name}: images differ by {:e} ({rep:?})", rep.max_image);
     rep.max_trans = max_abs_where(&got.final_trans, &cpu.final_trans, 1, &edge);
     assert!(rep.max_trans <= 1e-4, "{name}: final transmittance differs by {:e}", rep.max_trans);
-    rep.last_mismatch = (0..edge.len()).filter(|&p| !edge[p] && got.last[p] != cpu.last[p]).count();
+    // `last` as the scene index of the last contributor, so that a list with one more entry
+    // (binning on an edge) still compares.
+    let tiles_x = cpu.bins.tiles_x as usize;
+    let w = cam.width as usize;
+    let tile_of = |p: usize| (p / w) / 16 * tiles_x + (p % w) / 16;
+    let cpu_last = |p: usize| {
+        let l = cpu.last[p] as usize;
+        (l > 0).then(|| cpu.scene_ids[cpu.bins.tile(tile_of(p))[l - 1] as usize])
+    };
+    let gpu_last = |p: usize| {
+        let l = got.last[p] as usize;
+        (l > 0).then(|| got.ids[got.offsets[tile_of(p)] as usize + l - 1])
+    };
+    rep.last_mismatch = (0..edge.len()).filter(|&p| !edge[p] && gpu_last(p) != cpu_last(p)).count();
     assert_eq!(rep.last_mismatch, 0, "{name}: `last` differs away from threshold edges ({rep:?})");
     eprintln!("{name}: {rep:?}");
     rep
