@@ -738,6 +738,8 @@ unsafe fn forward_window<V: Lanes, A: Access<V>>(
         if V::bits(active) == 0 {
             return 0;
         }
+        // Zero where inactive: alpha t there may be subnormal (see backward_window).
+        let alpha = V::select(active, alpha, V::splat(0.0));
         let tr = A::load(t.trans.add(p0));
         let next = V::mul(tr, V::sub(one, alpha));
         let saturated = V::and(active, V::lt(next, t_min));
@@ -989,6 +991,9 @@ unsafe fn backward_window<V: Lanes, A: Access<V>>(
         if V::bits(active) == 0 {
             return;
         }
+        // Inactive lanes are discarded; zeros there keep their products out of the subnormal
+        // range, which costs a microcode assist per instruction.
+        let (alpha, e) = (V::select(active, alpha, zero), V::select(active, e, zero));
         let one_minus = V::sub(one, alpha);
         let inv = V::div(one, one_minus);
         let t_old = A::load(t.trans.add(p0));
