@@ -1,6 +1,7 @@
 //! The f32 tile kernels of composite.rs in explicit x86 SIMD: a tile row of 16 pixels is one
 //! AVX-512 vector or two AVX2 ones, with lane masks for "outside the box", "alpha below
-//! 1/255" (or power > 0), "done" (forward) and "past its last contributor" (backward).
+//! 1/255" (or power > 0), "done" (forward) and "past its last contributor" (backward). On
+//! AVX-512 a box under 8 columns puts two rows of 8 in one vector (`TwoRows`).
 //!
 //! Same bytes as the scalar code: per lane the same operations in the same order (a fused
 //! multiply-add exactly where the scalar code calls `mul_add`: the exp polynomial, the falloff's
@@ -12,7 +13,8 @@
 //!
 //! Safety: every `unsafe` here is either a call of a `#[target_feature]` function, made only
 //! after `Isa::supported` confirmed the CPU has the feature, or a vector load/store at
-//! `p0 + lane` where p0 = row * 16 + window start and window start + lane count <= 16, into
+//! `p0 + lane` where p0 = row * 16 + window start and window start + lane count <= 16 (for
+//! `TwoRows` also at p0 + 16 + lane, the next row, which is inside the box), into
 //! per-tile buffers whose lengths `check_lengths` and `backward` assert first (prefetch hints
 //! never fault).
 
@@ -33,8 +35,6 @@ const TS: usize = TILE_SIZE as usize;
 /// it must run inside a function compiled with the width's target features.
 trait Lanes {
     const N: usize;
-    /// The 8-lane form usable in the same target features (itself for 8 lanes).
-    type Narrow: Lanes;
     type F: Copy;
     type M: Copy;
     unsafe fn splat(x: f32) -> Self::F;
@@ -95,7 +95,6 @@ struct Avx2;
 
 impl Lanes for Avx512 {
     const N: usize = 16;
-    type Narrow = Avx2;
     type F = __m512;
     type M = __mmask16;
     #[inline(always)]
@@ -219,7 +218,6 @@ impl Lanes for Avx512 {
 
 impl Lanes for Avx2 {
     const N: usize = 8;
-    type Narrow = Avx2;
     type F = __m256;
     /// All-ones lanes where set.
     type M = __m256;
