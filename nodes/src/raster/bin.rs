@@ -127,7 +127,7 @@ pub fn front_to_back<V: Copy + Send + Sync>(depths: &[u64], items: &[V], tie: im
     // Depth keys whose varying bits fit 32 (f32 depths in any sane range) share a u64 with the
     // position: key in the high half.
     let span = if varying == 0 { 0 } else { 64 - varying.leading_zeros() - low };
-    let (order, keys): (Vec<u32>, Vec<u64>) = if span <= 32 {
+    let (mut order, keys): (Vec<u32>, Vec<u64>) = if span <= 32 {
         let packed: Vec<u64> =
             depths.par_iter().enumerate().map(|(i, &d)| ((d >> low) & 0xffff_ffff) << 32 | i as u64).collect();
         let sorted = radix_sort_by(packed, |p| p >> 32, (varying >> low) & 0xffff_ffff);
@@ -136,14 +136,12 @@ pub fn front_to_back<V: Copy + Send + Sync>(depths: &[u64], items: &[V], tie: im
         let keyed: Vec<(u64, u32)> = depths.par_iter().enumerate().map(|(i, &d)| (d, i as u32)).collect();
         radix_sort_by(keyed, |(d, _)| d, varying).into_par_iter().map(|(d, i)| (i, d)).unzip()
     };
-    let mut order = order;
     let mut at = 0;
-    while at < order.len() {
-        let run = keys[at..].iter().take_while(|&&k| k == keys[at]).count();
-        if run > 1 {
-            order[at..at + run].sort_by_key(|&i| tie(&items[i as usize]));
+    for run in keys.chunk_by(|a, b| a == b) {
+        if run.len() > 1 {
+            order[at..at + run.len()].sort_by_key(|&i| tie(&items[i as usize]));
         }
-        at += run;
+        at += run.len();
     }
     order.par_iter().map(|&i| items[i as usize]).collect()
 }

@@ -865,15 +865,30 @@ unsafe fn backward_splat<V: Lanes>(
     s: &Splat2d<f32>,
     slot: u32,
     feat: Option<&[f32]>,
-    (x0, x1, y0, y1): (u32, u32, u32, u32),
+    bx: (u32, u32, u32, u32),
 ) -> [f32; PAIR_GRAD_FIXED] {
+    unsafe {
+        let mut acc = [[V::splat(0.0); PAIR_GRAD_FIXED]; 2];
+        backward_rows::<V>(t, s, slot, feat, bx, &mut acc);
+        column_sums::<V>(&acc, bx.0, bx.1)
+    }
+}
+
+/// Rows y0..=y1 of `backward_splat`, adding into the column sums of each window of the box.
+#[inline(always)]
+unsafe fn backward_rows<V: Lanes>(
+    t: &BackwardTile,
+    s: &Splat2d<f32>,
+    slot: u32,
+    feat: Option<&[f32]>,
+    (x0, x1, y0, y1): (u32, u32, u32, u32),
+    acc: &mut [[V::F; PAIR_GRAD_FIXED]; 2],
+) {
     let lane_bits = (1u32 << V::N) - 1;
     let box_bits = (2u32 << x1) - (1u32 << x0);
     let (starts, n_windows) = windows::<V>(x0, x1);
     let [_, b, c] = s.conic;
     unsafe {
-        let zero = V::splat(0.0);
-        let mut acc = [[zero; PAIR_GRAD_FIXED]; 2];
         let v = Splat::<V>::new(s);
         for ly in y0..=y1 {
             let dy = row_dy(s, t.r, ly);
@@ -890,18 +905,25 @@ unsafe fn backward_splat<V: Lanes>(
                 backward_window::<V, OneRow<V>>(t, &v, slot, feat, p0, col0, lanes, dx, &rows, &mut acc[wi]);
             }
         }
-        // A loop, not array::from_fn: a closure would be compiled without the target features.
-        let mut sums = [0.0f32; PAIR_GRAD_FIXED];
-        for k in 0..PAIR_GRAD_FIXED {
-            sums[k] = pairs_tree(V::column_pairs(&[acc[0][k], acc[1][k]], starts, n_windows));
-        }
-        sums
     }
 }
 
+/// A record's sums from the column sums of the windows of box columns x0..=x1.
+#[inline(always)]
+unsafe fn column_sums<V: Lanes>(acc: &[[V::F; PAIR_GRAD_FIXED]; 2], x0: u32, x1: u32) -> [f32; PAIR_GRAD_FIXED] {
+    let (starts, n_windows) = windows::<V>(x0, x1);
+    // A loop, not array::from_fn: a closure would be compiled without the target features.
+    let mut sums = [0.0f32; PAIR_GRAD_FIXED];
+    for k in 0..PAIR_GRAD_FIXED {
+        sums[k] = unsafe { pairs_tree(V::column_pairs(&[acc[0][k], acc[1][k]], starts, n_windows)) };
+    }
+    sums
+}
+
 /// `backward_splat` for a box narrower than 8 columns on 16 lanes: rows ly and ly + 1 in one
-/// register, a last odd row alone in 8 lanes. Both add into the same 8 column sums, upper row
-/// first, so every column keeps the scalar code's top-to-bottom order.
+/// register, a last odd row alone in 8 lanes. Both add into the same 8 column sums (the one
+/// 8-lane window at min(x0, 8)), upper row first, so every column keeps the scalar code's
+/// top-to-bottom order.
 #[inline(always)]
 unsafe fn backward_splat_two_rows(
     t: &BackwardTile,
@@ -914,7 +936,7 @@ unsafe fn backward_splat_two_rows(
     let lanes = (((2u32 << x1) - (1u32 << x0)) >> col0) & 0xff;
     let [_, b, c] = s.conic;
     unsafe {
-        let mut acc = [_mm256_setzero_ps(); PAIR_GRAD_FIXED];
+        let mut acc = [[_mm256_setzero_ps(); PAIR_GRAD_FIXED]; 2];
         let centres = _mm256_loadu_ps(t.cx.0.as_ptr().add(col0));
         let v = Splat::<Avx512>::new(s);
         let dx = Avx512::sub(v.mean_x, _mm512_broadcast_f32x8(centres));
@@ -928,28 +950,14 @@ unsafe fn backward_splat_two_rows(
                 c_dy: halves(c * dy0, c * dy1),
             };
             let p0 = ly as usize * TS + col0;
-            backward_window::<Avx512, TwoRows>(t, &v, slot, feat, p0, col0, lanes | lanes << 8, dx, &rows, &mut acc);
+            let both = lanes | lanes << 8;
+            backward_window::<Avx512, TwoRows>(t, &v, slot, feat, p0, col0, both, dx, &rows, &mut acc[0]);
             ly += 2;
         }
         if ly == y1 {
-            let v = Splat::<Avx2>::new(s);
-            let dx = Avx2::sub(v.mean_x, centres);
-            let dy = row_dy(s, t.r, ly);
-            let rows = RowTerms {
-                dy: Avx2::splat(dy),
-                c_dy2: Avx2::splat(c * dy * dy),
-                b_dy: Avx2::splat(b * dy),
-                c_dy: Avx2::splat(c * dy),
-            };
-            let p0 = ly as usize * TS + col0;
-            backward_window::<Avx2, OneRow<Avx2>>(t, &v, slot, feat, p0, col0, lanes, dx, &rows, &mut acc);
+            backward_rows::<Avx2>(t, s, slot, feat, (x0, x1, ly, ly), &mut acc);
         }
-        let zero = _mm256_setzero_ps();
-        let mut sums = [0.0f32; PAIR_GRAD_FIXED];
-        for k in 0..PAIR_GRAD_FIXED {
-            sums[k] = pairs_tree(Avx2::column_pairs(&[acc[k], zero], [col0, 0], 1));
-        }
-        sums
+        column_sums::<Avx2>(&acc, x0, x1)
     }
 }
 
