@@ -64,3 +64,10 @@ const ALPHA_CAP: f32 = 0.99;
 const ALPHA_MIN: f32 = 0.003921568627450980; // 1/255
 const TRANSMITTANCE_MIN: f32 = 1e-4;
 const NEAR_PLANE: f32 = 0.01;
+
+// Tiles holding pixels lo..=hi of a pixel box (bin.rs's tile_rect): [lo div 16, hi div 16 + 1),
+// floor division by arithmetic shifts, clamped to the grid.
+fn box_span(lo: i32, hi: i32, tiles: u32) -> vec2<u32> {
+    let t = i32(tiles);
+    return vec2<u32>(u32(clamp(lo >> 4u, 0, t)), u32(clamp((hi >> 4u) + 1, 0, t)));
+}

@@ -77,12 +77,6 @@ fn tile_span(m: f32, r: f32, tiles: u32) -> vec2<u32> {
     return vec2<u32>(u32(clamp(lo, 0, i32(tiles))), u32(clamp(hi, 0, i32(tiles))));
 }
 
-// Tiles holding pixels lo..=hi: [lo div 16, hi div 16 + 1) (arithmetic shifts floor), clamped.
-fn box_span(lo: i32, hi: i32, tiles: u32) -> vec2<u32> {
-    let t = i32(tiles);
-    return vec2<u32>(u32(clamp(lo >> 4u, 0, t)), u32(clamp((hi >> 4u) + 1, 0, t)));
-}
-
 // raster/sh.rs basis, degree 0..3, into b (entries past the degree are left 0).
 fn sh_basis(degree: u32, n: vec3<f32>) -> array<f32, 16> {
     var b: array<f32, 16>;

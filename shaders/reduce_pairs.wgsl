@@ -78,12 +78,15 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let stride = FIXED + ch;
     let s = splats[i];
     var acc = array<f32, 9>();
-    if s.radius != 0u {
+    if s.radius != 0u && s.box_x0 <= s.box_x1 && s.box_y0 <= s.box_y1 {
+        // The radius tiles (or the f32 superset) that the pixel box reaches, as binned.
         let xr = tile_range(s.mean_x, s.radius, view.tiles_x);
         let yr = tile_range(s.mean_y, s.radius, view.tiles_y);
+        let bx = box_span(s.box_x0, s.box_x1, view.tiles_x);
+        let by = box_span(s.box_y0, s.box_y1, view.tiles_y);
         let key = depth_key(s.depth);
-        for (var ty = yr.x; ty < yr.y; ty++) {
-            for (var tx = xr.x; tx < xr.y; tx++) {
+        for (var ty = max(yr.x, by.x); ty < min(yr.y, by.y); ty++) {
+            for (var tx = max(xr.x, bx.x); tx < min(xr.y, bx.y); tx++) {
                 let t = ty * view.tiles_x + tx;
                 // Lower bound of (key, i) in the tile's list.
                 var lo = tile_offsets[t];

@@ -12,10 +12,10 @@
 //! - Images (colour, alpha, depth, features) and `final_trans`: 1e-4 absolute, the issue's
 //!   bound; `last` (as the last contributor's scene index): identical. Both at every pixel
 //!   except threshold edges: compositing has three discontinuous decisions (alpha >= 1/255,
-//!   T (1 - alpha) >= 1e-4, tile membership),
-//!   and an alpha within 1e-4 relative of a threshold may go either way when its inputs differ
-//!   by an ulp; one such choice rescales everything behind it. `edge_pixels` finds those
-//!   pixels by walking the CPU's lists; they must be under 1% of the image (observed: a handful).
+//!   T (1 - alpha) >= 1e-4, tile membership), and an alpha within 1e-4 relative of a threshold
+//!   may go either way when its inputs differ by an ulp; one such choice rescales everything
+//!   behind it. `edge_pixels` finds those pixels by walking the CPU's lists; they must be
+//!   under 1% of the image (observed: a handful).
 
 use crate::camera::Camera;
 use crate::raster::composite::eval_alpha;
