@@ -13,11 +13,15 @@ use super::composite::{
     Aligned, PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, backward_tile, forward_tile,
 };
 use super::consts::TILE_SIZE;
-use super::project::{Cam, Grad2d, Splat2d, backward as project_backward, project};
+use super::project::{BackwardIn, Cam, Grad2d, RawGradOut, Splat2d};
 use super::simd;
 use super::{GaussianGrads, OutputGrads, Rasterizer, Real, RenderSettings, Rendered, lit};
 use crate::camera::Camera;
 use crate::splat::Gaussians;
+
+/// Gaussians per work item of the projection and its backward (a multiple of every lane
+/// count; small enough for rayon to balance two threads).
+const PROJECT_CHUNK: usize = 512;
 
 /// The CPU rasteriser (the specification other backends are tested against).
 #[derive(Clone, Copy, Debug, Default)]
@@ -90,6 +94,12 @@ fn tile_rect(camera: &Camera, t: usize, tiles_x: u32) -> TileRect {
     let (tx, ty) = (t as u32 % tiles_x, t as u32 / tiles_x);
     let (x0, y0) = (tx * TILE_SIZE, ty * TILE_SIZE);
     TileRect { x0, y0, w: TILE_SIZE.min(camera.width - x0), h: TILE_SIZE.min(camera.height - y0) }
+}
+
+/// `n` copies of `value`, written by every thread: a serial memset of a lego step's ~50 MB
+/// of gradient buffers took 4 ms on one core while the other waited.
+fn filled<U: Copy + Send>(value: U, n: usize) -> Vec<U> {
+    rayon::iter::repeat_n(value, n).collect()
 }
 
 /// Features gathered into the order of `scene_ids`.
@@ -278,7 +288,7 @@ fn reduce_pairs<T: Real>(
     channels: usize,
 ) -> (Vec<Grad2d<T>>, Vec<T>) {
     let stride = PAIR_GRAD_FIXED + channels;
-    let mut g2 = vec![Grad2d::<T>::default(); n_splats];
+    let mut g2 = filled(Grad2d::<T>::default(), n_splats);
     let mut feature_grads = vec![T::zero(); n_splats * channels];
     let sum = |i: usize, d: &mut Grad2d<T>, f: &mut [T]| {
         for &pos in bins.pairs_of(i) {
@@ -322,7 +332,7 @@ impl CpuRasterizer {
         let ordered = ordered_features.as_ref().map(|(f, c)| (&f[..], *c));
         let stride = PAIR_GRAD_FIXED + ch;
         let n_tiles = bins.offsets.len() - 1;
-        let mut pair_grads = vec![T::zero(); bins.ids.len() * stride];
+        let mut pair_grads = filled(T::zero(), bins.ids.len() * stride);
         let bg: [T; 3] = settings.background.map(lit);
         let feature_grads = grads.features.filter(|_| ch > 0);
         let isa = simd::active();
@@ -352,8 +362,18 @@ impl CpuRasterizer {
         drop(pair_grads);
         // Back to scene order (zero for culled Gaussians).
         let zero = Grad2d::<T>::default();
-        let g2: Vec<Grad2d<T>> =
-            saved.splat_of_scene.par_iter().map(|&i| if i == u32::MAX { zero } else { g2_splat[i as usize] }).collect();
+        // The projected colours ride along: the projection's backward needs them in scene order.
+        let (g2, colors): (Vec<Grad2d<T>>, Vec<[T; 3]>) = saved
+            .splat_of_scene
+            .par_iter()
+            .map(|&i| {
+                if i == u32::MAX {
+                    (zero, [T::zero(); 3])
+                } else {
+                    (g2_splat[i as usize], saved.splats[i as usize].color)
+                }
+            })
+            .unzip();
         let mut feat_grads = vec![T::zero(); gaussians.len() * ch];
         if ch > 0 {
             feat_grads.par_chunks_mut(ch).zip(saved.splat_of_scene.par_iter()).for_each(|(dst, &i)| {
@@ -369,11 +389,11 @@ impl CpuRasterizer {
         let mut out = GaussianGrads {
             params: Gaussians {
                 sh_degree: gaussians.sh_degree,
-                means: vec![[T::zero(); 3]; n],
-                log_scales: vec![[T::zero(); 3]; n],
-                rotations: vec![[T::zero(); 4]; n],
-                opacity_logits: vec![T::zero(); n],
-                sh: vec![T::zero(); n * k_all * 3],
+                means: filled([T::zero(); 3], n),
+                log_scales: filled([T::zero(); 3], n),
+                rotations: filled([T::zero(); 4], n),
+                opacity_logits: filled(T::zero(), n),
+                sh: filled(T::zero(), n * k_all * 3),
             },
             mean2d_norm: g2.par_iter().map(|d| d.mean[0].hypot(d.mean[1])).collect(),
             mean2d: g2.par_iter().map(|d| d.mean).collect(),
@@ -386,29 +406,16 @@ impl CpuRasterizer {
             features: features.map(|_| feat_grads),
         };
         let p = &mut out.params;
-        p.sh.par_chunks_mut(k_all * 3)
-            .zip(p.means.par_iter_mut())
-            .zip(p.log_scales.par_iter_mut())
-            .zip(p.rotations.par_iter_mut())
-            .zip(p.opacity_logits.par_iter_mut())
+        let inp = BackwardIn { g2: &g2, colors: &colors, visible: &saved.visible };
+        p.sh.par_chunks_mut(PROJECT_CHUNK * k_all * 3)
+            .zip(p.means.par_chunks_mut(PROJECT_CHUNK))
+            .zip(p.log_scales.par_chunks_mut(PROJECT_CHUNK))
+            .zip(p.rotations.par_chunks_mut(PROJECT_CHUNK))
+            .zip(p.opacity_logits.par_chunks_mut(PROJECT_CHUNK))
             .enumerate()
-            .for_each(|(i, ((((sh, mean), log_scale), rotation), logit))| {
-                let d = &g2[i];
-                // No pixel sent it a gradient (not visible, or hidden behind saturated pixels):
-                // every raw gradient is zero, which the buffers already hold.
-                let untouched = d.mean == [T::zero(); 2]
-                    && d.conic == [T::zero(); 3]
-                    && d.opacity == T::zero()
-                    && d.color == [T::zero(); 3];
-                if !saved.visible[i] || untouched {
-                    return;
-                }
-                let color = saved.splats[saved.splat_of_scene[i] as usize].color;
-                let raw = project_backward(gaussians, i, &cam, saved.degree, d, color, sh);
-                *mean = raw.mean;
-                *log_scale = raw.log_scale;
-                *rotation = raw.rotation;
-                *logit = raw.opacity_logit;
+            .for_each(|(c, ((((sh, means), log_scales), rotations), logits))| {
+                let out = RawGradOut { means, log_scales, rotations, logits, sh };
+                T::project_backward_kernel(isa, gaussians, c * PROJECT_CHUNK, &cam, saved.degree, &inp, out);
             });
         let t_end = Instant::now();
         let times = BackwardTimes {
@@ -434,8 +441,11 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         let t_start = Instant::now();
         let cam = Cam::<T>::new(camera);
         let degree = active_degree(gaussians, settings);
-        let projected: Vec<Option<Splat2d<T>>> =
-            (0..gaussians.len()).into_par_iter().map(|i| project(gaussians, i, &cam, degree)).collect();
+        let isa = simd::active();
+        let mut projected: Vec<Option<Splat2d<T>>> = filled(None, gaussians.len());
+        projected.par_chunks_mut(PROJECT_CHUNK).enumerate().for_each(|(c, out)| {
+            T::project_kernel(isa, gaussians, c * PROJECT_CHUNK, &cam, degree, out);
+        });
         let t_project = Instant::now();
         let visible: Vec<bool> = projected.par_iter().map(Option::is_some).collect();
         let scene_ids = spatial_order(&projected, camera.width, camera.height);
@@ -468,7 +478,6 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
             last: PixelSink::new(&mut last, w, 1),
         };
         let bg: [T; 3] = settings.background.map(lit);
-        let isa = simd::active();
         (0..bins.offsets.len() - 1).into_par_iter().for_each_init(
             || TileScratch::<T>::new(ch),
             |sc, t| {

@@ -4,8 +4,9 @@
 use crate::camera::Camera;
 use crate::splat::Gaussians;
 use composite::{TileGradIn, TileRect, TileScratch};
-use project::Splat2d;
+use project::{BackwardIn, Cam, RawGradOut, Splat2d};
 
+mod arith;
 pub mod backend;
 pub mod bin;
 #[cfg(target_arch = "x86_64")]
@@ -14,7 +15,9 @@ pub mod composite;
 pub mod cpu;
 pub mod fastmath;
 pub mod gpu;
+mod lanes;
 pub mod project;
+mod project_lanes;
 pub mod scene;
 pub mod sh;
 pub mod simd;
@@ -57,6 +60,35 @@ pub trait Real:
         let _ = isa;
         composite::backward_tile_scalar(r, list, splats, features, g, sc, out)
     }
+
+    /// `out[k]` = `project::project(g, first + k, ..)`: the scalar code unless a SIMD build exists.
+    fn project_kernel(
+        isa: simd::Isa,
+        g: &Gaussians<Self>,
+        first: usize,
+        cam: &Cam<Self>,
+        degree: u32,
+        out: &mut [Option<Splat2d<Self>>],
+    ) {
+        let _ = isa;
+        for (k, slot) in out.iter_mut().enumerate() {
+            *slot = project::project(g, first + k, cam, degree);
+        }
+    }
+
+    /// `project::backward_range_scalar` for this float type, unless a SIMD build exists.
+    fn project_backward_kernel(
+        isa: simd::Isa,
+        g: &Gaussians<Self>,
+        first: usize,
+        cam: &Cam<Self>,
+        degree: u32,
+        inp: &BackwardIn<Self>,
+        out: RawGradOut<Self>,
+    ) {
+        let _ = isa;
+        project::backward_range_scalar(g, first, cam, degree, inp, out)
+    }
 }
 impl Real for f32 {
     #[inline(always)]
@@ -88,6 +120,29 @@ impl Real for f32 {
         out: &mut [f32],
     ) {
         blend_x86::backward_tile(isa, r, list, splats, features, g, sc, out)
+    }
+
+    fn project_kernel(
+        isa: simd::Isa,
+        g: &Gaussians<f32>,
+        first: usize,
+        cam: &Cam<f32>,
+        degree: u32,
+        out: &mut [Option<Splat2d<f32>>],
+    ) {
+        project_lanes::project_range(isa, g, first, cam, degree, out)
+    }
+
+    fn project_backward_kernel(
+        isa: simd::Isa,
+        g: &Gaussians<f32>,
+        first: usize,
+        cam: &Cam<f32>,
+        degree: u32,
+        inp: &BackwardIn<f32>,
+        out: RawGradOut<f32>,
+    ) {
+        project_lanes::backward_range(isa, g, first, cam, degree, inp, out)
     }
 }
 impl Real for f64 {

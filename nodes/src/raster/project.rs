@@ -1,18 +1,26 @@
 //! Per-Gaussian projection (EWA splatting, 3DGS/gsplat conventions) and its exact backward.
+//!
+//! The math is written once over [`Arith`], so it runs on one Gaussian (f32, f64: the
+//! specification) or on a lane-full of them (`Lanes`, project_lanes.rs) with the same
+//! operations in the same order, hence the same bits. Only the screen-space tail (radius,
+//! frustum test, pixel box, in f64) is per Gaussian.
 
 // Index loops read like the matrix algebra they implement; `!(x > y)` forms also reject NaN.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
+use num_traits::Float;
+
+use super::arith::Arith;
 use super::fastmath::{ceil_f64, floor_f64};
 use super::sh;
 use super::{Real, consts, lit};
 use crate::camera::Camera;
 use crate::splat::Gaussians;
-use crate::splat::quant::sigmoid;
 
 type M3<T> = [[T; 3]; 3];
 
 /// The camera converted once to the working float type, with the J clamp limits.
+#[derive(Clone, Copy, Debug)]
 pub struct Cam<T> {
     pub width: u32,
     pub height: u32,
@@ -51,6 +59,26 @@ impl<T: Real> Cam<T> {
     }
 }
 
+impl<A: Arith> Cam<A> {
+    /// The camera in every lane.
+    pub fn splat(c: &Cam<A::Scalar>) -> Self {
+        let s = A::splat;
+        Cam {
+            width: c.width,
+            height: c.height,
+            fx: s(c.fx),
+            fy: s(c.fy),
+            cx: s(c.cx),
+            cy: s(c.cy),
+            rot: c.rot.map(|r| r.map(s)),
+            trans: c.trans.map(s),
+            center: c.center.map(s),
+            lim_x: (s(c.lim_x.0), s(c.lim_x.1)),
+            lim_y: (s(c.lim_y.0), s(c.lim_y.1)),
+        }
+    }
+}
+
 /// What the rasteriser needs of one visible Gaussian.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Splat2d<T> {
@@ -65,8 +93,9 @@ pub struct Splat2d<T> {
     pub pixel_box: [i32; 4],
 }
 
-fn matmul<T: Real>(a: &M3<T>, b: &M3<T>) -> M3<T> {
-    let mut out = [[T::zero(); 3]; 3];
+#[inline(always)]
+fn matmul<A: Arith>(a: &M3<A>, b: &M3<A>) -> M3<A> {
+    let mut out = [[A::lit(0.0); 3]; 3];
     for i in 0..3 {
         for j in 0..3 {
             out[i][j] = a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j];
@@ -75,8 +104,9 @@ fn matmul<T: Real>(a: &M3<T>, b: &M3<T>) -> M3<T> {
     out
 }
 
-fn transpose<T: Real>(a: &M3<T>) -> M3<T> {
-    let mut out = [[T::zero(); 3]; 3];
+#[inline(always)]
+fn transpose<A: Arith>(a: &M3<A>) -> M3<A> {
+    let mut out = [[A::lit(0.0); 3]; 3];
     for i in 0..3 {
         for j in 0..3 {
             out[i][j] = a[j][i];
@@ -85,13 +115,15 @@ fn transpose<T: Real>(a: &M3<T>) -> M3<T> {
     out
 }
 
-fn matvec<T: Real>(a: &M3<T>, v: [T; 3]) -> [T; 3] {
+#[inline(always)]
+fn matvec<A: Arith>(a: &M3<A>, v: [A; 3]) -> [A; 3] {
     [0, 1, 2].map(|i| a[i][0] * v[0] + a[i][1] * v[1] + a[i][2] * v[2])
 }
 
-fn quat_to_rot<T: Real>(q: [T; 4]) -> M3<T> {
+#[inline(always)]
+fn quat_to_rot<A: Arith>(q: [A; 4]) -> M3<A> {
     let [w, x, y, z] = q;
-    let (one, two) = (T::one(), lit::<T>(2.0));
+    let (one, two) = (A::lit(1.0), A::lit(2.0));
     [
         [one - two * (y * y + z * z), two * (x * y - w * z), two * (x * z + w * y)],
         [two * (x * y + w * z), one - two * (x * x + z * z), two * (y * z - w * x)],
@@ -99,39 +131,70 @@ fn quat_to_rot<T: Real>(q: [T; 4]) -> M3<T> {
     ]
 }
 
-fn normalized<T: Real>(q: [T; 4]) -> ([T; 4], T) {
-    let norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+#[inline(always)]
+fn normalized<A: Arith>(q: [A; 4]) -> ([A; 4], A) {
+    let norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).root();
     (q.map(|v| v / norm), norm)
 }
 
-/// Intermediates shared by forward and backward.
-struct Geometry<T> {
-    t: [T; 3],
-    rot_q: M3<T>,
-    qn: [T; 4],
-    q_norm: T,
-    scale: [T; 3],
-    m: M3<T>,
-    sigma_cam: M3<T>,
-    /// clamped x/z, y/z and whether each was clamped.
-    uv: [T; 2],
-    clamped: [bool; 2],
-    j: [[T; 3]; 2],
-    cov: [T; 3],
+/// The camera-space centre of Gaussian `i` (of lanes i..).
+#[inline(always)]
+fn camera_point<A: Arith>(g: &Gaussians<A::Scalar>, i: usize, cam: &Cam<A>) -> [A; 3] {
+    let p = [0, 1, 2].map(|k| A::load(i, |j| g.means[j][k]));
+    let r = matvec(&cam.rot, p);
+    [r[0] + cam.trans[0], r[1] + cam.trans[1], r[2] + cam.trans[2]]
 }
 
-fn geometry<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>) -> Option<Geometry<T>> {
-    let t = {
-        let r = matvec(&cam.rot, g.means[i]);
-        [r[0] + cam.trans[0], r[1] + cam.trans[1], r[2] + cam.trans[2]]
-    };
-    let z = t[2];
-    if !(z >= lit(consts::NEAR_PLANE)) {
-        return None;
+/// Whether a camera-space point is past the near plane (false for NaN).
+#[inline(always)]
+fn in_front<A: Arith>(t: &[A; 3]) -> A::Mask {
+    t[2].at_least(A::lit(consts::NEAR_PLANE))
+}
+
+/// Intermediates shared by forward and backward.
+struct Geometry<A: Arith> {
+    t: [A; 3],
+    rot_q: M3<A>,
+    qn: [A; 4],
+    q_norm: A,
+    scale: [A; 3],
+    m: M3<A>,
+    sigma_cam: M3<A>,
+    /// clamped x/z, y/z and whether each was clamped.
+    uv: [A; 2],
+    clamped: [A::Mask; 2],
+    j: [[A; 3]; 2],
+    cov: [A; 3],
+}
+
+/// The libm calls of Gaussian `i` (of lanes i..), made before any other work so that no
+/// vector value is live across them: the scales e^log_scale and e^-logit of the sigmoid.
+struct Exps<A> {
+    scale: [A; 3],
+    neg_logit: A,
+}
+
+#[inline(always)]
+fn exps<A: Arith>(g: &Gaussians<A::Scalar>, i: usize) -> Exps<A> {
+    Exps {
+        scale: [0, 1, 2].map(|k| A::load(i, |j| g.log_scales[j][k]).each(Float::exp)),
+        neg_logit: A::load(i, |j| -g.opacity_logits[j]).each(Float::exp),
     }
-    let (qn, q_norm) = normalized(g.rotations[i]);
+}
+
+/// sigmoid(logit) = 1 / (1 + e^-logit).
+#[inline(always)]
+fn opacity<A: Arith>(e: &Exps<A>) -> A {
+    A::lit(1.0) / (A::lit(1.0) + e.neg_logit)
+}
+
+/// The 3D covariance seen from the camera, for a point `t` in front of it.
+#[inline(always)]
+fn geometry<A: Arith>(g: &Gaussians<A::Scalar>, i: usize, cam: &Cam<A>, t: [A; 3], e: &Exps<A>) -> Geometry<A> {
+    let z = t[2];
+    let (qn, q_norm) = normalized([0, 1, 2, 3].map(|k| A::load(i, |j| g.rotations[j][k])));
     let rot_q = quat_to_rot(qn);
-    let scale = g.log_scales[i].map(|s| s.exp());
+    let scale = e.scale;
     let mut m = rot_q;
     for row in &mut m {
         for k in 0..3 {
@@ -140,89 +203,148 @@ fn geometry<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>) -> Option<Geometr
     }
     let sigma = matmul(&m, &transpose(&m));
     let sigma_cam = matmul(&matmul(&cam.rot, &sigma), &transpose(&cam.rot));
-    let clamp = |v: T, (neg, pos): (T, T)| {
-        if v < -neg {
-            (-neg, true)
-        } else if v > pos {
-            (pos, true)
-        } else {
-            (v, false)
-        }
+    // v < -neg: -neg; v > pos: pos; else (NaN included) v.
+    let clamp = |v: A, (neg, pos): (A, A)| {
+        let below = v.less(-neg);
+        let above = A::and(A::not(below), v.greater(pos));
+        (A::pick(below, -neg, A::pick(above, pos, v)), A::not(A::and(A::not(below), A::not(above))))
     };
     let (u, cu) = clamp(t[0] / z, cam.lim_x);
     let (v, cv) = clamp(t[1] / z, cam.lim_y);
-    let o = T::zero();
+    let o = A::lit(0.0);
     let j = [[cam.fx / z, o, -cam.fx * u / z], [o, cam.fy / z, -cam.fy * v / z]];
     // cov2d = J Sigma_cam J^T + dilation I
     let js = [0, 1]
         .map(|r| [0, 1, 2].map(|c| j[r][0] * sigma_cam[0][c] + j[r][1] * sigma_cam[1][c] + j[r][2] * sigma_cam[2][c]));
-    let dot = |a: &[T; 3], b: &[T; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-    let dil: T = lit(consts::DILATION);
+    let dot = |a: &[A; 3], b: &[A; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let dil = A::lit(consts::DILATION);
     let cov = [dot(&js[0], &j[0]) + dil, dot(&js[0], &j[1]), dot(&js[1], &j[1]) + dil];
-    Some(Geometry { t, rot_q, qn, q_norm, scale, m, sigma_cam, uv: [u, v], clamped: [cu, cv], j, cov })
+    Geometry { t, rot_q, qn, q_norm, scale, m, sigma_cam, uv: [u, v], clamped: [cu, cv], j, cov }
 }
 
-fn view_dir<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>) -> ([T; 3], T) {
-    let p = g.means[i];
+/// Unit direction from the camera centre to the Gaussian, and the distance (zeros at the centre).
+#[inline(always)]
+fn view_dir<A: Arith>(g: &Gaussians<A::Scalar>, i: usize, cam: &Cam<A>) -> ([A; 3], A) {
+    let p = [0, 1, 2].map(|k| A::load(i, |j| g.means[j][k]));
     let d = [p[0] - cam.center[0], p[1] - cam.center[1], p[2] - cam.center[2]];
-    let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-    if len > T::zero() { (d.map(|v| v / len), len) } else { ([T::zero(); 3], T::zero()) }
+    let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).root();
+    let away = len.greater(A::lit(0.0));
+    let zero = A::lit(0.0);
+    (d.map(|v| A::pick(away, v / len, zero)), A::pick(away, len, zero))
 }
 
 /// Colour before the clamp: sum_k b_k sh_k + 0.5, per channel.
-fn raw_color<T: Real>(g: &Gaussians<T>, i: usize, degree: u32, basis: &[T; 16]) -> [T; 3] {
+#[inline(always)]
+fn raw_color<A: Arith>(g: &Gaussians<A::Scalar>, i: usize, degree: u32, basis: &[A; 16]) -> [A; 3] {
     let k_all = g.coeffs_per_channel();
-    let base = i * k_all * 3;
-    let mut c = [lit::<T>(0.5); 3];
+    let mut c = [A::lit(0.5); 3];
     for k in 0..sh::sh_count(degree) {
         for ch in 0..3 {
-            c[ch] = c[ch] + basis[k] * g.sh[base + k * 3 + ch];
+            c[ch] = c[ch] + basis[k] * A::load(i, |j| g.sh[j * k_all * 3 + k * 3 + ch]);
         }
     }
     c
 }
 
-/// Projects Gaussian `i`; None when culled (behind the near plane, degenerate, or off-screen).
-pub fn project<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>, degree: u32) -> Option<Splat2d<T>> {
-    let geo = geometry(g, i, cam)?;
+/// The 2D quantities of Gaussian `i` (of lanes i..) that need no f64.
+pub(super) struct Screen<A: Arith> {
+    pub mean: [A; 2],
+    pub conic: [A; 3],
+    pub depth: A,
+    /// det of the 2D covariance: the Gaussian is degenerate unless > 0.
+    pub det: A,
+    pub lambda_max: A,
+    /// The 2D covariance's diagonal.
+    pub cov_diag: [A; 2],
+}
+
+#[inline(always)]
+fn screen<A: Arith>(geo: &Geometry<A>, cam: &Cam<A>) -> Screen<A> {
     let [a, b, c] = geo.cov;
     let det = a * c - b * b;
+    let z = geo.t[2];
+    let mean = [cam.fx * geo.t[0] / z + cam.cx, cam.fy * geo.t[1] / z + cam.cy];
+    let mid = A::lit(0.5) * (a + c);
+    let lambda_max = mid + (mid * mid - det).max_of(A::lit(0.1)).root();
+    Screen { mean, conic: [c / det, -b / det, a / det], depth: z, det, lambda_max, cov_diag: [a, c] }
+}
+
+/// Opacity and colour (clamped at 0) of Gaussian `i` (of lanes i..).
+#[inline(always)]
+fn shade<A: Arith>(g: &Gaussians<A::Scalar>, i: usize, cam: &Cam<A>, degree: u32, e: &Exps<A>) -> (A, [A; 3]) {
+    let (n, _) = view_dir(g, i, cam);
+    let mut bas = [A::lit(0.0); 16];
+    sh::basis(degree, n, &mut bas);
+    let zero = A::lit(0.0);
+    (opacity(e), raw_color(g, i, degree, &bas).map(|v| v.max_of(zero)))
+}
+
+/// The screen radius, when the Gaussian is non-degenerate and its radius square meets the
+/// image (f64, per Gaussian).
+pub(super) fn radius_on_screen<T: Real>(mean: [T; 2], det: T, lambda_max: T, width: u32, height: u32) -> Option<u32> {
     if !(det > T::zero()) {
         return None;
     }
-    let z = geo.t[2];
-    let mean = [cam.fx * geo.t[0] / z + cam.cx, cam.fy * geo.t[1] / z + cam.cy];
-    let mid = lit::<T>(0.5) * (a + c);
-    let lambda_max = mid + (mid * mid - det).max(lit(0.1)).sqrt();
     // Ceil in f64 is ceil in T: the integer above a T value is a T value.
     let r = ceil_f64((lit::<T>(3.0) * lambda_max.sqrt()).to_f64()?);
-    let (w, h) = (cam.width as f64, cam.height as f64);
+    let (w, h) = (width as f64, height as f64);
     let (mx, my) = (mean[0].to_f64()?, mean[1].to_f64()?);
     if !(mx + r > 0.0 && mx - r < w && my + r > 0.0 && my - r < h) {
         return None;
     }
-    let opacity = sigmoid(g.opacity_logits[i]);
-    let (n, _) = view_dir(g, i, cam);
-    let mut bas = [T::zero(); 16];
-    sh::basis(degree, n, &mut bas);
-    let color = raw_color(g, i, degree, &bas).map(|v| v.max(T::zero()));
-    // Ellipse where opacity * exp(power) >= ALPHA_MIN: 0.5 d^T conic d <= ln(255 opacity).
-    let pixel_box = {
-        let reach = (opacity.to_f64()? / consts::ALPHA_MIN).ln();
-        if reach <= 0.0 {
-            [0, -1, 0, -1]
-        } else {
-            let ex = (2.0 * reach * a.to_f64()?).sqrt() + 1.0;
-            let ey = (2.0 * reach * c.to_f64()?).sqrt() + 1.0;
-            [
-                floor_f64(mx - ex - 0.5).max(-1.0) as i32,
-                ceil_f64(mx + ex - 0.5).min(w) as i32,
-                floor_f64(my - ey - 0.5).max(-1.0) as i32,
-                ceil_f64(my + ey - 0.5).min(h) as i32,
-            ]
-        }
-    };
-    Some(Splat2d { mean, conic: [c / det, -b / det, a / det], depth: z, opacity, color, radius: r as u32, pixel_box })
+    Some(r as u32)
+}
+
+/// The ellipse where opacity * exp(power) >= ALPHA_MIN, 0.5 d^T conic d <= ln(255 opacity), as
+/// an inclusive pixel box clipped to the image (f64, per Gaussian).
+pub(super) fn pixel_box<T: Real>(mean: [T; 2], cov_diag: [T; 2], opacity: T, width: u32, height: u32) -> [i32; 4] {
+    let f = |v: T| v.to_f64().unwrap_or(f64::NAN);
+    let (mx, my) = (f(mean[0]), f(mean[1]));
+    let (w, h) = (width as f64, height as f64);
+    let reach = (f(opacity) / consts::ALPHA_MIN).ln();
+    if reach <= 0.0 {
+        return [0, -1, 0, -1];
+    }
+    let ex = (2.0 * reach * f(cov_diag[0])).sqrt() + 1.0;
+    let ey = (2.0 * reach * f(cov_diag[1])).sqrt() + 1.0;
+    [
+        floor_f64(mx - ex - 0.5).max(-1.0) as i32,
+        ceil_f64(mx + ex - 0.5).min(w) as i32,
+        floor_f64(my - ey - 0.5).max(-1.0) as i32,
+        ceil_f64(my + ey - 0.5).min(h) as i32,
+    ]
+}
+
+/// Projects Gaussian `i`; None when culled (behind the near plane, degenerate, or off-screen).
+pub fn project<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>, degree: u32) -> Option<Splat2d<T>> {
+    let t = camera_point(g, i, cam);
+    if !in_front(&t) {
+        return None;
+    }
+    let e = exps(g, i);
+    let geo = geometry(g, i, cam, t, &e);
+    let s = screen(&geo, cam);
+    let radius = radius_on_screen(s.mean, s.det, s.lambda_max, cam.width, cam.height)?;
+    let (opacity, color) = shade(g, i, cam, degree, &e);
+    let pixel_box = pixel_box(s.mean, s.cov_diag, opacity, cam.width, cam.height);
+    Some(Splat2d { mean: s.mean, conic: s.conic, depth: s.depth, opacity, color, radius, pixel_box })
+}
+
+/// [`project`] of lanes i.. at once: what needs no f64 (`Screen`, opacity, colour) and
+/// whether each lane is in front of the near plane.
+#[inline(always)]
+pub(super) fn project_lanes<A: Arith>(
+    g: &Gaussians<A::Scalar>,
+    i: usize,
+    cam: &Cam<A>,
+    degree: u32,
+) -> (A::Mask, Screen<A>, A, [A; 3]) {
+    let e = exps(g, i);
+    let t = camera_point(g, i, cam);
+    let front = in_front(&t);
+    let geo = geometry(g, i, cam, t, &e);
+    let (opacity, color) = shade(g, i, cam, degree, &e);
+    (front, screen(&geo, cam), opacity, color)
 }
 
 /// dL/d(2D quantities) of one Gaussian, summed over pixels.
@@ -253,8 +375,29 @@ pub fn backward<T: Real>(
     color: [T; 3],
     sh_out: &mut [T],
 ) -> RawGrad<T> {
-    let zero = T::zero();
-    let geo = geometry(g, i, cam).expect("backward of a Gaussian that forward culled");
+    let (raw, bas, v_raw) = backward_lanes(g, i, cam, degree, g2, color);
+    for k in 0..sh::sh_count(degree) {
+        for ch in 0..3 {
+            sh_out[k * 3 + ch] = bas[k] * v_raw[ch];
+        }
+    }
+    raw
+}
+
+/// [`backward`] of lanes i.. at once. The SH gradients are not written: coefficient k of
+/// channel ch gets `basis[k] * v_raw[ch]` (returned as (raw, basis, v_raw)).
+#[inline(always)]
+pub(super) fn backward_lanes<A: Arith>(
+    g: &Gaussians<A::Scalar>,
+    i: usize,
+    cam: &Cam<A>,
+    degree: u32,
+    g2: &Grad2d<A>,
+    color: [A; 3],
+) -> (RawGrad<A>, [A; 16], [A; 3]) {
+    let zero = A::lit(0.0);
+    let e = exps(g, i);
+    let geo = geometry(g, i, cam, camera_point(g, i, cam), &e);
     let [x, y, z] = geo.t;
     let mut v_t = [zero; 3];
 
@@ -263,34 +406,30 @@ pub fn backward<T: Real>(
     let mut bas = [zero; 16];
     sh::basis(degree, n, &mut bas);
     // colour = max(raw, 0), so raw > 0 exactly where colour > 0 (a NaN raw gave 0).
-    let v_raw = [0, 1, 2].map(|ch| if color[ch] > zero { g2.color[ch] } else { zero });
+    let v_raw = [0, 1, 2].map(|ch| A::pick(color[ch].greater(zero), g2.color[ch], zero));
     let count = sh::sh_count(degree);
-    for (k, &b) in bas.iter().enumerate().take(count) {
-        for ch in 0..3 {
-            sh_out[k * 3 + ch] = b * v_raw[ch];
-        }
-    }
     let mut v_mean = [zero; 3];
-    if degree > 0 && len > zero {
+    if degree > 0 {
         let mut dbas = [[zero; 3]; 16];
         sh::basis_grad(degree, n, &mut dbas);
-        let base = i * g.coeffs_per_channel() * 3;
+        let k_all = g.coeffs_per_channel();
         let mut v_n = [zero; 3];
         for (k, db) in dbas.iter().enumerate().take(count).skip(1) {
-            let s = (0..3).fold(zero, |acc, ch| acc + v_raw[ch] * g.sh[base + k * 3 + ch]);
+            let s = (0..3).fold(zero, |acc, ch| acc + v_raw[ch] * A::load(i, |j| g.sh[j * k_all * 3 + k * 3 + ch]));
             for a in 0..3 {
                 v_n[a] = v_n[a] + s * db[a];
             }
         }
         let nd = n[0] * v_n[0] + n[1] * v_n[1] + n[2] * v_n[2];
+        let away = len.greater(zero);
         for a in 0..3 {
-            v_mean[a] = (v_n[a] - n[a] * nd) / len;
+            v_mean[a] = A::pick(away, (v_n[a] - n[a] * nd) / len, zero);
         }
     }
 
     // Opacity through the sigmoid.
-    let o = sigmoid(g.opacity_logits[i]);
-    let opacity_logit = g2.opacity * o * (T::one() - o);
+    let o = opacity(&e);
+    let opacity_logit = g2.opacity * o * (A::lit(1.0) - o);
 
     // Mean2d.
     v_t[0] = v_t[0] + g2.mean[0] * cam.fx / z;
@@ -301,7 +440,7 @@ pub fn backward<T: Real>(
     let [a, b, c] = geo.cov;
     let det = a * c - b * b;
     let q = [[c / det, -b / det], [-b / det, a / det]];
-    let half: T = lit(0.5);
+    let half = A::lit(0.5);
     let vq = [[g2.conic[0], half * g2.conic[1]], [half * g2.conic[1], g2.conic[2]]];
     let mut v_cov = [[zero; 2]; 2];
     for r in 0..2 {
@@ -330,7 +469,7 @@ pub fn backward<T: Real>(
             v_sc[r][s] = acc;
         }
     }
-    let two: T = lit(2.0);
+    let two = A::lit(2.0);
     let mut v_j = [[zero; 3]; 2];
     for r in 0..2 {
         for s in 0..3 {
@@ -348,15 +487,12 @@ pub fn backward<T: Real>(
     let z2 = z * z;
     v_t[2] = v_t[2] - v_j[0][0] * cam.fx / z2 - v_j[1][1] * cam.fy / z2;
     v_t[2] = v_t[2] + v_j[0][2] * cam.fx * u / z2 + v_j[1][2] * cam.fy * v / z2;
-    if !geo.clamped[0] {
-        // d(-fx u / z) with u = x / z.
-        v_t[0] = v_t[0] - v_j[0][2] * cam.fx / z2;
-        v_t[2] = v_t[2] + v_j[0][2] * cam.fx * x / (z2 * z);
-    }
-    if !geo.clamped[1] {
-        v_t[1] = v_t[1] - v_j[1][2] * cam.fy / z2;
-        v_t[2] = v_t[2] + v_j[1][2] * cam.fy * y / (z2 * z);
-    }
+    // Where u = x / z was not clamped, d(-fx u / z) also reaches x (and z again).
+    let free = [A::not(geo.clamped[0]), A::not(geo.clamped[1])];
+    v_t[0] = A::pick(free[0], v_t[0] - v_j[0][2] * cam.fx / z2, v_t[0]);
+    v_t[2] = A::pick(free[0], v_t[2] + v_j[0][2] * cam.fx * x / (z2 * z), v_t[2]);
+    v_t[1] = A::pick(free[1], v_t[1] - v_j[1][2] * cam.fy / z2, v_t[1]);
+    v_t[2] = A::pick(free[1], v_t[2] + v_j[1][2] * cam.fy * y / (z2 * z), v_t[2]);
 
     // Camera-space mean back to world.
     let v_world = matvec(&transpose(&cam.rot), v_t);
@@ -405,5 +541,59 @@ pub fn backward<T: Real>(
     let dq = (0..4).fold(zero, |acc, k| acc + geo.qn[k] * v_qn[k]);
     let rotation = [0, 1, 2, 3].map(|k| (v_qn[k] - geo.qn[k] * dq) / geo.q_norm);
 
-    RawGrad { mean: v_mean, log_scale, rotation, opacity_logit }
+    (RawGrad { mean: v_mean, log_scale, rotation, opacity_logit }, bas, v_raw)
+}
+
+/// What the backward of the projection reads per scene Gaussian.
+pub struct BackwardIn<'a, T> {
+    /// dL/d(2D quantities), in scene order.
+    pub g2: &'a [Grad2d<T>],
+    /// Projected colour (forward's `Splat2d::color`), in scene order.
+    pub colors: &'a [[T; 3]],
+    pub visible: &'a [bool],
+}
+
+impl<T: Real> BackwardIn<'_, T> {
+    /// Gaussian i's 2D gradient and projected colour, or None where no pixel sent it a
+    /// gradient (not visible, or hidden behind saturated pixels): every raw gradient is then 0.
+    #[inline(always)]
+    pub fn active(&self, i: usize) -> Option<(Grad2d<T>, [T; 3])> {
+        let d = &self.g2[i];
+        let zero = T::zero();
+        let untouched = d.mean == [zero; 2] && d.conic == [zero; 3] && d.opacity == zero && d.color == [zero; 3];
+        if !self.visible[i] || untouched {
+            return None;
+        }
+        Some((*d, self.colors[i]))
+    }
+}
+
+/// Raw-parameter gradients of a run of Gaussians, one entry each (`sh`: K*3 per Gaussian).
+pub struct RawGradOut<'a, T> {
+    pub means: &'a mut [[T; 3]],
+    pub log_scales: &'a mut [[T; 3]],
+    pub rotations: &'a mut [[T; 4]],
+    pub logits: &'a mut [T],
+    pub sh: &'a mut [T],
+}
+
+/// [`backward`] of the active Gaussians first.. of `out`, one at a time.
+pub fn backward_range_scalar<T: Real>(
+    g: &Gaussians<T>,
+    first: usize,
+    cam: &Cam<T>,
+    degree: u32,
+    inp: &BackwardIn<T>,
+    out: RawGradOut<T>,
+) {
+    let row = g.coeffs_per_channel() * 3;
+    for j in 0..out.logits.len() {
+        if let Some((g2, color)) = inp.active(first + j) {
+            let raw = backward(g, first + j, cam, degree, &g2, color, &mut out.sh[j * row..(j + 1) * row]);
+            out.means[j] = raw.mean;
+            out.log_scales[j] = raw.log_scale;
+            out.rotations[j] = raw.rotation;
+            out.logits[j] = raw.opacity_logit;
+        }
+    }
 }

@@ -1,7 +1,7 @@
 //! Real spherical harmonics up to degree 3 with the 3DGS sign conventions,
 //! evaluated at a unit view direction, with the basis gradient for backward.
 
-use super::{Real, lit};
+use super::arith::Arith;
 
 pub use crate::splat::sh_coeffs as sh_count;
 
@@ -20,13 +20,14 @@ pub const SH_C3: [f64; 7] = [
 ];
 
 /// Basis values b_k(n) for k < (degree + 1)^2 into `out` (length >= 16).
-pub fn basis<T: Real>(degree: u32, n: [T; 3], out: &mut [T; 16]) {
+#[inline(always)]
+pub fn basis<T: Arith>(degree: u32, n: [T; 3], out: &mut [T; 16]) {
     let [x, y, z] = n;
-    out[0] = lit(SH_C0);
+    out[0] = T::lit(SH_C0);
     if degree == 0 {
         return;
     }
-    let c1: T = lit(SH_C1);
+    let c1 = T::lit(SH_C1);
     out[1] = -c1 * y;
     out[2] = c1 * z;
     out[3] = -c1 * x;
@@ -34,17 +35,17 @@ pub fn basis<T: Real>(degree: u32, n: [T; 3], out: &mut [T; 16]) {
         return;
     }
     let (xx, yy, zz) = (x * x, y * y, z * z);
-    let c2 = SH_C2.map(lit::<T>);
+    let c2 = SH_C2.map(T::lit);
     out[4] = c2[0] * x * y;
     out[5] = c2[1] * y * z;
-    out[6] = c2[2] * (lit::<T>(2.0) * zz - xx - yy);
+    out[6] = c2[2] * (T::lit(2.0) * zz - xx - yy);
     out[7] = c2[3] * x * z;
     out[8] = c2[4] * (xx - yy);
     if degree == 2 {
         return;
     }
-    let c3 = SH_C3.map(lit::<T>);
-    let (two, three, four) = (lit::<T>(2.0), lit::<T>(3.0), lit::<T>(4.0));
+    let c3 = SH_C3.map(T::lit);
+    let (two, three, four) = (T::lit(2.0), T::lit(3.0), T::lit(4.0));
     out[9] = c3[0] * y * (three * xx - yy);
     out[10] = c3[1] * x * y * z;
     out[11] = c3[2] * y * (four * zz - xx - yy);
@@ -55,14 +56,15 @@ pub fn basis<T: Real>(degree: u32, n: [T; 3], out: &mut [T; 16]) {
 }
 
 /// Gradients d b_k / d n (n treated as free, the caller chains through normalisation).
-pub fn basis_grad<T: Real>(degree: u32, n: [T; 3], out: &mut [[T; 3]; 16]) {
+#[inline(always)]
+pub fn basis_grad<T: Arith>(degree: u32, n: [T; 3], out: &mut [[T; 3]; 16]) {
     let [x, y, z] = n;
-    let o = T::zero();
+    let o = T::lit(0.0);
     out[0] = [o; 3];
     if degree == 0 {
         return;
     }
-    let c1: T = lit(SH_C1);
+    let c1 = T::lit(SH_C1);
     out[1] = [o, -c1, o];
     out[2] = [o, o, c1];
     out[3] = [-c1, o, o];
@@ -70,18 +72,18 @@ pub fn basis_grad<T: Real>(degree: u32, n: [T; 3], out: &mut [[T; 3]; 16]) {
         return;
     }
     let (xx, yy, zz) = (x * x, y * y, z * z);
-    let c2 = SH_C2.map(lit::<T>);
-    let two = lit::<T>(2.0);
+    let c2 = SH_C2.map(T::lit);
+    let two = T::lit(2.0);
     out[4] = [c2[0] * y, c2[0] * x, o];
     out[5] = [o, c2[1] * z, c2[1] * y];
-    out[6] = [-two * c2[2] * x, -two * c2[2] * y, lit::<T>(4.0) * c2[2] * z];
+    out[6] = [-two * c2[2] * x, -two * c2[2] * y, T::lit(4.0) * c2[2] * z];
     out[7] = [c2[3] * z, o, c2[3] * x];
     out[8] = [two * c2[4] * x, -two * c2[4] * y, o];
     if degree == 2 {
         return;
     }
-    let c3 = SH_C3.map(lit::<T>);
-    let (three, four, six, eight) = (lit::<T>(3.0), lit::<T>(4.0), lit::<T>(6.0), lit::<T>(8.0));
+    let c3 = SH_C3.map(T::lit);
+    let (three, four, six, eight) = (T::lit(3.0), T::lit(4.0), T::lit(6.0), T::lit(8.0));
     out[9] = [c3[0] * six * x * y, c3[0] * (three * xx - three * yy), o];
     out[10] = [c3[1] * y * z, c3[1] * x * z, c3[1] * x * y];
     out[11] = [-two * c3[2] * x * y, c3[2] * (four * zz - xx - three * yy), eight * c3[2] * y * z];

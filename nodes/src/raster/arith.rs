@@ -1,0 +1,143 @@
+//! The arithmetic the projection and its backward are written in (project.rs), so that one
+//! source runs on one Gaussian (f32, f64) or on N at once (`Lanes`, one Gaussian per lane).
+//! Branches become `pick`s, which give the same values. The method names differ from
+//! `num_traits::Float`'s so that code bounded by `Real` never sees two candidates.
+
+use std::ops::{Add, Div, Mul, Neg, Sub};
+
+use super::lanes::{Lanes, Mask};
+use super::{Real, lit};
+
+pub trait Arith:
+    Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self> + Neg<Output = Self>
+{
+    /// The float of one lane.
+    type Scalar: Real;
+    /// A per-lane condition.
+    type Mask: Copy;
+
+    /// An f64 literal rounded to the lane type (as `lit`).
+    fn lit(x: f64) -> Self;
+    /// Every lane `x`.
+    fn splat(x: Self::Scalar) -> Self;
+    /// Lane l holds `f(first + l)`: a Gaussian's value per lane.
+    fn load(first: usize, f: impl Fn(usize) -> Self::Scalar) -> Self;
+    /// `f` on every lane (libm calls stay the scalar code's).
+    fn each(self, f: impl Fn(Self::Scalar) -> Self::Scalar) -> Self;
+    fn root(self) -> Self;
+    /// `Float::max` per lane (the other value where one is NaN).
+    fn max_of(self, b: Self) -> Self;
+    fn less(self, b: Self) -> Self::Mask;
+    fn greater(self, b: Self) -> Self::Mask;
+    fn at_least(self, b: Self) -> Self::Mask;
+    fn and(a: Self::Mask, b: Self::Mask) -> Self::Mask;
+    fn not(m: Self::Mask) -> Self::Mask;
+    /// `yes` where `m`, else `no`.
+    fn pick(m: Self::Mask, yes: Self, no: Self) -> Self;
+}
+
+impl<T: Real> Arith for T {
+    type Scalar = T;
+    type Mask = bool;
+    #[inline(always)]
+    fn lit(x: f64) -> T {
+        lit(x)
+    }
+    #[inline(always)]
+    fn splat(x: T) -> T {
+        x
+    }
+    #[inline(always)]
+    fn load(first: usize, f: impl Fn(usize) -> T) -> T {
+        f(first)
+    }
+    #[inline(always)]
+    fn each(self, f: impl Fn(T) -> T) -> T {
+        f(self)
+    }
+    #[inline(always)]
+    fn root(self) -> T {
+        self.sqrt()
+    }
+    #[inline(always)]
+    fn max_of(self, b: T) -> T {
+        self.max(b)
+    }
+    #[inline(always)]
+    fn less(self, b: T) -> bool {
+        self < b
+    }
+    #[inline(always)]
+    fn greater(self, b: T) -> bool {
+        self > b
+    }
+    #[inline(always)]
+    fn at_least(self, b: T) -> bool {
+        self >= b
+    }
+    #[inline(always)]
+    fn and(a: bool, b: bool) -> bool {
+        a && b
+    }
+    #[inline(always)]
+    fn not(m: bool) -> bool {
+        !m
+    }
+    #[inline(always)]
+    fn pick(m: bool, yes: T, no: T) -> T {
+        if m { yes } else { no }
+    }
+}
+
+impl<const N: usize> Arith for Lanes<N> {
+    type Scalar = f32;
+    type Mask = Mask<N>;
+    #[inline(always)]
+    fn lit(x: f64) -> Self {
+        Lanes::splat(lit(x))
+    }
+    #[inline(always)]
+    fn splat(x: f32) -> Self {
+        Lanes::splat(x)
+    }
+    #[inline(always)]
+    fn load(first: usize, f: impl Fn(usize) -> f32) -> Self {
+        Lanes::from_fn(|l| f(first + l))
+    }
+    #[inline(always)]
+    fn each(self, f: impl Fn(f32) -> f32) -> Self {
+        self.map(f)
+    }
+    #[inline(always)]
+    fn root(self) -> Self {
+        self.sqrt()
+    }
+    #[inline(always)]
+    fn max_of(self, b: Self) -> Self {
+        self.max(b)
+    }
+    #[inline(always)]
+    fn less(self, b: Self) -> Mask<N> {
+        self.lt(b)
+    }
+    #[inline(always)]
+    fn greater(self, b: Self) -> Mask<N> {
+        self.gt(b)
+    }
+    #[inline(always)]
+    fn at_least(self, b: Self) -> Mask<N> {
+        self.ge(b)
+    }
+    #[inline(always)]
+    fn and(a: Mask<N>, b: Mask<N>) -> Mask<N> {
+        std::array::from_fn(|l| a[l] && b[l])
+    }
+    #[inline(always)]
+    fn not(m: Mask<N>) -> Mask<N> {
+        m.map(|b| !b)
+    }
+    #[inline(always)]
+    fn pick(m: Mask<N>, yes: Self, no: Self) -> Self {
+        Lanes::select(m, yes, no)
+    }
+}

@@ -1,0 +1,324 @@
+//! The projection and its backward (project.rs) on 16 Gaussians at a time with AVX-512, 8
+//! with AVX2: the same generic source instantiated on `Lanes`, inside functions compiled for
+//! the extension, so every operation becomes one vector instruction for all lanes. Lanes
+//! read their Gaussian's parameters with per-lane loads (the layout is one Gaussian after
+//! another); libm calls (exp) and the f64 screen tail stay per lane, so the bits are the
+//! scalar code's. A range's last partial chunk runs the scalar code.
+
+use super::lanes::Lanes;
+use super::project::{
+    BackwardIn, Cam, Grad2d, RawGradOut, Splat2d, backward_lanes, backward_range_scalar, pixel_box, project,
+    project_lanes, radius_on_screen,
+};
+use super::sh;
+use super::simd::Isa;
+use crate::splat::Gaussians;
+
+/// `out[k]` = `project(g, first + k, ..)` for every k.
+pub fn project_range(
+    isa: Isa,
+    g: &Gaussians<f32>,
+    first: usize,
+    cam: &Cam<f32>,
+    degree: u32,
+    out: &mut [Option<Splat2d<f32>>],
+) {
+    assert!(isa.supported(), "this CPU cannot run the {} kernels", isa.name());
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU has the features (asserted above).
+        Isa::Avx512 => unsafe { project_avx512(g, first, cam, degree, out) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        Isa::Avx2 => unsafe { project_avx2(g, first, cam, degree, out) },
+        _ => project_chunks::<1>(g, first, cam, degree, out),
+    }
+}
+
+/// [`super::project::backward`] of Gaussians first.. into `out` (one entry per Gaussian, SH
+/// rows of `g`'s width), leaving those `inp` marks inactive untouched.
+pub fn backward_range(
+    isa: Isa,
+    g: &Gaussians<f32>,
+    first: usize,
+    cam: &Cam<f32>,
+    degree: u32,
+    inp: &BackwardIn<f32>,
+    out: RawGradOut<f32>,
+) {
+    assert!(isa.supported(), "this CPU cannot run the {} kernels", isa.name());
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU has the features (asserted above).
+        Isa::Avx512 => unsafe { backward_avx512(g, first, cam, degree, inp, out) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        Isa::Avx2 => unsafe { backward_avx2(g, first, cam, degree, inp, out) },
+        _ => backward_chunks::<1>(g, first, cam, degree, inp, out),
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,fma")]
+fn project_avx512(g: &Gaussians<f32>, first: usize, cam: &Cam<f32>, degree: u32, out: &mut [Option<Splat2d<f32>>]) {
+    project_chunks::<16>(g, first, cam, degree, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn project_avx2(g: &Gaussians<f32>, first: usize, cam: &Cam<f32>, degree: u32, out: &mut [Option<Splat2d<f32>>]) {
+    project_chunks::<8>(g, first, cam, degree, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,fma")]
+fn backward_avx512(
+    g: &Gaussians<f32>,
+    first: usize,
+    cam: &Cam<f32>,
+    degree: u32,
+    inp: &BackwardIn<f32>,
+    out: RawGradOut<f32>,
+) {
+    backward_chunks::<16>(g, first, cam, degree, inp, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn backward_avx2(
+    g: &Gaussians<f32>,
+    first: usize,
+    cam: &Cam<f32>,
+    degree: u32,
+    inp: &BackwardIn<f32>,
+    out: RawGradOut<f32>,
+) {
+    backward_chunks::<8>(g, first, cam, degree, inp, out)
+}
+
+#[inline(always)]
+fn project_chunks<const N: usize>(
+    g: &Gaussians<f32>,
+    first: usize,
+    cam: &Cam<f32>,
+    degree: u32,
+    out: &mut [Option<Splat2d<f32>>],
+) {
+    let lanes_cam = Cam::<Lanes<N>>::splat(cam);
+    let full = if N > 1 { out.len() / N * N } else { 0 };
+    let (body, tail) = out.split_at_mut(full);
+    assert!(first + full <= g.len());
+    for (c, chunk) in body.chunks_exact_mut(N).enumerate() {
+        let i = first + c * N;
+        let (front, s, opacity, color) = project_lanes::<Lanes<N>>(g, i, &lanes_cam, degree);
+        for (l, slot) in chunk.iter_mut().enumerate() {
+            let mean = [s.mean[0].0[l], s.mean[1].0[l]];
+            *slot = if !front[l] {
+                None
+            } else {
+                radius_on_screen(mean, s.det.0[l], s.lambda_max.0[l], cam.width, cam.height).map(|radius| {
+                    let opacity = opacity.0[l];
+                    let cov_diag = [s.cov_diag[0].0[l], s.cov_diag[1].0[l]];
+                    Splat2d {
+                        mean,
+                        conic: s.conic.map(|v| v.0[l]),
+                        depth: s.depth.0[l],
+                        opacity,
+                        color: color.map(|v| v.0[l]),
+                        radius,
+                        pixel_box: pixel_box(mean, cov_diag, opacity, cam.width, cam.height),
+                    }
+                })
+            };
+        }
+    }
+    for (k, slot) in tail.iter_mut().enumerate() {
+        *slot = project(g, first + full + k, cam, degree);
+    }
+}
+
+#[inline(always)]
+fn backward_chunks<const N: usize>(
+    g: &Gaussians<f32>,
+    first: usize,
+    cam: &Cam<f32>,
+    degree: u32,
+    inp: &BackwardIn<f32>,
+    out: RawGradOut<f32>,
+) {
+    let n = out.logits.len();
+    let row = g.coeffs_per_channel() * 3;
+    let lanes_cam = Cam::<Lanes<N>>::splat(cam);
+    let full = if N > 1 { n / N * N } else { 0 };
+    let count = sh::sh_count(degree);
+    // Lets the per-lane loads of a chunk skip their bounds checks.
+    assert!(first + full <= g.len() && out.means.len() == n && out.sh.len() == n * row);
+    for c in 0..full / N {
+        let i = first + c * N;
+        let lanes: [Option<(Grad2d<f32>, [f32; 3])>; N] = std::array::from_fn(|l| inp.active(i + l));
+        if lanes.iter().all(Option::is_none) {
+            continue;
+        }
+        let zero = (Grad2d::default(), [0.0; 3]);
+        let at = |l: usize| lanes[l].as_ref().unwrap_or(&zero);
+        let g2 = Grad2d {
+            mean: [0, 1].map(|k| Lanes::from_fn(|l| at(l).0.mean[k])),
+            conic: [0, 1, 2].map(|k| Lanes::from_fn(|l| at(l).0.conic[k])),
+            opacity: Lanes::from_fn(|l| at(l).0.opacity),
+            color: [0, 1, 2].map(|k| Lanes::from_fn(|l| at(l).0.color[k])),
+        };
+        let color = [0, 1, 2].map(|k| Lanes::from_fn(|l| at(l).1[k]));
+        let (raw, bas, v_raw) = backward_lanes::<Lanes<N>>(g, i, &lanes_cam, degree, &g2, color);
+        for (l, lane) in lanes.iter().enumerate() {
+            if lane.is_none() {
+                continue;
+            }
+            let j = c * N + l;
+            out.means[j] = raw.mean.map(|v| v.0[l]);
+            out.log_scales[j] = raw.log_scale.map(|v| v.0[l]);
+            out.rotations[j] = raw.rotation.map(|v| v.0[l]);
+            out.logits[j] = raw.opacity_logit.0[l];
+            // Scalar products, the bits of the vector ones.
+            let mut sh_row = [0.0f32; 48];
+            for k in 0..16 {
+                for ch in 0..3 {
+                    sh_row[k * 3 + ch] = bas[k].0[l] * v_raw[ch].0[l];
+                }
+            }
+            out.sh[j * row..j * row + count * 3].copy_from_slice(&sh_row[..count * 3]);
+        }
+    }
+    let tail = RawGradOut {
+        means: &mut out.means[full..],
+        log_scales: &mut out.log_scales[full..],
+        rotations: &mut out.rotations[full..],
+        logits: &mut out.logits[full..],
+        sh: &mut out.sh[full * row..],
+    };
+    backward_range_scalar(g, first + full, cam, degree, inp, tail);
+}
+
+#[cfg(test)]
+#[allow(clippy::needless_range_loop)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64;
+
+    use super::super::project::{Cam, Grad2d, backward, project};
+    use super::super::scene::camera;
+    use super::*;
+
+    /// Gaussians that reach every branch: behind the near plane, off-screen, clamped J on both
+    /// sides, tiny and huge scales, near-zero quaternions, colours the clamp cuts, one at the
+    /// camera centre, and NaN parameters.
+    fn awkward(n: usize, degree: u32) -> Gaussians<f32> {
+        let mut rng = Pcg64::seed_from_u64(9);
+        let k = crate::splat::sh_coeffs(degree);
+        let mut g = Gaussians { sh_degree: degree, ..Default::default() };
+        for i in 0..n {
+            let z = rng.random_range(-1.0f32..8.0);
+            let spread = rng.random_range(0.0f32..2.5) * z.abs();
+            g.means.push([rng.random_range(-1.0..=1.0) * spread, rng.random_range(-1.0..=1.0) * spread, z]);
+            g.log_scales.push(std::array::from_fn(|_| rng.random_range(-9.0..2.0)));
+            let tiny = if rng.random_bool(0.05) { 1e-20 } else { 1.0 };
+            g.rotations.push(std::array::from_fn(|_| rng.random_range(-1.0..=1.0) * tiny));
+            g.opacity_logits.push(rng.random_range(-8.0..8.0));
+            g.sh.extend((0..k * 3).map(|_| rng.random_range(-1.5..=1.5)));
+            match i % 97 {
+                5 => g.means[i] = [0.0; 3],
+                11 => g.log_scales[i][1] = f32::NAN,
+                23 => g.means[i][0] = f32::NAN,
+                _ => {}
+            }
+        }
+        g
+    }
+
+    fn bits<const M: usize>(v: [f32; M]) -> [u32; M] {
+        v.map(f32::to_bits)
+    }
+
+    #[test]
+    fn every_lane_build_has_the_bits_of_the_scalar_projection_and_backward() {
+        let mut cam_spec = camera(120, 90, 100.0);
+        cam_spec.cx = 50.0;
+        let cam = Cam::<f32>::new(&cam_spec);
+        for degree in [0, 1, 3] {
+            // A count that leaves a partial last chunk for every lane width.
+            let g = awkward(16 * 40 + 13, degree);
+            let n = g.len();
+            let want: Vec<Option<Splat2d<f32>>> = (0..n).map(|i| project(&g, i, &cam, degree)).collect();
+            let visible: Vec<bool> = want.iter().map(Option::is_some).collect();
+            assert!(visible.iter().filter(|&&v| v).count() > n / 4, "the scene should keep many Gaussians");
+            assert!(visible.iter().filter(|&&v| !v).count() > n / 10, "and cull some");
+            let mut rng = Pcg64::seed_from_u64(degree as u64);
+            let mut r = || rng.random_range(-1.0f32..1.0);
+            let g2: Vec<Grad2d<f32>> = (0..n)
+                .map(|i| match i % 7 {
+                    3 => Grad2d::default(),
+                    _ => Grad2d { mean: [r(), r()], conic: [r(), r(), r()], opacity: r(), color: [r(), r(), r()] },
+                })
+                .collect();
+            let colors: Vec<[f32; 3]> = want.iter().map(|s| s.map_or([0.0; 3], |s| s.color)).collect();
+            let inp = BackwardIn { g2: &g2, colors: &colors, visible: &visible };
+            let row = g.coeffs_per_channel() * 3;
+            let run = |isa: Isa| {
+                let mut got = vec![None; n];
+                project_range(isa, &g, 0, &cam, degree, &mut got);
+                let (mut means, mut scales, mut rots) = (vec![[0.0; 3]; n], vec![[0.0; 3]; n], vec![[0.0; 4]; n]);
+                let (mut logits, mut sh) = (vec![0.0; n], vec![0.0; n * row]);
+                let out = RawGradOut {
+                    means: &mut means,
+                    log_scales: &mut scales,
+                    rotations: &mut rots,
+                    logits: &mut logits,
+                    sh: &mut sh,
+                };
+                backward_range(isa, &g, 0, &cam, degree, &inp, out);
+                (got, means, scales, rots, logits, sh)
+            };
+            let scalar = run(Isa::Scalar);
+            for i in 0..n {
+                let (a, b) = (&want[i], &scalar.0[i]);
+                assert_eq!(a.is_some(), b.is_some(), "Gaussian {i}");
+            }
+            // The scalar range is the per-Gaussian backward.
+            for i in 0..n {
+                if let Some((d, color)) = inp.active(i) {
+                    let mut sh = vec![0.0; row];
+                    let raw = backward(&g, i, &cam, degree, &d, color, &mut sh);
+                    assert_eq!(bits(raw.mean), bits(scalar.1[i]), "Gaussian {i}");
+                    assert_eq!(
+                        sh.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                        scalar.5[i * row..(i + 1) * row].iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+                    );
+                }
+            }
+            for isa in Isa::ALL.into_iter().filter(|i| i.supported()) {
+                let got = run(isa);
+                for i in 0..n {
+                    let name = format!("{} degree {degree} Gaussian {i}", isa.name());
+                    match (&want[i], &got.0[i]) {
+                        (None, None) => {}
+                        (Some(a), Some(b)) => {
+                            assert_eq!(bits(a.mean), bits(b.mean), "{name}");
+                            assert_eq!(bits(a.conic), bits(b.conic), "{name}");
+                            assert_eq!(bits(a.color), bits(b.color), "{name}");
+                            assert_eq!(a.depth.to_bits(), b.depth.to_bits(), "{name}");
+                            assert_eq!(a.opacity.to_bits(), b.opacity.to_bits(), "{name}");
+                            assert_eq!((a.radius, a.pixel_box), (b.radius, b.pixel_box), "{name}");
+                        }
+                        _ => panic!("{name}: culled in one build only"),
+                    }
+                    assert_eq!(bits(scalar.1[i]), bits(got.1[i]), "{name} mean grad");
+                    assert_eq!(bits(scalar.2[i]), bits(got.2[i]), "{name} scale grad");
+                    assert_eq!(bits(scalar.3[i]), bits(got.3[i]), "{name} rotation grad");
+                    assert_eq!(scalar.4[i].to_bits(), got.4[i].to_bits(), "{name} opacity grad");
+                    for k in i * row..(i + 1) * row {
+                        assert_eq!(scalar.5[k].to_bits(), got.5[k].to_bits(), "{name} SH grad {k}");
+                    }
+                }
+            }
+        }
+    }
+}
