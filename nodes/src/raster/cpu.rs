@@ -385,16 +385,38 @@ impl CpuRasterizer {
         let t_reduce = Instant::now();
 
         let n = gaussians.len();
-        let k_all = gaussians.coeffs_per_channel();
-        let mut out = GaussianGrads {
-            params: Gaussians {
-                sh_degree: gaussians.sh_degree,
-                means: filled([T::zero(); 3], n),
-                log_scales: filled([T::zero(); 3], n),
-                rotations: filled([T::zero(); 4], n),
-                opacity_logits: filled(T::zero(), n),
-                sh: filled(T::zero(), n * k_all * 3),
-            },
+        let row = gaussians.coeffs_per_channel() * 3;
+        let mut params = Gaussians {
+            sh_degree: gaussians.sh_degree,
+            means: Vec::with_capacity(n),
+            log_scales: Vec::with_capacity(n),
+            rotations: Vec::with_capacity(n),
+            opacity_logits: Vec::with_capacity(n),
+            sh: Vec::with_capacity(n * row),
+        };
+        let inp = BackwardIn { g2: &g2, colors: &colors, visible: &saved.visible };
+        params.sh.spare_capacity_mut()[..n * row]
+            .par_chunks_mut(PROJECT_CHUNK * row)
+            .zip(params.means.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
+            .zip(params.log_scales.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
+            .zip(params.rotations.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
+            .zip(params.opacity_logits.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
+            .enumerate()
+            .for_each(|(c, ((((sh, means), log_scales), rotations), logits))| {
+                let out = RawGradOut { means, log_scales, rotations, logits, sh };
+                T::project_backward_kernel(isa, gaussians, c * PROJECT_CHUNK, &cam, saved.degree, &inp, out);
+            });
+        // SAFETY: the chunks cover entries 0..n of every buffer, and a projection backward writes
+        // every entry of its run (RawGradOut's contract; the project_lanes tests check it).
+        unsafe {
+            params.means.set_len(n);
+            params.log_scales.set_len(n);
+            params.rotations.set_len(n);
+            params.opacity_logits.set_len(n);
+            params.sh.set_len(n * row);
+        }
+        let out = GaussianGrads {
+            params,
             mean2d_norm: g2.par_iter().map(|d| d.mean[0].hypot(d.mean[1])).collect(),
             mean2d: g2.par_iter().map(|d| d.mean).collect(),
             visible: saved.visible.clone(),
@@ -405,18 +427,6 @@ impl CpuRasterizer {
                 .collect(),
             features: features.map(|_| feat_grads),
         };
-        let p = &mut out.params;
-        let inp = BackwardIn { g2: &g2, colors: &colors, visible: &saved.visible };
-        p.sh.par_chunks_mut(PROJECT_CHUNK * k_all * 3)
-            .zip(p.means.par_chunks_mut(PROJECT_CHUNK))
-            .zip(p.log_scales.par_chunks_mut(PROJECT_CHUNK))
-            .zip(p.rotations.par_chunks_mut(PROJECT_CHUNK))
-            .zip(p.opacity_logits.par_chunks_mut(PROJECT_CHUNK))
-            .enumerate()
-            .for_each(|(c, ((((sh, means), log_scales), rotations), logits))| {
-                let out = RawGradOut { means, log_scales, rotations, logits, sh };
-                T::project_backward_kernel(isa, gaussians, c * PROJECT_CHUNK, &cam, saved.degree, &inp, out);
-            });
         let t_end = Instant::now();
         let times = BackwardTimes {
             tiles: (t_tiles - t_start).as_secs_f64(),

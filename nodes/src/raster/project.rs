@@ -8,6 +8,8 @@
 // Index loops read like the matrix algebra they implement; `!(x > y)` forms also reject NaN.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
+use std::mem::MaybeUninit;
+
 use num_traits::Float;
 
 use super::arith::Arith;
@@ -568,32 +570,86 @@ impl<T: Real> BackwardIn<'_, T> {
     }
 }
 
-/// Raw-parameter gradients of a run of Gaussians, one entry each (`sh`: K*3 per Gaussian).
+/// Where the raw-parameter gradients of a run of Gaussians go, one entry each (`sh`: K*3 per
+/// Gaussian). The buffers start uninitialised: a backward writes every entry once, zeros for
+/// the Gaussians it skips, so no separate pass has to clear them.
 pub struct RawGradOut<'a, T> {
-    pub means: &'a mut [[T; 3]],
-    pub log_scales: &'a mut [[T; 3]],
-    pub rotations: &'a mut [[T; 4]],
-    pub logits: &'a mut [T],
-    pub sh: &'a mut [T],
+    pub means: &'a mut [MaybeUninit<[T; 3]>],
+    pub log_scales: &'a mut [MaybeUninit<[T; 3]>],
+    pub rotations: &'a mut [MaybeUninit<[T; 4]>],
+    pub logits: &'a mut [MaybeUninit<T>],
+    pub sh: &'a mut [MaybeUninit<T>],
 }
 
-/// [`backward`] of the active Gaussians first.. of `out`, one at a time.
+impl<T: Real> RawGradOut<'_, T> {
+    /// Gaussians in the run.
+    pub fn len(&self) -> usize {
+        self.logits.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.logits.is_empty()
+    }
+
+    /// Entry j gets `raw`, and SH values `sh(k, channel)` for coefficients k < `n_coeffs`
+    /// followed by zeros; `row` is the SH values per Gaussian.
+    #[inline(always)]
+    pub fn put(&mut self, j: usize, row: usize, raw: &RawGrad<T>, n_coeffs: usize, sh: impl Fn(usize, usize) -> T) {
+        self.means[j].write(raw.mean);
+        self.log_scales[j].write(raw.log_scale);
+        self.rotations[j].write(raw.rotation);
+        self.logits[j].write(raw.opacity_logit);
+        let (live, rest) = self.sh[j * row..(j + 1) * row].split_at_mut(n_coeffs * 3);
+        for (k, coeff) in live.chunks_exact_mut(3).enumerate() {
+            for (ch, v) in coeff.iter_mut().enumerate() {
+                v.write(sh(k, ch));
+            }
+        }
+        for v in rest {
+            v.write(T::zero());
+        }
+    }
+
+    /// Entry j gets zeros (a Gaussian no pixel sent a gradient).
+    #[inline(always)]
+    pub fn put_zero(&mut self, j: usize, row: usize) {
+        let zero = T::zero();
+        let raw = RawGrad { mean: [zero; 3], log_scale: [zero; 3], rotation: [zero; 4], opacity_logit: zero };
+        self.put(j, row, &raw, 0, |_, _| zero);
+    }
+
+    /// The entries from `j` on.
+    pub fn tail(&mut self, j: usize) -> RawGradOut<'_, T> {
+        let row = self.sh.len() / self.len().max(1);
+        RawGradOut {
+            means: &mut self.means[j..],
+            log_scales: &mut self.log_scales[j..],
+            rotations: &mut self.rotations[j..],
+            logits: &mut self.logits[j..],
+            sh: &mut self.sh[j * row..],
+        }
+    }
+}
+
+/// [`backward`] of Gaussians first.. of `out`, one at a time (zeros for the inactive ones).
 pub fn backward_range_scalar<T: Real>(
     g: &Gaussians<T>,
     first: usize,
     cam: &Cam<T>,
     degree: u32,
     inp: &BackwardIn<T>,
-    out: RawGradOut<T>,
+    mut out: RawGradOut<T>,
 ) {
     let row = g.coeffs_per_channel() * 3;
-    for j in 0..out.logits.len() {
-        if let Some((g2, color)) = inp.active(first + j) {
-            let raw = backward(g, first + j, cam, degree, &g2, color, &mut out.sh[j * row..(j + 1) * row]);
-            out.means[j] = raw.mean;
-            out.log_scales[j] = raw.log_scale;
-            out.rotations[j] = raw.rotation;
-            out.logits[j] = raw.opacity_logit;
+    assert_eq!(out.sh.len(), out.len() * row, "SH rows of the wrong width");
+    let count = sh::sh_count(degree);
+    for j in 0..out.len() {
+        match inp.active(first + j) {
+            Some((g2, color)) => {
+                let (raw, bas, v_raw) = backward_lanes(g, first + j, cam, degree, &g2, color);
+                out.put(j, row, &raw, count, |k, ch| bas[k] * v_raw[ch]);
+            }
+            None => out.put_zero(j, row),
         }
     }
 }

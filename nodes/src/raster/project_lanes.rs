@@ -7,7 +7,7 @@
 
 use super::lanes::Lanes;
 use super::project::{
-    BackwardIn, Cam, Grad2d, RawGradOut, Splat2d, backward_lanes, backward_range_scalar, pixel_box, project,
+    BackwardIn, Cam, Grad2d, RawGrad, RawGradOut, Splat2d, backward_lanes, backward_range_scalar, pixel_box, project,
     project_lanes, radius_on_screen,
 };
 use super::sh;
@@ -144,9 +144,9 @@ fn backward_chunks<const N: usize>(
     cam: &Cam<f32>,
     degree: u32,
     inp: &BackwardIn<f32>,
-    out: RawGradOut<f32>,
+    mut out: RawGradOut<f32>,
 ) {
-    let n = out.logits.len();
+    let n = out.len();
     let row = g.coeffs_per_channel() * 3;
     let lanes_cam = Cam::<Lanes<N>>::splat(cam);
     let full = if N > 1 { n / N * N } else { 0 };
@@ -157,6 +157,7 @@ fn backward_chunks<const N: usize>(
         let i = first + c * N;
         let lanes: [Option<(Grad2d<f32>, [f32; 3])>; N] = std::array::from_fn(|l| inp.active(i + l));
         if lanes.iter().all(Option::is_none) {
+            (0..N).for_each(|l| out.put_zero(c * N + l, row));
             continue;
         }
         let zero = (Grad2d::default(), [0.0; 3]);
@@ -170,37 +171,29 @@ fn backward_chunks<const N: usize>(
         let color = [0, 1, 2].map(|k| Lanes::from_fn(|l| at(l).1[k]));
         let (raw, bas, v_raw) = backward_lanes::<Lanes<N>>(g, i, &lanes_cam, degree, &g2, color);
         for (l, lane) in lanes.iter().enumerate() {
+            let j = c * N + l;
             if lane.is_none() {
+                out.put_zero(j, row);
                 continue;
             }
-            let j = c * N + l;
-            out.means[j] = raw.mean.map(|v| v.0[l]);
-            out.log_scales[j] = raw.log_scale.map(|v| v.0[l]);
-            out.rotations[j] = raw.rotation.map(|v| v.0[l]);
-            out.logits[j] = raw.opacity_logit.0[l];
-            // Scalar products, the bits of the vector ones.
-            let mut sh_row = [0.0f32; 48];
-            for k in 0..16 {
-                for ch in 0..3 {
-                    sh_row[k * 3 + ch] = bas[k].0[l] * v_raw[ch].0[l];
-                }
-            }
-            out.sh[j * row..j * row + count * 3].copy_from_slice(&sh_row[..count * 3]);
+            let mine = RawGrad {
+                mean: raw.mean.map(|v| v.0[l]),
+                log_scale: raw.log_scale.map(|v| v.0[l]),
+                rotation: raw.rotation.map(|v| v.0[l]),
+                opacity_logit: raw.opacity_logit.0[l],
+            };
+            // Scalar products: the bits of the vector ones.
+            out.put(j, row, &mine, count, |k, ch| bas[k].0[l] * v_raw[ch].0[l]);
         }
     }
-    let tail = RawGradOut {
-        means: &mut out.means[full..],
-        log_scales: &mut out.log_scales[full..],
-        rotations: &mut out.rotations[full..],
-        logits: &mut out.logits[full..],
-        sh: &mut out.sh[full * row..],
-    };
-    backward_range_scalar(g, first + full, cam, degree, inp, tail);
+    backward_range_scalar(g, first + full, cam, degree, inp, out.tail(full));
 }
 
 #[cfg(test)]
 #[allow(clippy::needless_range_loop)]
 mod tests {
+    use std::mem::MaybeUninit;
+
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64;
 
@@ -265,8 +258,18 @@ mod tests {
             let run = |isa: Isa| {
                 let mut got = vec![None; n];
                 project_range(isa, &g, 0, &cam, degree, &mut got);
-                let (mut means, mut scales, mut rots) = (vec![[0.0; 3]; n], vec![[0.0; 3]; n], vec![[0.0; 4]; n]);
-                let (mut logits, mut sh) = (vec![0.0; n], vec![0.0; n * row]);
+                // NaN everywhere first: an entry the backward failed to write would show.
+                fn garbage<U: Copy>(v: U, len: usize) -> Vec<MaybeUninit<U>> {
+                    vec![MaybeUninit::new(v); len]
+                }
+                fn read<U: Copy>(v: Vec<MaybeUninit<U>>) -> Vec<U> {
+                    // SAFETY: every entry was initialised by `garbage`.
+                    v.into_iter().map(|x| unsafe { x.assume_init() }).collect()
+                }
+                let nan = f32::NAN;
+                let (mut means, mut scales, mut rots) =
+                    (garbage([nan; 3], n), garbage([nan; 3], n), garbage([nan; 4], n));
+                let (mut logits, mut sh) = (garbage(nan, n), garbage(nan, n * row));
                 let out = RawGradOut {
                     means: &mut means,
                     log_scales: &mut scales,
@@ -275,6 +278,7 @@ mod tests {
                     sh: &mut sh,
                 };
                 backward_range(isa, &g, 0, &cam, degree, &inp, out);
+                let (means, scales, rots, logits, sh) = (read(means), read(scales), read(rots), read(logits), read(sh));
                 (got, means, scales, rots, logits, sh)
             };
             let scalar = run(Isa::Scalar);
@@ -282,8 +286,16 @@ mod tests {
                 let (a, b) = (&want[i], &scalar.0[i]);
                 assert_eq!(a.is_some(), b.is_some(), "Gaussian {i}");
             }
-            // The scalar range is the per-Gaussian backward.
+            // The scalar range is the per-Gaussian backward, and zeros where inactive.
             for i in 0..n {
+                if inp.active(i).is_none() {
+                    let all = scalar.1[i]
+                        .iter()
+                        .chain(&scalar.2[i])
+                        .chain(&scalar.3[i])
+                        .chain(&scalar.5[i * row..(i + 1) * row]);
+                    assert!(all.chain([&scalar.4[i]]).all(|&v| v.to_bits() == 0), "inactive Gaussian {i}");
+                }
                 if let Some((d, color)) = inp.active(i) {
                     let mut sh = vec![0.0; row];
                     let raw = backward(&g, i, &cam, degree, &d, color, &mut sh);
