@@ -4,6 +4,7 @@
 //! sums each one's per-tile partials in fixed tile order, so results are bit-identical
 //! for any thread count.
 
+use std::mem::MaybeUninit;
 use std::time::Instant;
 
 use rayon::prelude::*;
@@ -100,6 +101,16 @@ fn tile_rect(camera: &Camera, t: usize, tiles_x: u32) -> TileRect {
 /// of gradient buffers took 4 ms on one core while the other waited.
 fn filled<U: Copy + Send>(value: U, n: usize) -> Vec<U> {
     rayon::iter::repeat_n(value, n).collect()
+}
+
+/// `v` set to `value` and handed back as initialised values (per work item, while its
+/// memory is in cache, instead of a pass over a whole buffer before the work).
+fn init<U: Copy>(v: &mut [MaybeUninit<U>], value: U) -> &mut [U] {
+    for x in v.iter_mut() {
+        x.write(value);
+    }
+    // SAFETY: every element was just written, and MaybeUninit<U> has the layout of U.
+    unsafe { &mut *(v as *mut [MaybeUninit<U>] as *mut [U]) }
 }
 
 /// Features gathered into the order of `scene_ids`.
@@ -332,17 +343,20 @@ impl CpuRasterizer {
         let ordered = ordered_features.as_ref().map(|(f, c)| (&f[..], *c));
         let stride = PAIR_GRAD_FIXED + ch;
         let n_tiles = bins.offsets.len() - 1;
-        let mut pair_grads = filled(T::zero(), bins.ids.len() * stride);
+        let pair_len = bins.ids.len() * stride;
+        let mut pair_grads: Vec<T> = Vec::with_capacity(pair_len);
         let bg: [T; 3] = settings.background.map(lit);
         let feature_grads = grads.features.filter(|_| ch > 0);
         let isa = simd::active();
-        split_lengths(&mut pair_grads, (0..n_tiles).map(|t| (bins.offsets[t + 1] - bins.offsets[t]) * stride))
+        let records = &mut pair_grads.spare_capacity_mut()[..pair_len];
+        split_lengths(records, (0..n_tiles).map(|t| (bins.offsets[t + 1] - bins.offsets[t]) * stride))
             .into_par_iter()
             .enumerate()
             .filter(|(t, _)| !bins.tile(*t).is_empty())
             .for_each_init(
                 || BackwardScratch::<T>::new(ch),
                 |bs, (t, out)| {
+                    let out = init(out, T::zero());
                     let r = tile_rect(camera, t, bins.tiles_x);
                     bs.load(r, w, saved, grads, feature_grads);
                     let gin = TileGradIn {
@@ -356,6 +370,9 @@ impl CpuRasterizer {
                     backward_tile(isa, r, bins.tile(t), &saved.splats, ordered, &gin, &mut bs.tile, out);
                 },
             );
+        // SAFETY: every tile with records ran above and initialised all of them (`init`); the
+        // tiles filtered out have none, so all pair_len entries are initialised.
+        unsafe { pair_grads.set_len(pair_len) };
         let t_tiles = Instant::now();
 
         let (g2_splat, feat_splat) = reduce_pairs(bins, saved.splats.len(), &pair_grads, ch);
@@ -452,10 +469,13 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         let cam = Cam::<T>::new(camera);
         let degree = active_degree(gaussians, settings);
         let isa = simd::active();
-        let mut projected: Vec<Option<Splat2d<T>>> = filled(None, gaussians.len());
-        projected.par_chunks_mut(PROJECT_CHUNK).enumerate().for_each(|(c, out)| {
-            T::project_kernel(isa, gaussians, c * PROJECT_CHUNK, &cam, degree, out);
+        let n = gaussians.len();
+        let mut projected: Vec<Option<Splat2d<T>>> = Vec::with_capacity(n);
+        projected.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK).enumerate().for_each(|(c, out)| {
+            T::project_kernel(isa, gaussians, c * PROJECT_CHUNK, &cam, degree, init(out, None));
         });
+        // SAFETY: the chunks cover entries 0..n, each initialised by `init`.
+        unsafe { projected.set_len(n) };
         let t_project = Instant::now();
         let visible: Vec<bool> = projected.par_iter().map(Option::is_some).collect();
         let scene_ids = spatial_order(&projected, camera.width, camera.height);
