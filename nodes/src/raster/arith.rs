@@ -15,13 +15,15 @@ pub trait Arith:
     type Scalar: Real;
     /// A per-lane condition.
     type Mask: Copy;
+    /// Which Gaussian each lane holds.
+    type Index: Copy;
 
     /// An f64 literal rounded to the lane type (as `lit`).
     fn lit(x: f64) -> Self;
     /// Every lane `x`.
     fn splat(x: Self::Scalar) -> Self;
-    /// Lane l holds `f(first + l)`: a Gaussian's value per lane.
-    fn load(first: usize, f: impl Fn(usize) -> Self::Scalar) -> Self;
+    /// Lane l holds `f(at[l])`: its Gaussian's value.
+    fn load(at: Self::Index, f: impl Fn(usize) -> Self::Scalar) -> Self;
     /// `f` on every lane (libm calls stay the scalar code's).
     fn each(self, f: impl Fn(Self::Scalar) -> Self::Scalar) -> Self;
     fn root(self) -> Self;
@@ -39,6 +41,7 @@ pub trait Arith:
 impl<T: Real> Arith for T {
     type Scalar = T;
     type Mask = bool;
+    type Index = usize;
     #[inline(always)]
     fn lit(x: f64) -> T {
         lit(x)
@@ -48,8 +51,8 @@ impl<T: Real> Arith for T {
         x
     }
     #[inline(always)]
-    fn load(first: usize, f: impl Fn(usize) -> T) -> T {
-        f(first)
+    fn load(at: usize, f: impl Fn(usize) -> T) -> T {
+        f(at)
     }
     #[inline(always)]
     fn each(self, f: impl Fn(T) -> T) -> T {
@@ -92,6 +95,7 @@ impl<T: Real> Arith for T {
 impl<const N: usize> Arith for Lanes<N> {
     type Scalar = f32;
     type Mask = Mask<N>;
+    type Index = [usize; N];
     #[inline(always)]
     fn lit(x: f64) -> Self {
         Lanes::splat(lit(x))
@@ -101,8 +105,8 @@ impl<const N: usize> Arith for Lanes<N> {
         Lanes::splat(x)
     }
     #[inline(always)]
-    fn load(first: usize, f: impl Fn(usize) -> f32) -> Self {
-        Lanes::from_fn(|l| f(first + l))
+    fn load(at: [usize; N], f: impl Fn(usize) -> f32) -> Self {
+        Lanes::from_fn(|l| f(at[l]))
     }
     #[inline(always)]
     fn each(self, f: impl Fn(f32) -> f32) -> Self {

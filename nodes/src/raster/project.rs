@@ -139,9 +139,9 @@ fn normalized<A: Arith>(q: [A; 4]) -> ([A; 4], A) {
     (q.map(|v| v / norm), norm)
 }
 
-/// The camera-space centre of Gaussian `i` (of lanes i..).
+/// The camera-space centre of Gaussian `i` (one per lane).
 #[inline(always)]
-fn camera_point<A: Arith>(g: &Gaussians<A::Scalar>, i: usize, cam: &Cam<A>) -> [A; 3] {
+fn camera_point<A: Arith>(g: &Gaussians<A::Scalar>, i: A::Index, cam: &Cam<A>) -> [A; 3] {
     let p = [0, 1, 2].map(|k| A::load(i, |j| g.means[j][k]));
     let r = matvec(&cam.rot, p);
     [r[0] + cam.trans[0], r[1] + cam.trans[1], r[2] + cam.trans[2]]
@@ -169,7 +169,7 @@ struct Geometry<A: Arith> {
     cov: [A; 3],
 }
 
-/// The libm calls of Gaussian `i` (of lanes i..), made before any other work so that no
+/// The libm calls of Gaussian `i` (one per lane), made before any other work so that no
 /// vector value is live across them: the scales e^log_scale and e^-logit of the sigmoid.
 struct Exps<A> {
     scale: [A; 3],
@@ -177,7 +177,7 @@ struct Exps<A> {
 }
 
 #[inline(always)]
-fn exps<A: Arith>(g: &Gaussians<A::Scalar>, i: usize) -> Exps<A> {
+fn exps<A: Arith>(g: &Gaussians<A::Scalar>, i: A::Index) -> Exps<A> {
     Exps {
         scale: [0, 1, 2].map(|k| A::load(i, |j| g.log_scales[j][k]).each(Float::exp)),
         neg_logit: A::load(i, |j| -g.opacity_logits[j]).each(Float::exp),
@@ -192,7 +192,7 @@ fn opacity<A: Arith>(e: &Exps<A>) -> A {
 
 /// The 3D covariance seen from the camera, for a point `t` in front of it.
 #[inline(always)]
-fn geometry<A: Arith>(g: &Gaussians<A::Scalar>, i: usize, cam: &Cam<A>, t: [A; 3], e: &Exps<A>) -> Geometry<A> {
+fn geometry<A: Arith>(g: &Gaussians<A::Scalar>, i: A::Index, cam: &Cam<A>, t: [A; 3], e: &Exps<A>) -> Geometry<A> {
     let z = t[2];
     let (qn, q_norm) = normalized([0, 1, 2, 3].map(|k| A::load(i, |j| g.rotations[j][k])));
     let rot_q = quat_to_rot(qn);
@@ -226,7 +226,7 @@ fn geometry<A: Arith>(g: &Gaussians<A::Scalar>, i: usize, cam: &Cam<A>, t: [A; 3
 
 /// Unit direction from the camera centre to the Gaussian, and the distance (zeros at the centre).
 #[inline(always)]
-fn view_dir<A: Arith>(g: &Gaussians<A::Scalar>, i: usize, cam: &Cam<A>) -> ([A; 3], A) {
+fn view_dir<A: Arith>(g: &Gaussians<A::Scalar>, i: A::Index, cam: &Cam<A>) -> ([A; 3], A) {
     let p = [0, 1, 2].map(|k| A::load(i, |j| g.means[j][k]));
     let d = [p[0] - cam.center[0], p[1] - cam.center[1], p[2] - cam.center[2]];
     let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).root();
@@ -237,7 +237,7 @@ fn view_dir<A: Arith>(g: &Gaussians<A::Scalar>, i: usize, cam: &Cam<A>) -> ([A; 
 
 /// Colour before the clamp: sum_k b_k sh_k + 0.5, per channel.
 #[inline(always)]
-fn raw_color<A: Arith>(g: &Gaussians<A::Scalar>, i: usize, degree: u32, basis: &[A; 16]) -> [A; 3] {
+fn raw_color<A: Arith>(g: &Gaussians<A::Scalar>, i: A::Index, degree: u32, basis: &[A; 16]) -> [A; 3] {
     let k_all = g.coeffs_per_channel();
     let mut c = [A::lit(0.5); 3];
     for k in 0..sh::sh_count(degree) {
@@ -248,7 +248,7 @@ fn raw_color<A: Arith>(g: &Gaussians<A::Scalar>, i: usize, degree: u32, basis: &
     c
 }
 
-/// The 2D quantities of Gaussian `i` (of lanes i..) that need no f64.
+/// The 2D quantities of Gaussian `i` (one per lane) that need no f64.
 pub(super) struct Screen<A: Arith> {
     pub mean: [A; 2],
     pub conic: [A; 3],
@@ -271,9 +271,9 @@ fn screen<A: Arith>(geo: &Geometry<A>, cam: &Cam<A>) -> Screen<A> {
     Screen { mean, conic: [c / det, -b / det, a / det], depth: z, det, lambda_max, cov_diag: [a, c] }
 }
 
-/// Opacity and colour (clamped at 0) of Gaussian `i` (of lanes i..).
+/// Opacity and colour (clamped at 0) of Gaussian `i` (one per lane).
 #[inline(always)]
-fn shade<A: Arith>(g: &Gaussians<A::Scalar>, i: usize, cam: &Cam<A>, degree: u32, e: &Exps<A>) -> (A, [A; 3]) {
+fn shade<A: Arith>(g: &Gaussians<A::Scalar>, i: A::Index, cam: &Cam<A>, degree: u32, e: &Exps<A>) -> (A, [A; 3]) {
     let (n, _) = view_dir(g, i, cam);
     let mut bas = [A::lit(0.0); 16];
     sh::basis(degree, n, &mut bas);
@@ -332,12 +332,12 @@ pub fn project<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>, degree: u32) -
     Some(Splat2d { mean: s.mean, conic: s.conic, depth: s.depth, opacity, color, radius, pixel_box })
 }
 
-/// [`project`] of lanes i.. at once: what needs no f64 (`Screen`, opacity, colour) and
+/// [`project`] of the Gaussians `i` names (one per lane) at once: what needs no f64 (`Screen`, opacity, colour) and
 /// whether each lane is in front of the near plane.
 #[inline(always)]
 pub(super) fn project_lanes<A: Arith>(
     g: &Gaussians<A::Scalar>,
-    i: usize,
+    i: A::Index,
     cam: &Cam<A>,
     degree: u32,
 ) -> (A::Mask, Screen<A>, A, [A; 3]) {
@@ -386,12 +386,12 @@ pub fn backward<T: Real>(
     raw
 }
 
-/// [`backward`] of lanes i.. at once. The SH gradients are not written: coefficient k of
+/// [`backward`] of the Gaussians `i` names (one per lane) at once. The SH gradients are not written: coefficient k of
 /// channel ch gets `basis[k] * v_raw[ch]` (returned as (raw, basis, v_raw)).
 #[inline(always)]
 pub(super) fn backward_lanes<A: Arith>(
     g: &Gaussians<A::Scalar>,
-    i: usize,
+    i: A::Index,
     cam: &Cam<A>,
     degree: u32,
     g2: &Grad2d<A>,

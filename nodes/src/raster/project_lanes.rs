@@ -3,7 +3,9 @@
 //! the extension, so every operation becomes one vector instruction for all lanes. Lanes
 //! read their Gaussian's parameters with per-lane loads (the layout is one Gaussian after
 //! another); libm calls (exp) and the f64 screen tail stay per lane, so the bits are the
-//! scalar code's. A range's last partial chunk runs the scalar code.
+//! scalar code's. The forward takes Gaussians in order (a range's last partial chunk runs the
+//! scalar code); the backward packs each run's active Gaussians into the lanes, since most
+//! Gaussians of a view get no gradient.
 
 use super::lanes::Lanes;
 use super::project::{
@@ -110,7 +112,8 @@ fn project_chunks<const N: usize>(
     assert!(first + full <= g.len());
     for (c, chunk) in body.chunks_exact_mut(N).enumerate() {
         let i = first + c * N;
-        let (front, s, opacity, color) = project_lanes::<Lanes<N>>(g, i, &lanes_cam, degree);
+        let (front, s, opacity, color) =
+            project_lanes::<Lanes<N>>(g, std::array::from_fn(|l| i + l), &lanes_cam, degree);
         for (l, slot) in chunk.iter_mut().enumerate() {
             let mean = [s.mean[0].0[l], s.mean[1].0[l]];
             *slot = if !front[l] {
@@ -146,47 +149,73 @@ fn backward_chunks<const N: usize>(
     inp: &BackwardIn<f32>,
     mut out: RawGradOut<f32>,
 ) {
+    if N == 1 {
+        return backward_range_scalar(g, first, cam, degree, inp, out);
+    }
     let n = out.len();
     let row = g.coeffs_per_channel() * 3;
+    assert!(first + n <= g.len() && out.sh.len() == n * row, "run outside the scene");
     let lanes_cam = Cam::<Lanes<N>>::splat(cam);
-    let full = if N > 1 { n / N * N } else { 0 };
-    let count = sh::sh_count(degree);
-    // Lets the per-lane loads of a chunk skip their bounds checks.
-    assert!(first + full <= g.len() && out.means.len() == n && out.sh.len() == n * row);
-    for c in 0..full / N {
-        let i = first + c * N;
-        let lanes: [Option<(Grad2d<f32>, [f32; 3])>; N] = std::array::from_fn(|l| inp.active(i + l));
-        if lanes.iter().all(Option::is_none) {
-            (0..N).for_each(|l| out.put_zero(c * N + l, row));
-            continue;
-        }
-        let zero = (Grad2d::default(), [0.0; 3]);
-        let at = |l: usize| lanes[l].as_ref().unwrap_or(&zero);
-        let g2 = Grad2d {
-            mean: [0, 1].map(|k| Lanes::from_fn(|l| at(l).0.mean[k])),
-            conic: [0, 1, 2].map(|k| Lanes::from_fn(|l| at(l).0.conic[k])),
-            opacity: Lanes::from_fn(|l| at(l).0.opacity),
-            color: [0, 1, 2].map(|k| Lanes::from_fn(|l| at(l).0.color[k])),
-        };
-        let color = [0, 1, 2].map(|k| Lanes::from_fn(|l| at(l).1[k]));
-        let (raw, bas, v_raw) = backward_lanes::<Lanes<N>>(g, i, &lanes_cam, degree, &g2, color);
-        for (l, lane) in lanes.iter().enumerate() {
-            let j = c * N + l;
-            if lane.is_none() {
-                out.put_zero(j, row);
-                continue;
+    // The run's active Gaussians fill the lanes N at a time, wherever they sit: most Gaussians
+    // of a view get no gradient, and a vector of mostly idle lanes would cost a full one.
+    // Lanes are independent, so which Gaussians share a vector changes no bits.
+    let mut batch = [(0usize, Grad2d::<f32>::default(), [0.0f32; 3]); N];
+    let mut used = 0;
+    for j in 0..n {
+        match inp.active(first + j) {
+            None => out.put_zero(j, row),
+            Some((d, color)) => {
+                batch[used] = (j, d, color);
+                used += 1;
+                if used == N {
+                    backward_batch(g, first, &lanes_cam, degree, &batch, N, &mut out);
+                    used = 0;
+                }
             }
-            let mine = RawGrad {
-                mean: raw.mean.map(|v| v.0[l]),
-                log_scale: raw.log_scale.map(|v| v.0[l]),
-                rotation: raw.rotation.map(|v| v.0[l]),
-                opacity_logit: raw.opacity_logit.0[l],
-            };
-            // Scalar products: the bits of the vector ones.
-            out.put(j, row, &mine, count, |k, ch| bas[k].0[l] * v_raw[ch].0[l]);
         }
     }
-    backward_range_scalar(g, first + full, cam, degree, inp, out.tail(full));
+    if used > 0 {
+        // Idle lanes repeat the first Gaussian; their results are not stored.
+        for l in used..N {
+            batch[l] = batch[0];
+        }
+        backward_batch(g, first, &lanes_cam, degree, &batch, used, &mut out);
+    }
+}
+
+/// The backward of `batch` (run position, 2D gradient, projected colour per lane), storing the
+/// first `used` lanes' gradients.
+#[inline(always)]
+fn backward_batch<const N: usize>(
+    g: &Gaussians<f32>,
+    first: usize,
+    cam: &Cam<Lanes<N>>,
+    degree: u32,
+    batch: &[(usize, Grad2d<f32>, [f32; 3]); N],
+    used: usize,
+    out: &mut RawGradOut<f32>,
+) {
+    let row = g.coeffs_per_channel() * 3;
+    let count = sh::sh_count(degree);
+    let at: [usize; N] = std::array::from_fn(|l| first + batch[l].0);
+    let g2 = Grad2d {
+        mean: [0, 1].map(|k| Lanes::from_fn(|l| batch[l].1.mean[k])),
+        conic: [0, 1, 2].map(|k| Lanes::from_fn(|l| batch[l].1.conic[k])),
+        opacity: Lanes::from_fn(|l| batch[l].1.opacity),
+        color: [0, 1, 2].map(|k| Lanes::from_fn(|l| batch[l].1.color[k])),
+    };
+    let color = [0, 1, 2].map(|k| Lanes::from_fn(|l| batch[l].2[k]));
+    let (raw, bas, v_raw) = backward_lanes::<Lanes<N>>(g, at, cam, degree, &g2, color);
+    for (l, &(pos, _, _)) in batch.iter().enumerate().take(used) {
+        let mine = RawGrad {
+            mean: raw.mean.map(|v| v.0[l]),
+            log_scale: raw.log_scale.map(|v| v.0[l]),
+            rotation: raw.rotation.map(|v| v.0[l]),
+            opacity_logit: raw.opacity_logit.0[l],
+        };
+        // Scalar products: the bits of the vector ones.
+        out.put(pos, row, &mine, count, |k, ch| bas[k].0[l] * v_raw[ch].0[l]);
+    }
 }
 
 #[cfg(test)]
