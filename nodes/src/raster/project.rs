@@ -617,18 +617,6 @@ impl<T: Real> RawGradOut<'_, T> {
         let raw = RawGrad { mean: [zero; 3], log_scale: [zero; 3], rotation: [zero; 4], opacity_logit: zero };
         self.put(j, row, &raw, 0, |_, _| zero);
     }
-
-    /// The entries from `j` on.
-    pub fn tail(&mut self, j: usize) -> RawGradOut<'_, T> {
-        let row = self.sh.len() / self.len().max(1);
-        RawGradOut {
-            means: &mut self.means[j..],
-            log_scales: &mut self.log_scales[j..],
-            rotations: &mut self.rotations[j..],
-            logits: &mut self.logits[j..],
-            sh: &mut self.sh[j * row..],
-        }
-    }
 }
 
 /// [`backward`] of Gaussians first.. of `out`, one at a time (zeros for the inactive ones).
