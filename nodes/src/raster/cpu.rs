@@ -97,8 +97,8 @@ fn tile_rect(camera: &Camera, t: usize, tiles_x: u32) -> TileRect {
     TileRect { x0, y0, w: TILE_SIZE.min(camera.width - x0), h: TILE_SIZE.min(camera.height - y0) }
 }
 
-/// `n` copies of `value`, written by every thread: a serial memset of a lego step's ~50 MB
-/// of gradient buffers took 4 ms on one core while the other waited.
+/// `n` copies of `value`, written by every thread (a serial fill of a buffer the size of the
+/// scene leaves the other core waiting).
 fn filled<U: Copy + Send>(value: U, n: usize) -> Vec<U> {
     rayon::iter::repeat_n(value, n).collect()
 }

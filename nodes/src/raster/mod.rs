@@ -61,7 +61,7 @@ pub trait Real:
         composite::backward_tile_scalar(r, list, splats, features, g, sc, out)
     }
 
-    /// `out[k]` = `project::project(g, first + k, ..)`: the scalar code unless a SIMD build exists.
+    /// `project::project_range_scalar` for this float type, unless a SIMD build exists.
     fn project_kernel(
         isa: simd::Isa,
         g: &Gaussians<Self>,
@@ -71,9 +71,7 @@ pub trait Real:
         out: &mut [Option<Splat2d<Self>>],
     ) {
         let _ = isa;
-        for (k, slot) in out.iter_mut().enumerate() {
-            *slot = project::project(g, first + k, cam, degree);
-        }
+        project::project_range_scalar(g, first, cam, degree, out)
     }
 
     /// `project::backward_range_scalar` for this float type, unless a SIMD build exists.

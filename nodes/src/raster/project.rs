@@ -332,6 +332,19 @@ pub fn project<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>, degree: u32) -
     Some(Splat2d { mean: s.mean, conic: s.conic, depth: s.depth, opacity, color, radius, pixel_box })
 }
 
+/// `out[k]` = [`project`] of Gaussian first + k, one at a time.
+pub fn project_range_scalar<T: Real>(
+    g: &Gaussians<T>,
+    first: usize,
+    cam: &Cam<T>,
+    degree: u32,
+    out: &mut [Option<Splat2d<T>>],
+) {
+    for (k, slot) in out.iter_mut().enumerate() {
+        *slot = project(g, first + k, cam, degree);
+    }
+}
+
 /// [`project`] of the Gaussians `i` names (one per lane) at once: what needs no f64 (`Screen`, opacity, colour) and
 /// whether each lane is in front of the near plane.
 #[inline(always)]
@@ -386,8 +399,9 @@ pub fn backward<T: Real>(
     raw
 }
 
-/// [`backward`] of the Gaussians `i` names (one per lane) at once. The SH gradients are not written: coefficient k of
-/// channel ch gets `basis[k] * v_raw[ch]` (returned as (raw, basis, v_raw)).
+/// [`backward`] of the Gaussians `i` names (one per lane) at once. The SH gradients are not
+/// written: coefficient k of channel ch gets `basis[k] * v_raw[ch]` (returned as (raw, basis,
+/// v_raw)).
 #[inline(always)]
 pub(super) fn backward_lanes<A: Arith>(
     g: &Gaussians<A::Scalar>,

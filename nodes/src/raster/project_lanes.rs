@@ -9,8 +9,8 @@
 
 use super::lanes::Lanes;
 use super::project::{
-    BackwardIn, Cam, Grad2d, RawGrad, RawGradOut, Splat2d, backward_lanes, backward_range_scalar, pixel_box, project,
-    project_lanes, radius_on_screen,
+    BackwardIn, Cam, Grad2d, RawGrad, RawGradOut, Splat2d, backward_lanes, backward_range_scalar, pixel_box,
+    project_lanes, project_range_scalar, radius_on_screen,
 };
 use super::sh;
 use super::simd::Isa;
@@ -33,7 +33,7 @@ pub fn project_range(
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
         Isa::Avx2 => unsafe { project_avx2(g, first, cam, degree, out) },
-        _ => project_chunks::<1>(g, first, cam, degree, out),
+        _ => project_range_scalar(g, first, cam, degree, out),
     }
 }
 
@@ -56,7 +56,7 @@ pub fn backward_range(
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
         Isa::Avx2 => unsafe { backward_avx2(g, first, cam, degree, inp, out) },
-        _ => backward_chunks::<1>(g, first, cam, degree, inp, out),
+        _ => backward_range_scalar(g, first, cam, degree, inp, out),
     }
 }
 
@@ -107,7 +107,7 @@ fn project_chunks<const N: usize>(
     out: &mut [Option<Splat2d<f32>>],
 ) {
     let lanes_cam = Cam::<Lanes<N>>::splat(cam);
-    let full = if N > 1 { out.len() / N * N } else { 0 };
+    let full = out.len() / N * N;
     let (body, tail) = out.split_at_mut(full);
     assert!(first + full <= g.len());
     for (c, chunk) in body.chunks_exact_mut(N).enumerate() {
@@ -135,9 +135,7 @@ fn project_chunks<const N: usize>(
             };
         }
     }
-    for (k, slot) in tail.iter_mut().enumerate() {
-        *slot = project(g, first + full + k, cam, degree);
-    }
+    project_range_scalar(g, first + full, cam, degree, tail);
 }
 
 #[inline(always)]
@@ -149,9 +147,6 @@ fn backward_chunks<const N: usize>(
     inp: &BackwardIn<f32>,
     mut out: RawGradOut<f32>,
 ) {
-    if N == 1 {
-        return backward_range_scalar(g, first, cam, degree, inp, out);
-    }
     let n = out.len();
     let row = g.coeffs_per_channel() * 3;
     assert!(first + n <= g.len() && out.sh.len() == n * row, "run outside the scene");
