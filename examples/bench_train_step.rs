@@ -1,6 +1,6 @@
 //! One training step on NeRF-synthetic lego, stage by stage (not a test): forward (projection,
-//! binning, compositing), L_GS, backward (per tile, reduction, projection), density statistics
-//! and Adam, on a trained splat so the Gaussian count and sizes are those of real training.
+//! binning, compositing), L_GS, backward (per tile, reduction, projection with Adam applied per
+//! work item, as the trainer runs it), density statistics, on a trained splat so the Gaussian count and sizes are those of real training.
 //!
 //! cargo run --release -j 2 --example bench_train_step -- SPLAT.ply [STEPS=100] [DOWNSCALE=4]
 //! SPLAT: for example the output of `iceg train ../shared/data/lego --out lego.ply --downscale 4`.
@@ -11,6 +11,7 @@ use std::time::Instant;
 
 use iceg_nodes::camera::dataset::{DatasetOptions, open_dataset};
 use iceg_nodes::raster::{CpuRasterizer, OutputGrads, Rasterizer, RenderSettings};
+use iceg_nodes::splat::GaussiansMut;
 use iceg_nodes::train::adam::{Adam, AdamConfig};
 use iceg_nodes::train::densify::DensifyStats;
 use iceg_nodes::train::loss::{GsLoss, ImageLoss};
@@ -30,8 +31,9 @@ fn main() -> anyhow::Result<()> {
     let mut stats = DensifyStats::new(g.len());
     let loss = GsLoss::default();
     let settings = RenderSettings { background: [1.0; 3], active_sh_degree: None };
-    // Stage sums in seconds: project, sort, composite, loss, tiles, reduce, backward projection, stats, adam.
-    let mut t = [0.0f64; 9];
+    // Stage sums in seconds: project, sort, composite, loss, tiles, reduce, backward projection
+    // with Adam, stats.
+    let mut t = [0.0f64; 8];
     let start = Instant::now();
     for step in 0..steps {
         let view = &ds.views[step % ds.views.len()];
@@ -41,12 +43,18 @@ fn main() -> anyhow::Result<()> {
         let (_, grad) = loss.eval(&img.color, target, None)?;
         let t1 = Instant::now();
         let out = OutputGrads { color: &grad, alpha: None, features: None };
-        let (grads, bt) = CpuRasterizer.backward_timed(&g, &view.camera, &settings, None, &saved, &out);
+        // As the trainer does it: Adam runs on each work item's gradients inside the backward.
+        let k = adam.begin_step(g.sh_degree);
+        let apply = |_: usize, grads: GaussiansMut<f32>, p: GaussiansMut<f32>, [m, v]: [GaussiansMut<f32>; 2]| {
+            k.apply(grads.as_ref(), p, m, v)
+        };
+        let state = [&mut adam.m, &mut adam.v];
+        let (grads, bt) =
+            CpuRasterizer.backward_apply_timed(&mut g, state, &view.camera, &settings, None, &saved, &out, &apply);
+        adam.end_step();
         let t2 = Instant::now();
         stats.add(&grads, view.camera.width, view.camera.height);
         let t3 = Instant::now();
-        adam.step(&mut g, &grads.params);
-        let t4 = Instant::now();
         let f = saved.times;
         for (acc, v) in t.iter_mut().zip([
             f.project,
@@ -57,14 +65,13 @@ fn main() -> anyhow::Result<()> {
             bt.reduce,
             bt.project,
             (t3 - t2).as_secs_f64(),
-            (t4 - t3).as_secs_f64(),
         ]) {
             *acc += v;
         }
     }
     let wall = start.elapsed().as_secs_f64();
     let names =
-        ["project", "bin/sort", "composite", "L_GS", "bwd tiles", "reduction", "bwd projection", "stats", "Adam"];
+        ["project", "bin/sort", "composite", "L_GS", "bwd tiles", "reduction", "bwd projection + Adam", "stats"];
     let (w, h) = (ds.views[0].camera.width, ds.views[0].camera.height);
     println!(
         "{} Gaussians, {w}x{h}, {steps} steps, {} threads: {:.1} ms per step ({:.1} it/s)",

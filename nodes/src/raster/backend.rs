@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use super::cpu::{CpuRasterizer, CpuSaved};
 use super::gpu::{self, GpuRasterizer, GpuSavedView};
-use super::{GaussianGrads, OutputGrads, Rasterizer, RenderSettings, Rendered};
+use super::{ApplyGrads, GaussianGrads, OutputGrads, Rasterizer, RenderSettings, Rendered};
 use crate::camera::Camera;
 use crate::splat::Gaussians;
 
@@ -124,6 +124,28 @@ impl Rasterizer<f32> for AnyRasterizer {
         match (self, saved) {
             (AnyRasterizer::Cpu(r), AnySaved::Cpu(s)) => r.backward(gaussians, camera, settings, features, s, grads),
             (AnyRasterizer::Gpu(r), AnySaved::Gpu(s)) => r.backward(gaussians, camera, settings, features, s, grads),
+            _ => panic!("backward given another backend's forward"),
+        }
+    }
+
+    fn backward_apply(
+        &self,
+        gaussians: &mut Gaussians<f32>,
+        state: [&mut Gaussians<f32>; 2],
+        camera: &Camera,
+        settings: &RenderSettings,
+        features: Option<(&[f32], usize)>,
+        saved: &AnySaved,
+        grads: &OutputGrads<f32>,
+        apply: &ApplyGrads<f32>,
+    ) -> GaussianGrads<f32> {
+        match (self, saved) {
+            (AnyRasterizer::Cpu(r), AnySaved::Cpu(s)) => {
+                r.backward_apply(gaussians, state, camera, settings, features, s, grads, apply)
+            }
+            (AnyRasterizer::Gpu(r), AnySaved::Gpu(s)) => {
+                r.backward_apply(gaussians, state, camera, settings, features, s, grads, apply)
+            }
             _ => panic!("backward given another backend's forward"),
         }
     }

@@ -1162,7 +1162,7 @@ mod tests {
         spec.anisotropy = 3.0;
         let g = random_gaussians(&cam, &spec, seed).map(|v| v as f32);
         let c = Cam::<f32>::new(&cam);
-        let splats: Vec<Splat2d<f32>> = (0..g.len()).filter_map(|i| project(&g, i, &c, 1)).collect();
+        let splats: Vec<Splat2d<f32>> = (0..g.len()).filter_map(|i| project(&g.view(), i, &c, 1)).collect();
         let features = (0..splats.len() * CH).map(|i| ((i * 37 % 11) as f32 - 5.0) * 0.1).collect();
         let mut order: Vec<u32> = (0..splats.len() as u32).collect();
         order.sort_by(|&a, &b| splats[a as usize].depth.total_cmp(&splats[b as usize].depth));

@@ -16,7 +16,7 @@ use super::composite::{
 use super::consts::TILE_SIZE;
 use super::project::{BackwardIn, Cam, Grad2d, RawGradOut, Splat2d};
 use super::simd;
-use super::{GaussianGrads, OutputGrads, Rasterizer, Real, RenderSettings, Rendered, lit};
+use super::{ApplyGrads, GaussianGrads, OutputGrads, Rasterizer, Real, RenderSettings, Rendered, lit};
 use crate::camera::Camera;
 use crate::splat::Gaussians;
 
@@ -315,6 +315,18 @@ fn reduce_pairs<T: Real>(
     (g2, feature_grads)
 }
 
+/// What the backward's tile and reduction stages hand to the projection backward, in scene order.
+struct ScreenGrads<T> {
+    g2: Vec<Grad2d<T>>,
+    /// Projected colours (the projection backward needs them with the 2D gradients).
+    colors: Vec<[T; 3]>,
+    /// dL/d(features), n * channels.
+    feat_grads: Vec<T>,
+    /// Wall seconds of the tiles and of the reduction.
+    tiles: f64,
+    reduce: f64,
+}
+
 impl CpuRasterizer {
     /// [`Rasterizer::backward`], also returning the wall time of each stage.
     pub fn backward_timed<T: Real>(
@@ -326,6 +338,114 @@ impl CpuRasterizer {
         saved: &CpuSaved<T>,
         grads: &OutputGrads<T>,
     ) -> (GaussianGrads<T>, BackwardTimes) {
+        let screen = self.backward_screen(gaussians, camera, settings, features, saved, grads);
+        let t_reduce = Instant::now();
+        let cam = Cam::<T>::new(camera);
+        let isa = simd::active();
+        let n = gaussians.len();
+        let row = gaussians.coeffs_per_channel() * 3;
+        let mut params = Gaussians {
+            sh_degree: gaussians.sh_degree,
+            means: Vec::with_capacity(n),
+            log_scales: Vec::with_capacity(n),
+            rotations: Vec::with_capacity(n),
+            opacity_logits: Vec::with_capacity(n),
+            sh: Vec::with_capacity(n * row),
+        };
+        let inp = BackwardIn { g2: &screen.g2, colors: &screen.colors, visible: &saved.visible };
+        params.sh.spare_capacity_mut()[..n * row]
+            .par_chunks_mut(PROJECT_CHUNK * row)
+            .zip(params.means.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
+            .zip(params.log_scales.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
+            .zip(params.rotations.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
+            .zip(params.opacity_logits.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
+            .enumerate()
+            .for_each(|(c, ((((sh, means), log_scales), rotations), logits))| {
+                let out = RawGradOut { means, log_scales, rotations, logits, sh };
+                T::project_backward_kernel(isa, &gaussians.view(), c * PROJECT_CHUNK, &cam, saved.degree, &inp, out);
+            });
+        // SAFETY: the chunks cover entries 0..n of every buffer, and a projection backward writes
+        // every entry of its run (RawGradOut's contract; the project_lanes tests check it).
+        unsafe {
+            params.means.set_len(n);
+            params.log_scales.set_len(n);
+            params.rotations.set_len(n);
+            params.opacity_logits.set_len(n);
+            params.sh.set_len(n * row);
+        }
+        let times =
+            BackwardTimes { tiles: screen.tiles, reduce: screen.reduce, project: t_reduce.elapsed().as_secs_f64() };
+        (Self::finish(saved, features.is_some(), params, screen), times)
+    }
+
+    /// [`Rasterizer::backward_apply`], also returning the wall time of each stage (`project`
+    /// includes `apply`). Each work item of the projection backward writes its run's gradients
+    /// into a scratch run that stays in cache and hands them to `apply` at once, so the
+    /// gradients never travel to memory and back, and the parameters `apply` updates are the
+    /// ones the work item has just read.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward_apply_timed<T: Real>(
+        &self,
+        gaussians: &mut Gaussians<T>,
+        state: [&mut Gaussians<T>; 2],
+        camera: &Camera,
+        settings: &RenderSettings,
+        features: Option<(&[T], usize)>,
+        saved: &CpuSaved<T>,
+        grads: &OutputGrads<T>,
+        apply: &ApplyGrads<T>,
+    ) -> (GaussianGrads<T>, BackwardTimes) {
+        let n = gaussians.len();
+        assert!(
+            state.iter().all(|s| s.len() == n && s.sh_degree == gaussians.sh_degree),
+            "optimiser state of another shape"
+        );
+        let screen = self.backward_screen(gaussians, camera, settings, features, saved, grads);
+        let t_reduce = Instant::now();
+        let cam = Cam::<T>::new(camera);
+        let isa = simd::active();
+        let degree = gaussians.sh_degree;
+        let scratch = || {
+            let mut g = Gaussians::with_capacity(degree, PROJECT_CHUNK);
+            g.means.resize(PROJECT_CHUNK, [T::zero(); 3]);
+            g.log_scales.resize(PROJECT_CHUNK, [T::zero(); 3]);
+            g.rotations.resize(PROJECT_CHUNK, [T::zero(); 4]);
+            g.opacity_logits.resize(PROJECT_CHUNK, T::zero());
+            g.sh.resize(PROJECT_CHUNK * g.coeffs_per_channel() * 3, T::zero());
+            g
+        };
+        let [m, v] = state;
+        let runs = gaussians.view_mut().chunks(PROJECT_CHUNK);
+        let runs = runs.into_par_iter().zip(m.view_mut().chunks(PROJECT_CHUNK)).zip(v.view_mut().chunks(PROJECT_CHUNK));
+        runs.enumerate().for_each_init(scratch, |run_grads, (c, ((params, m), v))| {
+            let (first, len) = (c * PROJECT_CHUNK, params.len());
+            let at = first..first + len;
+            let inp = BackwardIn {
+                g2: &screen.g2[at.clone()],
+                colors: &screen.colors[at.clone()],
+                visible: &saved.visible[at],
+            };
+            let (mut run, _) = run_grads.view_mut().split_at(len);
+            // SAFETY: the projection backward writes only values (RawGradOut::put, put_zero).
+            let out = unsafe { RawGradOut::over(run.reborrow()) };
+            T::project_backward_kernel(isa, &params.as_ref(), 0, &cam, saved.degree, &inp, out);
+            apply(first, run, params, [m, v]);
+        });
+        let times =
+            BackwardTimes { tiles: screen.tiles, reduce: screen.reduce, project: t_reduce.elapsed().as_secs_f64() };
+        (Self::finish(saved, features.is_some(), Gaussians::default(), screen), times)
+    }
+
+    /// The per-tile backward and the reduction, back in scene order.
+    fn backward_screen<T: Real>(
+        &self,
+        gaussians: &Gaussians<T>,
+        camera: &Camera,
+        settings: &RenderSettings,
+        features: Option<(&[T], usize)>,
+        saved: &CpuSaved<T>,
+        grads: &OutputGrads<T>,
+    ) -> ScreenGrads<T> {
         check_inputs(gaussians, camera, features);
         let (w, h) = (camera.width as usize, camera.height as usize);
         let ch = features.map_or(0, |(_, c)| c);
@@ -337,7 +457,6 @@ impl CpuRasterizer {
             assert_eq!(f.len(), w * h * ch, "feature gradient has the wrong size");
         }
         let t_start = Instant::now();
-        let cam = Cam::<T>::new(camera);
         let bins = &saved.bins;
         let ordered_features = gather_features(features, &saved.scene_ids);
         let ordered = ordered_features.as_ref().map(|(f, c)| (&f[..], *c));
@@ -399,40 +518,26 @@ impl CpuRasterizer {
                 }
             });
         }
-        let t_reduce = Instant::now();
 
-        let n = gaussians.len();
-        let row = gaussians.coeffs_per_channel() * 3;
-        let mut params = Gaussians {
-            sh_degree: gaussians.sh_degree,
-            means: Vec::with_capacity(n),
-            log_scales: Vec::with_capacity(n),
-            rotations: Vec::with_capacity(n),
-            opacity_logits: Vec::with_capacity(n),
-            sh: Vec::with_capacity(n * row),
-        };
-        let inp = BackwardIn { g2: &g2, colors: &colors, visible: &saved.visible };
-        params.sh.spare_capacity_mut()[..n * row]
-            .par_chunks_mut(PROJECT_CHUNK * row)
-            .zip(params.means.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
-            .zip(params.log_scales.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
-            .zip(params.rotations.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
-            .zip(params.opacity_logits.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
-            .enumerate()
-            .for_each(|(c, ((((sh, means), log_scales), rotations), logits))| {
-                let out = RawGradOut { means, log_scales, rotations, logits, sh };
-                T::project_backward_kernel(isa, gaussians, c * PROJECT_CHUNK, &cam, saved.degree, &inp, out);
-            });
-        // SAFETY: the chunks cover entries 0..n of every buffer, and a projection backward writes
-        // every entry of its run (RawGradOut's contract; the project_lanes tests check it).
-        unsafe {
-            params.means.set_len(n);
-            params.log_scales.set_len(n);
-            params.rotations.set_len(n);
-            params.opacity_logits.set_len(n);
-            params.sh.set_len(n * row);
+        let t_reduce = Instant::now();
+        ScreenGrads {
+            g2,
+            colors,
+            feat_grads,
+            tiles: (t_tiles - t_start).as_secs_f64(),
+            reduce: (t_reduce - t_tiles).as_secs_f64(),
         }
-        let out = GaussianGrads {
+    }
+
+    /// The gradients of a backward around its parameter gradients `params`.
+    fn finish<T: Real>(
+        saved: &CpuSaved<T>,
+        features: bool,
+        params: Gaussians<T>,
+        screen: ScreenGrads<T>,
+    ) -> GaussianGrads<T> {
+        let g2 = &screen.g2;
+        GaussianGrads {
             params,
             mean2d_norm: g2.par_iter().map(|d| d.mean[0].hypot(d.mean[1])).collect(),
             mean2d: g2.par_iter().map(|d| d.mean).collect(),
@@ -442,15 +547,8 @@ impl CpuRasterizer {
                 .par_iter()
                 .map(|&i| if i == u32::MAX { T::zero() } else { lit(saved.splats[i as usize].radius as f64) })
                 .collect(),
-            features: features.map(|_| feat_grads),
-        };
-        let t_end = Instant::now();
-        let times = BackwardTimes {
-            tiles: (t_tiles - t_start).as_secs_f64(),
-            reduce: (t_reduce - t_tiles).as_secs_f64(),
-            project: (t_end - t_reduce).as_secs_f64(),
-        };
-        (out, times)
+            features: features.then_some(screen.feat_grads),
+        }
     }
 }
 
@@ -472,7 +570,7 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         let n = gaussians.len();
         let mut projected: Vec<Option<Splat2d<T>>> = Vec::with_capacity(n);
         projected.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK).enumerate().for_each(|(c, out)| {
-            T::project_kernel(isa, gaussians, c * PROJECT_CHUNK, &cam, degree, init(out, None));
+            T::project_kernel(isa, &gaussians.view(), c * PROJECT_CHUNK, &cam, degree, init(out, None));
         });
         // SAFETY: the chunks cover entries 0..n, each initialised by `init`.
         unsafe { projected.set_len(n) };
@@ -545,6 +643,20 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         grads: &OutputGrads<T>,
     ) -> GaussianGrads<T> {
         self.backward_timed(gaussians, camera, settings, features, saved, grads).0
+    }
+
+    fn backward_apply(
+        &self,
+        gaussians: &mut Gaussians<T>,
+        state: [&mut Gaussians<T>; 2],
+        camera: &Camera,
+        settings: &RenderSettings,
+        features: Option<(&[T], usize)>,
+        saved: &CpuSaved<T>,
+        grads: &OutputGrads<T>,
+        apply: &ApplyGrads<T>,
+    ) -> GaussianGrads<T> {
+        self.backward_apply_timed(gaussians, state, camera, settings, features, saved, grads, apply).0
     }
 }
 

@@ -2,7 +2,7 @@
 //! interface every faster backend (wgpu later) implements.
 
 use crate::camera::Camera;
-use crate::splat::Gaussians;
+use crate::splat::{Gaussians, GaussiansMut, GaussiansRef};
 use composite::{TileGradIn, TileRect, TileScratch};
 use project::{BackwardIn, Cam, RawGradOut, Splat2d};
 
@@ -64,7 +64,7 @@ pub trait Real:
     /// `project::project_range_scalar` for this float type, unless a SIMD build exists.
     fn project_kernel(
         isa: simd::Isa,
-        g: &Gaussians<Self>,
+        g: &GaussiansRef<'_, Self>,
         first: usize,
         cam: &Cam<Self>,
         degree: u32,
@@ -77,7 +77,7 @@ pub trait Real:
     /// `project::backward_range_scalar` for this float type, unless a SIMD build exists.
     fn project_backward_kernel(
         isa: simd::Isa,
-        g: &Gaussians<Self>,
+        g: &GaussiansRef<'_, Self>,
         first: usize,
         cam: &Cam<Self>,
         degree: u32,
@@ -122,7 +122,7 @@ impl Real for f32 {
 
     fn project_kernel(
         isa: simd::Isa,
-        g: &Gaussians<f32>,
+        g: &GaussiansRef<'_, f32>,
         first: usize,
         cam: &Cam<f32>,
         degree: u32,
@@ -133,7 +133,7 @@ impl Real for f32 {
 
     fn project_backward_kernel(
         isa: simd::Isa,
-        g: &Gaussians<f32>,
+        g: &GaussiansRef<'_, f32>,
         first: usize,
         cam: &Cam<f32>,
         degree: u32,
@@ -223,6 +223,11 @@ pub struct OutputGrads<'a, T> {
     pub features: Option<&'a [T]>,
 }
 
+/// What [`Rasterizer::backward_apply`] calls per run of Gaussians first..: (first, the run's
+/// gradients, its parameters, its optimiser state).
+pub type ApplyGrads<'a, T> =
+    dyn Fn(usize, GaussiansMut<'_, T>, GaussiansMut<'_, T>, [GaussiansMut<'_, T>; 2]) + Sync + 'a;
+
 /// A rasteriser backend. `forward` returns what `backward` needs in `Saved`.
 pub trait Rasterizer<T: Real>: Send + Sync {
     type Saved: Send;
@@ -243,6 +248,31 @@ pub trait Rasterizer<T: Real>: Send + Sync {
         saved: &Self::Saved,
         grads: &OutputGrads<T>,
     ) -> GaussianGrads<T>;
+
+    /// [`Rasterizer::backward`] for a training step: the parameter gradients are not returned
+    /// (the result's `params` is empty) but handed to `apply` run by run, with the same run of
+    /// `gaussians` and of each `state` buffer (optimiser moments shaped like `gaussians`) to
+    /// update, so the update reads them while they are in cache. `apply` may change the
+    /// gradients (they are scratch). This default runs `backward` and hands over one run of
+    /// every Gaussian; the CPU rasteriser hands over each work item of its projection backward.
+    #[allow(clippy::too_many_arguments)]
+    fn backward_apply(
+        &self,
+        gaussians: &mut Gaussians<T>,
+        state: [&mut Gaussians<T>; 2],
+        camera: &Camera,
+        settings: &RenderSettings,
+        features: Option<(&[T], usize)>,
+        saved: &Self::Saved,
+        grads: &OutputGrads<T>,
+        apply: &ApplyGrads<T>,
+    ) -> GaussianGrads<T> {
+        let mut out = self.backward(gaussians, camera, settings, features, saved, grads);
+        let mut params = std::mem::take(&mut out.params);
+        let [m, v] = state;
+        apply(0, params.view_mut(), gaussians.view_mut(), [m.view_mut(), v.view_mut()]);
+        out
+    }
 
     /// The GPU rasteriser behind this one, when whole training steps can stay on its device
     /// (`train::device`); None makes the trainer drive each step through `forward`/`backward`.

@@ -17,7 +17,7 @@ use super::fastmath::{ceil_f64, floor_f64};
 use super::sh;
 use super::{Real, consts, lit};
 use crate::camera::Camera;
-use crate::splat::Gaussians;
+use crate::splat::{GaussiansMut, GaussiansRef};
 
 type M3<T> = [[T; 3]; 3];
 
@@ -141,7 +141,7 @@ fn normalized<A: Arith>(q: [A; 4]) -> ([A; 4], A) {
 
 /// The camera-space centre of Gaussian `i` (one per lane).
 #[inline(always)]
-fn camera_point<A: Arith>(g: &Gaussians<A::Scalar>, i: A::Index, cam: &Cam<A>) -> [A; 3] {
+fn camera_point<A: Arith>(g: &GaussiansRef<'_, A::Scalar>, i: A::Index, cam: &Cam<A>) -> [A; 3] {
     let p = [0, 1, 2].map(|k| A::load(i, |j| g.means[j][k]));
     let r = matvec(&cam.rot, p);
     [r[0] + cam.trans[0], r[1] + cam.trans[1], r[2] + cam.trans[2]]
@@ -177,7 +177,7 @@ struct Exps<A> {
 }
 
 #[inline(always)]
-fn exps<A: Arith>(g: &Gaussians<A::Scalar>, i: A::Index) -> Exps<A> {
+fn exps<A: Arith>(g: &GaussiansRef<'_, A::Scalar>, i: A::Index) -> Exps<A> {
     Exps {
         scale: [0, 1, 2].map(|k| A::load(i, |j| g.log_scales[j][k]).each(Float::exp)),
         neg_logit: A::load(i, |j| -g.opacity_logits[j]).each(Float::exp),
@@ -192,7 +192,13 @@ fn opacity<A: Arith>(e: &Exps<A>) -> A {
 
 /// The 3D covariance seen from the camera, for a point `t` in front of it.
 #[inline(always)]
-fn geometry<A: Arith>(g: &Gaussians<A::Scalar>, i: A::Index, cam: &Cam<A>, t: [A; 3], e: &Exps<A>) -> Geometry<A> {
+fn geometry<A: Arith>(
+    g: &GaussiansRef<'_, A::Scalar>,
+    i: A::Index,
+    cam: &Cam<A>,
+    t: [A; 3],
+    e: &Exps<A>,
+) -> Geometry<A> {
     let z = t[2];
     let (qn, q_norm) = normalized([0, 1, 2, 3].map(|k| A::load(i, |j| g.rotations[j][k])));
     let rot_q = quat_to_rot(qn);
@@ -226,7 +232,7 @@ fn geometry<A: Arith>(g: &Gaussians<A::Scalar>, i: A::Index, cam: &Cam<A>, t: [A
 
 /// Unit direction from the camera centre to the Gaussian, and the distance (zeros at the centre).
 #[inline(always)]
-fn view_dir<A: Arith>(g: &Gaussians<A::Scalar>, i: A::Index, cam: &Cam<A>) -> ([A; 3], A) {
+fn view_dir<A: Arith>(g: &GaussiansRef<'_, A::Scalar>, i: A::Index, cam: &Cam<A>) -> ([A; 3], A) {
     let p = [0, 1, 2].map(|k| A::load(i, |j| g.means[j][k]));
     let d = [p[0] - cam.center[0], p[1] - cam.center[1], p[2] - cam.center[2]];
     let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).root();
@@ -237,7 +243,7 @@ fn view_dir<A: Arith>(g: &Gaussians<A::Scalar>, i: A::Index, cam: &Cam<A>) -> ([
 
 /// Colour before the clamp: sum_k b_k sh_k + 0.5, per channel.
 #[inline(always)]
-fn raw_color<A: Arith>(g: &Gaussians<A::Scalar>, i: A::Index, degree: u32, basis: &[A; 16]) -> [A; 3] {
+fn raw_color<A: Arith>(g: &GaussiansRef<'_, A::Scalar>, i: A::Index, degree: u32, basis: &[A; 16]) -> [A; 3] {
     let k_all = g.coeffs_per_channel();
     let mut c = [A::lit(0.5); 3];
     for k in 0..sh::sh_count(degree) {
@@ -273,7 +279,13 @@ fn screen<A: Arith>(geo: &Geometry<A>, cam: &Cam<A>) -> Screen<A> {
 
 /// Opacity and colour (clamped at 0) of Gaussian `i` (one per lane).
 #[inline(always)]
-fn shade<A: Arith>(g: &Gaussians<A::Scalar>, i: A::Index, cam: &Cam<A>, degree: u32, e: &Exps<A>) -> (A, [A; 3]) {
+fn shade<A: Arith>(
+    g: &GaussiansRef<'_, A::Scalar>,
+    i: A::Index,
+    cam: &Cam<A>,
+    degree: u32,
+    e: &Exps<A>,
+) -> (A, [A; 3]) {
     let (n, _) = view_dir(g, i, cam);
     let mut bas = [A::lit(0.0); 16];
     sh::basis(degree, n, &mut bas);
@@ -318,7 +330,7 @@ pub(super) fn pixel_box<T: Real>(mean: [T; 2], cov_diag: [T; 2], opacity: T, wid
 }
 
 /// Projects Gaussian `i`; None when culled (behind the near plane, degenerate, or off-screen).
-pub fn project<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>, degree: u32) -> Option<Splat2d<T>> {
+pub fn project<T: Real>(g: &GaussiansRef<'_, T>, i: usize, cam: &Cam<T>, degree: u32) -> Option<Splat2d<T>> {
     let t = camera_point(g, i, cam);
     if !in_front(&t) {
         return None;
@@ -334,7 +346,7 @@ pub fn project<T: Real>(g: &Gaussians<T>, i: usize, cam: &Cam<T>, degree: u32) -
 
 /// `out[k]` = [`project`] of Gaussian first + k, one at a time.
 pub fn project_range_scalar<T: Real>(
-    g: &Gaussians<T>,
+    g: &GaussiansRef<'_, T>,
     first: usize,
     cam: &Cam<T>,
     degree: u32,
@@ -349,7 +361,7 @@ pub fn project_range_scalar<T: Real>(
 /// whether each lane is in front of the near plane.
 #[inline(always)]
 pub(super) fn project_lanes<A: Arith>(
-    g: &Gaussians<A::Scalar>,
+    g: &GaussiansRef<'_, A::Scalar>,
     i: A::Index,
     cam: &Cam<A>,
     degree: u32,
@@ -382,7 +394,7 @@ pub struct RawGrad<T> {
 /// Chains `g2` back to raw parameters of visible Gaussian `i`; `color` is its projected
 /// colour (forward's `Splat2d::color`), whose zeros mark the channels the clamp cut.
 pub fn backward<T: Real>(
-    g: &Gaussians<T>,
+    g: &GaussiansRef<'_, T>,
     i: usize,
     cam: &Cam<T>,
     degree: u32,
@@ -404,7 +416,7 @@ pub fn backward<T: Real>(
 /// v_raw)).
 #[inline(always)]
 pub(super) fn backward_lanes<A: Arith>(
-    g: &Gaussians<A::Scalar>,
+    g: &GaussiansRef<'_, A::Scalar>,
     i: A::Index,
     cam: &Cam<A>,
     degree: u32,
@@ -595,6 +607,28 @@ pub struct RawGradOut<'a, T> {
     pub sh: &'a mut [MaybeUninit<T>],
 }
 
+impl<'a, T> RawGradOut<'a, T> {
+    /// Into buffers that are already initialised (a reused scratch run).
+    ///
+    /// # Safety
+    /// Only initialised values may be written through the result (the backward kernels write
+    /// with `put` and `put_zero`), so that `g` stays valid when it is read again.
+    pub unsafe fn over(g: GaussiansMut<'a, T>) -> Self {
+        fn uninit<U>(v: &mut [U]) -> &mut [MaybeUninit<U>] {
+            // SAFETY: MaybeUninit<U> has the layout of U; the caller of `over` writes only
+            // initialised values.
+            unsafe { &mut *(v as *mut [U] as *mut [MaybeUninit<U>]) }
+        }
+        RawGradOut {
+            means: uninit(g.means),
+            log_scales: uninit(g.log_scales),
+            rotations: uninit(g.rotations),
+            logits: uninit(g.opacity_logits),
+            sh: uninit(g.sh),
+        }
+    }
+}
+
 impl<T: Real> RawGradOut<'_, T> {
     /// Gaussians in the run.
     pub fn len(&self) -> usize {
@@ -635,7 +669,7 @@ impl<T: Real> RawGradOut<'_, T> {
 
 /// [`backward`] of Gaussians first.. of `out`, one at a time (zeros for the inactive ones).
 pub fn backward_range_scalar<T: Real>(
-    g: &Gaussians<T>,
+    g: &GaussiansRef<'_, T>,
     first: usize,
     cam: &Cam<T>,
     degree: u32,

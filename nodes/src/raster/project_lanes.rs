@@ -14,12 +14,12 @@ use super::project::{
 };
 use super::sh;
 use super::simd::Isa;
-use crate::splat::Gaussians;
+use crate::splat::GaussiansRef;
 
 /// `out[k]` = `project(g, first + k, ..)` for every k.
 pub fn project_range(
     isa: Isa,
-    g: &Gaussians<f32>,
+    g: &GaussiansRef<'_, f32>,
     first: usize,
     cam: &Cam<f32>,
     degree: u32,
@@ -41,7 +41,7 @@ pub fn project_range(
 /// rows of `g`'s width), leaving those `inp` marks inactive untouched.
 pub fn backward_range(
     isa: Isa,
-    g: &Gaussians<f32>,
+    g: &GaussiansRef<'_, f32>,
     first: usize,
     cam: &Cam<f32>,
     degree: u32,
@@ -62,20 +62,32 @@ pub fn backward_range(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,fma")]
-fn project_avx512(g: &Gaussians<f32>, first: usize, cam: &Cam<f32>, degree: u32, out: &mut [Option<Splat2d<f32>>]) {
+fn project_avx512(
+    g: &GaussiansRef<'_, f32>,
+    first: usize,
+    cam: &Cam<f32>,
+    degree: u32,
+    out: &mut [Option<Splat2d<f32>>],
+) {
     project_chunks::<16>(g, first, cam, degree, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn project_avx2(g: &Gaussians<f32>, first: usize, cam: &Cam<f32>, degree: u32, out: &mut [Option<Splat2d<f32>>]) {
+fn project_avx2(
+    g: &GaussiansRef<'_, f32>,
+    first: usize,
+    cam: &Cam<f32>,
+    degree: u32,
+    out: &mut [Option<Splat2d<f32>>],
+) {
     project_chunks::<8>(g, first, cam, degree, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,fma")]
 fn backward_avx512(
-    g: &Gaussians<f32>,
+    g: &GaussiansRef<'_, f32>,
     first: usize,
     cam: &Cam<f32>,
     degree: u32,
@@ -88,7 +100,7 @@ fn backward_avx512(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn backward_avx2(
-    g: &Gaussians<f32>,
+    g: &GaussiansRef<'_, f32>,
     first: usize,
     cam: &Cam<f32>,
     degree: u32,
@@ -100,7 +112,7 @@ fn backward_avx2(
 
 #[inline(always)]
 fn project_chunks<const N: usize>(
-    g: &Gaussians<f32>,
+    g: &GaussiansRef<'_, f32>,
     first: usize,
     cam: &Cam<f32>,
     degree: u32,
@@ -140,7 +152,7 @@ fn project_chunks<const N: usize>(
 
 #[inline(always)]
 fn backward_chunks<const N: usize>(
-    g: &Gaussians<f32>,
+    g: &GaussiansRef<'_, f32>,
     first: usize,
     cam: &Cam<f32>,
     degree: u32,
@@ -182,7 +194,7 @@ fn backward_chunks<const N: usize>(
 /// first `used` lanes' gradients.
 #[inline(always)]
 fn backward_batch<const N: usize>(
-    g: &Gaussians<f32>,
+    g: &GaussiansRef<'_, f32>,
     first: usize,
     cam: &Cam<Lanes<N>>,
     degree: u32,
@@ -224,6 +236,7 @@ mod tests {
     use super::super::project::{Cam, Grad2d, backward, project};
     use super::super::scene::camera;
     use super::*;
+    use crate::splat::Gaussians;
 
     /// Gaussians that reach every branch: behind the near plane, off-screen, clamped J on both
     /// sides, tiny and huge scales, near-zero quaternions, colours the clamp cuts, one at the
@@ -264,7 +277,7 @@ mod tests {
             // A count that leaves a partial last chunk for every lane width.
             let g = awkward(16 * 40 + 13, degree);
             let n = g.len();
-            let want: Vec<Option<Splat2d<f32>>> = (0..n).map(|i| project(&g, i, &cam, degree)).collect();
+            let want: Vec<Option<Splat2d<f32>>> = (0..n).map(|i| project(&g.view(), i, &cam, degree)).collect();
             let visible: Vec<bool> = want.iter().map(Option::is_some).collect();
             assert!(visible.iter().filter(|&&v| v).count() > n / 4, "the scene should keep many Gaussians");
             assert!(visible.iter().filter(|&&v| !v).count() > n / 10, "and cull some");
@@ -281,7 +294,7 @@ mod tests {
             let row = g.coeffs_per_channel() * 3;
             let run = |isa: Isa| {
                 let mut got = vec![None; n];
-                project_range(isa, &g, 0, &cam, degree, &mut got);
+                project_range(isa, &g.view(), 0, &cam, degree, &mut got);
                 // NaN everywhere first: an entry the backward failed to write would show.
                 fn garbage<U: Copy>(v: U, len: usize) -> Vec<MaybeUninit<U>> {
                     vec![MaybeUninit::new(v); len]
@@ -301,7 +314,7 @@ mod tests {
                     logits: &mut logits,
                     sh: &mut sh,
                 };
-                backward_range(isa, &g, 0, &cam, degree, &inp, out);
+                backward_range(isa, &g.view(), 0, &cam, degree, &inp, out);
                 let (means, scales, rots, logits, sh) = (read(means), read(scales), read(rots), read(logits), read(sh));
                 (got, means, scales, rots, logits, sh)
             };
@@ -322,7 +335,7 @@ mod tests {
                 }
                 if let Some((d, color)) = inp.active(i) {
                     let mut sh = vec![0.0; row];
-                    let raw = backward(&g, i, &cam, degree, &d, color, &mut sh);
+                    let raw = backward(&g.view(), i, &cam, degree, &d, color, &mut sh);
                     assert_eq!(bits(raw.mean), bits(scalar.1[i]), "Gaussian {i}");
                     assert_eq!(
                         sh.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),

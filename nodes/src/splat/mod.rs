@@ -10,12 +10,14 @@ pub mod io;
 pub mod ksplat;
 pub mod ply;
 pub mod quant;
+pub mod run;
 pub mod splat_file;
 pub mod spz;
 pub mod stats;
 
 pub use detect::SplatFormat;
 pub use io::{read, validate, write};
+pub use run::{GaussiansMut, GaussiansRef};
 pub use stats::{Bounds, Stats};
 
 pub const SH_C0: f64 = 0.28209479177387814;

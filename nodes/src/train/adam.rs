@@ -5,7 +5,7 @@
 
 use rayon::prelude::*;
 
-use crate::splat::Gaussians;
+use crate::splat::{Gaussians, GaussiansMut, GaussiansRef, sh_coeffs};
 
 /// A parameter group with its own learning rate.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -143,27 +143,100 @@ struct StepConsts {
 
 impl StepConsts {
     #[inline]
-    fn apply(&self, p: &mut f32, g: f32, m: &mut f32, v: &mut f32, lr: f32) {
+    fn apply(&self, p: &mut f32, g: f32, m: &mut f32, v: &mut f32) {
         *m = self.b1 * *m + (1.0 - self.b1) * g;
         *v = self.b2 * *v + (1.0 - self.b2) * g * g;
         // lr * m_hat / (sqrt(v_hat) + eps), with one division.
-        *p -= (lr / self.bc1) * *m / (v.sqrt() * self.inv_bc2_sqrt + self.eps);
+        *p -= (self.lr / self.bc1) * *m / (v.sqrt() * self.inv_bc2_sqrt + self.eps);
+    }
+
+    /// Zipped iterators: no bounds checks, so the loop vectorises.
+    #[inline]
+    fn update(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            self.apply(p, g, m, v);
+        }
     }
 }
 
-const CHUNK: usize = 4096;
+/// Gaussians per run when [`Adam::step`] spreads a step over threads.
+const RUN: usize = 512;
 
-fn update(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: StepConsts) {
-    p.par_chunks_mut(CHUNK)
-        .zip(g.par_chunks(CHUNK))
-        .zip(m.par_chunks_mut(CHUNK))
-        .zip(v.par_chunks_mut(CHUNK))
-        .for_each(|(((p, g), m), v)| {
-            // Zipped iterators: no bounds checks, so the loop vectorises.
-            for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-                k.apply(p, g, m, v, k.lr);
+/// One step's constants for every group: [`AdamStep::apply`] runs it on any run of Gaussians,
+/// so a training step can apply each work item's gradients while they are in cache. Every
+/// value is updated on its own, so how the Gaussians are cut into runs changes no bits.
+#[derive(Clone, Copy)]
+pub struct AdamStep {
+    /// Per group (in `Group::ALL` order); None when frozen.
+    groups: [Option<StepConsts>; 6],
+    /// SH coefficients per channel that can have moved: bands above `live_degree` (see
+    /// [`Adam::begin_step`]) are skipped.
+    live_coeffs: usize,
+}
+
+impl AdamStep {
+    fn group(&self, g: Group) -> Option<&StepConsts> {
+        self.groups[Group::ALL.iter().position(|&x| x == g).expect("every group is listed")].as_ref()
+    }
+
+    /// Updates `params`, `m` and `v` (one run of Gaussians) from `grads` (the same run).
+    pub fn apply(
+        &self,
+        grads: GaussiansRef<f32>,
+        params: GaussiansMut<f32>,
+        m: GaussiansMut<f32>,
+        v: GaussiansMut<f32>,
+    ) {
+        assert!(
+            grads.len() == params.len() && m.len() == params.len() && v.len() == params.len(),
+            "gradient, parameter and moment runs differ in length"
+        );
+        if let Some(k) = self.group(Group::Means) {
+            let m3 = (params.means.as_flattened_mut(), m.means.as_flattened_mut(), v.means.as_flattened_mut());
+            k.update(m3.0, grads.means.as_flattened(), m3.1, m3.2);
+        }
+        if let Some(k) = self.group(Group::Scales) {
+            let s3 = (
+                params.log_scales.as_flattened_mut(),
+                m.log_scales.as_flattened_mut(),
+                v.log_scales.as_flattened_mut(),
+            );
+            k.update(s3.0, grads.log_scales.as_flattened(), s3.1, s3.2);
+        }
+        if let Some(k) = self.group(Group::Rotations) {
+            let r3 =
+                (params.rotations.as_flattened_mut(), m.rotations.as_flattened_mut(), v.rotations.as_flattened_mut());
+            k.update(r3.0, grads.rotations.as_flattened(), r3.1, r3.2);
+        }
+        if let Some(k) = self.group(Group::Opacity) {
+            k.update(params.opacity_logits, grads.opacity_logits, m.opacity_logits, v.opacity_logits);
+        }
+        let (dc, rest) = (self.group(Group::ShDc), self.group(Group::ShRest));
+        if dc.is_none() && rest.is_none() {
+            return;
+        }
+        // Interleaved per Gaussian: the first 3 values are DC, then bands 1..3.
+        let per = params.coeffs_per_channel() * 3;
+        let live = self.live_coeffs.min(params.coeffs_per_channel()) * 3;
+        let rows = params
+            .sh
+            .chunks_exact_mut(per)
+            .zip(grads.sh.chunks_exact(per))
+            .zip(m.sh.chunks_exact_mut(per))
+            .zip(v.sh.chunks_exact_mut(per));
+        for (((p, g), m), v) in rows {
+            let (pd, pr) = p[..live].split_at_mut(3);
+            let (md, mr) = m[..live].split_at_mut(3);
+            let (vd, vr) = v[..live].split_at_mut(3);
+            let (gd, gr) = g[..live].split_at(3);
+            if let Some(k) = dc {
+                k.update(pd, gd, md, vd);
             }
-        });
+            if let Some(k) = rest {
+                k.update(pr, gr, mr, vr);
+            }
+        }
+    }
 }
 
 impl Adam {
@@ -171,10 +244,12 @@ impl Adam {
         Adam { config, step: 0, m: zeros_like(params), v: zeros_like(params) }
     }
 
-    /// One Adam step of every unfrozen group. `grads` has the shape of `params`.
-    pub fn step(&mut self, params: &mut Gaussians<f32>, grads: &Gaussians<f32>) {
-        assert_eq!(params.len(), grads.len(), "gradient count differs from the Gaussian count");
-        assert_eq!(params.len(), self.m.len(), "optimiser state was not kept in step with densification");
+    /// The constants of the next step; [`Adam::end_step`] counts it once every Gaussian has
+    /// had [`AdamStep::apply`]. `live_degree`: SH bands above it have had nothing but zero
+    /// gradients since this optimiser began (the trainer's degree schedule has not reached
+    /// them), so their moments are 0 and a step leaves them, and their parameters, exactly as
+    /// they are: they are skipped.
+    pub fn begin_step(&self, live_degree: u32) -> AdamStep {
         let t = (self.step + 1) as f64;
         let c = &self.config;
         // Bias corrections from the f32 betas the moments really use.
@@ -187,82 +262,34 @@ impl Adam {
             inv_bc2_sqrt: (1.0 / (1.0 - (b2 as f64).powf(t)).sqrt()) as f32,
             eps: c.eps as f32,
         };
-        let lr = |g: Group| StepConsts { lr: c.lr.at(g, self.step) as f32, ..base };
-        let (m, v) = (&mut self.m, &mut self.v);
-        if !c.is_frozen(Group::Means) {
-            update(
-                params.means.as_flattened_mut(),
-                grads.means.as_flattened(),
-                m.means.as_flattened_mut(),
-                v.means.as_flattened_mut(),
-                lr(Group::Means),
-            );
+        AdamStep {
+            groups: Group::ALL
+                .map(|g| (!c.is_frozen(g)).then(|| StepConsts { lr: c.lr.at(g, self.step) as f32, ..base })),
+            live_coeffs: sh_coeffs(live_degree.min(3)),
         }
-        if !c.is_frozen(Group::Scales) {
-            update(
-                params.log_scales.as_flattened_mut(),
-                grads.log_scales.as_flattened(),
-                m.log_scales.as_flattened_mut(),
-                v.log_scales.as_flattened_mut(),
-                lr(Group::Scales),
-            );
-        }
-        if !c.is_frozen(Group::Rotations) {
-            update(
-                params.rotations.as_flattened_mut(),
-                grads.rotations.as_flattened(),
-                m.rotations.as_flattened_mut(),
-                v.rotations.as_flattened_mut(),
-                lr(Group::Rotations),
-            );
-        }
-        if !c.is_frozen(Group::Opacity) {
-            update(
-                &mut params.opacity_logits,
-                &grads.opacity_logits,
-                &mut m.opacity_logits,
-                &mut v.opacity_logits,
-                lr(Group::Opacity),
-            );
-        }
-        let (dc_frozen, rest_frozen) = (c.is_frozen(Group::ShDc), c.is_frozen(Group::ShRest));
-        if !(dc_frozen && rest_frozen) {
-            // Interleaved per Gaussian: the first 3 values are DC, the rest are bands 1..3.
-            let per = params.coeffs_per_channel() * 3;
-            let (dc, rest) = (lr(Group::ShDc), lr(Group::ShRest));
-            // Chunks of whole Gaussians; within each, DC and rest are separate zipped runs.
-            let chunk = per * (CHUNK / per).max(1);
-            params
-                .sh
-                .par_chunks_mut(chunk)
-                .zip(grads.sh.par_chunks(chunk))
-                .zip(m.sh.par_chunks_mut(chunk))
-                .zip(v.sh.par_chunks_mut(chunk))
-                .for_each(|(((p, g), m), v)| {
-                    let runs = p
-                        .chunks_exact_mut(per)
-                        .zip(g.chunks_exact(per))
-                        .zip(m.chunks_exact_mut(per))
-                        .zip(v.chunks_exact_mut(per));
-                    for (((p, g), m), v) in runs {
-                        let (pd, pr) = p.split_at_mut(3);
-                        let (md, mr) = m.split_at_mut(3);
-                        let (vd, vr) = v.split_at_mut(3);
-                        let (gd, gr) = g.split_at(3);
-                        if !dc_frozen {
-                            for (((p, &g), m), v) in pd.iter_mut().zip(gd).zip(md.iter_mut()).zip(vd.iter_mut()) {
-                                dc.apply(p, g, m, v, dc.lr);
-                            }
-                        }
-                        if !rest_frozen {
-                            for (((p, &g), m), v) in pr.iter_mut().zip(gr).zip(mr.iter_mut()).zip(vr.iter_mut()) {
-                                rest.apply(p, g, m, v, rest.lr);
-                            }
-                        }
-                    }
-                });
-        }
+    }
+
+    pub fn end_step(&mut self) {
         self.step += 1;
+    }
+
+    /// One Adam step of every unfrozen group. `grads` has the shape of `params`.
+    pub fn step(&mut self, params: &mut Gaussians<f32>, grads: &Gaussians<f32>) {
+        assert_eq!(params.len(), grads.len(), "gradient count differs from the Gaussian count");
+        assert_eq!(params.len(), self.m.len(), "optimiser state was not kept in step with densification");
+        let k = self.begin_step(params.sh_degree);
+        let runs = params
+            .view_mut()
+            .chunks(RUN)
+            .into_par_iter()
+            .zip(self.m.view_mut().chunks(RUN))
+            .zip(self.v.view_mut().chunks(RUN))
+            .enumerate();
+        runs.for_each(|(r, ((p, m), v))| {
+            let first = r * RUN;
+            k.apply(grads.run(first, p.len()), p, m, v);
+        });
+        self.end_step();
     }
 
     /// Zeroes the opacity moments (after an opacity reset, as INRIA does).
@@ -389,6 +416,40 @@ mod tests {
             }
         }
         assert!(adam.m.means.iter().all(|m| *m == [0.0; 3]), "frozen groups keep no moments");
+    }
+
+    #[test]
+    fn bands_above_the_live_degree_are_skipped_with_the_bytes_of_a_full_step() {
+        // Degree 2: bands 1 and 2 have had zero gradients (moments 0), so a step that skips
+        // them must leave everything as a full step does, whatever values the parameters hold.
+        let n = 5;
+        let mut p = Gaussians { sh_degree: 2, ..scene(n) };
+        p.sh = (0..n * 27).map(|i| (i as f32 * 0.37).sin()).collect();
+        p.sh[4] = -0.0;
+        let mut g = quad_grad(&p, &scene(n));
+        g.sh = (0..n * 27).map(|i| if i % 27 < 3 { 0.1 * (i as f32).cos() } else { 0.0 }).collect();
+        let mut full = Adam::new(AdamConfig::inria(1.0), &p);
+        let mut skipping = full.clone();
+        let (mut p_full, mut p_skip) = (p.clone(), p.clone());
+        for _ in 0..3 {
+            full.step(&mut p_full, &g);
+            let k = skipping.begin_step(0);
+            let [m, v] = [&mut skipping.m, &mut skipping.v];
+            k.apply(g.view(), p_skip.view_mut(), m.view_mut(), v.view_mut());
+            skipping.end_step();
+        }
+        let bits = |g: &Gaussians<f32>| g.sh.iter().chain(&g.opacity_logits).map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&p_skip), bits(&p_full));
+        assert_eq!(bits(&skipping.m), bits(&full.m));
+        assert_eq!(bits(&skipping.v), bits(&full.v));
+        assert_ne!(p_full.sh[0], p.sh[0], "DC trains");
+        // With gradients on band 1, live degree 1 moves it and leaves band 2 alone.
+        g.sh[3] = 0.5;
+        let k = skipping.begin_step(1);
+        let before = p_skip.clone();
+        k.apply(g.view(), p_skip.view_mut(), skipping.m.view_mut(), skipping.v.view_mut());
+        assert_ne!(p_skip.sh[3], before.sh[3]);
+        assert!((12..27).all(|i| p_skip.sh[i].to_bits() == before.sh[i].to_bits()));
     }
 
     #[test]

@@ -9,7 +9,7 @@ use crate::artifact::Image;
 use crate::camera::Camera;
 use crate::node::Progress;
 use crate::raster::{GaussianGrads, OutputGrads, Rasterizer, RenderSettings};
-use crate::splat::Gaussians;
+use crate::splat::{Gaussians, GaussiansMut};
 use crate::train::adam::{Adam, AdamConfig};
 use crate::train::densify::{self, DensifyConfig, DensifyReport, DensifyStats};
 use crate::train::loss::{ImageLoss, psnr};
@@ -164,14 +164,27 @@ impl ViewLoss for EveryView<'_> {
 
 /// Zeroes every gradient of the Gaussians `trainable` leaves out.
 pub fn keep_trainable(grads: &mut GaussianGrads<f32>, trainable: &[bool]) {
-    let p = &mut grads.params;
+    keep_trainable_params(grads.params.view_mut(), trainable);
+    keep_trainable_screen(grads, trainable);
+}
+
+/// Zeroes the parameter gradients (a run of Gaussians, `trainable` indexed from its first)
+/// of the Gaussians `trainable` leaves out.
+fn keep_trainable_params(p: GaussiansMut<f32>, trainable: &[bool]) {
     let k = p.coeffs_per_channel() * 3;
-    for (i, _) in trainable.iter().enumerate().filter(|(_, t)| !**t) {
+    for (i, _) in trainable.iter().enumerate().take(p.len()).filter(|(_, t)| !**t) {
         p.means[i] = [0.0; 3];
         p.log_scales[i] = [0.0; 3];
         p.rotations[i] = [0.0; 4];
         p.opacity_logits[i] = 0.0;
         p.sh[i * k..(i + 1) * k].fill(0.0);
+    }
+}
+
+/// Zeroes the screen-space gradients density control reads of the Gaussians `trainable`
+/// leaves out.
+fn keep_trainable_screen(grads: &mut GaussianGrads<f32>, trainable: &[bool]) {
+    for (i, _) in trainable.iter().enumerate().filter(|(_, t)| !**t) {
         grads.mean2d_norm[i] = 0.0;
         grads.mean2d[i] = [0.0; 2];
     }
@@ -217,6 +230,7 @@ pub fn train_views<R: Rasterizer<f32>>(
     // PSNR of the last views.len() steps, oldest first.
     let mut recent_psnr: std::collections::VecDeque<f64> = std::collections::VecDeque::with_capacity(views.len());
     let mut ema = 0.0;
+    let mut live_degree = 0;
     progress.set_steps(cfg.iters);
     for step in 0..cfg.iters {
         let view_index = order.next(views.len(), &mut rng);
@@ -243,13 +257,28 @@ pub fn train_views<R: Rasterizer<f32>>(
         recent_psnr.push_back(view_psnr);
         ema = if step == 0 { value } else { 0.4 * value + 0.6 * ema };
         let out = OutputGrads { color: &grad, alpha: None, features: None };
-        let mut grads = raster.backward(gaussians, view.camera, &rs, None, &saved, &out);
-        if cfg.opacity_reg > 0.0 {
-            add_opacity_penalty(&mut grads.params.opacity_logits, &gaussians.opacity_logits, cfg.opacity_reg);
-        }
-        // After the penalty, so Gaussians outside the trainable set keep their exact bytes.
+        // Bands the schedule has never rendered have had zero gradients only: Adam skips them.
+        live_degree = live_degree.max(rs.active_sh_degree.map_or(gaussians.sh_degree, |d| d.min(gaussians.sh_degree)));
+        let adam_step = adam.begin_step(live_degree);
+        let penalty = OpacityPenalty::new(cfg.opacity_reg, gaussians.len());
+        let trainable_now = trainable.as_deref();
+        // Per run of Gaussians, while its gradients are in cache: the opacity penalty, then
+        // (so Gaussians outside the trainable set keep their exact bytes) the trainable mask,
+        // then Adam.
+        let apply = |first: usize, mut g: GaussiansMut<f32>, p: GaussiansMut<f32>, [m, v]: [GaussiansMut<f32>; 2]| {
+            if let Some(k) = penalty {
+                k.add(g.opacity_logits, p.opacity_logits);
+            }
+            if let Some(t) = trainable_now {
+                keep_trainable_params(g.reborrow(), &t[first..]);
+            }
+            adam_step.apply(g.as_ref(), p, m, v);
+        };
+        let (m, v) = (&mut adam.m, &mut adam.v);
+        let mut grads = raster.backward_apply(gaussians, [m, v], view.camera, &rs, None, &saved, &out, &apply);
+        adam.end_step();
         if let Some(t) = &trainable {
-            keep_trainable(&mut grads, t);
+            keep_trainable_screen(&mut grads, t);
         }
         let s = step + 1;
         if let Some(d) = &cfg.densify
@@ -257,7 +286,6 @@ pub fn train_views<R: Rasterizer<f32>>(
         {
             stats.add(&grads, view.camera.width, view.camera.height);
         }
-        adam.step(gaussians, &grads.params);
         if let Some(due) = DensityStep::after(cfg, s) {
             due.apply(cfg, s, gaussians, &mut adam, &mut stats, &mut rng, trainable.as_mut(), &mut totals);
         }
@@ -347,12 +375,25 @@ impl DensityStep {
     }
 }
 
-/// Adds the gradient of `weight * mean(sigmoid(logit))` to `grad`.
-fn add_opacity_penalty(grad: &mut [f32], logits: &[f32], weight: f64) {
-    let k = (weight / logits.len().max(1) as f64) as f32;
-    for (g, &l) in grad.iter_mut().zip(logits) {
-        let s = 1.0 / (1.0 + (-l).exp());
-        *g += k * s * (1.0 - s);
+/// The gradient of `weight * mean(sigmoid(logit))` over `n` Gaussians, added run by run.
+#[derive(Clone, Copy)]
+struct OpacityPenalty {
+    per_gaussian: f32,
+}
+
+impl OpacityPenalty {
+    /// None when the weight is 0 (no penalty).
+    fn new(weight: f64, n: usize) -> Option<Self> {
+        (weight > 0.0).then(|| OpacityPenalty { per_gaussian: (weight / n.max(1) as f64) as f32 })
+    }
+
+    /// Adds the penalty's gradient for a run's `logits` to its `grad`.
+    fn add(&self, grad: &mut [f32], logits: &[f32]) {
+        let k = self.per_gaussian;
+        for (g, &l) in grad.iter_mut().zip(logits) {
+            let s = 1.0 / (1.0 + (-l).exp());
+            *g += k * s * (1.0 - s);
+        }
     }
 }
 
@@ -396,7 +437,7 @@ pub fn evaluate<R: Rasterizer<f32>>(
 pub(crate) mod tests {
     use super::*;
     use crate::node::NoProgress;
-    use crate::raster::{GaussianGrads, Rendered};
+    use crate::raster::{CpuRasterizer, GaussianGrads, Rendered};
     use crate::splat::SH_C0;
     use crate::train::adam::Group;
     use crate::train::adam::zeros_like;
@@ -625,6 +666,88 @@ pub(crate) mod tests {
         assert!(train_views(&BlobRaster, &mut g, &views, &loss_plain(), &cfg, &NoProgress).is_err());
     }
 
+    /// The CPU rasteriser without its fused backward: `backward` then one `apply` of all.
+    struct Unfused;
+
+    impl Rasterizer<f32> for Unfused {
+        type Saved = crate::raster::CpuSaved<f32>;
+        fn forward(
+            &self,
+            g: &Gaussians<f32>,
+            c: &Camera,
+            s: &RenderSettings,
+            f: Option<(&[f32], usize)>,
+        ) -> (Rendered<f32>, Self::Saved) {
+            CpuRasterizer.forward(g, c, s, f)
+        }
+        fn backward(
+            &self,
+            g: &Gaussians<f32>,
+            c: &Camera,
+            s: &RenderSettings,
+            f: Option<(&[f32], usize)>,
+            saved: &Self::Saved,
+            grads: &OutputGrads<f32>,
+        ) -> GaussianGrads<f32> {
+            CpuRasterizer.backward(g, c, s, f, saved, grads)
+        }
+    }
+
+    #[test]
+    fn adam_inside_the_backward_gives_the_bytes_of_backward_then_adam() {
+        // Enough Gaussians for several work items of the fused backward, SH bands the schedule
+        // reaches one by one (Adam skips those not yet rendered), density control, the opacity
+        // penalty and a trainable set: every part of the fused step.
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+        let n = 1500;
+        let mut g = random_scene(n, 4);
+        g.sh_degree = 2;
+        g.sh = (0..n * 27).map(|i| if i % 27 < 3 { rng.random::<f32>() - 0.5 } else { 0.0 }).collect();
+        g.log_scales.iter_mut().for_each(|s| *s = [0, 1, 2].map(|_| rng.random_range(-4.5f32..-2.5)));
+        // Some out of view of some cameras, so runs mix visible and culled Gaussians.
+        g.means.iter_mut().step_by(5).for_each(|m| *m = m.map(|x| x * 6.0));
+        let truth = random_scene(n, 9);
+        let cams: Vec<Camera> = (0..4).map(|i| camera_looking_at_origin(i as f64 * 0.7, 40)).collect();
+        let targets: Vec<Image> = cams
+            .iter()
+            .map(|c| {
+                let (r, _) = CpuRasterizer.forward(&truth, c, &RenderSettings::default(), None);
+                Image { width: 40, height: 40, channels: 3, data: r.color }
+            })
+            .collect();
+        let views: Vec<TrainView> = cams
+            .iter()
+            .zip(&targets)
+            .map(|(c, t)| TrainView { camera: c, target: t, mask: None, alpha: None })
+            .collect();
+        let mut cfg = TrainConfig::new(36, 5, scene_extent(&cams));
+        cfg.sh_degree_interval = 10;
+        cfg.opacity_reg = 0.01;
+        cfg.trainable = Some((0..n).map(|i| i % 7 != 3).collect());
+        cfg.densify = Some(DensifyConfig {
+            from_step: 4,
+            interval: 8,
+            grad_threshold: 1e-5,
+            min_opacity: 0.07,
+            // After the last density step (24), before the end of density control (28).
+            opacity_reset_interval: 26,
+            max_gaussians: 3000,
+            ..Default::default()
+        });
+        let (mut fused, mut reference) = (g.clone(), g.clone());
+        let (sf, tf) = train_views(&CpuRasterizer, &mut fused, &views, &loss_plain(), &cfg, &NoProgress).unwrap();
+        let (sr, tr) = train_views(&Unfused, &mut reference, &views, &loss_plain(), &cfg, &NoProgress).unwrap();
+        assert!(sf.cloned + sf.split > 0 && sf.pruned > 0, "density control should act: {sf:?}");
+        let moved = |g: &Gaussians<f32>, k: usize| g.sh.chunks(27).filter(|row| row[k] != 0.0).count();
+        assert!(moved(&fused, 3) > 0 && moved(&fused, 12) > 0, "bands 1 and 2 should train");
+        let bits = |g: &Gaussians<f32>| {
+            let p = g.means.iter().flatten().chain(g.log_scales.iter().flatten()).chain(g.rotations.iter().flatten());
+            p.chain(&g.opacity_logits).chain(&g.sh).map(|v| v.to_bits()).collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&fused), bits(&reference));
+        assert_eq!((sf, tf), (sr, tr));
+    }
+
     fn loss_plain() -> EveryView<'static> {
         EveryView(&GsLoss { lambda: 0.2 })
     }
@@ -695,7 +818,11 @@ pub(crate) mod tests {
         let weight = 0.01;
         let penalty = |l: &[f64]| weight * l.iter().map(|&x| 1.0 / (1.0 + (-x).exp())).sum::<f64>() / l.len() as f64;
         let mut grad = [0.0f32; 4];
-        add_opacity_penalty(&mut grad, &logits, weight);
+        // Two runs: the weight is spread over all four Gaussians, not over each run.
+        let k = OpacityPenalty::new(weight, 4).unwrap();
+        k.add(&mut grad[..1], &logits[..1]);
+        k.add(&mut grad[1..], &logits[1..]);
+        assert!(OpacityPenalty::new(0.0, 4).is_none(), "no penalty at weight 0");
         for i in 0..4 {
             let h = 1e-4;
             let mut up: Vec<f64> = logits.iter().map(|&v| v as f64).collect();
