@@ -13,9 +13,10 @@ use crate::edit::finetune_cache::CachedColorRaster;
 use crate::edit::matching::Assignment;
 use crate::node::Progress;
 use crate::raster::backend::AnyRasterizer;
-use crate::raster::{GaussianGrads, OutputGrads, Rasterizer, RenderSettings, Rendered};
-use crate::splat::Gaussians;
+use crate::raster::{ApplyGrads, GaussianGrads, OutputGrads, Rasterizer, RenderSettings, Rendered};
+use crate::splat::{Gaussians, GaussiansMut};
 use crate::train::session::{self, SessionOptions, Start};
+use crate::train::trainer::{keep_trainable_params, keep_trainable_screen};
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct FinetuneOptions {
@@ -63,6 +64,29 @@ impl<R: Rasterizer<f32>> Rasterizer<f32> for Masked<'_, R> {
         if let Some(t) = self.trainable {
             crate::train::trainer::keep_trainable(&mut out, t);
         }
+        out
+    }
+    fn backward_apply(
+        &self,
+        g: &mut Gaussians<f32>,
+        state: [&mut Gaussians<f32>; 2],
+        c: &Camera,
+        s: &RenderSettings,
+        f: Option<(&[f32], usize)>,
+        saved: &R::Saved,
+        grads: &OutputGrads<f32>,
+        apply: &ApplyGrads<f32>,
+    ) -> GaussianGrads<f32> {
+        let Some(t) = self.trainable else {
+            return self.inner.backward_apply(g, state, c, s, f, saved, grads, apply);
+        };
+        // The mask on each run before `apply` sees it, as `backward` masks before returning.
+        let masked = |first: usize, mut run: GaussiansMut<f32>, p: GaussiansMut<f32>, st: [GaussiansMut<f32>; 2]| {
+            keep_trainable_params(run.reborrow(), &t[first..]);
+            apply(first, run, p, st)
+        };
+        let mut out = self.inner.backward_apply(g, state, c, s, f, saved, grads, &masked);
+        keep_trainable_screen(&mut out, t);
         out
     }
 }
@@ -153,4 +177,52 @@ pub fn finetune(
         "views": views.len(),
     });
     Ok(FinetuneResult { splat: result.splat, metrics })
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Mutex;
+
+    use super::*;
+    use crate::raster::CpuRasterizer;
+    use crate::raster::scene::{SceneSpec, camera, random_gaussians};
+    use crate::train::adam::zeros_like;
+
+    #[test]
+    fn masked_runs_reach_apply_as_the_masked_backward_returns_them() {
+        let cam = camera(48, 40, 50.0);
+        let g = random_gaussians(&cam, &SceneSpec::covering(&cam, 1400, 10.0, 1), 2).map(|v| v as f32);
+        let trainable: Vec<bool> = (0..g.len()).map(|i| i % 3 != 1).collect();
+        let r = Masked { inner: CpuRasterizer, trainable: Some(&trainable) };
+        let s = RenderSettings::default();
+        let (img, saved) = r.forward(&g, &cam, &s, None);
+        let v: Vec<f32> = img.color.iter().map(|c| c - 0.3).collect();
+        let out = OutputGrads { color: &v, alpha: None, features: None };
+        let want = r.backward(&g, &cam, &s, None, &saved, &out);
+        let unmasked = CpuRasterizer.backward(&g, &cam, &s, None, &saved, &out);
+        assert!(
+            (0..g.len()).any(|i| !trainable[i] && unmasked.params.opacity_logits[i] != 0.0),
+            "some frozen Gaussian should get a gradient to mask"
+        );
+        let got = Mutex::new(zeros_like(&g));
+        let record = |first: usize, run: GaussiansMut<f32>, _: GaussiansMut<f32>, _: [GaussiansMut<f32>; 2]| {
+            let mut all = got.lock().unwrap();
+            let (at, row) = (first..first + run.len(), all.coeffs_per_channel() * 3);
+            all.means[at.clone()].copy_from_slice(run.means);
+            all.log_scales[at.clone()].copy_from_slice(run.log_scales);
+            all.rotations[at.clone()].copy_from_slice(run.rotations);
+            all.opacity_logits[at].copy_from_slice(run.opacity_logits);
+            all.sh[first * row..first * row + run.sh.len()].copy_from_slice(run.sh);
+        };
+        let (mut p, mut m, mut st) = (g.clone(), zeros_like(&g), zeros_like(&g));
+        let screen = r.backward_apply(&mut p, [&mut m, &mut st], &cam, &s, None, &saved, &out, &record);
+        let bits = |g: &Gaussians<f32>| {
+            let p = g.means.iter().flatten().chain(g.log_scales.iter().flatten()).chain(g.rotations.iter().flatten());
+            p.chain(&g.opacity_logits).chain(&g.sh).map(|v| v.to_bits()).collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&got.into_inner().unwrap()), bits(&want.params));
+        let norms = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(norms(&screen.mean2d_norm), norms(&want.mean2d_norm));
+        assert_eq!(p, g, "recording changes no parameter");
+    }
 }

@@ -170,7 +170,7 @@ pub fn keep_trainable(grads: &mut GaussianGrads<f32>, trainable: &[bool]) {
 
 /// Zeroes the parameter gradients (a run of Gaussians, `trainable` indexed from its first)
 /// of the Gaussians `trainable` leaves out.
-fn keep_trainable_params(p: GaussiansMut<f32>, trainable: &[bool]) {
+pub fn keep_trainable_params(p: GaussiansMut<f32>, trainable: &[bool]) {
     let k = p.coeffs_per_channel() * 3;
     for (i, _) in trainable.iter().enumerate().take(p.len()).filter(|(_, t)| !**t) {
         p.means[i] = [0.0; 3];
@@ -183,7 +183,7 @@ fn keep_trainable_params(p: GaussiansMut<f32>, trainable: &[bool]) {
 
 /// Zeroes the screen-space gradients density control reads of the Gaussians `trainable`
 /// leaves out.
-fn keep_trainable_screen(grads: &mut GaussianGrads<f32>, trainable: &[bool]) {
+pub fn keep_trainable_screen(grads: &mut GaussianGrads<f32>, trainable: &[bool]) {
     for (i, _) in trainable.iter().enumerate().filter(|(_, t)| !**t) {
         grads.mean2d_norm[i] = 0.0;
         grads.mean2d[i] = [0.0; 2];
