@@ -320,6 +320,9 @@ struct ScreenGrads<T> {
     g2: Vec<Grad2d<T>>,
     /// Projected colours (the projection backward needs them with the 2D gradients).
     colors: Vec<[T; 3]>,
+    /// Screen radius and |dL/d(mean2d)|, for density control.
+    radius: Vec<T>,
+    mean2d_norm: Vec<T>,
     /// dL/d(features), n * channels.
     feat_grads: Vec<T>,
     /// Wall seconds of the tiles and of the reduction.
@@ -373,9 +376,9 @@ impl CpuRasterizer {
             params.opacity_logits.set_len(n);
             params.sh.set_len(n * row);
         }
-        let times =
-            BackwardTimes { tiles: screen.tiles, reduce: screen.reduce, project: t_reduce.elapsed().as_secs_f64() };
-        (Self::finish(saved, features.is_some(), params, screen), times)
+        let (tiles, reduce) = (screen.tiles, screen.reduce);
+        let out = Self::finish(saved, features.is_some(), params, screen);
+        (out, BackwardTimes { tiles, reduce, project: t_reduce.elapsed().as_secs_f64() })
     }
 
     /// [`Rasterizer::backward_apply`], also returning the wall time of each stage (`project`
@@ -431,9 +434,9 @@ impl CpuRasterizer {
             T::project_backward_kernel(isa, &params.as_ref(), 0, &cam, saved.degree, &inp, out);
             apply(first, run, params, [m, v]);
         });
-        let times =
-            BackwardTimes { tiles: screen.tiles, reduce: screen.reduce, project: t_reduce.elapsed().as_secs_f64() };
-        (Self::finish(saved, features.is_some(), Gaussians::default(), screen), times)
+        let (tiles, reduce) = (screen.tiles, screen.reduce);
+        let out = Self::finish(saved, features.is_some(), Gaussians::default(), screen);
+        (out, BackwardTimes { tiles, reduce, project: t_reduce.elapsed().as_secs_f64() })
     }
 
     /// The per-tile backward and the reduction, back in scene order.
@@ -496,20 +499,41 @@ impl CpuRasterizer {
 
         let (g2_splat, feat_splat) = reduce_pairs(bins, saved.splats.len(), &pair_grads, ch);
         drop(pair_grads);
-        // Back to scene order (zero for culled Gaussians).
-        let zero = Grad2d::<T>::default();
-        // The projected colours ride along: the projection's backward needs them in scene order.
-        let (g2, colors): (Vec<Grad2d<T>>, Vec<[T; 3]>) = saved
-            .splat_of_scene
-            .par_iter()
-            .map(|&i| {
-                if i == u32::MAX {
-                    (zero, [T::zero(); 3])
-                } else {
-                    (g2_splat[i as usize], saved.splats[i as usize].color)
+        // Back to scene order (zero for culled Gaussians), in one pass with what else reads the
+        // splat there: the projected colour (the projection's backward needs it), the radius
+        // and the 2D gradient's norm (density control's).
+        let n = saved.splat_of_scene.len();
+        let mut g2 = Vec::with_capacity(n);
+        let mut colors = Vec::with_capacity(n);
+        let mut radius = Vec::with_capacity(n);
+        let mut mean2d_norm = Vec::with_capacity(n);
+        g2.spare_capacity_mut()[..n]
+            .par_chunks_mut(PROJECT_CHUNK)
+            .zip(colors.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
+            .zip(radius.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
+            .zip(mean2d_norm.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
+            .zip(saved.splat_of_scene.par_chunks(PROJECT_CHUNK))
+            .for_each(|((((g2, colors), radius), norms), ids)| {
+                for (k, &i) in ids.iter().enumerate() {
+                    let (d, c, r) = if i == u32::MAX {
+                        (Grad2d::default(), [T::zero(); 3], T::zero())
+                    } else {
+                        let s = &saved.splats[i as usize];
+                        (g2_splat[i as usize], s.color, lit(s.radius as f64))
+                    };
+                    g2[k].write(d);
+                    colors[k].write(c);
+                    radius[k].write(r);
+                    norms[k].write(d.mean[0].hypot_fast(d.mean[1]));
                 }
-            })
-            .unzip();
+            });
+        // SAFETY: the chunks cover entries 0..n of each buffer, and every entry was written.
+        unsafe {
+            g2.set_len(n);
+            colors.set_len(n);
+            radius.set_len(n);
+            mean2d_norm.set_len(n);
+        }
         let mut feat_grads = vec![T::zero(); gaussians.len() * ch];
         if ch > 0 {
             feat_grads.par_chunks_mut(ch).zip(saved.splat_of_scene.par_iter()).for_each(|(dst, &i)| {
@@ -523,6 +547,8 @@ impl CpuRasterizer {
         ScreenGrads {
             g2,
             colors,
+            radius,
+            mean2d_norm,
             feat_grads,
             tiles: (t_tiles - t_start).as_secs_f64(),
             reduce: (t_reduce - t_tiles).as_secs_f64(),
@@ -536,17 +562,12 @@ impl CpuRasterizer {
         params: Gaussians<T>,
         screen: ScreenGrads<T>,
     ) -> GaussianGrads<T> {
-        let g2 = &screen.g2;
         GaussianGrads {
             params,
-            mean2d_norm: g2.par_iter().map(|d| d.mean[0].hypot(d.mean[1])).collect(),
-            mean2d: g2.par_iter().map(|d| d.mean).collect(),
+            mean2d: screen.g2.par_iter().map(|d| d.mean).collect(),
+            mean2d_norm: screen.mean2d_norm,
             visible: saved.visible.clone(),
-            radius: saved
-                .splat_of_scene
-                .par_iter()
-                .map(|&i| if i == u32::MAX { T::zero() } else { lit(saved.splats[i as usize].radius as f64) })
-                .collect(),
+            radius: screen.radius,
             features: features.then_some(screen.feat_grads),
         }
     }

@@ -82,4 +82,23 @@ mod tests {
         assert!(worst < 3e-7, "worst relative error {worst}");
         assert_eq!(exp_f32(0.0), 1.0);
     }
+
+    #[test]
+    fn f32_hypot_fast_has_the_bits_of_libm_hypot() {
+        use crate::raster::Real;
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
+        let mut values: Vec<f32> =
+            vec![0.0, -0.0, 1.0, -3.0, f32::MIN_POSITIVE, 1e-45, f32::MAX, f32::INFINITY, f32::NAN];
+        values.extend((0..4000).map(|_| rng.random_range(-1.0f32..1.0) * 10f32.powi(rng.random_range(-44..38))));
+        for &x in &values {
+            for &y in values.iter().step_by(7) {
+                let (got, want) = (x.hypot_fast(y), x.hypot(y));
+                assert!(
+                    got.to_bits() == want.to_bits() || (got.is_nan() && want.is_nan()),
+                    "hypot({x}, {y}): {got} vs {want}"
+                );
+            }
+        }
+    }
 }

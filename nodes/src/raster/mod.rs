@@ -32,6 +32,14 @@ pub trait Real:
     /// branch-free polynomial (within 2 ulp for the falloff range) that vectorises.
     fn exp_fast(self) -> Self;
 
+    /// sqrt(self^2 + y^2) with libm's bits: in f32 through f64 (exact squares, one rounded sum,
+    /// one square root, as glibc's hypotf computes it) so it needs no call; libm's `hypot`
+    /// for non-finite values and in f64.
+    #[inline(always)]
+    fn hypot_fast(self, y: Self) -> Self {
+        self.hypot(y)
+    }
+
     /// composite::forward_tile for this float type: the scalar code unless a SIMD build exists.
     fn forward_tile_kernel(
         isa: simd::Isa,
@@ -92,6 +100,16 @@ impl Real for f32 {
     #[inline(always)]
     fn exp_fast(self) -> f32 {
         fastmath::exp_f32(self)
+    }
+
+    #[inline(always)]
+    fn hypot_fast(self, y: f32) -> f32 {
+        if self.is_finite() && y.is_finite() {
+            let (x, y) = (self as f64, y as f64);
+            (x * x + y * y).sqrt() as f32
+        } else {
+            self.hypot(y)
+        }
     }
 
     #[cfg(target_arch = "x86_64")]
