@@ -7,13 +7,11 @@
 
 use glam::{DMat3, DVec3};
 use rand::Rng;
-use rayon::prelude::*;
 
 use crate::geometry::quat_wxyz_to_mat3;
 use crate::raster::GaussianGrads;
 use crate::splat::Gaussians;
 use crate::splat::quant::sigmoid;
-
 use crate::train::adam::Adam;
 
 #[derive(Clone, Debug, PartialEq)]
@@ -85,9 +83,7 @@ impl DensifyStats {
     pub fn add(&mut self, grads: &GaussianGrads<f32>, width: u32, height: u32) {
         let (sx, sy) = (width as f64 / 2.0, height as f64 / 2.0);
         let have_vec = grads.mean2d.len() == self.count.len();
-        // Each Gaussian's statistics on their own, so threads change no bits.
-        let per_gaussian = self.grad_sum.par_iter_mut().zip(&mut self.count).zip(&mut self.max_radius).enumerate();
-        per_gaussian.with_min_len(4096).for_each(|(i, ((grad_sum, count), max_radius))| {
+        for i in 0..self.count.len() {
             if grads.visible[i] {
                 let g = if have_vec {
                     let [gx, gy] = grads.mean2d[i];
@@ -95,11 +91,11 @@ impl DensifyStats {
                 } else {
                     grads.mean2d_norm[i] as f64 * (sx + sy) / 2.0
                 };
-                *grad_sum += g;
-                *count += 1;
-                *max_radius = max_radius.max(grads.radius[i]);
+                self.grad_sum[i] += g;
+                self.count[i] += 1;
+                self.max_radius[i] = self.max_radius[i].max(grads.radius[i]);
             }
-        });
+        }
     }
 
     pub fn mean_grad(&self, i: usize) -> f64 {
