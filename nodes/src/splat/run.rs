@@ -40,13 +40,13 @@ impl<T> GaussiansRef<'_, T> {
 
 impl<'a, T> GaussiansMut<'a, T> {
     pub fn len(&self) -> usize {
-        self.means.len()
+        self.as_ref().len()
     }
     pub fn is_empty(&self) -> bool {
-        self.means.is_empty()
+        self.as_ref().is_empty()
     }
     pub fn coeffs_per_channel(&self) -> usize {
-        sh_coeffs(self.sh_degree)
+        self.as_ref().coeffs_per_channel()
     }
 
     pub fn as_ref(&self) -> GaussiansRef<'_, T> {

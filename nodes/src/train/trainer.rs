@@ -573,6 +573,19 @@ pub(crate) mod tests {
         }
     }
 
+    /// What `raster` renders of `truth` from each camera (training targets).
+    fn rendered<R: Rasterizer<f32>>(raster: &R, truth: &Gaussians<f32>, cams: &[Camera]) -> Vec<Image> {
+        let image = |c: &Camera| {
+            let (r, _) = raster.forward(truth, c, &RenderSettings::default(), None);
+            Image { width: c.width, height: c.height, channels: 3, data: r.color }
+        };
+        cams.iter().map(image).collect()
+    }
+
+    fn unmasked_views<'a>(cams: &'a [Camera], targets: &'a [Image]) -> Vec<TrainView<'a>> {
+        cams.iter().zip(targets).map(|(c, t)| TrainView { camera: c, target: t, mask: None, alpha: None }).collect()
+    }
+
     fn random_scene(n: usize, seed: u64) -> Gaussians<f32> {
         let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
         Gaussians {
@@ -589,18 +602,8 @@ pub(crate) mod tests {
     fn fine_tune_with_frozen_geometry_fits_colours() {
         let truth = random_scene(12, 1);
         let cams: Vec<Camera> = (0..6).map(|i| camera_looking_at_origin(i as f64, 24)).collect();
-        let targets: Vec<Image> = cams
-            .iter()
-            .map(|c| {
-                let (r, _) = BlobRaster.forward(&truth, c, &RenderSettings::default(), None);
-                Image { width: 24, height: 24, channels: 3, data: r.color }
-            })
-            .collect();
-        let views: Vec<TrainView> = cams
-            .iter()
-            .zip(&targets)
-            .map(|(c, t)| TrainView { camera: c, target: t, mask: None, alpha: None })
-            .collect();
+        let targets = rendered(&BlobRaster, &truth, &cams);
+        let views = unmasked_views(&cams, &targets);
         let mut g = truth.clone();
         let mut rng = rand_pcg::Pcg64::seed_from_u64(2);
         g.sh.iter_mut().for_each(|v| *v = rng.random::<f32>() * 2.0 - 1.0);
@@ -708,18 +711,8 @@ pub(crate) mod tests {
         g.means.iter_mut().step_by(5).for_each(|m| *m = m.map(|x| x * 6.0));
         let truth = random_scene(n, 9);
         let cams: Vec<Camera> = (0..4).map(|i| camera_looking_at_origin(i as f64 * 0.7, 40)).collect();
-        let targets: Vec<Image> = cams
-            .iter()
-            .map(|c| {
-                let (r, _) = CpuRasterizer.forward(&truth, c, &RenderSettings::default(), None);
-                Image { width: 40, height: 40, channels: 3, data: r.color }
-            })
-            .collect();
-        let views: Vec<TrainView> = cams
-            .iter()
-            .zip(&targets)
-            .map(|(c, t)| TrainView { camera: c, target: t, mask: None, alpha: None })
-            .collect();
+        let targets = rendered(&CpuRasterizer, &truth, &cams);
+        let views = unmasked_views(&cams, &targets);
         let mut cfg = TrainConfig::new(36, 5, scene_extent(&cams));
         cfg.sh_degree_interval = 10;
         cfg.opacity_reg = 0.01;
