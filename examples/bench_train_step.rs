@@ -1,6 +1,7 @@
 //! One training step on NeRF-synthetic lego, stage by stage (not a test): forward (projection,
 //! binning, compositing), L_GS, backward (per tile, reduction, projection with Adam applied per
-//! work item, as the trainer runs it), density statistics, on a trained splat so the Gaussian count and sizes are those of real training.
+//! work item, as the trainer runs it) and density statistics, on a trained splat so the
+//! Gaussian count and sizes are those of real training.
 //!
 //! cargo run --release -j 2 --example bench_train_step -- SPLAT.ply [STEPS=100] [DOWNSCALE=4]
 //! SPLAT: for example the output of `iceg train ../shared/data/lego --out lego.ply --downscale 4`.
