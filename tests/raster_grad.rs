@@ -115,7 +115,7 @@ fn check(
     }
     // Nearly every parameter that can matter must, or the comparison checks nothing.
     let visible = saved.visible.iter().filter(|&&v| v).count();
-    let active = settings.active_sh_degree.map_or(g.sh_degree, |d| d.min(g.sh_degree));
+    let active = settings.sh_degree(g.sh_degree);
     let expected = visible * (11 + 3 * iceg_nodes::splat::sh_coeffs(active));
     assert!(nonzero * 10 >= expected * 9, "{name}: only {nonzero} of {expected} gradients are non-zero");
     // Feature gradients (linear in the features).

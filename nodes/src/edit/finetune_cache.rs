@@ -196,7 +196,7 @@ impl Rasterizer<f32> for CachedColorRaster {
         assert_eq!(g.sh_degree, self.sh_degree, "the splat changed its SH degree since the cache was built");
         let vi = self.view_of(camera);
         let v = &self.views[vi];
-        let degree = settings.active_sh_degree.map_or(g.sh_degree, |d| d.min(g.sh_degree));
+        let degree = settings.sh_degree(g.sh_degree);
         let count = sh::sh_count(degree);
         let k_all = self.coeffs;
         let raw: Vec<[f32; 3]> = v
@@ -254,7 +254,7 @@ impl Rasterizer<f32> for CachedColorRaster {
         grads: &OutputGrads<f32>,
     ) -> GaussianGrads<f32> {
         let v = &self.views[saved.view];
-        let degree = settings.active_sh_degree.map_or(g.sh_degree, |d| d.min(g.sh_degree));
+        let degree = settings.sh_degree(g.sh_degree);
         let count = sh::sh_count(degree);
         // dL/d(colour) of each local Gaussian: its weights times the pixel gradients.
         let v_color: Vec<[f32; 3]> = (0..v.gids.len())

@@ -77,10 +77,6 @@ impl<T: Real> CpuSaved<T> {
     }
 }
 
-fn active_degree<T>(g: &Gaussians<T>, s: &RenderSettings) -> u32 {
-    s.active_sh_degree.map_or(g.sh_degree, |d| d.min(g.sh_degree))
-}
-
 fn check_inputs<T>(g: &Gaussians<T>, camera: &Camera, features: Option<(&[T], usize)>) {
     if let Err(e) = g.check_shapes() {
         panic!("rasteriser given inconsistent Gaussians: {e}");
@@ -586,7 +582,7 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         check_inputs(gaussians, camera, features);
         let t_start = Instant::now();
         let cam = Cam::<T>::new(camera);
-        let degree = active_degree(gaussians, settings);
+        let degree = settings.sh_degree(gaussians.sh_degree);
         let isa = simd::active();
         let n = gaussians.len();
         let mut projected: Vec<Option<Splat2d<T>>> = Vec::with_capacity(n);

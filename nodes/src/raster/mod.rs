@@ -202,6 +202,13 @@ impl Default for RenderSettings {
     }
 }
 
+impl RenderSettings {
+    /// The SH degree rendered for a splat of degree `available`.
+    pub fn sh_degree(&self, available: u32) -> u32 {
+        self.active_sh_degree.map_or(available, |d| d.min(available))
+    }
+}
+
 /// A rendered view: row-major, `color` h*w*3, `alpha` and `depth` h*w
 /// (depth = alpha-weighted camera-space z, 0 where empty), `features` h*w*F
 /// when per-Gaussian features were given (composited with the same weights, no background).

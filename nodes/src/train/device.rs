@@ -134,7 +134,7 @@ pub fn train_on_device(
             }
             None => &targets[view_index],
         };
-        let degree = rs.active_sh_degree.map_or(gaussians.sh_degree, |d| d.min(gaussians.sh_degree));
+        let degree = rs.sh_degree(gaussians.sh_degree);
         let gv = GpuView::new(view.camera, &rs, degree, gaussians.coeffs_per_channel() as u32, count as u32, 0);
         let (frame, saved) = forward::forward(ctx, &state.params, &gv, None)?;
         let out = loss.l_gs(ctx, &frame.color, target, weights[view_index].as_ref(), lambda)?;

@@ -258,7 +258,7 @@ pub fn train_views<R: Rasterizer<f32>>(
         ema = if step == 0 { value } else { 0.4 * value + 0.6 * ema };
         let out = OutputGrads { color: &grad, alpha: None, features: None };
         // Bands the schedule has never rendered have had zero gradients only: Adam skips them.
-        live_degree = live_degree.max(rs.active_sh_degree.map_or(gaussians.sh_degree, |d| d.min(gaussians.sh_degree)));
+        live_degree = live_degree.max(rs.sh_degree(gaussians.sh_degree));
         let adam_step = adam.begin_step(live_degree);
         let penalty = OpacityPenalty::new(cfg.opacity_reg, gaussians.len());
         let trainable_now = trainable.as_deref();

@@ -43,15 +43,11 @@ struct Gpu {
     saved: GpuSaved,
 }
 
-fn active_degree(g: &Gaussians<f32>, s: &RenderSettings) -> u32 {
-    s.active_sh_degree.map_or(g.sh_degree, |d| d.min(g.sh_degree))
-}
-
 fn run_gpu(cam: &Camera, g: &Gaussians<f32>, s: &RenderSettings, features: Option<(&[f32], usize)>) -> Gpu {
     let ctx = ctx();
     let dg = GpuGaussians::upload(ctx, g);
     let ch = features.map_or(0, |(_, c)| c);
-    let view = GpuView::new(cam, s, active_degree(g, s), g.coeffs_per_channel() as u32, g.len() as u32, ch as u32);
+    let view = GpuView::new(cam, s, s.sh_degree(g.sh_degree), g.coeffs_per_channel() as u32, g.len() as u32, ch as u32);
     let fbuf = features.map(|(f, _)| buffers::upload(ctx, "features", f));
     let (frame, saved) = forward(ctx, &dg, &view, fbuf.as_ref()).expect("GPU forward");
     let px = (cam.width * cam.height) as usize;

@@ -53,7 +53,7 @@ impl GpuRasterizer {
     ) -> Result<(Rendered<f32>, GpuSavedView)> {
         let ctx = self.ctx;
         g.check_shapes()?;
-        let degree = settings.active_sh_degree.map_or(g.sh_degree, |d| d.min(g.sh_degree));
+        let degree = settings.sh_degree(g.sh_degree);
         let channels = features.map_or(0, |(_, c)| c);
         if let Some((f, c)) = features {
             anyhow::ensure!(
