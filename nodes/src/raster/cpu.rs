@@ -404,15 +404,7 @@ impl CpuRasterizer {
         let cam = Cam::<T>::new(camera);
         let isa = simd::active();
         let degree = gaussians.sh_degree;
-        let scratch = || {
-            let mut g = Gaussians::with_capacity(degree, PROJECT_CHUNK);
-            g.means.resize(PROJECT_CHUNK, [T::zero(); 3]);
-            g.log_scales.resize(PROJECT_CHUNK, [T::zero(); 3]);
-            g.rotations.resize(PROJECT_CHUNK, [T::zero(); 4]);
-            g.opacity_logits.resize(PROJECT_CHUNK, T::zero());
-            g.sh.resize(PROJECT_CHUNK * g.coeffs_per_channel() * 3, T::zero());
-            g
-        };
+        let scratch = || Gaussians::<T>::zeros(degree, PROJECT_CHUNK);
         let [m, v] = state;
         let runs = gaussians.view_mut().chunks(PROJECT_CHUNK);
         let runs = runs.into_par_iter().zip(m.view_mut().chunks(PROJECT_CHUNK)).zip(v.view_mut().chunks(PROJECT_CHUNK));

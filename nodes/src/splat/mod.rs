@@ -82,6 +82,21 @@ impl<T> Gaussians<T> {
     }
 }
 
+impl<T: Copy + num_traits::Zero> Gaussians<T> {
+    /// `n` Gaussians of SH degree `sh_degree` whose every value is 0 (gradients, moments).
+    pub fn zeros(sh_degree: u32, n: usize) -> Self {
+        let z = T::zero();
+        Gaussians {
+            sh_degree,
+            means: vec![[z; 3]; n],
+            log_scales: vec![[z; 3]; n],
+            rotations: vec![[z; 4]; n],
+            opacity_logits: vec![z; n],
+            sh: vec![z; n * sh_coeffs(sh_degree) * 3],
+        }
+    }
+}
+
 impl<T: Copy> Gaussians<T> {
     /// Element-wise conversion (e.g. to f64 for finite-difference tests).
     pub fn map<U>(&self, f: impl Fn(T) -> U + Copy) -> Gaussians<U> {

@@ -121,14 +121,7 @@ pub struct Adam {
 
 /// Zeros shaped like `g`.
 pub fn zeros_like(g: &Gaussians<f32>) -> Gaussians<f32> {
-    Gaussians {
-        sh_degree: g.sh_degree,
-        means: vec![[0.0; 3]; g.len()],
-        log_scales: vec![[0.0; 3]; g.len()],
-        rotations: vec![[0.0; 4]; g.len()],
-        opacity_logits: vec![0.0; g.len()],
-        sh: vec![0.0; g.sh.len()],
-    }
+    Gaussians::zeros(g.sh_degree, g.len())
 }
 
 #[derive(Clone, Copy)]
