@@ -216,11 +216,7 @@ mod tests {
         };
         let (mut p, mut m, mut st) = (g.clone(), zeros_like(&g), zeros_like(&g));
         let screen = r.backward_apply(&mut p, [&mut m, &mut st], &cam, &s, None, &saved, &out, &record);
-        let bits = |g: &Gaussians<f32>| {
-            let p = g.means.iter().flatten().chain(g.log_scales.iter().flatten()).chain(g.rotations.iter().flatten());
-            p.chain(&g.opacity_logits).chain(&g.sh).map(|v| v.to_bits()).collect::<Vec<_>>()
-        };
-        assert_eq!(bits(&got.into_inner().unwrap()), bits(&want.params));
+        assert_eq!(got.into_inner().unwrap().bits(), want.params.bits());
         let norms = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(norms(&screen.mean2d_norm), norms(&want.mean2d_norm));
         assert_eq!(p, g, "recording changes no parameter");

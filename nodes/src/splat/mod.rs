@@ -97,6 +97,16 @@ impl<T: Copy + num_traits::Zero> Gaussians<T> {
     }
 }
 
+#[cfg(test)]
+impl Gaussians<f32> {
+    /// Every parameter's bits, field after field (for tests that demand the same bytes).
+    pub(crate) fn bits(&self) -> Vec<u32> {
+        let geometry = self.means.iter().flatten().chain(self.log_scales.iter().flatten());
+        let all = geometry.chain(self.rotations.iter().flatten()).chain(&self.opacity_logits).chain(&self.sh);
+        all.map(|v| v.to_bits()).collect()
+    }
+}
+
 impl<T: Copy> Gaussians<T> {
     /// Element-wise conversion (e.g. to f64 for finite-difference tests).
     pub fn map<U>(&self, f: impl Fn(T) -> U + Copy) -> Gaussians<U> {

@@ -733,11 +733,7 @@ pub(crate) mod tests {
         assert!(sf.cloned + sf.split > 0 && sf.pruned > 0, "density control should act: {sf:?}");
         let moved = |g: &Gaussians<f32>, k: usize| g.sh.chunks(27).filter(|row| row[k] != 0.0).count();
         assert!(moved(&fused, 3) > 0 && moved(&fused, 12) > 0, "bands 1 and 2 should train");
-        let bits = |g: &Gaussians<f32>| {
-            let p = g.means.iter().flatten().chain(g.log_scales.iter().flatten()).chain(g.rotations.iter().flatten());
-            p.chain(&g.opacity_logits).chain(&g.sh).map(|v| v.to_bits()).collect::<Vec<_>>()
-        };
-        assert_eq!(bits(&fused), bits(&reference));
+        assert_eq!(fused.bits(), reference.bits());
         assert_eq!((sf, tf), (sr, tr));
     }
 
