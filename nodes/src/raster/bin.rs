@@ -1,10 +1,15 @@
-//! Tile binning, sorted once. Splats are radix-sorted front to back on an order-preserving
-//! integer image of their depth (ties by scene index), then every (tile, splat) overlap is
-//! placed by a stable counting sort on the tile id. Together that is one LSD radix sort of
-//! the (tile, depth, index) key, as GPU rasterisers do, except that the depth digits are
-//! sorted before the splats are duplicated per tile (fewer items per pass): tile lists come
-//! out sorted and no per-tile sort runs. Counting and filling run in parallel over chunks
-//! of items; a stable sort has exactly one answer, so nothing depends on the thread count.
+//! Tile binning, sorted once. The visible splats are radix-sorted front to back on an
+//! order-preserving integer image of their depth (ties by scene index) and stored in that
+//! order; then every (tile, splat) overlap is placed by a stable counting sort on the tile id.
+//! Together that is one LSD radix sort of the (tile, depth, index) key, as GPU rasterisers do,
+//! except that the depth digits are sorted before the splats are duplicated per tile (fewer
+//! items per pass): tile lists come out sorted and no per-tile sort runs. Counting and filling
+//! run in parallel over chunks of items; a stable sort has exactly one answer, so nothing
+//! depends on the thread count.
+//!
+//! Storing the splats front to back (rather than grouped by screen region) costs no sort of
+//! its own, makes every tile list ascend through the splat array, and lets the backward's
+//! reduction walk the splats in the order their pairs were emitted.
 
 use rayon::prelude::*;
 
@@ -13,18 +18,17 @@ use super::consts::TILE_SIZE;
 use super::fastmath::{ceil_f64, floor_f64};
 use super::project::Splat2d;
 
-/// Per-tile Gaussian lists in one flat array; tile t owns `ids[offsets[t]..offsets[t + 1]]`.
-/// Also the transpose the backward reduction needs: where each splat's pairs sit.
+/// Per-tile lists of splat indices in one flat array; tile t owns
+/// `ids[offsets[t]..offsets[t + 1]]`, ascending (front to back). Also the transpose the
+/// backward reduction needs: where each splat's pairs sit.
 #[derive(Clone, Debug, Default)]
 pub struct TileBins {
     pub tiles_x: u32,
     pub tiles_y: u32,
     pub offsets: Vec<usize>,
     pub ids: Vec<u32>,
-    /// Splat index -> its rank front to back (the order its pairs were emitted in).
-    rank_of: Vec<u32>,
-    /// Rank r's pair positions are `pair_pos[rank_offsets[r]..rank_offsets[r + 1]]`.
-    rank_offsets: Vec<usize>,
+    /// Splat i's pair positions are `pair_pos[pair_offsets[i]..pair_offsets[i + 1]]`.
+    pair_offsets: Vec<usize>,
     /// Positions in `ids` of each splat's pairs, in ascending tile order.
     pair_pos: Vec<u32>,
 }
@@ -36,8 +40,7 @@ impl TileBins {
 
     /// Positions in `ids` of splat `splat`'s (tile, splat) pairs, tiles ascending.
     pub fn pairs_of(&self, splat: usize) -> &[u32] {
-        let r = self.rank_of[splat] as usize;
-        &self.pair_pos[self.rank_offsets[r]..self.rank_offsets[r + 1]]
+        &self.pair_pos[self.pair_offsets[splat]..self.pair_offsets[splat + 1]]
     }
 }
 
@@ -83,34 +86,32 @@ pub fn depth_key(d: f64) -> u64 {
     if bits >> 63 == 1 { !bits } else { bits | 1 << 63 }
 }
 
-/// Bins `splats` (all visible); `orig_ids[i]` is splat i's index in the scene, the depth tie-break.
-/// Each tile list is ordered by (depth, orig_ids), the order of the former per-tile sort.
-pub fn bin<T: Real>(splats: &[Splat2d<T>], orig_ids: &[u32], width: u32, height: u32) -> TileBins {
-    assert_eq!(splats.len(), orig_ids.len(), "one scene index per splat");
+/// Scene indices of the visible (`Some`) entries of `projected`, front to back: by depth, ties
+/// by scene index. Gathered in this order, the splats are what [`bin`] takes.
+pub fn depth_order<T: Real>(projected: &[Option<Splat2d<T>>]) -> Vec<u32> {
+    let (ids, depths): (Vec<u32>, Vec<u64>) = projected
+        .par_iter()
+        .enumerate()
+        .filter_map(|(i, p)| p.as_ref().map(|s| (i as u32, depth_key(s.depth.to_f64().unwrap_or(f64::NAN)))))
+        .unzip();
+    front_to_back(&depths, &ids, |&i| i)
+}
+
+/// Bins `splats` (all visible), which lie front to back as [`depth_order`] orders them: each
+/// tile list keeps their order, which is (depth, scene index), the order of the former
+/// per-tile sort.
+pub fn bin<T: Real>(splats: &[Splat2d<T>], width: u32, height: u32) -> TileBins {
     let tiles_x = width.div_ceil(TILE_SIZE);
     let tiles_y = height.div_ceil(TILE_SIZE);
     let n_tiles = (tiles_x * tiles_y) as usize;
-    // Rects in splat order (sequential reads), carried through the sort as payload so that
-    // nothing is fetched from the splat array in depth order (random, cache and TLB misses).
-    let (items, depths): (Vec<(u32, [u32; 4])>, Vec<u64>) = splats
-        .par_iter()
-        .enumerate()
-        .map(|(i, s)| ((i as u32, tile_rect(s, tiles_x, tiles_y)), depth_key(s.depth.to_f64().unwrap_or(f64::NAN))))
-        .unzip();
-    let (order, rects): (Vec<u32>, Vec<[u32; 4]>) =
-        front_to_back(&depths, &items, |&(i, _)| orig_ids[i as usize]).into_par_iter().unzip();
-    let placed = bucket_sort(&rects, &order, tiles_x, n_tiles, true);
-    let mut rank_of = vec![0u32; splats.len()];
-    for (r, &i) in order.iter().enumerate() {
-        rank_of[i as usize] = r as u32;
-    }
+    let rects: Vec<[u32; 4]> = splats.par_iter().map(|s| tile_rect(s, tiles_x, tiles_y)).collect();
+    let placed = bucket_sort(&rects, tiles_x, n_tiles);
     TileBins {
         tiles_x,
         tiles_y,
         offsets: placed.offsets,
         ids: placed.values,
-        rank_of,
-        rank_offsets: placed.item_offsets,
+        pair_offsets: placed.item_offsets,
         pair_pos: placed.positions,
     }
 }
@@ -211,23 +212,6 @@ impl<I> Scatter<I> {
     }
 }
 
-/// Visible Gaussians in the order of the tile holding their centre (then by index): tile
-/// lists then read a small region of the splat array instead of all of it (cache locality).
-/// Returns the scene indices in that order.
-pub fn spatial_order<T: Real>(projected: &[Option<Splat2d<T>>], width: u32, height: u32) -> Vec<u32> {
-    let tiles_x = width.div_ceil(TILE_SIZE);
-    let tiles_y = height.div_ceil(TILE_SIZE);
-    let ts = TILE_SIZE as f64;
-    let centre_tile = |s: &Splat2d<T>| {
-        let tx = floor_f64(s.mean[0].to_f64().unwrap_or(0.0) / ts).clamp(0.0, (tiles_x - 1) as f64) as u32;
-        let ty = floor_f64(s.mean[1].to_f64().unwrap_or(0.0) / ts).clamp(0.0, (tiles_y - 1) as f64) as u32;
-        [tx, tx + 1, ty, ty + 1]
-    };
-    let rects: Vec<[u32; 4]> = projected.par_iter().map(|p| p.as_ref().map_or([0; 4], centre_tile)).collect();
-    let scene: Vec<u32> = (0..projected.len() as u32).collect();
-    bucket_sort(&rects, &scene, tiles_x, (tiles_x * tiles_y) as usize, false).values
-}
-
 /// Result of [`bucket_sort`].
 struct Bucketed {
     /// Bucket b holds `values[offsets[b]..offsets[b + 1]]`.
@@ -238,11 +222,11 @@ struct Bucketed {
     positions: Vec<u32>,
 }
 
-/// Stable parallel counting sort: item k (in slice order) enters, with `values[k]`, every
-/// bucket `ty * tiles_x + tx` of its rectangle `rects[k]` = [x0, x1, y0, y1), row by row.
+/// Stable parallel counting sort: item k (in slice order) enters every bucket
+/// `ty * tiles_x + tx` of its rectangle `rects[k]` = [x0, x1, y0, y1), row by row.
 /// Each chunk of items counts and fills its own buckets; the chunks' pieces are then
 /// gathered per bucket in chunk order, which keeps item order within every bucket.
-fn bucket_sort(rects: &[[u32; 4]], values: &[u32], tiles_x: u32, n_buckets: usize, want_positions: bool) -> Bucketed {
+fn bucket_sort(rects: &[[u32; 4]], tiles_x: u32, n_buckets: usize) -> Bucketed {
     let area = |r: &[u32; 4]| (r[1] - r[0]) as usize * (r[3] - r[2]) as usize;
     let buckets =
         |r: [u32; 4]| (r[2]..r[3]).flat_map(move |ty| (r[0]..r[1]).map(move |tx| (ty * tiles_x + tx) as usize));
@@ -256,8 +240,8 @@ fn bucket_sort(rects: &[[u32; 4]], values: &[u32], tiles_x: u32, n_buckets: usiz
     }
     let mut pieces: Vec<Piece> = rects
         .par_chunks(chunk)
-        .zip(values.par_chunks(chunk))
-        .map(|(rects, values)| {
+        .enumerate()
+        .map(|(c, rects)| {
             let mut count = vec![0u32; n_buckets];
             for &r in rects {
                 for b in buckets(r) {
@@ -270,9 +254,10 @@ fn bucket_sort(rects: &[[u32; 4]], values: &[u32], tiles_x: u32, n_buckets: usiz
             }
             let mut cursor = start.clone();
             let mut out = vec![0u32; start[n_buckets] as usize];
-            for (&r, &v) in rects.iter().zip(values) {
+            for (k, &r) in rects.iter().enumerate() {
+                let item = (c * chunk + k) as u32;
                 for b in buckets(r) {
-                    out[cursor[b] as usize] = v;
+                    out[cursor[b] as usize] = item;
                     cursor[b] += 1;
                 }
             }
@@ -296,39 +281,35 @@ fn bucket_sort(rects: &[[u32; 4]], values: &[u32], tiles_x: u32, n_buckets: usiz
                 at += src.len();
             }
         });
-    let mut item_offsets = Vec::new();
-    let mut positions = Vec::new();
-    if want_positions {
-        item_offsets = Vec::with_capacity(rects.len() + 1);
-        item_offsets.push(0);
-        for r in rects {
-            item_offsets.push(item_offsets.last().unwrap() + area(r));
-        }
-        // Each chunk's first global position per bucket: the bucket start plus earlier chunks.
-        for (b, &start) in offsets[..n_buckets].iter().enumerate() {
-            let mut at = start as u32;
-            for p in pieces.iter_mut() {
-                (p.count[b], at) = (at, at + p.count[b]);
-            }
-        }
-        positions = vec![0u32; offsets[n_buckets]];
-        let per_chunk = rects.chunks(chunk).map(|c| c.iter().map(area).sum::<usize>());
-        split_lengths(&mut positions, per_chunk)
-            .into_par_iter()
-            .zip(rects.par_chunks(chunk))
-            .zip(pieces.par_iter_mut())
-            .for_each(|((dst, rects), p)| {
-                let cursor = &mut p.count;
-                let mut e = 0;
-                for &r in rects {
-                    for b in buckets(r) {
-                        dst[e] = cursor[b];
-                        cursor[b] += 1;
-                        e += 1;
-                    }
-                }
-            });
+    let mut item_offsets = Vec::with_capacity(rects.len() + 1);
+    item_offsets.push(0);
+    for r in rects {
+        item_offsets.push(item_offsets.last().unwrap() + area(r));
     }
+    // Each chunk's first global position per bucket: the bucket start plus earlier chunks.
+    for (b, &start) in offsets[..n_buckets].iter().enumerate() {
+        let mut at = start as u32;
+        for p in pieces.iter_mut() {
+            (p.count[b], at) = (at, at + p.count[b]);
+        }
+    }
+    let mut positions = vec![0u32; offsets[n_buckets]];
+    let per_chunk = rects.chunks(chunk).map(|c| c.iter().map(area).sum::<usize>());
+    split_lengths(&mut positions, per_chunk)
+        .into_par_iter()
+        .zip(rects.par_chunks(chunk))
+        .zip(pieces.par_iter_mut())
+        .for_each(|((dst, rects), p)| {
+            let cursor = &mut p.count;
+            let mut e = 0;
+            for &r in rects {
+                for b in buckets(r) {
+                    dst[e] = cursor[b];
+                    cursor[b] += 1;
+                    e += 1;
+                }
+            }
+        });
     Bucketed { offsets, values: values_out, item_offsets, positions }
 }
 
@@ -414,15 +395,31 @@ mod tests {
         rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap()
     }
 
+    /// The splats gathered front to back the way the rasteriser does: `projected` holds splat k
+    /// at scene index ids[k] and nothing elsewhere. Returns them and each one's k.
+    fn gathered_front_to_back(s: &[Splat2d<f32>], ids: &[u32]) -> (Vec<Splat2d<f32>>, Vec<u32>) {
+        let mut projected = vec![None; ids.iter().max().map_or(0, |&m| m as usize + 1)];
+        let mut k_of = vec![u32::MAX; projected.len()];
+        for (k, &i) in ids.iter().enumerate() {
+            (projected[i as usize], k_of[i as usize]) = (Some(s[k]), k as u32);
+        }
+        let order = depth_order(&projected);
+        assert_eq!(order.len(), s.len(), "every splat, and nothing for the empty entries");
+        order.iter().map(|&i| (projected[i as usize].unwrap(), k_of[i as usize])).unzip()
+    }
+
     #[test]
     fn tile_lists_equal_the_per_tile_sort_including_ties_for_any_thread_count() {
         for (n, w, h, seed) in [(0, 40, 40, 1), (1, 16, 16, 2), (3000, 200, 120, 3), (20_000, 333, 97, 4)] {
             let (s, ids) = splats(n, w, h, seed);
             let (offsets, want) = bin_by_tile_sort(&s, &ids, w, h);
             for threads in [1, 2, 3] {
-                let got = pool(threads).install(|| bin(&s, &ids, w, h));
+                let (sorted, k_of) = pool(threads).install(|| gathered_front_to_back(&s, &ids));
+                let got = pool(threads).install(|| bin(&sorted, w, h));
+                let got_ids: Vec<u32> = got.ids.iter().map(|&i| k_of[i as usize]).collect();
                 assert_eq!(got.offsets, offsets, "n {n}, {threads} threads");
-                assert_eq!(got.ids, want, "n {n}, {threads} threads");
+                assert_eq!(got_ids, want, "n {n}, {threads} threads");
+                assert!(got.offsets.windows(2).all(|t| got.ids[t[0]..t[1]].is_sorted()), "lists ascend");
             }
         }
     }
@@ -454,8 +451,8 @@ mod tests {
     #[test]
     fn pairs_of_lists_every_pair_of_a_splat_in_tile_order() {
         let (w, h) = (150, 90);
-        let (s, ids) = splats(5000, w, h, 9);
-        let b = bin(&s, &ids, w, h);
+        let (s, _) = splats(5000, w, h, 9);
+        let b = bin(&s, w, h);
         let mut seen = vec![false; b.ids.len()];
         for (i, splat) in s.iter().enumerate() {
             let r = tile_rect(splat, b.tiles_x, b.tiles_y);
@@ -472,24 +469,6 @@ mod tests {
             }
         }
         assert!(seen.iter().all(|&v| v), "every pair belongs to one splat");
-    }
-
-    #[test]
-    fn spatial_order_groups_by_centre_tile_then_scene_index() {
-        let (w, h) = (120, 70);
-        let (s, _) = splats(4000, w, h, 5);
-        let projected: Vec<Option<Splat2d<f32>>> =
-            s.iter().enumerate().map(|(i, s)| (i % 7 != 3).then_some(*s)).collect();
-        let tile = |s: &Splat2d<f32>| {
-            let tx = (s.mean[0] as f64 / 16.0).floor().clamp(0.0, (w.div_ceil(16) - 1) as f64) as u32;
-            let ty = (s.mean[1] as f64 / 16.0).floor().clamp(0.0, (h.div_ceil(16) - 1) as f64) as u32;
-            ty * w.div_ceil(16) + tx
-        };
-        let mut want: Vec<u32> = (0..s.len() as u32).filter(|&i| projected[i as usize].is_some()).collect();
-        want.sort_by_key(|&i| (tile(&s[i as usize]), i));
-        for threads in [1, 2, 3] {
-            assert_eq!(pool(threads).install(|| spatial_order(&projected, w, h)), want);
-        }
     }
 
     #[test]

@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use super::bin::{TileBins, bin, spatial_order, split_lengths};
+use super::bin::{TileBins, bin, depth_order, split_lengths};
 use super::composite::{
     Aligned, PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, backward_tile, forward_tile,
 };
@@ -30,7 +30,7 @@ pub struct CpuRasterizer;
 
 /// What forward keeps for backward.
 pub struct CpuSaved<T> {
-    /// Projected visible Gaussians in spatial order; `bins` index into this.
+    /// Projected visible Gaussians front to back (`bin::depth_order`); `bins` index into this.
     pub splats: Vec<Splat2d<T>>,
     /// Scene index of each entry of `splats`.
     pub scene_ids: Vec<u32>,
@@ -53,7 +53,7 @@ pub struct CpuSaved<T> {
 pub struct ForwardTimes {
     /// Projection and SH colour of every Gaussian.
     pub project: f64,
-    /// Spatial order, depth sort and tile lists.
+    /// Depth sort, gather front to back and tile lists.
     pub sort: f64,
     /// Per-tile compositing, writing the images.
     pub composite: f64,
@@ -287,7 +287,8 @@ fn add_record<T: Real>(d: &mut Grad2d<T>, features: &mut [T], rec: &[T]) {
 /// Per splat (the order of `saved.splats`), the sum of its per-(tile, Gaussian) records
 /// (stride PAIR_GRAD_FIXED + channels, laid out like `bins.ids`) in ascending tile order: the
 /// same additions in the same order as one sequential pass over the pairs, so the same bits.
-/// Splat order keeps the reads local: neighbouring splats share tiles.
+/// Splat order is the order the pairs were emitted in, so the reads advance through each
+/// tile's records.
 fn reduce_pairs<T: Real>(
     bins: &TileBins,
     n_splats: usize,
@@ -585,7 +586,7 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         unsafe { projected.set_len(n) };
         let t_project = Instant::now();
         let visible: Vec<bool> = projected.par_iter().map(Option::is_some).collect();
-        let scene_ids = spatial_order(&projected, camera.width, camera.height);
+        let scene_ids = depth_order(&projected);
         let splats: Vec<Splat2d<T>> =
             scene_ids.par_iter().map(|&i| projected[i as usize].unwrap_or_default()).collect();
         drop(projected);
@@ -593,7 +594,7 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         for (i, &s) in scene_ids.iter().enumerate() {
             splat_of_scene[s as usize] = i as u32;
         }
-        let bins = bin(&splats, &scene_ids, camera.width, camera.height);
+        let bins = bin(&splats, camera.width, camera.height);
         let t_sort = Instant::now();
         let ordered_features = gather_features(features, &scene_ids);
         let features = ordered_features.as_ref().map(|(f, c)| (&f[..], *c));
