@@ -89,11 +89,19 @@ pub fn depth_key(d: f64) -> u64 {
 /// Scene indices of the visible (`Some`) entries of `projected`, front to back: by depth, ties
 /// by scene index. Gathered in this order, the splats are what [`bin`] takes.
 pub fn depth_order<T: Real>(projected: &[Option<Splat2d<T>>]) -> Vec<u32> {
-    let (ids, depths): (Vec<u32>, Vec<u64>) = projected
-        .par_iter()
+    // Compacted per chunk, then concatenated: an unindexed parallel collect (filter_map, unzip)
+    // took 1.4 ms of a lego view here, this about 0.9 with the depth keys.
+    const CHUNK: usize = 4096;
+    let per_chunk: Vec<Vec<u32>> = projected
+        .par_chunks(CHUNK)
         .enumerate()
-        .filter_map(|(i, p)| p.as_ref().map(|s| (i as u32, depth_key(s.depth.to_f64().unwrap_or(f64::NAN)))))
-        .unzip();
+        .map(|(c, chunk)| (0..chunk.len()).filter(|&k| chunk[k].is_some()).map(|k| (c * CHUNK + k) as u32).collect())
+        .collect();
+    let ids = per_chunk.concat();
+    let depths: Vec<u64> = ids
+        .par_iter()
+        .map(|&i| projected[i as usize].as_ref().map_or(0, |s| depth_key(s.depth.to_f64().unwrap_or(f64::NAN))))
+        .collect();
     front_to_back(&depths, &ids, |&i| i)
 }
 
@@ -147,13 +155,14 @@ pub fn front_to_back<V: Copy + Send + Sync>(depths: &[u64], items: &[V], tie: im
     order.par_iter().map(|&i| items[i as usize]).collect()
 }
 
-/// Stable LSD radix sort of `items` on `key`, 11-bit digits, skipping the digits on which
-/// `varying` (the bits where keys differ) says all keys agree. Each pass counts and scatters
+/// Stable LSD radix sort of `items` on `key`, 12-bit digits, skipping the digits on which
+/// `varying` (the bits where keys differ) says all keys agree. (A lego view's depths vary in 24
+/// bits: two passes, where 11-bit digits took three, 0.3 ms more.) Each pass counts and scatters
 /// fixed chunks in parallel; chunk k's items of digit d go after every smaller digit and after
 /// the earlier chunks' items of digit d, so the result is the one stable order whatever the
 /// thread count. Hand-written: the radix crates' parallel sorts are unstable.
 fn radix_sort_by<I: Copy + Send + Sync>(mut items: Vec<I>, key: impl Fn(I) -> u64 + Sync, varying: u64) -> Vec<I> {
-    const BITS: u32 = 11;
+    const BITS: u32 = 12;
     const RADIX: usize = 1 << BITS;
     let shifts: Vec<u32> =
         (0..64).step_by(BITS as usize).filter(|&s| (varying >> s) & (RADIX as u64 - 1) != 0).collect();
