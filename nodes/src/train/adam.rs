@@ -5,6 +5,8 @@
 
 use rayon::prelude::*;
 
+#[cfg(target_arch = "x86_64")]
+use crate::raster::simd::Isa;
 use crate::splat::{Gaussians, GaussiansMut, GaussiansRef, sh_coeffs};
 
 /// A parameter group with its own learning rate.
@@ -135,7 +137,7 @@ struct StepConsts {
 }
 
 impl StepConsts {
-    #[inline]
+    #[inline(always)]
     fn apply(&self, p: &mut f32, g: f32, m: &mut f32, v: &mut f32) {
         *m = self.b1 * *m + (1.0 - self.b1) * g;
         *v = self.b2 * *v + (1.0 - self.b2) * g * g;
@@ -144,7 +146,7 @@ impl StepConsts {
     }
 
     /// Zipped iterators: no bounds checks, so the loop vectorises.
-    #[inline]
+    #[inline(always)]
     fn update(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
         for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
             self.apply(p, g, m, v);
@@ -173,7 +175,52 @@ impl AdamStep {
     }
 
     /// Updates `params`, `m` and `v` (one run of Gaussians) from `grads` (the same run).
+    /// Compiled for the vector width the rasteriser's kernels use (`raster::simd`): IEEE
+    /// square roots and divisions are exact at any width, and nothing is fused, so every width
+    /// gives the same bits. The baseline build runs 4 lanes (SSE2).
     pub fn apply(
+        &self,
+        grads: GaussiansRef<f32>,
+        params: GaussiansMut<f32>,
+        m: GaussiansMut<f32>,
+        v: GaussiansMut<f32>,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        match crate::raster::simd::active() {
+            // SAFETY: `active` only picks a width this CPU supports.
+            Isa::Avx512 => return unsafe { self.apply_avx512(grads, params, m, v) },
+            Isa::Avx2 => return unsafe { self.apply_avx2(grads, params, m, v) },
+            Isa::Scalar => {}
+        }
+        self.apply_run(grads, params, m, v)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512vl")]
+    unsafe fn apply_avx512(
+        &self,
+        grads: GaussiansRef<f32>,
+        params: GaussiansMut<f32>,
+        m: GaussiansMut<f32>,
+        v: GaussiansMut<f32>,
+    ) {
+        self.apply_run(grads, params, m, v)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn apply_avx2(
+        &self,
+        grads: GaussiansRef<f32>,
+        params: GaussiansMut<f32>,
+        m: GaussiansMut<f32>,
+        v: GaussiansMut<f32>,
+    ) {
+        self.apply_run(grads, params, m, v)
+    }
+
+    #[inline(always)]
+    fn apply_run(
         &self,
         grads: GaussiansRef<f32>,
         params: GaussiansMut<f32>,
@@ -443,6 +490,48 @@ mod tests {
         k.apply(g.view(), p_skip.view_mut(), skipping.m.view_mut(), skipping.v.view_mut());
         assert_ne!(p_skip.sh[3], before.sh[3]);
         assert!((12..27).all(|i| p_skip.sh[i].to_bits() == before.sh[i].to_bits()));
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn every_vector_width_gives_the_bits_of_the_baseline_build() {
+        // Degree 3 and an odd count, so the vector loops have tails; values over twelve orders
+        // of magnitude, zeros and -0; moments from a few steps. A width whose square root,
+        // division or operation order differed would show in some bit.
+        let n = 37;
+        let wave = |i: usize, k: f32| (i as f32 * k).sin() * 10f32.powi((i % 13) as i32 - 8);
+        let mut p = Gaussians { sh_degree: 3, ..scene(n) };
+        p.sh = (0..n * 48).map(|i| wave(i, 0.37)).collect();
+        let mut g = quad_grad(&p, &Gaussians { sh: vec![0.0; n * 48], ..p.clone() });
+        g.sh.iter_mut().enumerate().for_each(|(i, v)| *v = if i % 11 == 0 { -0.0 } else { wave(i, 0.91) });
+        g.means.iter_mut().enumerate().for_each(|(i, v)| *v = [wave(i, 1.3), 0.0, wave(i, 2.1)]);
+        let mut adam = Adam::new(AdamConfig::inria(1.0), &p);
+        for _ in 0..3 {
+            adam.step(&mut p, &g);
+        }
+        let k = adam.begin_step(3);
+        let bits = Gaussians::<f32>::bits;
+        let run = |apply: &dyn Fn(GaussiansRef<f32>, GaussiansMut<f32>, GaussiansMut<f32>, GaussiansMut<f32>)| {
+            let (mut p, mut m, mut v) = (p.clone(), adam.m.clone(), adam.v.clone());
+            apply(g.view(), p.view_mut(), m.view_mut(), v.view_mut());
+            [bits(&p), bits(&m), bits(&v)]
+        };
+        let baseline = run(&|g, p, m, v| k.apply_run(g, p, m, v));
+        assert_ne!(baseline[0], bits(&p), "the step moves the parameters");
+        let mut widths = 0;
+        if Isa::Avx2.supported() {
+            // SAFETY: the CPU has AVX2.
+            assert_eq!(run(&|g, p, m, v| unsafe { k.apply_avx2(g, p, m, v) }), baseline, "avx2");
+            widths += 1;
+        }
+        if Isa::Avx512.supported() {
+            // SAFETY: the CPU has AVX-512.
+            assert_eq!(run(&|g, p, m, v| unsafe { k.apply_avx512(g, p, m, v) }), baseline, "avx512");
+            widths += 1;
+        }
+        if widths < 2 {
+            eprintln!("this CPU runs {widths} of the 2 vector widths; only those are compared");
+        }
     }
 
     #[test]
