@@ -511,7 +511,8 @@ mod tests {
         }
         let k = adam.begin_step(3);
         let bits = Gaussians::<f32>::bits;
-        let run = |apply: &dyn Fn(GaussiansRef<f32>, GaussiansMut<f32>, GaussiansMut<f32>, GaussiansMut<f32>)| {
+        type Apply<'a> = dyn Fn(GaussiansRef<f32>, GaussiansMut<f32>, GaussiansMut<f32>, GaussiansMut<f32>) + 'a;
+        let run = |apply: &Apply| {
             let (mut p, mut m, mut v) = (p.clone(), adam.m.clone(), adam.v.clone());
             apply(g.view(), p.view_mut(), m.view_mut(), v.view_mut());
             [bits(&p), bits(&m), bits(&v)]
