@@ -233,93 +233,73 @@ struct Bucketed {
 
 /// Stable parallel counting sort: item k (in slice order) enters every bucket
 /// `ty * tiles_x + tx` of its rectangle `rects[k]` = [x0, x1, y0, y1), row by row.
-/// Each chunk of items counts and fills its own buckets; the chunks' pieces are then
-/// gathered per bucket in chunk order, which keeps item order within every bucket.
+/// Two passes over fixed chunks of items: count per (chunk, bucket), then, from each chunk's
+/// first position in every bucket (the bucket's start plus the earlier chunks' entries),
+/// scatter the items and note where each entry went. Chunk order within a bucket keeps item
+/// order, so the result does not depend on the thread count.
 fn bucket_sort(rects: &[[u32; 4]], tiles_x: u32, n_buckets: usize) -> Bucketed {
     let area = |r: &[u32; 4]| (r[1] - r[0]) as usize * (r[3] - r[2]) as usize;
     let buckets =
         |r: [u32; 4]| (r[2]..r[3]).flat_map(move |ty| (r[0]..r[1]).map(move |tx| (ty * tiles_x + tx) as usize));
     // More chunks than threads so uneven chunks balance; few enough that per-chunk counts stay small.
     let chunk = rects.len().div_ceil(64).max(2048);
-    struct Piece {
-        /// Per bucket: this chunk's entries, then (after the gather) its first global position.
-        count: Vec<u32>,
-        start: Vec<u32>,
-        values: Vec<u32>,
-    }
-    let mut pieces: Vec<Piece> = rects
+    let counts: Vec<Vec<u32>> = rects
         .par_chunks(chunk)
-        .enumerate()
-        .map(|(c, rects)| {
+        .map(|rects| {
             let mut count = vec![0u32; n_buckets];
             for &r in rects {
                 for b in buckets(r) {
                     count[b] += 1;
                 }
             }
-            let mut start = vec![0u32; n_buckets + 1];
-            for b in 0..n_buckets {
-                start[b + 1] = start[b] + count[b];
-            }
-            let mut cursor = start.clone();
-            let mut out = vec![0u32; start[n_buckets] as usize];
-            for (k, &r) in rects.iter().enumerate() {
-                let item = (c * chunk + k) as u32;
-                for b in buckets(r) {
-                    out[cursor[b] as usize] = item;
-                    cursor[b] += 1;
-                }
-            }
-            Piece { count, start, values: out }
+            count
         })
         .collect();
     let mut offsets = vec![0usize; n_buckets + 1];
+    let mut cursors = vec![vec![0u32; n_buckets]; counts.len()];
+    let mut at = 0usize;
     for b in 0..n_buckets {
-        offsets[b + 1] = offsets[b] + pieces.iter().map(|p| p.count[b] as usize).sum::<usize>();
-    }
-    assert!(offsets[n_buckets] <= u32::MAX as usize, "more than 2^32 (tile, Gaussian) pairs");
-    let mut values_out = vec![0u32; offsets[n_buckets]];
-    split_lengths(&mut values_out, (0..n_buckets).map(|b| offsets[b + 1] - offsets[b]))
-        .into_par_iter()
-        .enumerate()
-        .for_each(|(b, dst)| {
-            let mut at = 0;
-            for p in &pieces {
-                let src = &p.values[p.start[b] as usize..p.start[b + 1] as usize];
-                dst[at..at + src.len()].copy_from_slice(src);
-                at += src.len();
-            }
-        });
-    let mut item_offsets = Vec::with_capacity(rects.len() + 1);
-    item_offsets.push(0);
-    for r in rects {
-        item_offsets.push(item_offsets.last().unwrap() + area(r));
-    }
-    // Each chunk's first global position per bucket: the bucket start plus earlier chunks.
-    for (b, &start) in offsets[..n_buckets].iter().enumerate() {
-        let mut at = start as u32;
-        for p in pieces.iter_mut() {
-            (p.count[b], at) = (at, at + p.count[b]);
+        offsets[b] = at;
+        for (cursor, count) in cursors.iter_mut().zip(&counts) {
+            cursor[b] = at as u32;
+            at += count[b] as usize;
         }
     }
-    let mut positions = vec![0u32; offsets[n_buckets]];
-    let per_chunk = rects.chunks(chunk).map(|c| c.iter().map(area).sum::<usize>());
-    split_lengths(&mut positions, per_chunk)
-        .into_par_iter()
-        .zip(rects.par_chunks(chunk))
-        .zip(pieces.par_iter_mut())
-        .for_each(|((dst, rects), p)| {
-            let cursor = &mut p.count;
+    offsets[n_buckets] = at;
+    assert!(at <= u32::MAX as usize, "more than 2^32 (tile, Gaussian) pairs");
+    // Where each item's entries start among all entries (items in order, tiles row by row).
+    let chunk_pairs: Vec<usize> = counts.iter().map(|c| c.iter().map(|&k| k as usize).sum()).collect();
+    let mut item_offsets = vec![0usize; rects.len() + 1];
+    let mut positions = vec![0u32; at];
+    let mut pieces = Vec::with_capacity(counts.len());
+    let (mut items_rest, mut positions_rest, mut base) = (&mut item_offsets[1..], &mut positions[..], 0);
+    for &pairs in &chunk_pairs {
+        let (items, rest) = items_rest.split_at_mut(chunk.min(items_rest.len()));
+        let (pos, prest) = positions_rest.split_at_mut(pairs);
+        pieces.push((items, pos, base));
+        (items_rest, positions_rest, base) = (rest, prest, base + pairs);
+    }
+    let mut values = vec![0u32; at];
+    let out = Scatter(values.as_mut_ptr(), values.len());
+    rects.par_chunks(chunk).zip(cursors).zip(pieces).enumerate().for_each(
+        |(c, ((rects, mut cursor), (item_offsets, positions, base)))| {
             let mut e = 0;
-            for &r in rects {
+            for (k, &r) in rects.iter().enumerate() {
+                let item = (c * chunk + k) as u32;
                 for b in buckets(r) {
-                    dst[e] = cursor[b];
+                    // SAFETY: the cursors give every entry its own position below `at`.
+                    unsafe { out.write(cursor[b] as usize, item) };
+                    positions[e] = cursor[b];
                     cursor[b] += 1;
                     e += 1;
                 }
+                item_offsets[k] = base + e;
             }
-        });
-    Bucketed { offsets, values: values_out, item_offsets, positions }
+            debug_assert_eq!(e, positions.len());
+        },
+    );
+    debug_assert!(rects.iter().zip(item_offsets.windows(2)).all(|(r, o)| o[1] - o[0] == area(r)));
+    Bucketed { offsets, values, item_offsets, positions }
 }
 
 /// Splits `v` into consecutive chunks of the given lengths.
