@@ -109,11 +109,15 @@ pub fn depth_order<T: Real>(projected: &[Option<Splat2d<T>>]) -> Vec<u32> {
 /// tile list keeps their order, which is (depth, scene index), the order of the former
 /// per-tile sort.
 pub fn bin<T: Real>(splats: &[Splat2d<T>], width: u32, height: u32) -> TileBins {
-    let tiles_x = width.div_ceil(TILE_SIZE);
-    let tiles_y = height.div_ceil(TILE_SIZE);
-    let n_tiles = (tiles_x * tiles_y) as usize;
+    let (tiles_x, tiles_y) = tile_grid(width, height);
     let rects: Vec<[u32; 4]> = splats.par_iter().map(|s| tile_rect(s, tiles_x, tiles_y)).collect();
-    let placed = bucket_sort(&rects, tiles_x, n_tiles);
+    bin_rects(&rects, width, height)
+}
+
+/// [`bin`] from the splats' [`tile_rect`]s.
+pub fn bin_rects(rects: &[[u32; 4]], width: u32, height: u32) -> TileBins {
+    let (tiles_x, tiles_y) = tile_grid(width, height);
+    let placed = bucket_sort(rects, tiles_x, (tiles_x * tiles_y) as usize);
     TileBins {
         tiles_x,
         tiles_y,
@@ -122,6 +126,48 @@ pub fn bin<T: Real>(splats: &[Splat2d<T>], width: u32, height: u32) -> TileBins 
         pair_offsets: placed.item_offsets,
         pair_pos: placed.positions,
     }
+}
+
+fn tile_grid(width: u32, height: u32) -> (u32, u32) {
+    (width.div_ceil(TILE_SIZE), height.div_ceil(TILE_SIZE))
+}
+
+/// Splats per block of [`gather_front_to_back`].
+const GATHER_BLOCK: usize = 256;
+
+/// The splats `projected[order[k]]` (`order` from [`depth_order`]) and their [`tile_rect`]s,
+/// ready for [`bin_rects`]. Block by block: a block's scattered loads go out together (a
+/// gather whose loop also computed the rectangle ran 4 ms slower on a lego view: fewer loads
+/// in flight), then its rectangles are computed while it is in cache (a pass of their own
+/// over the gathered array took 1.8 ms).
+pub fn gather_front_to_back<T: Real>(
+    projected: &[Option<Splat2d<T>>],
+    order: &[u32],
+    width: u32,
+    height: u32,
+) -> (Vec<Splat2d<T>>, Vec<[u32; 4]>) {
+    let (tiles_x, tiles_y) = tile_grid(width, height);
+    let n = order.len();
+    let (mut splats, mut rects) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    splats.spare_capacity_mut()[..n]
+        .par_chunks_mut(GATHER_BLOCK)
+        .zip(rects.spare_capacity_mut()[..n].par_chunks_mut(GATHER_BLOCK))
+        .zip(order.par_chunks(GATHER_BLOCK))
+        .for_each(|((splats, rects), ids)| {
+            for (dst, &i) in splats.iter_mut().zip(ids) {
+                dst.write(projected[i as usize].unwrap_or_default());
+            }
+            for (dst, s) in rects.iter_mut().zip(splats.iter()) {
+                // SAFETY: the loop above wrote every splat of this block.
+                dst.write(tile_rect(unsafe { s.assume_init_ref() }, tiles_x, tiles_y));
+            }
+        });
+    // SAFETY: the blocks cover entries 0..n of both, and every entry was written.
+    unsafe {
+        splats.set_len(n);
+        rects.set_len(n);
+    }
+    (splats, rects)
 }
 
 /// `items` ordered by (depth key, tie): a stable radix sort of slice positions on the depths

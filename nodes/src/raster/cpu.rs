@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use super::bin::{TileBins, bin, depth_order, split_lengths};
+use super::bin::{TileBins, bin_rects, depth_order, gather_front_to_back, split_lengths};
 use super::composite::{
     Aligned, PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, backward_tile, forward_tile,
 };
@@ -587,14 +587,14 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         let t_project = Instant::now();
         let visible: Vec<bool> = projected.par_iter().map(Option::is_some).collect();
         let scene_ids = depth_order(&projected);
-        let splats: Vec<Splat2d<T>> =
-            scene_ids.par_iter().map(|&i| projected[i as usize].unwrap_or_default()).collect();
+        let (splats, rects) = gather_front_to_back(&projected, &scene_ids, camera.width, camera.height);
         drop(projected);
         let mut splat_of_scene = vec![u32::MAX; gaussians.len()];
         for (i, &s) in scene_ids.iter().enumerate() {
             splat_of_scene[s as usize] = i as u32;
         }
-        let bins = bin(&splats, camera.width, camera.height);
+        let bins = bin_rects(&rects, camera.width, camera.height);
+        drop(rects);
         let t_sort = Instant::now();
         let ordered_features = gather_features(features, &scene_ids);
         let features = ordered_features.as_ref().map(|(f, c)| (&f[..], *c));
