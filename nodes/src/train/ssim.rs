@@ -29,9 +29,11 @@ pub fn window() -> [f64; WINDOW] {
     g.map(|v| v / s)
 }
 
-/// Zero-padded separable Gaussian blur of a w*h plane into `dst`, via `tmp`.
-/// Both passes are sums of shifted rows (axpy), which the compiler vectorises.
-fn blur<T: Real>(src: &[T], w: usize, g: &[T; WINDOW], tmp: &mut [T], dst: &mut [T]) {
+/// Zero-padded separable Gaussian blur of a w*h plane, in place, via `tmp` (whose contents do
+/// not matter: both passes start every row from zero). Both passes are sums of shifted rows
+/// (axpy), which the compiler vectorises.
+fn blur<T: Real>(plane: &mut [T], w: usize, g: &[T; WINDOW], tmp: &mut [T]) {
+    let src = &*plane;
     let r = WINDOW / 2;
     tmp.par_chunks_mut(w).zip(src.par_chunks(w)).with_min_len(4).for_each(|(out, row)| {
         out.fill(T::zero());
@@ -50,7 +52,7 @@ fn blur<T: Real>(src: &[T], w: usize, g: &[T; WINDOW], tmp: &mut [T], dst: &mut 
     });
     let h = src.len() / w;
     let tmp = &*tmp;
-    dst.par_chunks_mut(w).enumerate().with_min_len(4).for_each(|(y, out)| {
+    plane.par_chunks_mut(w).enumerate().with_min_len(4).for_each(|(y, out)| {
         out.fill(T::zero());
         let lo = y.saturating_sub(r);
         let hi = (y + r).min(h - 1);
@@ -110,11 +112,12 @@ fn channel<T: Real>(
     let n = w * h;
     let xs: Vec<T> = (0..n).map(|p| x[p * 3 + c]).collect();
     let ys: Vec<T> = (0..n).map(|p| y[p * 3 + c]).collect();
+    // Planes are blurred in place. A zero-filled output plane per blur (memset was 2% of a
+    // lego training run) held nothing the blur did not overwrite.
     let mut tmp = vec![T::zero(); n];
-    let mut blurred = |src: Vec<T>| {
-        let mut dst = vec![T::zero(); n];
-        blur(&src, w, g, &mut tmp, &mut dst);
-        dst
+    let mut blurred = |mut plane: Vec<T>| {
+        blur(&mut plane, w, g, &mut tmp);
+        plane
     };
     let mu_x = blurred(xs.clone());
     let mu_y = blurred(ys.clone());
@@ -160,12 +163,9 @@ fn channel<T: Real>(
         })
         .collect();
     let sum: f64 = row_sums.iter().sum::<f64>() * norm;
-    let mut gm = vec![T::zero(); n];
-    let mut ge = vec![T::zero(); n];
-    let mut gc = vec![T::zero(); n];
-    blur(&d_m, w, g, &mut tmp, &mut gm);
-    blur(&d_e, w, g, &mut tmp, &mut ge);
-    blur(&d_c, w, g, &mut tmp, &mut gc);
+    let mut gm = blurred(d_m);
+    let ge = blurred(d_e);
+    let gc = blurred(d_c);
     for p in 0..n {
         gm[p] = gm[p] + two * xs[p] * ge[p] + ys[p] * gc[p];
     }
