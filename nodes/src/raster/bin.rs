@@ -315,20 +315,16 @@ fn bucket_sort(rects: &[[u32; 4]], tiles_x: u32, n_buckets: usize) -> Bucketed {
     assert!(at <= u32::MAX as usize, "more than 2^32 (tile, Gaussian) pairs");
     // Where each item's entries start among all entries (items in order, tiles row by row).
     let chunk_pairs: Vec<usize> = counts.iter().map(|c| c.iter().map(|&k| k as usize).sum()).collect();
+    let bases: Vec<usize> = chunk_pairs.iter().scan(0, |at, &p| Some(std::mem::replace(at, *at + p))).collect();
     let mut item_offsets = vec![0usize; rects.len() + 1];
     let mut positions = vec![0u32; at];
-    let mut pieces = Vec::with_capacity(counts.len());
-    let (mut items_rest, mut positions_rest, mut base) = (&mut item_offsets[1..], &mut positions[..], 0);
-    for &pairs in &chunk_pairs {
-        let (items, rest) = items_rest.split_at_mut(chunk.min(items_rest.len()));
-        let (pos, prest) = positions_rest.split_at_mut(pairs);
-        pieces.push((items, pos, base));
-        (items_rest, positions_rest, base) = (rest, prest, base + pairs);
-    }
+    let item_pieces = split_lengths(&mut item_offsets[1..], rects.chunks(chunk).map(<[_]>::len));
+    let position_pieces = split_lengths(&mut positions, chunk_pairs.iter().copied());
     let mut values = vec![0u32; at];
     let out = Scatter(values.as_mut_ptr(), values.len());
+    let pieces = item_pieces.into_par_iter().zip(position_pieces).zip(bases);
     rects.par_chunks(chunk).zip(cursors).zip(pieces).enumerate().for_each(
-        |(c, ((rects, mut cursor), (item_offsets, positions, base)))| {
+        |(c, ((rects, mut cursor), ((item_offsets, positions), base)))| {
             let mut e = 0;
             for (k, &r) in rects.iter().enumerate() {
                 let item = (c * chunk + k) as u32;
@@ -430,9 +426,15 @@ mod tests {
         rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap()
     }
 
-    /// The splats gathered front to back the way the rasteriser does: `projected` holds splat k
-    /// at scene index ids[k] and nothing elsewhere. Returns them and each one's k.
-    fn gathered_front_to_back(s: &[Splat2d<f32>], ids: &[u32]) -> (Vec<Splat2d<f32>>, Vec<u32>) {
+    /// The splats gathered front to back as the rasteriser does (`depth_order`, then
+    /// `gather_front_to_back`): `projected` holds splat k at scene index ids[k] and nothing
+    /// elsewhere. Returns them, their tile rectangles and each one's k.
+    fn gathered_front_to_back(
+        s: &[Splat2d<f32>],
+        ids: &[u32],
+        w: u32,
+        h: u32,
+    ) -> (Vec<Splat2d<f32>>, Vec<[u32; 4]>, Vec<u32>) {
         let mut projected = vec![None; ids.iter().max().map_or(0, |&m| m as usize + 1)];
         let mut k_of = vec![u32::MAX; projected.len()];
         for (k, &i) in ids.iter().enumerate() {
@@ -440,7 +442,8 @@ mod tests {
         }
         let order = depth_order(&projected);
         assert_eq!(order.len(), s.len(), "every splat, and nothing for the empty entries");
-        order.iter().map(|&i| (projected[i as usize].unwrap(), k_of[i as usize])).unzip()
+        let (sorted, rects) = gather_front_to_back(&projected, &order, w, h);
+        (sorted, rects, order.iter().map(|&i| k_of[i as usize]).collect())
     }
 
     #[test]
@@ -449,8 +452,9 @@ mod tests {
             let (s, ids) = splats(n, w, h, seed);
             let (offsets, want) = bin_by_tile_sort(&s, &ids, w, h);
             for threads in [1, 2, 3] {
-                let (sorted, k_of) = pool(threads).install(|| gathered_front_to_back(&s, &ids));
-                let got = pool(threads).install(|| bin(&sorted, w, h));
+                let (sorted, rects, k_of) = pool(threads).install(|| gathered_front_to_back(&s, &ids, w, h));
+                let got = pool(threads).install(|| bin_rects(&rects, w, h));
+                assert_eq!(bin(&sorted, w, h).ids, got.ids, "the gather's rectangles are the splats'");
                 let got_ids: Vec<u32> = got.ids.iter().map(|&i| k_of[i as usize]).collect();
                 assert_eq!(got.offsets, offsets, "n {n}, {threads} threads");
                 assert_eq!(got_ids, want, "n {n}, {threads} threads");

@@ -356,7 +356,7 @@ fn pair_records_match_the_cpu_tile_kernel() {
 /// depths: the reduction must find every pair bin.rs made and add them in the CPU's order.
 #[test]
 fn the_reduction_finds_every_pair_and_adds_in_the_cpu_order_bit_for_bit() {
-    use crate::raster::bin::{bin, depth_order};
+    use crate::raster::bin::{bin_rects, depth_order, gather_front_to_back};
     use crate::raster::project::Splat2d;
     let ctx = shared().expect("a wgpu adapter");
     let kernels = BackwardKernels::shared().unwrap();
@@ -390,8 +390,8 @@ fn the_reduction_finds_every_pair_and_adds_in_the_cpu_order_bit_for_bit() {
         .collect();
     // Front to back, as the rasteriser stores them (ties by index).
     let projected: Vec<Option<Splat2d<f32>>> = splats.into_iter().map(Some).collect();
-    let splats: Vec<Splat2d<f32>> = depth_order(&projected).iter().map(|&i| projected[i as usize].unwrap()).collect();
-    let bins = bin(&splats, w, h);
+    let (splats, rects) = gather_front_to_back(&projected, &depth_order(&projected), w, h);
+    let bins = bin_rects(&rects, w, h);
     let pairs = bins.ids.len();
     let records: Vec<f32> = (0..pairs * PAIR_GRAD_FIXED)
         .map(|_| rng.random_range(-1.0f32..1.0) * 10f32.powi(rng.random_range(-5..4)))
