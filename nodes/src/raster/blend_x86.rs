@@ -60,6 +60,10 @@ trait Lanes {
     unsafe fn and_not(a: Self::M, b: Self::M) -> Self::M;
     /// m ? yes : no per lane.
     unsafe fn select(m: Self::M, yes: Self::F, no: Self::F) -> Self::F;
+    /// `v`, hidden from the optimiser: a `select` against a load of p, stored back to p, stays a
+    /// blend and a full store instead of becoming a masked store (microcoded on AMD's Zen 2:
+    /// measured, the AVX2 forward took 3.5 times as long as on an AVX-512 Intel core).
+    unsafe fn opaque(v: Self::F) -> Self::F;
     unsafe fn bits(m: Self::M) -> u32;
     unsafe fn from_bits(b: u32) -> Self::M;
     /// 2^n for the integer n that `shifted` = x log2 e + ROUND carries (`exp_f32`'s scale).
@@ -160,6 +164,10 @@ impl Lanes for Avx512 {
     #[inline(always)]
     unsafe fn and_not(a: __mmask16, b: __mmask16) -> __mmask16 {
         a & !b
+    }
+    #[inline(always)]
+    unsafe fn opaque(v: __m512) -> __m512 {
+        v
     }
     #[inline(always)]
     unsafe fn select(m: __mmask16, yes: __m512, no: __m512) -> __m512 {
@@ -285,6 +293,15 @@ impl Lanes for Avx2 {
     unsafe fn and_not(a: __m256, b: __m256) -> __m256 {
         unsafe { _mm256_andnot_ps(b, a) }
     }
+    // `inline`, not `inline(always)`, which target_feature forbids; callers have AVX, so it
+    // inlines.
+    #[inline]
+    #[target_feature(enable = "avx")]
+    unsafe fn opaque(mut v: __m256) -> __m256 {
+        // SAFETY: an empty template; the value only passes through a register.
+        unsafe { std::arch::asm!("/* {0} */", inout(ymm_reg) v, options(pure, nomem, nostack, preserves_flags)) };
+        v
+    }
     #[inline(always)]
     unsafe fn select(m: __m256, yes: __m256, no: __m256) -> __m256 {
         unsafe { _mm256_blendv_ps(no, yes, m) }
@@ -310,7 +327,12 @@ impl Lanes for Avx2 {
     }
     #[inline(always)]
     unsafe fn store_u32_where(p: *mut u32, m: __m256, v: u32) {
-        unsafe { _mm256_maskstore_epi32(p as *mut i32, _mm256_castps_si256(m), _mm256_set1_epi32(v as i32)) }
+        // A blend and a full store: `vpmaskmovd` to memory is microcoded on Zen 2.
+        unsafe {
+            let old = _mm256_loadu_ps(p as *const f32);
+            let new = Avx2::select(m, _mm256_castsi256_ps(_mm256_set1_epi32(v as i32)), old);
+            _mm256_storeu_ps(p as *mut f32, Avx2::opaque(new))
+        }
     }
     #[inline(always)]
     unsafe fn below(slot: u32, p: *const u32) -> __m256 {
@@ -566,7 +588,7 @@ fn check_lengths(sc: &TileScratch<f32>, channels: usize) {
 unsafe fn blend_into<V: Lanes, A: Access<V>>(p: *mut f32, blend: V::M, w: V::F, value: V::F) {
     unsafe {
         let old = A::load(p);
-        A::store(p, V::select(blend, V::fma(w, value, old), old));
+        A::store(p, V::opaque(V::select(blend, V::fma(w, value, old), old)));
     }
 }
 
@@ -756,7 +778,7 @@ unsafe fn forward_window<V: Lanes, A: Access<V>>(
                 blend_into::<V, A>(t.features.add(k * TILE_PIXELS + p0), blend, w, V::splat(fk));
             }
         }
-        A::store(t.trans.add(p0), V::select(blend, next, tr));
+        A::store(t.trans.add(p0), V::opaque(V::select(blend, next, tr)));
         A::store_u32_where(t.last.add(p0), blend, slot + 1);
         sat_bits
     }
@@ -1016,7 +1038,7 @@ unsafe fn backward_window<V: Lanes, A: Access<V>>(
             let d = V::sub(V::mul(v.color[k], t_before), V::mul(bh, inv));
             v_alpha = V::add(v_alpha, V::mul(vc, d));
             let updated = V::add(acc_behind, V::mul(w, v.color[k]));
-            A::store(t.behind.add(q), V::select(active, updated, acc_behind));
+            A::store(t.behind.add(q), V::opaque(V::select(active, updated, acc_behind)));
         }
         if let Some(va) = t.v_alpha {
             let va = A::load(va.as_ptr().add(p0));
@@ -1031,10 +1053,10 @@ unsafe fn backward_window<V: Lanes, A: Access<V>>(
                 let fk = V::splat(fk);
                 let d = V::sub(V::mul(fk, t_before), V::mul(fb, inv));
                 v_alpha = V::add(v_alpha, V::mul(vk, d));
-                A::store(t.feat_behind.add(q), V::select(active, V::add(fb, V::mul(w, fk)), fb));
+                A::store(t.feat_behind.add(q), V::opaque(V::select(active, V::add(fb, V::mul(w, fk)), fb)));
             }
         }
-        A::store(t.trans.add(p0), V::select(active, t_before, t_old));
+        A::store(t.trans.add(p0), V::opaque(V::select(active, t_before, t_old)));
         let uncapped = V::and(active, V::lt(V::mul(v.opacity, e), cap));
         let v_power = V::mul(v_alpha, alpha);
         let vp_half = V::mul(v_power, half);
