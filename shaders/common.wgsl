@@ -64,6 +64,8 @@ const ALPHA_CAP: f32 = 0.99;
 const ALPHA_MIN: f32 = 0.003921568627450980; // 1/255
 const TRANSMITTANCE_MIN: f32 = 1e-4;
 const NEAR_PLANE: f32 = 0.01;
+// f32's machine epsilon, 2^-23 (the pixel box's margin).
+const F32_EPSILON: f32 = 1.1920929e-7;
 
 // Tiles holding pixels lo..=hi of a pixel box (bin.rs's tile_rect): [lo div 16, hi div 16 + 1),
 // floor division by arithmetic shifts, clamped to the grid.

@@ -217,8 +217,9 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     s.color_g = color.y;
     s.color_b = color.z;
     s.radius = u32(r);
-    // Ellipse where opacity exp(power) >= ALPHA_MIN = 1/255, widened by a pixel (the CPU does
-    // this in f64, so the box may differ by one where a bound sits on a rounding edge).
+    // raster/project.rs's pixel_box (there in f64, so a bound on a rounding edge may differ by
+    // one): the pixel centres in the ellipse where opacity exp(power) >= ALPHA_MIN = 1/255,
+    // with its margins, inside the earlier rule's box (a pixel wider, rounded outwards).
     let reach = log(opacity * 255.0);
     if reach <= 0.0 {
         s.box_x0 = 0;
@@ -226,12 +227,29 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
         s.box_y0 = 0;
         s.box_y1 = -1;
     } else {
-        let ex = sqrt(2.0 * reach * a) + 1.0;
-        let ey = sqrt(2.0 * reach * c) + 1.0;
-        s.box_x0 = i32(max(floor(mx - ex - 0.5), -1.0));
-        s.box_x1 = i32(min(ceil(mx + ex - 0.5), w));
-        s.box_y0 = i32(max(floor(my - ey - 0.5), -1.0));
-        s.box_y1 = i32(min(ceil(my + ey - 0.5), h));
+        let sx = sqrt(2.0 * reach * a);
+        let sy = sqrt(2.0 * reach * c);
+        let wx = sx + 1.0;
+        let wy = sy + 1.0;
+        var x0 = max(floor(mx - wx - 0.5), -1.0);
+        var x1 = min(ceil(mx + wx - 0.5), w);
+        var y0 = max(floor(my - wy - 0.5), -1.0);
+        var y1 = min(ceil(my + wy - 0.5), h);
+        let u = (128.0 * F32_EPSILON * a * c * reach + 1e-5 * det) / (det * reach);
+        // Not NaN and not infinite (the CPU then keeps the earlier box too).
+        if u > 0.0 && u < 1e30 {
+            let grow = (1.0 + 0.5 * u) * (1.0 + 1e-4);
+            let ex = sx * grow + 0.02;
+            let ey = sy * grow + 0.02;
+            x0 = max(ceil(mx - ex - 0.5), x0);
+            x1 = min(floor(mx + ex - 0.5), x1);
+            y0 = max(ceil(my - ey - 0.5), y0);
+            y1 = min(floor(my + ey - 0.5), y1);
+        }
+        s.box_x0 = i32(x0);
+        s.box_x1 = i32(x1);
+        s.box_y0 = i32(y0);
+        s.box_y1 = i32(y1);
     }
     splats[i] = s;
     // Depths of visible splats are >= NEAR_PLANE > 0, whose bits order like the floats.

@@ -309,9 +309,26 @@ pub(super) fn radius_on_screen<T: Real>(mean: [T; 2], det: T, lambda_max: T, wid
     Some(r as u32)
 }
 
-/// The ellipse where opacity * exp(power) >= ALPHA_MIN, 0.5 d^T conic d <= ln(255 opacity), as
-/// an inclusive pixel box clipped to the image (f64, per Gaussian).
-pub(super) fn pixel_box<T: Real>(mean: [T; 2], cov_diag: [T; 2], opacity: T, width: u32, height: u32) -> [i32; 4] {
+/// The pixels whose centres lie in the ellipse where opacity * exp(power) >= ALPHA_MIN,
+/// 0.5 d^T conic d <= ln(255 opacity), as an inclusive box clipped to the image (f64, per
+/// Gaussian; `det` is the 2D covariance's). Outside it the f32 falloff is below ALPHA_MIN, so
+/// the box changes which pixels are evaluated, never a result.
+///
+/// The half-widths carry a margin for the f32 evaluation: the falloff's power and the conic
+/// (the inverse of the covariance whose diagonal is `cov_diag`) are accurate to a few units
+/// in the last place times the condition a c / det, so the reach is widened by 128 of those,
+/// plus 1e-5 for exp_fast and the threshold's rounding, and the half-width by 1e-4 of
+/// itself and 0.02 px. The result is also kept inside the box of the earlier rule (half-widths
+/// one pixel wider, rounded outwards), so that no pixel is evaluated that was not before:
+/// for every Gaussian the images and gradients keep their bits.
+pub(super) fn pixel_box<T: Real>(
+    mean: [T; 2],
+    cov_diag: [T; 2],
+    det: T,
+    opacity: T,
+    width: u32,
+    height: u32,
+) -> [i32; 4] {
     let f = |v: T| v.to_f64().unwrap_or(f64::NAN);
     let (mx, my) = (f(mean[0]), f(mean[1]));
     let (w, h) = (width as f64, height as f64);
@@ -319,13 +336,29 @@ pub(super) fn pixel_box<T: Real>(mean: [T; 2], cov_diag: [T; 2], opacity: T, wid
     if reach <= 0.0 {
         return [0, -1, 0, -1];
     }
-    let ex = (2.0 * reach * f(cov_diag[0])).sqrt() + 1.0;
-    let ey = (2.0 * reach * f(cov_diag[1])).sqrt() + 1.0;
+    let (a, c) = (f(cov_diag[0]), f(cov_diag[1]));
+    let (sx, sy) = ((2.0 * reach * a).sqrt(), (2.0 * reach * c).sqrt());
+    let (wx, wy) = (sx + 1.0, sy + 1.0);
+    let wide = [
+        floor_f64(mx - wx - 0.5).max(-1.0) as i32,
+        ceil_f64(mx + wx - 0.5).min(w) as i32,
+        floor_f64(my - wy - 0.5).max(-1.0) as i32,
+        ceil_f64(my + wy - 0.5).min(h) as i32,
+    ];
+    let det = f(det);
+    // The reach grows by the factor 1 + u, so the half-widths by sqrt(1 + u) <= 1 + u / 2.
+    let u = (128.0 * f64::from(f32::EPSILON) * a * c * reach + 1e-5 * det) / (det * reach);
+    if !(mx.is_finite() && my.is_finite() && u.is_finite() && u > 0.0) {
+        return wide;
+    }
+    let grow = (1.0 + 0.5 * u) * (1.0 + 1e-4);
+    let (ex, ey) = (sx * grow + 0.02, sy * grow + 0.02);
+    // Pixel x is inside when its centre x + 0.5 is within the half-width of the mean.
     [
-        floor_f64(mx - ex - 0.5).max(-1.0) as i32,
-        ceil_f64(mx + ex - 0.5).min(w) as i32,
-        floor_f64(my - ey - 0.5).max(-1.0) as i32,
-        ceil_f64(my + ey - 0.5).min(h) as i32,
+        (ceil_f64(mx - ex - 0.5) as i32).max(wide[0]),
+        (floor_f64(mx + ex - 0.5) as i32).min(wide[1]),
+        (ceil_f64(my - ey - 0.5) as i32).max(wide[2]),
+        (floor_f64(my + ey - 0.5) as i32).min(wide[3]),
     ]
 }
 
@@ -340,7 +373,7 @@ pub fn project<T: Real>(g: &GaussiansRef<'_, T>, i: usize, cam: &Cam<T>, degree:
     let s = screen(&geo, cam);
     let radius = radius_on_screen(s.mean, s.det, s.lambda_max, cam.width, cam.height)?;
     let (opacity, color) = shade(g, i, cam, degree, &e);
-    let pixel_box = pixel_box(s.mean, s.cov_diag, opacity, cam.width, cam.height);
+    let pixel_box = pixel_box(s.mean, s.cov_diag, s.det, opacity, cam.width, cam.height);
     Some(Splat2d { mean: s.mean, conic: s.conic, depth: s.depth, opacity, color, radius, pixel_box })
 }
 
@@ -687,5 +720,102 @@ pub fn backward_range_scalar<T: Real>(
             }
             None => out.put_zero(j, row),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64;
+
+    use super::super::composite::eval_alpha;
+    use super::*;
+
+    /// The box of the earlier rule: half-widths a pixel wider, rounded outwards.
+    fn wide_box(mean: [f64; 2], cov_diag: [f64; 2], opacity: f64, w: f64, h: f64) -> [i32; 4] {
+        let reach = (opacity / consts::ALPHA_MIN).ln();
+        let (ex, ey) = ((2.0 * reach * cov_diag[0]).sqrt() + 1.0, (2.0 * reach * cov_diag[1]).sqrt() + 1.0);
+        [
+            (mean[0] - ex - 0.5).floor().max(-1.0) as i32,
+            (mean[0] + ex - 0.5).ceil().min(w) as i32,
+            (mean[1] - ey - 0.5).floor().max(-1.0) as i32,
+            (mean[1] + ey - 0.5).ceil().min(h) as i32,
+        ]
+    }
+
+    /// Splats as `screen` makes them (dilated covariance, its det and conic in T), from
+    /// round blobs to needles whose condition a c / det reaches 1e5, opacities from just
+    /// above 1/255 to 1, means on and off pixel centres and near the image's edges.
+    fn splats<T: Real>(n: usize, seed: u64) -> Vec<(Splat2d<T>, [T; 2], T)> {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        (0..n)
+            .map(|i| {
+                let major: f64 = if i % 50 == 0 { rng.random_range(10.0..40.0) } else { rng.random_range(0.05..8.0) };
+                let minor = major * rng.random_range(0.0..1.0f64).powi(3);
+                let theta = rng.random_range(0.0..std::f64::consts::PI);
+                let (cs, sn) = (theta.cos(), theta.sin());
+                let (l1, l2) = (major * major, minor * minor);
+                let t = |v: f64| lit::<T>(v);
+                let dilation = t(0.3);
+                let a = t(l1 * cs * cs + l2 * sn * sn) + dilation;
+                let b = t((l1 - l2) * cs * sn);
+                let c = t(l1 * sn * sn + l2 * cs * cs) + dilation;
+                let det = a * c - b * b;
+                let on_centre = rng.random_bool(0.3);
+                let mut coord = || {
+                    let v: f64 = rng.random_range(-5.0..69.0);
+                    t(if on_centre { v.round() + 0.5 } else { v })
+                };
+                let mean = [coord(), coord()];
+                let opacity = if rng.random_bool(0.2) {
+                    t(consts::ALPHA_MIN * (1.0 + rng.random_range(0.0..0.01f64)))
+                } else {
+                    t(rng.random_range(consts::ALPHA_MIN..1.0))
+                };
+                let s = Splat2d { mean, conic: [c / det, -b / det, a / det], opacity, ..Default::default() };
+                (s, [a, c], det)
+            })
+            .collect()
+    }
+
+    fn box_holds_every_pixel_alpha_reaches<T: Real>(seed: u64) {
+        let (w, h) = (64u32, 64u32);
+        let (mut tight_area, mut wide_area) = (0i64, 0i64);
+        for (mut s, cov_diag, det) in splats::<T>(3000, seed) {
+            if !(det > T::zero()) {
+                continue;
+            }
+            s.pixel_box = pixel_box(s.mean, cov_diag, det, s.opacity, w, h);
+            let f = |v: T| v.to_f64().unwrap();
+            let wide = wide_box(s.mean.map(f), cov_diag.map(f), f(s.opacity), w as f64, h as f64);
+            let [x0, x1, y0, y1] = s.pixel_box;
+            assert!(
+                x0 >= wide[0] && x1 <= wide[1] && y0 >= wide[2] && y1 <= wide[3],
+                "{:?} outside {wide:?}",
+                s.pixel_box
+            );
+            let area = |b: [i32; 4]| {
+                let clip = |lo: i32, hi: i32, n: u32| (hi.min(n as i32 - 1) - lo.max(0) + 1).max(0) as i64;
+                clip(b[0], b[1], w) * clip(b[2], b[3], h)
+            };
+            (tight_area, wide_area) = (tight_area + area(s.pixel_box), wide_area + area(wide));
+            for y in wide[2].max(0)..=wide[3].min(h as i32 - 1) {
+                for x in wide[0].max(0)..=wide[1].min(w as i32 - 1) {
+                    let centre = |p: i32| lit::<T>(p as f64 + 0.5);
+                    if eval_alpha(&s, centre(x), centre(y)).is_some() {
+                        let inside = (x0..=x1).contains(&x) && (y0..=y1).contains(&y);
+                        assert!(inside, "pixel ({x}, {y}) has alpha but is outside {:?}: {s:?}", s.pixel_box);
+                    }
+                }
+            }
+        }
+        // The point of the rule: far fewer pixels to evaluate than the earlier box.
+        assert!((tight_area as f64) < 0.8 * wide_area as f64, "{tight_area} of {wide_area} pixels");
+    }
+
+    #[test]
+    fn the_pixel_box_holds_every_pixel_alpha_reaches_in_f32_and_f64() {
+        box_holds_every_pixel_alpha_reaches::<f32>(1);
+        box_holds_every_pixel_alpha_reaches::<f64>(2);
     }
 }

@@ -67,9 +67,9 @@ fn off_integer(v: f64) -> f64 {
     (v - v.round()).abs()
 }
 
-/// The CPU splat's values just before rounding (3 sqrt(lambda), and the box bounds), in f64
+/// The CPU splat's values just before rounding (3 sqrt(lambda), and the box bounds of both rules), in f64
 /// from its stored conic, to tell rounding edges apart from real disagreements.
-fn pre_rounding(s: &Splat2d<f32>) -> (f64, [f64; 4]) {
+fn pre_rounding(s: &Splat2d<f32>) -> (f64, [[f64; 4]; 2]) {
     let [ca, cb, cc] = s.conic.map(|v| v as f64);
     let dc = ca * cc - cb * cb;
     let (a, b, c) = (cc / dc, -cb / dc, ca / dc);
@@ -78,8 +78,14 @@ fn pre_rounding(s: &Splat2d<f32>) -> (f64, [f64; 4]) {
     let lambda = mid + (mid * mid - det).max(0.1).sqrt();
     let reach = (s.opacity as f64 * 255.0).ln();
     let (mx, my) = (s.mean[0] as f64, s.mean[1] as f64);
-    let (ex, ey) = ((2.0 * reach * a).sqrt() + 1.0, (2.0 * reach * c).sqrt() + 1.0);
-    (3.0 * lambda.sqrt(), [mx - ex - 0.5, mx + ex - 0.5, my - ey - 0.5, my + ey - 0.5])
+    let (sx, sy) = ((2.0 * reach * a).sqrt(), (2.0 * reach * c).sqrt());
+    // Either bound of `pixel_box` may decide: the earlier rule's or the tight one.
+    let wide = [mx - sx - 1.5, mx + sx + 0.5, my - sy - 1.5, my + sy + 0.5];
+    let u = (128.0 * f64::from(f32::EPSILON) * a * c * reach + 1e-5 * det) / (det * reach);
+    let grow = (1.0 + 0.5 * u) * (1.0 + 1e-4);
+    let (ex, ey) = (sx * grow + 0.02, sy * grow + 0.02);
+    let tight = [mx - ex - 0.5, mx + ex - 0.5, my - ey - 0.5, my + ey - 0.5];
+    (3.0 * lambda.sqrt(), [wide, tight])
 }
 
 #[derive(Debug, Default)]
@@ -212,9 +218,10 @@ fn check(
             tile_edges.push(i);
             edge = true;
         }
-        for (k, pre) in box_pre.iter().enumerate() {
+        for k in 0..4 {
             if d.pixel_box[k] != c.pixel_box[k] {
-                let near = off_integer(*pre) < 1e-3 && (d.pixel_box[k] - c.pixel_box[k]).abs() == 1;
+                let on_edge = box_pre.iter().any(|pre| off_integer(pre[k]) < 1e-3);
+                let near = on_edge && (d.pixel_box[k] - c.pixel_box[k]).abs() == 1;
                 assert!(near, "{name}: Gaussian {i} pixel box GPU {:?} CPU {:?}", d.pixel_box, c.pixel_box);
                 edge = true;
             }
