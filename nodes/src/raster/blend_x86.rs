@@ -1,7 +1,8 @@
 //! The f32 tile kernels of composite.rs in explicit x86 SIMD: a tile row of 16 pixels is one
 //! AVX-512 vector or two AVX2 ones, with lane masks for "outside the box", "alpha below
 //! 1/255" (or power > 0), "done" (forward) and "past its last contributor" (backward). On
-//! AVX-512 a box under 8 columns puts two rows of 8 in one vector (`TwoRows`).
+//! AVX-512 a box under 8 columns puts two rows of 8 in one vector (`TwoRows`), on AVX2 a box
+//! under 4 columns two rows of 4 (`TwoHalfRows`).
 //!
 //! Same bytes as the scalar code: per lane the same operations in the same order (a fused
 //! multiply-add exactly where the scalar code calls `mul_add`: the exp polynomial, the falloff's
@@ -14,7 +15,7 @@
 //! Safety: every `unsafe` here is either a call of a `#[target_feature]` function, made only
 //! after `Isa::supported` confirmed the CPU has the feature, or a vector load/store at
 //! `p0 + lane` where p0 = row * 16 + window start and window start + lane count <= 16 (for
-//! `TwoRows` also at p0 + 16 + lane, the next row, which is inside the box), into
+//! `TwoRows` and `TwoHalfRows` also at p0 + 16 + lane, the next row, which is inside the box), into
 //! per-tile buffers whose lengths `check_lengths` and `backward` assert first (prefetch hints
 //! never fault).
 
@@ -368,7 +369,7 @@ impl Lanes for Avx2 {
         feat: Option<&[f32]>,
         bx: (u32, u32, u32, u32),
     ) -> usize {
-        unsafe { forward_splat::<Avx2>(t, done, s, slot, feat, bx) }
+        unsafe { forward_splat_two_rows_avx2(t, done, s, slot, feat, bx) }
     }
     #[inline(always)]
     unsafe fn backward_narrow(
@@ -378,13 +379,14 @@ impl Lanes for Avx2 {
         feat: Option<&[f32]>,
         bx: (u32, u32, u32, u32),
     ) -> [f32; PAIR_GRAD_FIXED] {
-        unsafe { backward_splat::<Avx2>(t, s, slot, feat, bx) }
+        unsafe { backward_splat_two_rows_avx2(t, s, slot, feat, bx) }
     }
 }
 
 /// How a window's pixel state is reached: one tile row per register ([`OneRow`]) or, for boxes
-/// narrower than 8 columns on 16 lanes, two rows of 8 ([`TwoRows`]: lanes 8..16 are the row
-/// below, same columns), so that narrow boxes fill the register. Per lane the arithmetic is
+/// narrower than half the lanes, two rows of half the lanes ([`TwoRows`] on 16 lanes: lanes
+/// 8..16 are the row below, same columns; [`TwoHalfRows`] on 8), so that narrow boxes fill the
+/// register. Per lane the arithmetic is
 /// the same either way.
 trait Access<V: Lanes> {
     /// A record term's running column sums.
@@ -469,6 +471,54 @@ impl Access<Avx512> for TwoRows {
     unsafe fn accumulate_at(p: *mut f32, v: __m512) {
         unsafe { _mm256_storeu_ps(p, TwoRows::accumulate(_mm256_loadu_ps(p), v)) }
     }
+}
+
+/// [`TwoRows`] for AVX2: a box narrower than 4 columns takes rows ly and ly + 1 in the two
+/// 4-lane halves of one register (the 4 columns from min(x0, 12)).
+struct TwoHalfRows;
+
+impl Access<Avx2> for TwoHalfRows {
+    type Acc = __m128;
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> __m256 {
+        unsafe { _mm256_set_m128(_mm_loadu_ps(p.add(TS)), _mm_loadu_ps(p)) }
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: __m256) {
+        unsafe {
+            _mm_storeu_ps(p, _mm256_castps256_ps128(v));
+            _mm_storeu_ps(p.add(TS), _mm256_extractf128_ps::<1>(v));
+        }
+    }
+    #[inline(always)]
+    unsafe fn store_u32_where(p: *mut u32, m: __m256, v: u32) {
+        unsafe {
+            let old = TwoHalfRows::load(p as *const f32);
+            let new = Avx2::select(m, _mm256_castsi256_ps(_mm256_set1_epi32(v as i32)), old);
+            TwoHalfRows::store(p as *mut f32, Avx2::opaque(new));
+        }
+    }
+    #[inline(always)]
+    unsafe fn below(slot: u32, p: *const u32) -> __m256 {
+        unsafe {
+            let last = _mm256_castps_si256(TwoHalfRows::load(p as *const f32));
+            _mm256_castsi256_ps(_mm256_cmpgt_epi32(last, _mm256_set1_epi32(slot as i32)))
+        }
+    }
+    #[inline(always)]
+    unsafe fn accumulate(acc: __m128, v: __m256) -> __m128 {
+        unsafe { _mm_add_ps(_mm_add_ps(acc, _mm256_castps256_ps128(v)), _mm256_extractf128_ps::<1>(v)) }
+    }
+    #[inline(always)]
+    unsafe fn accumulate_at(p: *mut f32, v: __m256) {
+        unsafe { _mm_storeu_ps(p, TwoHalfRows::accumulate(_mm_loadu_ps(p), v)) }
+    }
+}
+
+/// Lanes 0..4 a, lanes 4..8 b.
+#[inline(always)]
+unsafe fn half_rows(a: f32, b: f32) -> __m256 {
+    unsafe { _mm256_set_m128(_mm_set1_ps(b), _mm_set1_ps(a)) }
 }
 
 /// Lanes 0..8 a, lanes 8..16 b.
@@ -623,10 +673,10 @@ unsafe fn forward<V: Lanes>(
                 continue;
             };
             let feat = features.map(|(f, c)| &f[id as usize * c..id as usize * c + c]);
-            // Boxes narrower than 8 columns take 8-lane windows even on 16-lane machines
-            // (measured: 16-lane rows composited 1M tiny splats at half the speed), two rows
-            // per register there.
-            remaining -= if V::N > 8 && bx.1 - bx.0 < 8 {
+            // Boxes narrower than half a register take two rows per register (measured:
+            // 16-lane rows composited 1M tiny splats at half the speed of two rows of 8; on
+            // AVX2 two rows of 4 took a lego step's composite from 11.6 to 9.5 ms).
+            remaining -= if bx.1 - bx.0 < (V::N / 2) as u32 {
                 V::forward_narrow(&tile, &mut sc.done, s, slot as u32, feat, bx)
             } else {
                 forward_splat::<V>(&tile, &mut sc.done, s, slot as u32, feat, bx)
@@ -720,6 +770,50 @@ unsafe fn forward_splat_two_rows(
                 if sat != 0 {
                     done[r0] |= ((sat & 0xff) << col0) as u16;
                     done[r1] |= ((sat >> 8) << col0) as u16;
+                    saturated_count += sat.count_ones() as usize;
+                }
+            }
+            ly += 2;
+        }
+        if ly == y1 {
+            saturated_count += forward_splat::<Avx2>(t, done, s, slot, feat, (x0, x1, ly, ly));
+        }
+    }
+    saturated_count
+}
+
+/// `forward_splat` for a box narrower than 4 columns on 8 lanes: rows ly and ly + 1 in one
+/// register (the 4-lane window at min(x0, 12)), a last odd row alone in 8 lanes.
+#[inline(always)]
+unsafe fn forward_splat_two_rows_avx2(
+    t: &ForwardTile,
+    done: &mut [u16; TS],
+    s: &Splat2d<f32>,
+    slot: u32,
+    feat: Option<&[f32]>,
+    (x0, x1, y0, y1): (u32, u32, u32, u32),
+) -> usize {
+    let box_bits = (2u32 << x1) - (1u32 << x0);
+    let col0 = x0.min(12) as usize;
+    let mut saturated_count = 0;
+    unsafe {
+        let centres = _mm_loadu_ps(t.cx.0.as_ptr().add(col0));
+        let v = Splat::<Avx2>::new(s);
+        let dx = Avx2::sub(v.mean_x, _mm256_set_m128(centres, centres));
+        let c = s.conic[2];
+        let mut ly = y0;
+        while ly < y1 {
+            let (r0, r1) = (ly as usize, ly as usize + 1);
+            let open = [r0, r1].map(|r| ((box_bits & !(done[r] as u32)) >> col0) & 0xf);
+            let lanes = open[0] | open[1] << 4;
+            if lanes != 0 {
+                let (dy0, dy1) = (row_dy(s, t.r, ly), row_dy(s, t.r, ly + 1));
+                let (dy_v, c_dy2) = (half_rows(dy0, dy1), half_rows(c * dy0 * dy0, c * dy1 * dy1));
+                let p0 = r0 * TS + col0;
+                let sat = forward_window::<Avx2, TwoHalfRows>(t, &v, slot, feat, p0, lanes, dx, dy_v, c_dy2);
+                if sat != 0 {
+                    done[r0] |= ((sat & 0xf) << col0) as u16;
+                    done[r1] |= ((sat >> 4) << col0) as u16;
                     saturated_count += sat.count_ones() as usize;
                 }
             }
@@ -862,9 +956,9 @@ unsafe fn backward<V: Lanes>(
             };
             let feat = features.map(|(f, c)| &f[id * c..id * c + c]).filter(|_| g.v_features.is_some());
             std::ptr::write_bytes(tile.feat_cols, 0, 16 * ch);
-            // Boxes narrower than 8 columns take 8-lane windows even on 16-lane machines
-            // (half the divisions for the same pixels), two rows per register there.
-            let sums = if V::N > 8 && bx.1 - bx.0 < 8 {
+            // Boxes narrower than half a register take two rows per register (half the
+            // divisions for the same pixels).
+            let sums = if bx.1 - bx.0 < (V::N / 2) as u32 {
                 V::backward_narrow(&tile, s, slot as u32, feat, bx)
             } else {
                 backward_splat::<V>(&tile, s, slot as u32, feat, bx)
@@ -975,6 +1069,58 @@ unsafe fn backward_splat_two_rows(
             let both = lanes | lanes << 8;
             backward_window::<Avx512, TwoRows>(t, &v, slot, feat, p0, col0, both, dx, &rows, &mut acc[0]);
             ly += 2;
+        }
+        if ly == y1 {
+            backward_rows::<Avx2>(t, s, slot, feat, (x0, x1, ly, ly), &mut acc);
+        }
+        column_sums::<Avx2>(&acc, x0, x1)
+    }
+}
+
+/// `backward_splat` for a box narrower than 4 columns on 8 lanes: rows ly and ly + 1 in one
+/// register (4 column sums at min(x0, 12)), then a last odd row alone in 8 lanes, after the
+/// column sums moved to the 8-lane window at min(x0, 8), so every column keeps the scalar
+/// code's top-to-bottom order.
+#[inline(always)]
+unsafe fn backward_splat_two_rows_avx2(
+    t: &BackwardTile,
+    s: &Splat2d<f32>,
+    slot: u32,
+    feat: Option<&[f32]>,
+    (x0, x1, y0, y1): (u32, u32, u32, u32),
+) -> [f32; PAIR_GRAD_FIXED] {
+    let col0 = x0.min(12) as usize;
+    let lanes = (((2u32 << x1) - (1u32 << x0)) >> col0) & 0xf;
+    let [_, b, c] = s.conic;
+    unsafe {
+        let mut half = [_mm_setzero_ps(); PAIR_GRAD_FIXED];
+        let centres = _mm_loadu_ps(t.cx.0.as_ptr().add(col0));
+        let v = Splat::<Avx2>::new(s);
+        let dx = Avx2::sub(v.mean_x, _mm256_set_m128(centres, centres));
+        let mut ly = y0;
+        while ly < y1 {
+            let (dy0, dy1) = (row_dy(s, t.r, ly), row_dy(s, t.r, ly + 1));
+            let rows = RowTerms {
+                dy: half_rows(dy0, dy1),
+                c_dy2: half_rows(c * dy0 * dy0, c * dy1 * dy1),
+                b_dy: half_rows(b * dy0, b * dy1),
+                c_dy: half_rows(c * dy0, c * dy1),
+            };
+            let p0 = ly as usize * TS + col0;
+            let both = lanes | lanes << 4;
+            backward_window::<Avx2, TwoHalfRows>(t, &v, slot, feat, p0, col0, both, dx, &rows, &mut half);
+            ly += 2;
+        }
+        // Column col0 + k moves to lane col0 - min(x0, 8) + k (a shift of 0 to 4); the lanes
+        // left over take the +0 upper half.
+        let shift = (col0 - x0.min(8) as usize) as i32;
+        let idx = _mm256_and_si256(
+            _mm256_sub_epi32(_mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), _mm256_set1_epi32(shift)),
+            _mm256_set1_epi32(7),
+        );
+        let mut acc = [[_mm256_setzero_ps(); PAIR_GRAD_FIXED]; 2];
+        for k in 0..PAIR_GRAD_FIXED {
+            acc[0][k] = _mm256_permutevar8x32_ps(_mm256_set_m128(_mm_setzero_ps(), half[k]), idx);
         }
         if ly == y1 {
             backward_rows::<Avx2>(t, s, slot, feat, (x0, x1, ly, ly), &mut acc);
@@ -1204,6 +1350,14 @@ mod tests {
         v.iter().map(|x| x.to_bits()).collect()
     }
 
+    /// (tile, splat) pairs whose box takes the two-rows paths on every width (under 4 columns,
+    /// an odd row count from 3 up), and those of them in the tile's last 4 columns.
+    fn narrow_pairs(splats: &[Splat2d<f32>], tiles: &[(TileRect, Vec<u32>)]) -> (usize, usize) {
+        let boxes = tiles.iter().flat_map(|(r, list)| list.iter().filter_map(|&i| local_box(&splats[i as usize], *r)));
+        let narrow: Vec<_> = boxes.filter(|b| b.1 - b.0 < 4 && (b.3 - b.2) % 2 == 0 && b.3 > b.2).collect();
+        (narrow.len(), narrow.iter().filter(|b| b.0 > 12).count())
+    }
+
     fn simd_isas() -> Vec<Isa> {
         let isas = [Isa::Avx2, Isa::Avx512];
         for isa in isas.iter().filter(|i| !i.supported()) {
@@ -1225,9 +1379,11 @@ mod tests {
 
     #[test]
     fn forward_kernels_give_the_bits_of_the_scalar_code() {
-        let (mut saturated, mut blended) = (0, 0);
+        let (mut saturated, mut blended, mut narrow) = (0, 0, (0, 0));
         for (seed, overdraw) in [(3, 30.0), (4, 4.0), (5, 80.0)] {
             let (splats, features, tiles) = scene(400, seed, overdraw);
+            let n = narrow_pairs(&splats, &tiles);
+            narrow = (narrow.0 + n.0, narrow.1 + n.1);
             for with_features in [false, true] {
                 let feat = with_features.then_some((&features[..], CH));
                 let ch = if with_features { CH } else { 0 };
@@ -1245,13 +1401,16 @@ mod tests {
             }
         }
         assert!(saturated > 500 && blended > 3000, "scenes too thin: {saturated} done, {blended} blended");
+        assert!(narrow.0 > 100 && narrow.1 > 5, "too few narrow boxes: {narrow:?}");
     }
 
     #[test]
     fn backward_kernels_give_the_bits_of_the_scalar_code() {
-        let mut capped = 0;
+        let (mut capped, mut narrow) = (0, (0, 0));
         for (seed, overdraw) in [(6, 30.0), (7, 4.0), (8, 80.0)] {
             let (splats, features, tiles) = scene(400, seed, overdraw);
+            let n = narrow_pairs(&splats, &tiles);
+            narrow = (narrow.0 + n.0, narrow.1 + n.1);
             let mut sc = TileScratch::<f32>::new(CH);
             for (r, list) in &tiles {
                 super::super::composite::forward_tile_scalar(*r, list, &splats, Some((&features, CH)), &mut sc);
@@ -1296,5 +1455,6 @@ mod tests {
             }
         }
         assert!(capped > 20, "too few splats reach the alpha cap: {capped}");
+        assert!(narrow.0 > 100 && narrow.1 > 5, "too few narrow boxes: {narrow:?}");
     }
 }
