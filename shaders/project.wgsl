@@ -235,9 +235,10 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
         var x1 = min(ceil(mx + wx - 0.5), w);
         var y0 = max(floor(my - wy - 0.5), -1.0);
         var y1 = min(ceil(my + wy - 0.5), h);
-        let u = (128.0 * F32_EPSILON * a * c * reach + 1e-5 * det) / (det * reach);
-        // Not NaN and not infinite (the CPU then keeps the earlier box too).
-        if u > 0.0 && u < 1e30 {
+        let u = 128.0 * F32_EPSILON * a * s.conic_a + 1e-3;
+        // Not NaN and not infinite, nor an opacity within 1% of ALPHA_MIN (the CPU then keeps
+        // the earlier box too).
+        if u > 0.0 && u < 1e30 && reach >= 0.01 {
             let grow = (1.0 + 0.5 * u) * (1.0 + 1e-4);
             let ex = sx * grow + 0.02;
             let ey = sy * grow + 0.02;

@@ -311,20 +311,20 @@ pub(super) fn radius_on_screen<T: Real>(mean: [T; 2], det: T, lambda_max: T, wid
 
 /// The pixels whose centres lie in the ellipse where opacity * exp(power) >= ALPHA_MIN,
 /// 0.5 d^T conic d <= ln(255 opacity), as an inclusive box clipped to the image (f64, per
-/// Gaussian; `det` is the 2D covariance's). Outside it the f32 falloff is below ALPHA_MIN, so
-/// the box changes which pixels are evaluated, never a result.
+/// Gaussian; `conic_a` is the conic's first entry). Outside it the f32 falloff is below
+/// ALPHA_MIN, so the box changes which pixels are evaluated, never a result.
 ///
 /// The half-widths carry a margin for the f32 evaluation: the falloff's power and the conic
 /// (the inverse of the covariance whose diagonal is `cov_diag`) are accurate to a few units
-/// in the last place times the condition a c / det, so the reach is widened by 128 of those,
-/// plus 1e-5 for exp_fast and the threshold's rounding, and the half-width by 1e-4 of
-/// itself and 0.02 px. The result is also kept inside the box of the earlier rule (half-widths
-/// one pixel wider, rounded outwards), so that no pixel is evaluated that was not before:
-/// for every Gaussian the images and gradients keep their bits.
+/// in the last place times the condition a c / det, so the reach is widened by 128 of those
+/// and by 1e-3 of itself (exp_fast and the threshold's rounding, at most 1e-5), and the
+/// half-width by 1e-4 of itself and 0.02 px. The result is also kept inside the box of the
+/// earlier rule (half-widths one pixel wider, rounded outwards), so that no pixel is
+/// evaluated that was not before: for every Gaussian the images and gradients keep their bits.
 pub(super) fn pixel_box<T: Real>(
     mean: [T; 2],
     cov_diag: [T; 2],
-    det: T,
+    conic_a: T,
     opacity: T,
     width: u32,
     height: u32,
@@ -345,10 +345,11 @@ pub(super) fn pixel_box<T: Real>(
         floor_f64(my - wy - 0.5).max(-1.0) as i32,
         ceil_f64(my + wy - 0.5).min(h) as i32,
     ];
-    let det = f(det);
-    // The reach grows by the factor 1 + u, so the half-widths by sqrt(1 + u) <= 1 + u / 2.
-    let u = (128.0 * f64::from(f32::EPSILON) * a * c * reach + 1e-5 * det) / (det * reach);
-    if !(mx.is_finite() && my.is_finite() && u.is_finite() && u > 0.0) {
+    // The reach grows by the factor 1 + u, so the half-widths by sqrt(1 + u) <= 1 + u / 2; the
+    // condition a c / det is a times the conic's first entry, c / det (no division). Opacities
+    // within 1% of ALPHA_MIN keep the earlier box: there 1e-5 is more than 1e-3 of the reach.
+    let u = 128.0 * f64::from(f32::EPSILON) * a * f(conic_a) + 1e-3;
+    if !(mx.is_finite() && my.is_finite() && u.is_finite() && u > 0.0 && reach >= 0.01) {
         return wide;
     }
     let grow = (1.0 + 0.5 * u) * (1.0 + 1e-4);
@@ -373,7 +374,7 @@ pub fn project<T: Real>(g: &GaussiansRef<'_, T>, i: usize, cam: &Cam<T>, degree:
     let s = screen(&geo, cam);
     let radius = radius_on_screen(s.mean, s.det, s.lambda_max, cam.width, cam.height)?;
     let (opacity, color) = shade(g, i, cam, degree, &e);
-    let pixel_box = pixel_box(s.mean, s.cov_diag, s.det, opacity, cam.width, cam.height);
+    let pixel_box = pixel_box(s.mean, s.cov_diag, s.conic[0], opacity, cam.width, cam.height);
     Some(Splat2d { mean: s.mean, conic: s.conic, depth: s.depth, opacity, color, radius, pixel_box })
 }
 
@@ -785,7 +786,7 @@ mod tests {
             if !(det > T::zero()) {
                 continue;
             }
-            s.pixel_box = pixel_box(s.mean, cov_diag, det, s.opacity, w, h);
+            s.pixel_box = pixel_box(s.mean, cov_diag, s.conic[0], s.opacity, w, h);
             let f = |v: T| v.to_f64().unwrap();
             let wide = wide_box(s.mean.map(f), cov_diag.map(f), f(s.opacity), w as f64, h as f64);
             let [x0, x1, y0, y1] = s.pixel_box;

@@ -141,7 +141,7 @@ fn project_chunks<const N: usize>(
                         opacity,
                         color: color.map(|v| v.0[l]),
                         radius,
-                        pixel_box: pixel_box(mean, cov_diag, s.det.0[l], opacity, cam.width, cam.height),
+                        pixel_box: pixel_box(mean, cov_diag, s.conic[0].0[l], opacity, cam.width, cam.height),
                     }
                 })
             };

@@ -81,7 +81,7 @@ fn pre_rounding(s: &Splat2d<f32>) -> (f64, [[f64; 4]; 2]) {
     let (sx, sy) = ((2.0 * reach * a).sqrt(), (2.0 * reach * c).sqrt());
     // Either bound of `pixel_box` may decide: the earlier rule's or the tight one.
     let wide = [mx - sx - 1.5, mx + sx + 0.5, my - sy - 1.5, my + sy + 0.5];
-    let u = (128.0 * f64::from(f32::EPSILON) * a * c * reach + 1e-5 * det) / (det * reach);
+    let u = 128.0 * f64::from(f32::EPSILON) * a * ca + 1e-3;
     let grow = (1.0 + 0.5 * u) * (1.0 + 1e-4);
     let (ex, ey) = (sx * grow + 0.02, sy * grow + 0.02);
     let tight = [mx - ex - 0.5, mx + ex - 0.5, my - ey - 0.5, my + ey - 0.5];
