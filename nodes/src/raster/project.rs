@@ -745,13 +745,14 @@ mod tests {
     }
 
     /// Splats as `screen` makes them (dilated covariance, its det and conic in T), from
-    /// round blobs to needles whose condition a c / det reaches 1e5, opacities from just
+    /// round blobs to needles whose condition a c / det passes 1e4, opacities from just
     /// above 1/255 to 1, means on and off pixel centres and near the image's edges.
     fn splats<T: Real>(n: usize, seed: u64) -> Vec<(Splat2d<T>, [T; 2], T)> {
         let mut rng = Pcg64::seed_from_u64(seed);
         (0..n)
             .map(|i| {
-                let major: f64 = if i % 50 == 0 { rng.random_range(10.0..40.0) } else { rng.random_range(0.05..8.0) };
+                // Needles of up to 400 px: the sweep stays inside the 64x64 image.
+                let major: f64 = if i % 50 == 0 { rng.random_range(10.0..400.0) } else { rng.random_range(0.05..8.0) };
                 let minor = major * rng.random_range(0.0..1.0f64).powi(3);
                 let theta = rng.random_range(0.0..std::f64::consts::PI);
                 let (cs, sn) = (theta.cos(), theta.sin());
@@ -769,7 +770,8 @@ mod tests {
                 };
                 let mean = [coord(), coord()];
                 let opacity = if rng.random_bool(0.2) {
-                    t(consts::ALPHA_MIN * (1.0 + rng.random_range(0.0..0.01f64)))
+                    // Either side of 1.01 / 255, below which the earlier box is kept.
+                    t(consts::ALPHA_MIN * (1.0 + rng.random_range(0.0..0.03f64)))
                 } else {
                     t(rng.random_range(consts::ALPHA_MIN..1.0))
                 };
@@ -782,6 +784,7 @@ mod tests {
     fn box_holds_every_pixel_alpha_reaches<T: Real>(seed: u64) {
         let (w, h) = (64u32, 64u32);
         let (mut tight_area, mut wide_area) = (0i64, 0i64);
+        let (mut worst_condition, mut near_threshold) = (0.0f64, 0usize);
         for (mut s, cov_diag, det) in splats::<T>(3000, seed) {
             if !(det > T::zero()) {
                 continue;
@@ -800,6 +803,12 @@ mod tests {
                 clip(b[0], b[1], w) * clip(b[2], b[3], h)
             };
             (tight_area, wide_area) = (tight_area + area(s.pixel_box), wide_area + area(wide));
+            if s.pixel_box != wide {
+                // The tight rule decided: how hard were its cases? (Past a condition of about
+                // 1e3 its margin outgrows the earlier box's pixel, which then decides.)
+                worst_condition = worst_condition.max(f(cov_diag[0]) * f(cov_diag[1]) / f(det));
+                near_threshold += (f(s.opacity) < 1.03 * consts::ALPHA_MIN) as usize;
+            }
             for y in wide[2].max(0)..=wide[3].min(h as i32 - 1) {
                 for x in wide[0].max(0)..=wide[1].min(w as i32 - 1) {
                     let centre = |p: i32| lit::<T>(p as f64 + 0.5);
@@ -812,6 +821,7 @@ mod tests {
         }
         // The point of the rule: far fewer pixels to evaluate than the earlier box.
         assert!((tight_area as f64) < 0.8 * wide_area as f64, "{tight_area} of {wide_area} pixels");
+        assert!(worst_condition > 300.0 && near_threshold > 20, "easy cases: {worst_condition}, {near_threshold}");
     }
 
     #[test]
