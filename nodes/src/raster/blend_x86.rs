@@ -211,7 +211,7 @@ impl Lanes for Avx512 {
         feat: Option<&[f32]>,
         bx: (u32, u32, u32, u32),
     ) -> usize {
-        unsafe { forward_splat_two_rows(t, done, s, slot, feat, bx) }
+        unsafe { forward_splat_two_rows::<Avx512, TwoRows>(t, done, s, slot, feat, bx) }
     }
     #[inline(always)]
     unsafe fn backward_narrow(
@@ -221,7 +221,7 @@ impl Lanes for Avx512 {
         feat: Option<&[f32]>,
         bx: (u32, u32, u32, u32),
     ) -> [f32; PAIR_GRAD_FIXED] {
-        unsafe { backward_splat_two_rows(t, s, slot, feat, bx) }
+        unsafe { backward_splat_two_rows::<Avx512, TwoRows>(t, s, slot, feat, bx) }
     }
 }
 
@@ -369,7 +369,7 @@ impl Lanes for Avx2 {
         feat: Option<&[f32]>,
         bx: (u32, u32, u32, u32),
     ) -> usize {
-        unsafe { forward_splat_two_rows_avx2(t, done, s, slot, feat, bx) }
+        unsafe { forward_splat_two_rows::<Avx2, TwoHalfRows>(t, done, s, slot, feat, bx) }
     }
     #[inline(always)]
     unsafe fn backward_narrow(
@@ -379,7 +379,7 @@ impl Lanes for Avx2 {
         feat: Option<&[f32]>,
         bx: (u32, u32, u32, u32),
     ) -> [f32; PAIR_GRAD_FIXED] {
-        unsafe { backward_splat_two_rows_avx2(t, s, slot, feat, bx) }
+        unsafe { backward_splat_two_rows::<Avx2, TwoHalfRows>(t, s, slot, feat, bx) }
     }
 }
 
@@ -515,16 +515,70 @@ impl Access<Avx2> for TwoHalfRows {
     }
 }
 
-/// Lanes 0..4 a, lanes 4..8 b.
-#[inline(always)]
-unsafe fn half_rows(a: f32, b: f32) -> __m256 {
-    unsafe { _mm256_set_m128(_mm_set1_ps(b), _mm_set1_ps(a)) }
+impl PairedRows<Avx2> for TwoHalfRows {
+    const HALF: u32 = 4;
+    #[inline(always)]
+    unsafe fn twice(p: *const f32) -> __m256 {
+        unsafe {
+            let row = _mm_loadu_ps(p);
+            _mm256_set_m128(row, row)
+        }
+    }
+    #[inline(always)]
+    unsafe fn halves(a: f32, b: f32) -> __m256 {
+        unsafe { _mm256_set_m128(_mm_set1_ps(b), _mm_set1_ps(a)) }
+    }
+    #[inline(always)]
+    unsafe fn zero() -> __m128 {
+        unsafe { _mm_setzero_ps() }
+    }
+    #[inline(always)]
+    unsafe fn as_window8(acc: __m128, shift: usize) -> __m256 {
+        // Lane l takes column l - shift; the lanes left over read the +0 upper half.
+        unsafe {
+            let idx = _mm256_and_si256(
+                _mm256_sub_epi32(_mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), _mm256_set1_epi32(shift as i32)),
+                _mm256_set1_epi32(7),
+            );
+            _mm256_permutevar8x32_ps(_mm256_set_m128(_mm_setzero_ps(), acc), idx)
+        }
+    }
 }
 
-/// Lanes 0..8 a, lanes 8..16 b.
-#[inline(always)]
-unsafe fn halves(a: f32, b: f32) -> __m512 {
-    unsafe { _mm512_insertf32x8::<1>(_mm512_set1_ps(a), _mm256_set1_ps(b)) }
+/// An [`Access`] with two rows per register, `HALF` lanes each: what the two-rows paths need.
+trait PairedRows<V: Lanes>: Access<V> {
+    /// Lanes per row.
+    const HALF: u32;
+    /// The HALF values at p in both rows' lanes.
+    unsafe fn twice(p: *const f32) -> V::F;
+    /// a in the upper row's lanes, b in the lower row's.
+    unsafe fn halves(a: f32, b: f32) -> V::F;
+    /// Column sums at +0.
+    unsafe fn zero() -> Self::Acc;
+    /// The HALF column sums as an 8-lane window starting `shift` columns to their left (+0 in
+    /// the other lanes).
+    unsafe fn as_window8(acc: Self::Acc, shift: usize) -> __m256;
+}
+
+impl PairedRows<Avx512> for TwoRows {
+    const HALF: u32 = 8;
+    #[inline(always)]
+    unsafe fn twice(p: *const f32) -> __m512 {
+        unsafe { _mm512_broadcast_f32x8(_mm256_loadu_ps(p)) }
+    }
+    #[inline(always)]
+    unsafe fn halves(a: f32, b: f32) -> __m512 {
+        unsafe { _mm512_insertf32x8::<1>(_mm512_set1_ps(a), _mm256_set1_ps(b)) }
+    }
+    #[inline(always)]
+    unsafe fn zero() -> __m256 {
+        unsafe { _mm256_setzero_ps() }
+    }
+    #[inline(always)]
+    unsafe fn as_window8(acc: __m256, _: usize) -> __m256 {
+        // Both windows start at min(x0, 8): the shift is 0.
+        acc
+    }
 }
 
 /// One Gaussian's constants in lanes.
@@ -738,10 +792,10 @@ unsafe fn forward_splat<V: Lanes>(
     saturated_count
 }
 
-/// `forward_splat` for a box narrower than 8 columns on 16 lanes: rows ly and ly + 1 in one
-/// register (the 8-lane window at min(x0, 8)), a last odd row alone in 8 lanes.
+/// `forward_splat` for a box narrower than half the lanes: rows ly and ly + 1 in one register
+/// (the window of `A::HALF` columns at min(x0, 16 - HALF)), a last odd row alone in 8 lanes.
 #[inline(always)]
-unsafe fn forward_splat_two_rows(
+unsafe fn forward_splat_two_rows<V: Lanes, A: PairedRows<V>>(
     t: &ForwardTile,
     done: &mut [u16; TS],
     s: &Splat2d<f32>,
@@ -749,71 +803,27 @@ unsafe fn forward_splat_two_rows(
     feat: Option<&[f32]>,
     (x0, x1, y0, y1): (u32, u32, u32, u32),
 ) -> usize {
+    let half_bits = (1u32 << A::HALF) - 1;
     let box_bits = (2u32 << x1) - (1u32 << x0);
-    let col0 = x0.min(8) as usize;
+    let col0 = x0.min(TS as u32 - A::HALF) as usize;
     let mut saturated_count = 0;
     unsafe {
-        let centres = _mm256_loadu_ps(t.cx.0.as_ptr().add(col0));
-        let v = Splat::<Avx512>::new(s);
-        let dx = Avx512::sub(v.mean_x, _mm512_broadcast_f32x8(centres));
+        let v = Splat::<V>::new(s);
+        let dx = V::sub(v.mean_x, A::twice(t.cx.0.as_ptr().add(col0)));
         let c = s.conic[2];
         let mut ly = y0;
         while ly < y1 {
             let (r0, r1) = (ly as usize, ly as usize + 1);
-            let open = [r0, r1].map(|r| ((box_bits & !(done[r] as u32)) >> col0) & 0xff);
-            let lanes = open[0] | open[1] << 8;
+            let open = [r0, r1].map(|r| ((box_bits & !(done[r] as u32)) >> col0) & half_bits);
+            let lanes = open[0] | open[1] << A::HALF;
             if lanes != 0 {
                 let (dy0, dy1) = (row_dy(s, t.r, ly), row_dy(s, t.r, ly + 1));
-                let (dy_v, c_dy2) = (halves(dy0, dy1), halves(c * dy0 * dy0, c * dy1 * dy1));
+                let (dy_v, c_dy2) = (A::halves(dy0, dy1), A::halves(c * dy0 * dy0, c * dy1 * dy1));
                 let p0 = r0 * TS + col0;
-                let sat = forward_window::<Avx512, TwoRows>(t, &v, slot, feat, p0, lanes, dx, dy_v, c_dy2);
+                let sat = forward_window::<V, A>(t, &v, slot, feat, p0, lanes, dx, dy_v, c_dy2);
                 if sat != 0 {
-                    done[r0] |= ((sat & 0xff) << col0) as u16;
-                    done[r1] |= ((sat >> 8) << col0) as u16;
-                    saturated_count += sat.count_ones() as usize;
-                }
-            }
-            ly += 2;
-        }
-        if ly == y1 {
-            saturated_count += forward_splat::<Avx2>(t, done, s, slot, feat, (x0, x1, ly, ly));
-        }
-    }
-    saturated_count
-}
-
-/// `forward_splat` for a box narrower than 4 columns on 8 lanes: rows ly and ly + 1 in one
-/// register (the 4-lane window at min(x0, 12)), a last odd row alone in 8 lanes.
-#[inline(always)]
-unsafe fn forward_splat_two_rows_avx2(
-    t: &ForwardTile,
-    done: &mut [u16; TS],
-    s: &Splat2d<f32>,
-    slot: u32,
-    feat: Option<&[f32]>,
-    (x0, x1, y0, y1): (u32, u32, u32, u32),
-) -> usize {
-    let box_bits = (2u32 << x1) - (1u32 << x0);
-    let col0 = x0.min(12) as usize;
-    let mut saturated_count = 0;
-    unsafe {
-        let centres = _mm_loadu_ps(t.cx.0.as_ptr().add(col0));
-        let v = Splat::<Avx2>::new(s);
-        let dx = Avx2::sub(v.mean_x, _mm256_set_m128(centres, centres));
-        let c = s.conic[2];
-        let mut ly = y0;
-        while ly < y1 {
-            let (r0, r1) = (ly as usize, ly as usize + 1);
-            let open = [r0, r1].map(|r| ((box_bits & !(done[r] as u32)) >> col0) & 0xf);
-            let lanes = open[0] | open[1] << 4;
-            if lanes != 0 {
-                let (dy0, dy1) = (row_dy(s, t.r, ly), row_dy(s, t.r, ly + 1));
-                let (dy_v, c_dy2) = (half_rows(dy0, dy1), half_rows(c * dy0 * dy0, c * dy1 * dy1));
-                let p0 = r0 * TS + col0;
-                let sat = forward_window::<Avx2, TwoHalfRows>(t, &v, slot, feat, p0, lanes, dx, dy_v, c_dy2);
-                if sat != 0 {
-                    done[r0] |= ((sat & 0xf) << col0) as u16;
-                    done[r1] |= ((sat >> 4) << col0) as u16;
+                    done[r0] |= ((sat & half_bits) << col0) as u16;
+                    done[r1] |= ((sat >> A::HALF) << col0) as u16;
                     saturated_count += sat.count_ones() as usize;
                 }
             }
@@ -1036,91 +1046,43 @@ unsafe fn column_sums<V: Lanes>(acc: &[[V::F; PAIR_GRAD_FIXED]; 2], x0: u32, x1:
     sums
 }
 
-/// `backward_splat` for a box narrower than 8 columns on 16 lanes: rows ly and ly + 1 in one
-/// register, a last odd row alone in 8 lanes. Both add into the same 8 column sums (the one
-/// 8-lane window at min(x0, 8)), upper row first, so every column keeps the scalar code's
-/// top-to-bottom order.
+/// `backward_splat` for a box narrower than half the lanes: rows ly and ly + 1 in one register
+/// (column sums of the `A::HALF` columns at min(x0, 16 - HALF)), then a last odd row alone in
+/// 8 lanes, after the column sums moved to its window at min(x0, 8). Every column keeps the
+/// scalar code's top-to-bottom order.
 #[inline(always)]
-unsafe fn backward_splat_two_rows(
+unsafe fn backward_splat_two_rows<V: Lanes, A: PairedRows<V>>(
     t: &BackwardTile,
     s: &Splat2d<f32>,
     slot: u32,
     feat: Option<&[f32]>,
     (x0, x1, y0, y1): (u32, u32, u32, u32),
 ) -> [f32; PAIR_GRAD_FIXED] {
-    let col0 = x0.min(8) as usize;
-    let lanes = (((2u32 << x1) - (1u32 << x0)) >> col0) & 0xff;
+    let col0 = x0.min(TS as u32 - A::HALF) as usize;
+    let lanes = (((2u32 << x1) - (1u32 << x0)) >> col0) & ((1u32 << A::HALF) - 1);
     let [_, b, c] = s.conic;
     unsafe {
-        let mut acc = [[_mm256_setzero_ps(); PAIR_GRAD_FIXED]; 2];
-        let centres = _mm256_loadu_ps(t.cx.0.as_ptr().add(col0));
-        let v = Splat::<Avx512>::new(s);
-        let dx = Avx512::sub(v.mean_x, _mm512_broadcast_f32x8(centres));
+        let mut paired = [A::zero(); PAIR_GRAD_FIXED];
+        let v = Splat::<V>::new(s);
+        let dx = V::sub(v.mean_x, A::twice(t.cx.0.as_ptr().add(col0)));
         let mut ly = y0;
         while ly < y1 {
             let (dy0, dy1) = (row_dy(s, t.r, ly), row_dy(s, t.r, ly + 1));
             let rows = RowTerms {
-                dy: halves(dy0, dy1),
-                c_dy2: halves(c * dy0 * dy0, c * dy1 * dy1),
-                b_dy: halves(b * dy0, b * dy1),
-                c_dy: halves(c * dy0, c * dy1),
+                dy: A::halves(dy0, dy1),
+                c_dy2: A::halves(c * dy0 * dy0, c * dy1 * dy1),
+                b_dy: A::halves(b * dy0, b * dy1),
+                c_dy: A::halves(c * dy0, c * dy1),
             };
             let p0 = ly as usize * TS + col0;
-            let both = lanes | lanes << 8;
-            backward_window::<Avx512, TwoRows>(t, &v, slot, feat, p0, col0, both, dx, &rows, &mut acc[0]);
+            let both = lanes | lanes << A::HALF;
+            backward_window::<V, A>(t, &v, slot, feat, p0, col0, both, dx, &rows, &mut paired);
             ly += 2;
         }
-        if ly == y1 {
-            backward_rows::<Avx2>(t, s, slot, feat, (x0, x1, ly, ly), &mut acc);
-        }
-        column_sums::<Avx2>(&acc, x0, x1)
-    }
-}
-
-/// `backward_splat` for a box narrower than 4 columns on 8 lanes: rows ly and ly + 1 in one
-/// register (4 column sums at min(x0, 12)), then a last odd row alone in 8 lanes, after the
-/// column sums moved to the 8-lane window at min(x0, 8), so every column keeps the scalar
-/// code's top-to-bottom order.
-#[inline(always)]
-unsafe fn backward_splat_two_rows_avx2(
-    t: &BackwardTile,
-    s: &Splat2d<f32>,
-    slot: u32,
-    feat: Option<&[f32]>,
-    (x0, x1, y0, y1): (u32, u32, u32, u32),
-) -> [f32; PAIR_GRAD_FIXED] {
-    let col0 = x0.min(12) as usize;
-    let lanes = (((2u32 << x1) - (1u32 << x0)) >> col0) & 0xf;
-    let [_, b, c] = s.conic;
-    unsafe {
-        let mut half = [_mm_setzero_ps(); PAIR_GRAD_FIXED];
-        let centres = _mm_loadu_ps(t.cx.0.as_ptr().add(col0));
-        let v = Splat::<Avx2>::new(s);
-        let dx = Avx2::sub(v.mean_x, _mm256_set_m128(centres, centres));
-        let mut ly = y0;
-        while ly < y1 {
-            let (dy0, dy1) = (row_dy(s, t.r, ly), row_dy(s, t.r, ly + 1));
-            let rows = RowTerms {
-                dy: half_rows(dy0, dy1),
-                c_dy2: half_rows(c * dy0 * dy0, c * dy1 * dy1),
-                b_dy: half_rows(b * dy0, b * dy1),
-                c_dy: half_rows(c * dy0, c * dy1),
-            };
-            let p0 = ly as usize * TS + col0;
-            let both = lanes | lanes << 4;
-            backward_window::<Avx2, TwoHalfRows>(t, &v, slot, feat, p0, col0, both, dx, &rows, &mut half);
-            ly += 2;
-        }
-        // Column col0 + k moves to lane col0 - min(x0, 8) + k (a shift of 0 to 4); the lanes
-        // left over take the +0 upper half.
-        let shift = (col0 - x0.min(8) as usize) as i32;
-        let idx = _mm256_and_si256(
-            _mm256_sub_epi32(_mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), _mm256_set1_epi32(shift)),
-            _mm256_set1_epi32(7),
-        );
+        let shift = col0 - x0.min(8) as usize;
         let mut acc = [[_mm256_setzero_ps(); PAIR_GRAD_FIXED]; 2];
         for k in 0..PAIR_GRAD_FIXED {
-            acc[0][k] = _mm256_permutevar8x32_ps(_mm256_set_m128(_mm_setzero_ps(), half[k]), idx);
+            acc[0][k] = A::as_window8(paired[k], shift);
         }
         if ly == y1 {
             backward_rows::<Avx2>(t, s, slot, feat, (x0, x1, ly, ly), &mut acc);
