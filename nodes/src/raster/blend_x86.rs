@@ -330,9 +330,8 @@ impl Lanes for Avx2 {
     unsafe fn store_u32_where(p: *mut u32, m: __m256, v: u32) {
         // A blend and a full store: `vpmaskmovd` to memory is microcoded on Zen 2.
         unsafe {
-            let old = _mm256_loadu_ps(p as *const f32);
-            let new = Avx2::select(m, _mm256_castsi256_ps(_mm256_set1_epi32(v as i32)), old);
-            _mm256_storeu_ps(p as *mut f32, Avx2::opaque(new))
+            let (p, v) = (p as *mut f32, _mm256_castsi256_ps(_mm256_set1_epi32(v as i32)));
+            OneRow::<Avx2>::store_where(p, m, v, _mm256_loadu_ps(p))
         }
     }
     #[inline(always)]
@@ -386,13 +385,18 @@ impl Lanes for Avx2 {
 /// How a window's pixel state is reached: one tile row per register ([`OneRow`]) or, for boxes
 /// narrower than half the lanes, two rows of half the lanes ([`TwoRows`] on 16 lanes: lanes
 /// 8..16 are the row below, same columns; [`TwoHalfRows`] on 8), so that narrow boxes fill the
-/// register. Per lane the arithmetic is
-/// the same either way.
+/// register. Per lane the arithmetic is the same either way.
 trait Access<V: Lanes> {
     /// A record term's running column sums.
     type Acc: Copy;
     unsafe fn load(p: *const f32) -> V::F;
     unsafe fn store(p: *mut f32, v: V::F);
+    /// p = m ? yes : old, where `old` is what p holds: a blend and a full store
+    /// ([`Lanes::opaque`] keeps it from becoming a masked store).
+    #[inline(always)]
+    unsafe fn store_where(p: *mut f32, m: V::M, yes: V::F, old: V::F) {
+        unsafe { Self::store(p, V::opaque(V::select(m, yes, old))) }
+    }
     unsafe fn store_u32_where(p: *mut u32, m: V::M, v: u32);
     unsafe fn below(slot: u32, p: *const u32) -> V::M;
     /// acc plus the window's rows, top to bottom (the scalar code's order per column).
@@ -473,6 +477,42 @@ impl Access<Avx512> for TwoRows {
     }
 }
 
+/// An [`Access`] with two rows per register, `HALF` lanes each: what the two-rows paths need.
+trait PairedRows<V: Lanes>: Access<V> {
+    /// Lanes per row.
+    const HALF: u32;
+    /// The HALF values at p in both rows' lanes.
+    unsafe fn twice(p: *const f32) -> V::F;
+    /// a in the upper row's lanes, b in the lower row's.
+    unsafe fn halves(a: f32, b: f32) -> V::F;
+    /// Column sums at +0.
+    unsafe fn zero() -> Self::Acc;
+    /// The HALF column sums as an 8-lane window starting `shift` columns to their left (+0 in
+    /// the other lanes).
+    unsafe fn as_window8(acc: Self::Acc, shift: usize) -> __m256;
+}
+
+impl PairedRows<Avx512> for TwoRows {
+    const HALF: u32 = 8;
+    #[inline(always)]
+    unsafe fn twice(p: *const f32) -> __m512 {
+        unsafe { _mm512_broadcast_f32x8(_mm256_loadu_ps(p)) }
+    }
+    #[inline(always)]
+    unsafe fn halves(a: f32, b: f32) -> __m512 {
+        unsafe { _mm512_insertf32x8::<1>(_mm512_set1_ps(a), _mm256_set1_ps(b)) }
+    }
+    #[inline(always)]
+    unsafe fn zero() -> __m256 {
+        unsafe { _mm256_setzero_ps() }
+    }
+    #[inline(always)]
+    unsafe fn as_window8(acc: __m256, _: usize) -> __m256 {
+        // Both windows start at min(x0, 8): the shift is 0.
+        acc
+    }
+}
+
 /// [`TwoRows`] for AVX2: a box narrower than 4 columns takes rows ly and ly + 1 in the two
 /// 4-lane halves of one register (the 4 columns from min(x0, 12)).
 struct TwoHalfRows;
@@ -493,9 +533,8 @@ impl Access<Avx2> for TwoHalfRows {
     #[inline(always)]
     unsafe fn store_u32_where(p: *mut u32, m: __m256, v: u32) {
         unsafe {
-            let old = TwoHalfRows::load(p as *const f32);
-            let new = Avx2::select(m, _mm256_castsi256_ps(_mm256_set1_epi32(v as i32)), old);
-            TwoHalfRows::store(p as *mut f32, Avx2::opaque(new));
+            let (p, v) = (p as *mut f32, _mm256_castsi256_ps(_mm256_set1_epi32(v as i32)));
+            TwoHalfRows::store_where(p, m, v, TwoHalfRows::load(p));
         }
     }
     #[inline(always)]
@@ -542,42 +581,6 @@ impl PairedRows<Avx2> for TwoHalfRows {
             );
             _mm256_permutevar8x32_ps(_mm256_set_m128(_mm_setzero_ps(), acc), idx)
         }
-    }
-}
-
-/// An [`Access`] with two rows per register, `HALF` lanes each: what the two-rows paths need.
-trait PairedRows<V: Lanes>: Access<V> {
-    /// Lanes per row.
-    const HALF: u32;
-    /// The HALF values at p in both rows' lanes.
-    unsafe fn twice(p: *const f32) -> V::F;
-    /// a in the upper row's lanes, b in the lower row's.
-    unsafe fn halves(a: f32, b: f32) -> V::F;
-    /// Column sums at +0.
-    unsafe fn zero() -> Self::Acc;
-    /// The HALF column sums as an 8-lane window starting `shift` columns to their left (+0 in
-    /// the other lanes).
-    unsafe fn as_window8(acc: Self::Acc, shift: usize) -> __m256;
-}
-
-impl PairedRows<Avx512> for TwoRows {
-    const HALF: u32 = 8;
-    #[inline(always)]
-    unsafe fn twice(p: *const f32) -> __m512 {
-        unsafe { _mm512_broadcast_f32x8(_mm256_loadu_ps(p)) }
-    }
-    #[inline(always)]
-    unsafe fn halves(a: f32, b: f32) -> __m512 {
-        unsafe { _mm512_insertf32x8::<1>(_mm512_set1_ps(a), _mm256_set1_ps(b)) }
-    }
-    #[inline(always)]
-    unsafe fn zero() -> __m256 {
-        unsafe { _mm256_setzero_ps() }
-    }
-    #[inline(always)]
-    unsafe fn as_window8(acc: __m256, _: usize) -> __m256 {
-        // Both windows start at min(x0, 8): the shift is 0.
-        acc
     }
 }
 
@@ -692,7 +695,7 @@ fn check_lengths(sc: &TileScratch<f32>, channels: usize) {
 unsafe fn blend_into<V: Lanes, A: Access<V>>(p: *mut f32, blend: V::M, w: V::F, value: V::F) {
     unsafe {
         let old = A::load(p);
-        A::store(p, V::opaque(V::select(blend, V::fma(w, value, old), old)));
+        A::store_where(p, blend, V::fma(w, value, old), old);
     }
 }
 
@@ -882,7 +885,7 @@ unsafe fn forward_window<V: Lanes, A: Access<V>>(
                 blend_into::<V, A>(t.features.add(k * TILE_PIXELS + p0), blend, w, V::splat(fk));
             }
         }
-        A::store(t.trans.add(p0), V::opaque(V::select(blend, next, tr)));
+        A::store_where(t.trans.add(p0), blend, next, tr);
         A::store_u32_where(t.last.add(p0), blend, slot + 1);
         sat_bits
     }
@@ -1146,7 +1149,7 @@ unsafe fn backward_window<V: Lanes, A: Access<V>>(
             let d = V::sub(V::mul(v.color[k], t_before), V::mul(bh, inv));
             v_alpha = V::add(v_alpha, V::mul(vc, d));
             let updated = V::add(acc_behind, V::mul(w, v.color[k]));
-            A::store(t.behind.add(q), V::opaque(V::select(active, updated, acc_behind)));
+            A::store_where(t.behind.add(q), active, updated, acc_behind);
         }
         if let Some(va) = t.v_alpha {
             let va = A::load(va.as_ptr().add(p0));
@@ -1161,10 +1164,10 @@ unsafe fn backward_window<V: Lanes, A: Access<V>>(
                 let fk = V::splat(fk);
                 let d = V::sub(V::mul(fk, t_before), V::mul(fb, inv));
                 v_alpha = V::add(v_alpha, V::mul(vk, d));
-                A::store(t.feat_behind.add(q), V::opaque(V::select(active, V::add(fb, V::mul(w, fk)), fb)));
+                A::store_where(t.feat_behind.add(q), active, V::add(fb, V::mul(w, fk)), fb);
             }
         }
-        A::store(t.trans.add(p0), V::opaque(V::select(active, t_before, t_old)));
+        A::store_where(t.trans.add(p0), active, t_before, t_old);
         let uncapped = V::and(active, V::lt(V::mul(v.opacity, e), cap));
         let v_power = V::mul(v_alpha, alpha);
         let vp_half = V::mul(v_power, half);

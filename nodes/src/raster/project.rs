@@ -336,24 +336,16 @@ pub(super) fn pixel_box<T: Real>(
     if reach <= 0.0 {
         return [0, -1, 0, -1];
     }
-    let (a, c) = (f(cov_diag[0]), f(cov_diag[1]));
-    let (sx, sy) = ((2.0 * reach * a).sqrt(), (2.0 * reach * c).sqrt());
-    let (wx, wy) = (sx + 1.0, sy + 1.0);
+    let ([wx, wy], tight) = box_half_widths(reach, [f(cov_diag[0]), f(cov_diag[1])], f(conic_a));
     let wide = [
         floor_f64(mx - wx - 0.5).max(-1.0) as i32,
         ceil_f64(mx + wx - 0.5).min(w) as i32,
         floor_f64(my - wy - 0.5).max(-1.0) as i32,
         ceil_f64(my + wy - 0.5).min(h) as i32,
     ];
-    // The reach grows by the factor 1 + u, so the half-widths by sqrt(1 + u) <= 1 + u / 2; the
-    // condition a c / det is a times the conic's first entry, c / det (no division). Opacities
-    // within 1% of ALPHA_MIN keep the earlier box: there 1e-5 is more than 1e-3 of the reach.
-    let u = 128.0 * f64::from(f32::EPSILON) * a * f(conic_a) + 1e-3;
-    if !(mx.is_finite() && my.is_finite() && u.is_finite() && u > 0.0 && reach >= 0.01) {
+    let Some([ex, ey]) = tight.filter(|_| mx.is_finite() && my.is_finite()) else {
         return wide;
-    }
-    let grow = (1.0 + 0.5 * u) * (1.0 + 1e-4);
-    let (ex, ey) = (sx * grow + 0.02, sy * grow + 0.02);
+    };
     // Pixel x is inside when its centre x + 0.5 is within the half-width of the mean.
     [
         (ceil_f64(mx - ex - 0.5) as i32).max(wide[0]),
@@ -361,6 +353,22 @@ pub(super) fn pixel_box<T: Real>(
         (ceil_f64(my - ey - 0.5) as i32).max(wide[2]),
         (floor_f64(my + ey - 0.5) as i32).min(wide[3]),
     ]
+}
+
+/// [`pixel_box`]'s half-widths for reach ln(opacity / ALPHA_MIN) > 0, the covariance's diagonal
+/// `var` and the conic's first entry: the earlier rule's, and the tight rule's where its margin
+/// is finite and the opacity not within 1% of ALPHA_MIN.
+pub(super) fn box_half_widths(reach: f64, var: [f64; 2], conic_a: f64) -> ([f64; 2], Option<[f64; 2]>) {
+    let root = var.map(|v| (2.0 * reach * v).sqrt());
+    // The reach grows by the factor 1 + u, so the half-widths by sqrt(1 + u) <= 1 + u / 2; the
+    // condition a c / det is a times the conic's first entry, c / det (no division). Opacities
+    // within 1% of ALPHA_MIN keep the earlier box: there 1e-5 is more than 1e-3 of the reach.
+    let u = 128.0 * f64::from(f32::EPSILON) * var[0] * conic_a + 1e-3;
+    let tight = (u.is_finite() && u > 0.0 && reach >= 0.01).then(|| {
+        let grow = (1.0 + 0.5 * u) * (1.0 + 1e-4);
+        root.map(|r| r * grow + 0.02)
+    });
+    (root.map(|r| r + 1.0), tight)
 }
 
 /// Projects Gaussian `i`; None when culled (behind the near plane, degenerate, or off-screen).

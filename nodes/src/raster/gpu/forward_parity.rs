@@ -24,7 +24,7 @@ use crate::raster::gpu::buffers;
 use crate::raster::gpu::forward::forward;
 use crate::raster::gpu::layout::{GpuGaussians, GpuSaved, GpuSplat, GpuView};
 use crate::raster::gpu::{GpuContext, shared};
-use crate::raster::project::Splat2d;
+use crate::raster::project::{Splat2d, box_half_widths};
 use crate::raster::scene::{SceneSpec, camera, random_gaussians};
 use crate::raster::{CpuRasterizer, CpuSaved, Rasterizer, RenderSettings, Rendered};
 use crate::splat::Gaussians;
@@ -78,13 +78,11 @@ fn pre_rounding(s: &Splat2d<f32>) -> (f64, [[f64; 4]; 2]) {
     let lambda = mid + (mid * mid - det).max(0.1).sqrt();
     let reach = (s.opacity as f64 * 255.0).ln();
     let (mx, my) = (s.mean[0] as f64, s.mean[1] as f64);
-    let (sx, sy) = ((2.0 * reach * a).sqrt(), (2.0 * reach * c).sqrt());
     // Either bound of `pixel_box` may decide: the earlier rule's or the tight one.
-    let wide = [mx - sx - 1.5, mx + sx + 0.5, my - sy - 1.5, my + sy + 0.5];
-    let u = 128.0 * f64::from(f32::EPSILON) * a * ca + 1e-3;
-    let grow = (1.0 + 0.5 * u) * (1.0 + 1e-4);
-    let (ex, ey) = (sx * grow + 0.02, sy * grow + 0.02);
-    let tight = [mx - ex - 0.5, mx + ex - 0.5, my - ey - 0.5, my + ey - 0.5];
+    let ([wx, wy], tight) = box_half_widths(reach, [a, c], ca);
+    let bounds = |[ex, ey]: [f64; 2]| [mx - ex - 0.5, mx + ex - 0.5, my - ey - 0.5, my + ey - 0.5];
+    let wide = bounds([wx, wy]);
+    let tight = tight.map_or(wide, bounds);
     (3.0 * lambda.sqrt(), [wide, tight])
 }
 
