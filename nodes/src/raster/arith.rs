@@ -8,6 +8,21 @@ use std::ops::{Add, Div, Mul, Neg, Sub};
 use super::lanes::{Lanes, Mask};
 use super::{Real, lit};
 
+/// `[f(0), .., f(M - 1)]`, always inlined. `array::map`, `array::from_fn` and `Iterator::fold`
+/// are generic core functions LLVM may leave out of line, and an out-of-line copy is compiled
+/// for the baseline CPU: inside the AVX2 kernels it ran as SSE behind a call (8% of lego
+/// training went to such copies).
+#[inline(always)]
+pub fn array_of<T: Copy, const M: usize>(mut f: impl FnMut(usize) -> T) -> [T; M] {
+    let first = f(0);
+    let mut out = [first; M];
+    #[allow(clippy::needless_range_loop)] // a counted loop is the form that surely inlines
+    for k in 1..M {
+        out[k] = f(k);
+    }
+    out
+}
+
 pub trait Arith:
     Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self> + Neg<Output = Self>
 {
@@ -134,11 +149,11 @@ impl<const N: usize> Arith for Lanes<N> {
     }
     #[inline(always)]
     fn and(a: Mask<N>, b: Mask<N>) -> Mask<N> {
-        std::array::from_fn(|l| a[l] && b[l])
+        array_of(|l| a[l] && b[l])
     }
     #[inline(always)]
     fn not(m: Mask<N>) -> Mask<N> {
-        m.map(|b| !b)
+        array_of(|l| !m[l])
     }
     #[inline(always)]
     fn pick(m: Mask<N>, yes: Self, no: Self) -> Self {

@@ -24,14 +24,23 @@ impl<const N: usize> Lanes<N> {
 
     /// Lane l is `f(l)`.
     #[inline(always)]
-    pub fn from_fn(f: impl FnMut(usize) -> f32) -> Self {
-        Lanes(std::array::from_fn(f))
+    pub fn from_fn(mut f: impl FnMut(usize) -> f32) -> Self {
+        // Not `array::from_fn`: LLVM may leave it out of line, compiled for the baseline CPU.
+        let mut out = [0.0; N];
+        for l in 0..N {
+            out[l] = f(l);
+        }
+        Lanes(out)
     }
 
     /// `f` applied lane by lane (for libm calls that must stay the scalar code's).
     #[inline(always)]
     pub fn map(self, f: impl Fn(f32) -> f32) -> Self {
-        Lanes(self.0.map(f))
+        let mut out = [0.0; N];
+        for l in 0..N {
+            out[l] = f(self.0[l]);
+        }
+        Lanes(out)
     }
 
     #[inline(always)]

@@ -12,7 +12,7 @@ use std::mem::MaybeUninit;
 
 use num_traits::Float;
 
-use super::arith::Arith;
+use super::arith::{Arith, array_of};
 use super::fastmath::{ceil_f64, floor_f64};
 use super::sh;
 use super::{Real, consts, lit};
@@ -119,7 +119,7 @@ fn transpose<A: Arith>(a: &M3<A>) -> M3<A> {
 
 #[inline(always)]
 fn matvec<A: Arith>(a: &M3<A>, v: [A; 3]) -> [A; 3] {
-    [0, 1, 2].map(|i| a[i][0] * v[0] + a[i][1] * v[1] + a[i][2] * v[2])
+    array_of(|i| a[i][0] * v[0] + a[i][1] * v[1] + a[i][2] * v[2])
 }
 
 #[inline(always)]
@@ -136,13 +136,13 @@ fn quat_to_rot<A: Arith>(q: [A; 4]) -> M3<A> {
 #[inline(always)]
 fn normalized<A: Arith>(q: [A; 4]) -> ([A; 4], A) {
     let norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).root();
-    (q.map(|v| v / norm), norm)
+    (array_of(|k| q[k] / norm), norm)
 }
 
 /// The camera-space centre of Gaussian `i` (one per lane).
 #[inline(always)]
 fn camera_point<A: Arith>(g: &GaussiansRef<'_, A::Scalar>, i: A::Index, cam: &Cam<A>) -> [A; 3] {
-    let p = [0, 1, 2].map(|k| A::load(i, |j| g.means[j][k]));
+    let p = array_of(|k| A::load(i, |j| g.means[j][k]));
     let r = matvec(&cam.rot, p);
     [r[0] + cam.trans[0], r[1] + cam.trans[1], r[2] + cam.trans[2]]
 }
@@ -179,7 +179,7 @@ struct Exps<A> {
 #[inline(always)]
 fn exps<A: Arith>(g: &GaussiansRef<'_, A::Scalar>, i: A::Index) -> Exps<A> {
     Exps {
-        scale: [0, 1, 2].map(|k| A::load(i, |j| g.log_scales[j][k]).each(Float::exp)),
+        scale: array_of(|k| A::load(i, |j| g.log_scales[j][k]).each(Float::exp)),
         neg_logit: A::load(i, |j| -g.opacity_logits[j]).each(Float::exp),
     }
 }
@@ -200,7 +200,7 @@ fn geometry<A: Arith>(
     e: &Exps<A>,
 ) -> Geometry<A> {
     let z = t[2];
-    let (qn, q_norm) = normalized([0, 1, 2, 3].map(|k| A::load(i, |j| g.rotations[j][k])));
+    let (qn, q_norm) = normalized(array_of(|k| A::load(i, |j| g.rotations[j][k])));
     let rot_q = quat_to_rot(qn);
     let scale = e.scale;
     let mut m = rot_q;
@@ -212,18 +212,23 @@ fn geometry<A: Arith>(
     let sigma = matmul(&m, &transpose(&m));
     let sigma_cam = matmul(&matmul(&cam.rot, &sigma), &transpose(&cam.rot));
     // v < -neg: -neg; v > pos: pos; else (NaN included) v.
-    let clamp = |v: A, (neg, pos): (A, A)| {
+    #[inline(always)]
+    fn clamp<A: Arith>(v: A, (neg, pos): (A, A)) -> (A, A::Mask) {
         let below = v.less(-neg);
         let above = A::and(A::not(below), v.greater(pos));
         (A::pick(below, -neg, A::pick(above, pos, v)), A::not(A::and(A::not(below), A::not(above))))
-    };
+    }
     let (u, cu) = clamp(t[0] / z, cam.lim_x);
     let (v, cv) = clamp(t[1] / z, cam.lim_y);
     let o = A::lit(0.0);
     let j = [[cam.fx / z, o, -cam.fx * u / z], [o, cam.fy / z, -cam.fy * v / z]];
     // cov2d = J Sigma_cam J^T + dilation I
-    let js = [0, 1]
-        .map(|r| [0, 1, 2].map(|c| j[r][0] * sigma_cam[0][c] + j[r][1] * sigma_cam[1][c] + j[r][2] * sigma_cam[2][c]));
+    let mut js = [[o; 3]; 2];
+    for r in 0..2 {
+        for c in 0..3 {
+            js[r][c] = j[r][0] * sigma_cam[0][c] + j[r][1] * sigma_cam[1][c] + j[r][2] * sigma_cam[2][c];
+        }
+    }
     let dot = |a: &[A; 3], b: &[A; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     let dil = A::lit(consts::DILATION);
     let cov = [dot(&js[0], &j[0]) + dil, dot(&js[0], &j[1]), dot(&js[1], &j[1]) + dil];
@@ -233,12 +238,12 @@ fn geometry<A: Arith>(
 /// Unit direction from the camera centre to the Gaussian, and the distance (zeros at the centre).
 #[inline(always)]
 fn view_dir<A: Arith>(g: &GaussiansRef<'_, A::Scalar>, i: A::Index, cam: &Cam<A>) -> ([A; 3], A) {
-    let p = [0, 1, 2].map(|k| A::load(i, |j| g.means[j][k]));
+    let p: [A; 3] = array_of(|k| A::load(i, |j| g.means[j][k]));
     let d = [p[0] - cam.center[0], p[1] - cam.center[1], p[2] - cam.center[2]];
     let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).root();
     let away = len.greater(A::lit(0.0));
     let zero = A::lit(0.0);
-    (d.map(|v| A::pick(away, v / len, zero)), A::pick(away, len, zero))
+    (array_of(|k| A::pick(away, d[k] / len, zero)), A::pick(away, len, zero))
 }
 
 /// Colour before the clamp: sum_k b_k sh_k + 0.5, per channel.
@@ -290,7 +295,10 @@ fn shade<A: Arith>(
     let mut bas = [A::lit(0.0); 16];
     sh::basis(degree, n, &mut bas);
     let zero = A::lit(0.0);
-    (opacity(e), raw_color(g, i, degree, &bas).map(|v| v.max_of(zero)))
+    (opacity(e), {
+        let raw = raw_color(g, i, degree, &bas);
+        array_of(|ch| raw[ch].max_of(zero))
+    })
 }
 
 /// The screen radius, when the Gaussian is non-degenerate and its radius square meets the
@@ -359,16 +367,16 @@ pub(super) fn pixel_box<T: Real>(
 /// `var` and the conic's first entry: the earlier rule's, and the tight rule's where its margin
 /// is finite and the opacity not within 1% of ALPHA_MIN.
 pub(super) fn box_half_widths(reach: f64, var: [f64; 2], conic_a: f64) -> ([f64; 2], Option<[f64; 2]>) {
-    let root = var.map(|v| (2.0 * reach * v).sqrt());
+    let root: [f64; 2] = array_of(|k| (2.0 * reach * var[k]).sqrt());
     // The reach grows by the factor 1 + u, so the half-widths by sqrt(1 + u) <= 1 + u / 2; the
     // condition a c / det is a times the conic's first entry, c / det (no division). Opacities
     // within 1% of ALPHA_MIN keep the earlier box: there 1e-5 is more than 1e-3 of the reach.
     let u = 128.0 * f64::from(f32::EPSILON) * var[0] * conic_a + 1e-3;
     let tight = (u.is_finite() && u > 0.0 && reach >= 0.01).then(|| {
         let grow = (1.0 + 0.5 * u) * (1.0 + 1e-4);
-        root.map(|r| r * grow + 0.02)
+        array_of(|k| root[k] * grow + 0.02)
     });
-    (root.map(|r| r + 1.0), tight)
+    (array_of(|k| root[k] + 1.0), tight)
 }
 
 /// Projects Gaussian `i`; None when culled (behind the near plane, degenerate, or off-screen).
@@ -476,7 +484,7 @@ pub(super) fn backward_lanes<A: Arith>(
     let mut bas = [zero; 16];
     sh::basis(degree, n, &mut bas);
     // colour = max(raw, 0), so raw > 0 exactly where colour > 0 (a NaN raw gave 0).
-    let v_raw = [0, 1, 2].map(|ch| A::pick(color[ch].greater(zero), g2.color[ch], zero));
+    let v_raw: [A; 3] = array_of(|ch| A::pick(color[ch].greater(zero), g2.color[ch], zero));
     let count = sh::sh_count(degree);
     let mut v_mean = [zero; 3];
     if degree > 0 {
@@ -485,7 +493,8 @@ pub(super) fn backward_lanes<A: Arith>(
         let k_all = g.coeffs_per_channel();
         let mut v_n = [zero; 3];
         for (k, db) in dbas.iter().enumerate().take(count).skip(1) {
-            let s = (0..3).fold(zero, |acc, ch| acc + v_raw[ch] * A::load(i, |j| g.sh[j * k_all * 3 + k * 3 + ch]));
+            let sh = |ch: usize| A::load(i, |j| g.sh[j * k_all * 3 + k * 3 + ch]);
+            let s = zero + v_raw[0] * sh(0) + v_raw[1] * sh(1) + v_raw[2] * sh(2);
             for a in 0..3 {
                 v_n[a] = v_n[a] + s * db[a];
             }
@@ -577,7 +586,7 @@ pub(super) fn backward_lanes<A: Arith>(
         for r in 0..3 {
             for s in 0..3 {
                 let sym = |p: usize, q: usize| v_sigma[p][q] + v_sigma[q][p];
-                out[r][s] = (0..3).fold(zero, |acc, k| acc + sym(r, k) * geo.m[k][s]);
+                out[r][s] = zero + sym(r, 0) * geo.m[0][s] + sym(r, 1) * geo.m[1][s] + sym(r, 2) * geo.m[2][s];
             }
         }
         out
@@ -608,8 +617,8 @@ pub(super) fn backward_lanes<A: Arith>(
             + qx * vr[2][0]
             + qy * vr[2][1]),
     ];
-    let dq = (0..4).fold(zero, |acc, k| acc + geo.qn[k] * v_qn[k]);
-    let rotation = [0, 1, 2, 3].map(|k| (v_qn[k] - geo.qn[k] * dq) / geo.q_norm);
+    let dq = zero + geo.qn[0] * v_qn[0] + geo.qn[1] * v_qn[1] + geo.qn[2] * v_qn[2] + geo.qn[3] * v_qn[3];
+    let rotation = array_of(|k| (v_qn[k] - geo.qn[k] * dq) / geo.q_norm);
 
     (RawGrad { mean: v_mean, log_scale, rotation, opacity_logit }, bas, v_raw)
 }

@@ -7,6 +7,7 @@
 //! scalar code); the backward packs each run's active Gaussians into the lanes, since most
 //! Gaussians of a view get no gradient.
 
+use super::arith::array_of;
 use super::lanes::Lanes;
 use super::project::{
     BackwardIn, Cam, Grad2d, RawGrad, RawGradOut, Splat2d, backward_lanes, backward_range_scalar, pixel_box,
@@ -124,8 +125,7 @@ fn project_chunks<const N: usize>(
     assert!(first + full <= g.len());
     for (c, chunk) in body.chunks_exact_mut(N).enumerate() {
         let i = first + c * N;
-        let (front, s, opacity, color) =
-            project_lanes::<Lanes<N>>(g, std::array::from_fn(|l| i + l), &lanes_cam, degree);
+        let (front, s, opacity, color) = project_lanes::<Lanes<N>>(g, array_of(|l| i + l), &lanes_cam, degree);
         for (l, slot) in chunk.iter_mut().enumerate() {
             let mean = [s.mean[0].0[l], s.mean[1].0[l]];
             *slot = if !front[l] {
@@ -136,10 +136,10 @@ fn project_chunks<const N: usize>(
                     let cov_diag = [s.cov_diag[0].0[l], s.cov_diag[1].0[l]];
                     Splat2d {
                         mean,
-                        conic: s.conic.map(|v| v.0[l]),
+                        conic: array_of(|k| s.conic[k].0[l]),
                         depth: s.depth.0[l],
                         opacity,
-                        color: color.map(|v| v.0[l]),
+                        color: array_of(|k| color[k].0[l]),
                         radius,
                         pixel_box: pixel_box(mean, cov_diag, s.conic[0].0[l], opacity, cam.width, cam.height),
                     }
@@ -204,20 +204,20 @@ fn backward_batch<const N: usize>(
 ) {
     let row = g.coeffs_per_channel() * 3;
     let count = sh::sh_count(degree);
-    let at: [usize; N] = std::array::from_fn(|l| first + batch[l].0);
+    let at: [usize; N] = array_of(|l| first + batch[l].0);
     let g2 = Grad2d {
-        mean: [0, 1].map(|k| Lanes::from_fn(|l| batch[l].1.mean[k])),
-        conic: [0, 1, 2].map(|k| Lanes::from_fn(|l| batch[l].1.conic[k])),
+        mean: array_of(|k| Lanes::from_fn(|l| batch[l].1.mean[k])),
+        conic: array_of(|k| Lanes::from_fn(|l| batch[l].1.conic[k])),
         opacity: Lanes::from_fn(|l| batch[l].1.opacity),
-        color: [0, 1, 2].map(|k| Lanes::from_fn(|l| batch[l].1.color[k])),
+        color: array_of(|k| Lanes::from_fn(|l| batch[l].1.color[k])),
     };
-    let color = [0, 1, 2].map(|k| Lanes::from_fn(|l| batch[l].2[k]));
+    let color: [Lanes<N>; 3] = array_of(|k| Lanes::from_fn(|l| batch[l].2[k]));
     let (raw, bas, v_raw) = backward_lanes::<Lanes<N>>(g, at, cam, degree, &g2, color);
     for (l, &(pos, _, _)) in batch.iter().enumerate().take(used) {
         let mine = RawGrad {
-            mean: raw.mean.map(|v| v.0[l]),
-            log_scale: raw.log_scale.map(|v| v.0[l]),
-            rotation: raw.rotation.map(|v| v.0[l]),
+            mean: array_of(|k| raw.mean[k].0[l]),
+            log_scale: array_of(|k| raw.log_scale[k].0[l]),
+            rotation: array_of(|k| raw.rotation[k].0[l]),
             opacity_logit: raw.opacity_logit.0[l],
         };
         // Scalar products: the bits of the vector ones.

@@ -1,7 +1,7 @@
 //! Real spherical harmonics up to degree 3 with the 3DGS sign conventions,
 //! evaluated at a unit view direction, with the basis gradient for backward.
 
-use super::arith::Arith;
+use super::arith::{Arith, array_of};
 
 pub use crate::splat::sh_coeffs as sh_count;
 
@@ -35,7 +35,7 @@ pub fn basis<T: Arith>(degree: u32, n: [T; 3], out: &mut [T; 16]) {
         return;
     }
     let (xx, yy, zz) = (x * x, y * y, z * z);
-    let c2 = SH_C2.map(T::lit);
+    let c2: [T; 5] = array_of(|k| T::lit(SH_C2[k]));
     out[4] = c2[0] * x * y;
     out[5] = c2[1] * y * z;
     out[6] = c2[2] * (T::lit(2.0) * zz - xx - yy);
@@ -44,7 +44,7 @@ pub fn basis<T: Arith>(degree: u32, n: [T; 3], out: &mut [T; 16]) {
     if degree == 2 {
         return;
     }
-    let c3 = SH_C3.map(T::lit);
+    let c3: [T; 7] = array_of(|k| T::lit(SH_C3[k]));
     let (two, three, four) = (T::lit(2.0), T::lit(3.0), T::lit(4.0));
     out[9] = c3[0] * y * (three * xx - yy);
     out[10] = c3[1] * x * y * z;
@@ -72,7 +72,7 @@ pub fn basis_grad<T: Arith>(degree: u32, n: [T; 3], out: &mut [[T; 3]; 16]) {
         return;
     }
     let (xx, yy, zz) = (x * x, y * y, z * z);
-    let c2 = SH_C2.map(T::lit);
+    let c2: [T; 5] = array_of(|k| T::lit(SH_C2[k]));
     let two = T::lit(2.0);
     out[4] = [c2[0] * y, c2[0] * x, o];
     out[5] = [o, c2[1] * z, c2[1] * y];
@@ -82,7 +82,7 @@ pub fn basis_grad<T: Arith>(degree: u32, n: [T; 3], out: &mut [[T; 3]; 16]) {
     if degree == 2 {
         return;
     }
-    let c3 = SH_C3.map(T::lit);
+    let c3: [T; 7] = array_of(|k| T::lit(SH_C3[k]));
     let (three, four, six, eight) = (T::lit(3.0), T::lit(4.0), T::lit(6.0), T::lit(8.0));
     out[9] = [c3[0] * six * x * y, c3[0] * (three * xx - three * yy), o];
     out[10] = [c3[1] * y * z, c3[1] * x * z, c3[1] * x * y];
