@@ -16,6 +16,7 @@ use rayon::prelude::*;
 use super::Real;
 use super::consts::TILE_SIZE;
 use super::fastmath::{ceil_f64, floor_f64};
+use super::prefetch::prefetch;
 use super::project::Splat2d;
 
 /// Per-tile lists of splat indices in one flat array; tile t owns
@@ -134,6 +135,8 @@ fn tile_grid(width: u32, height: u32) -> (u32, u32) {
 
 /// Splats per block of [`gather_front_to_back`].
 const GATHER_BLOCK: usize = 256;
+/// How many entries ahead a gather prefetches.
+pub(super) const GATHER_AHEAD: usize = 16;
 
 /// The splats `projected[order[k]]` (`order` from [`depth_order`]) and their [`tile_rect`]s,
 /// ready for [`bin_rects`]. Block by block: a block's scattered loads go out together (a
@@ -154,7 +157,10 @@ pub fn gather_front_to_back<T: Real>(
         .zip(rects.spare_capacity_mut()[..n].par_chunks_mut(GATHER_BLOCK))
         .zip(order.par_chunks(GATHER_BLOCK))
         .for_each(|((splats, rects), ids)| {
-            for (dst, &i) in splats.iter_mut().zip(ids) {
+            for (k, (dst, &i)) in splats.iter_mut().zip(ids).enumerate() {
+                if let Some(&ahead) = ids.get(k + GATHER_AHEAD) {
+                    prefetch(projected, ahead as usize);
+                }
                 dst.write(projected[i as usize].unwrap_or_default());
             }
             for (dst, s) in rects.iter_mut().zip(splats.iter()) {

@@ -16,6 +16,7 @@ pub mod cpu;
 pub mod fastmath;
 pub mod gpu;
 mod lanes;
+mod prefetch;
 pub mod project;
 mod project_lanes;
 pub mod scene;
