@@ -103,6 +103,8 @@ fn dump(dir: &std::path::Path, label: &str, color: &[f32], p: &iceg_nodes::splat
 }
 
 fn main() {
+    // As the CLI runs.
+    iceg::huge_pages::reexec_with_huge_pages();
     let args: Vec<String> = std::env::args().collect();
     let value = |flag: &str| args.iter().position(|a| a == flag).and_then(|i| args.get(i + 1));
     let quick = args.iter().any(|a| a == "--quick");

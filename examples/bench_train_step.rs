@@ -18,6 +18,8 @@ use iceg_nodes::train::densify::DensifyStats;
 use iceg_nodes::train::loss::{GsLoss, ImageLoss};
 
 fn main() -> anyhow::Result<()> {
+    // As the CLI runs.
+    iceg::huge_pages::reexec_with_huge_pages();
     let args: Vec<String> = std::env::args().collect();
     let splat = PathBuf::from(args.get(1).expect("usage: bench_train_step SPLAT.ply [STEPS] [DOWNSCALE]"));
     let steps: usize = args.get(2).map_or(Ok(100), |s| s.parse())?;

@@ -5,3 +5,4 @@
 pub mod cli;
 pub mod exec;
 pub mod graph;
+pub mod huge_pages;

@@ -1,4 +1,5 @@
 fn main() {
+    iceg::huge_pages::reexec_with_huge_pages();
     // Die quietly when a reader closes the pipe (`iceg nodes | head`), like
     // other Unix tools, instead of panicking in println!.
     #[cfg(unix)]

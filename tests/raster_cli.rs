@@ -193,3 +193,30 @@ fn a_headless_run_prints_no_wayland_noise() {
     assert!(o.status.success(), "{err}");
     assert!(!err.contains("XDG_RUNTIME_DIR") && !err.contains("error"), "{err}");
 }
+
+/// The CLI re-executes itself once with glibc's huge-page tunable (`iceg::huge_pages`): the
+/// arguments, outputs, messages and exit codes are those of a run that does not.
+#[test]
+fn the_huge_page_reexec_changes_no_output_and_no_exit_code() {
+    let dir = tempfile::tempdir().unwrap();
+    write_dataset(dir.path());
+    write_splat(&dir.path().join("scene.ply"));
+    let run = |tunables: Option<&str>, out: &str, bg: &str| {
+        let mut c = render(&dir.path().join("scene.ply"), &dir.path().join("transforms.json"), &dir.path().join(out));
+        c.args(["--npy", "--background", bg]);
+        match tunables {
+            Some(t) => c.env("GLIBC_TUNABLES", t),
+            None => c.env_remove("GLIBC_TUNABLES"),
+        };
+        c.output().unwrap()
+    };
+    let (again, once) = (run(None, "again", "0,0.5,1"), run(Some("glibc.malloc.hugetlb=0"), "once", "0,0.5,1"));
+    assert!(again.status.success() && once.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    for file in ["a_front.png", "a_front.npy", "b_back.png", "b_back.npy"] {
+        let read = |d: &str| std::fs::read(dir.path().join(d).join(file)).unwrap();
+        assert_eq!(read("again"), read("once"), "{file}");
+    }
+    let (again, once) = (run(None, "bad", "1,2"), run(Some("glibc.malloc.hugetlb=0"), "bad", "1,2"));
+    assert_eq!(again.status.code(), Some(2));
+    assert_eq!((again.status.code(), &again.stderr), (once.status.code(), &once.stderr));
+}
