@@ -27,6 +27,7 @@ use super::composite::{PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileS
 use super::consts::{ALPHA_CAP, ALPHA_MIN, TILE_SIZE, TRANSMITTANCE_MIN};
 use super::fastmath::{C6, C24, C120, C720, EXP_HI, EXP_LO, LN2_HI, LN2_LO, LOG2E, ROUND};
 use super::lit;
+use super::prefetch::prefetch;
 use super::project::Splat2d;
 use super::simd::Isa;
 
@@ -913,14 +914,9 @@ struct BackwardTile<'a> {
 const PREFETCH_AHEAD: usize = 8;
 
 #[inline(always)]
-unsafe fn prefetch_splat(splats: &[Splat2d<f32>], list: &[u32], at: usize) {
+fn prefetch_splat(splats: &[Splat2d<f32>], list: &[u32], at: usize) {
     if let Some(&id) = list.get(at) {
-        let p = splats.as_ptr().wrapping_add(id as usize) as *const i8;
-        // A splat may straddle two cache lines. Prefetching never faults.
-        unsafe {
-            _mm_prefetch::<_MM_HINT_T0>(p);
-            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(size_of::<Splat2d<f32>>() - 1));
-        }
+        prefetch(splats, id as usize);
     }
 }
 
