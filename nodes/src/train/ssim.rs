@@ -11,6 +11,8 @@
 use rayon::prelude::*;
 
 use crate::raster::Real;
+#[cfg(target_arch = "x86_64")]
+use crate::raster::simd::{self, Isa};
 
 pub const WINDOW: usize = 11;
 pub const SIGMA: f64 = 1.5;
@@ -45,9 +47,7 @@ fn blur<T: Real>(plane: &mut [T], w: usize, g: &[T; WINDOW], tmp: &mut [T]) {
                 continue;
             }
             let s0 = x0 + k - r;
-            for (o, &v) in out[x0..x1].iter_mut().zip(&row[s0..s0 + (x1 - x0)]) {
-                *o = *o + gk * v;
-            }
+            axpy(&mut out[x0..x1], &row[s0..s0 + (x1 - x0)], gk);
         }
     });
     let h = src.len() / w;
@@ -58,12 +58,42 @@ fn blur<T: Real>(plane: &mut [T], w: usize, g: &[T; WINDOW], tmp: &mut [T]) {
         let hi = (y + r).min(h - 1);
         for yi in lo..=hi {
             let gk = g[yi + r - y];
-            let row = &tmp[yi * w..yi * w + w];
-            for (o, &v) in out.iter_mut().zip(row) {
-                *o = *o + gk * v;
-            }
+            axpy(out, &tmp[yi * w..yi * w + w], gk);
         }
     });
+}
+
+/// out[i] = out[i] + gk row[i], a multiply then an add (no fused multiply-add, so every vector
+/// width gives the same bits). Generic code is built for baseline x86-64 (4 f32 lanes); in f32
+/// on an AVX2 machine this runs 8 wide, which took L_GS (the blurs are most of it) from about
+/// 4.0 to 3.3 ms of a lego step (docs/benchmarks.md). `ICEG_SIMD=scalar` keeps the baseline.
+#[inline]
+fn axpy<T: Real>(out: &mut [T], row: &[T], gk: T) {
+    #[cfg(target_arch = "x86_64")]
+    if std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>()
+        && simd::active() != Isa::Scalar
+        && Isa::Avx2.supported()
+    {
+        let n = out.len().min(row.len());
+        // SAFETY: T is f32, so the slices are f32 slices of n values; AVX2 is present.
+        unsafe {
+            let out = std::slice::from_raw_parts_mut(out.as_mut_ptr().cast::<f32>(), n);
+            let row = std::slice::from_raw_parts(row.as_ptr().cast::<f32>(), n);
+            axpy_avx2(out, row, *(&gk as *const T).cast::<f32>());
+        }
+        return;
+    }
+    for (o, &v) in out.iter_mut().zip(row) {
+        *o = *o + gk * v;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn axpy_avx2(out: &mut [f32], row: &[f32], gk: f32) {
+    for (o, &v) in out.iter_mut().zip(row) {
+        *o = *o + gk * v;
+    }
 }
 
 /// Weighted mean SSIM of `x` against `y` (both h*w*3 interleaved); adds
@@ -188,6 +218,44 @@ mod tests {
     fn random(n: usize, seed: u64) -> Vec<f64> {
         let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
         (0..n).map(|_| rng.random::<f64>()).collect()
+    }
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn the_avx2_axpy_gives_the_bits_of_the_plain_loop() {
+        if !Isa::Avx2.supported() {
+            eprintln!("no AVX2 on this machine: only the plain loop exists here");
+            return;
+        }
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
+        // Lengths around the vector width and its multiples, values of mixed sign and scale.
+        for len in [1, 7, 8, 9, 31, 200, 203] {
+            let row: Vec<f32> =
+                (0..len).map(|_| rng.random_range(-3.0f32..3.0) * 10f32.powi(rng.random_range(-6..3))).collect();
+            let start: Vec<f32> = (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+            let gk = rng.random_range(0.0f32..0.3);
+            let mut plain = start.clone();
+            for (o, &v) in plain.iter_mut().zip(&row) {
+                *o = *o + gk * v;
+            }
+            let mut wide = start.clone();
+            // SAFETY: AVX2 is present (checked above).
+            unsafe { axpy_avx2(&mut wide, &row, gk) };
+            assert_eq!(
+                wide.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                plain.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            );
+            if len < 200 {
+                continue;
+            }
+            // A fused multiply-add would round once and differ somewhere in these.
+            let fused: Vec<u32> = start.iter().zip(&row).map(|(&o, &v)| gk.mul_add(v, o).to_bits()).collect();
+            assert_ne!(
+                fused,
+                wide.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                "len {len}: cannot tell fused from plain"
+            );
+        }
     }
 
     #[test]
