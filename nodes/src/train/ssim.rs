@@ -92,7 +92,7 @@ fn axpy<T: Real>(out: &mut [T], row: &[T], gk: T) {
 #[target_feature(enable = "avx2")]
 fn axpy_avx2(out: &mut [f32], row: &[f32], gk: f32) {
     for (o, &v) in out.iter_mut().zip(row) {
-        *o = *o + gk * v;
+        *o += gk * v;
     }
 }
 
@@ -236,7 +236,7 @@ mod tests {
             let gk = rng.random_range(0.0f32..0.3);
             let mut plain = start.clone();
             for (o, &v) in plain.iter_mut().zip(&row) {
-                *o = *o + gk * v;
+                *o += gk * v;
             }
             let mut wide = start.clone();
             // SAFETY: AVX2 is present (checked above).
