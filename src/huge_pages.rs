@@ -39,8 +39,7 @@ pub fn reexec_with_huge_pages() {
 /// value) or the variable is not text.
 pub fn tunables_with_huge_pages(current: Option<&std::ffi::OsStr>) -> Option<String> {
     match current.map(|v| v.to_str()) {
-        None => Some(format!("{TUNABLE}=1")),
-        Some(Some("")) => Some(format!("{TUNABLE}=1")),
+        None | Some(Some("")) => Some(format!("{TUNABLE}=1")),
         Some(Some(v)) if !v.contains(TUNABLE) => Some(format!("{v}:{TUNABLE}=1")),
         Some(_) => None,
     }

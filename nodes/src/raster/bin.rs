@@ -16,7 +16,7 @@ use rayon::prelude::*;
 use super::Real;
 use super::consts::TILE_SIZE;
 use super::fastmath::{ceil_f64, floor_f64};
-use super::prefetch::prefetch;
+use super::prefetch::{GATHER_AHEAD, prefetch};
 use super::project::Splat2d;
 
 /// Per-tile lists of splat indices in one flat array; tile t owns
@@ -135,8 +135,6 @@ fn tile_grid(width: u32, height: u32) -> (u32, u32) {
 
 /// Splats per block of [`gather_front_to_back`].
 const GATHER_BLOCK: usize = 256;
-/// How many entries ahead a gather prefetches.
-pub(super) const GATHER_AHEAD: usize = 16;
 
 /// The splats `projected[order[k]]` (`order` from [`depth_order`]) and their [`tile_rect`]s,
 /// ready for [`bin_rects`]. Block by block: a block's scattered loads go out together (a

@@ -9,12 +9,12 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use super::bin::{GATHER_AHEAD, TileBins, bin_rects, depth_order, gather_front_to_back, split_lengths};
+use super::bin::{TileBins, bin_rects, depth_order, gather_front_to_back, split_lengths};
 use super::composite::{
     Aligned, PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, backward_tile, forward_tile,
 };
 use super::consts::TILE_SIZE;
-use super::prefetch::prefetch;
+use super::prefetch::{GATHER_AHEAD, prefetch};
 use super::project::{BackwardIn, Cam, Grad2d, RawGradOut, Splat2d};
 use super::simd;
 use super::{ApplyGrads, GaussianGrads, OutputGrads, Rasterizer, Real, RenderSettings, Rendered, lit};
@@ -505,7 +505,8 @@ impl CpuRasterizer {
             .zip(saved.splat_of_scene.par_chunks(PROJECT_CHUNK))
             .for_each(|((((g2, colors), radius), norms), ids)| {
                 for (k, &i) in ids.iter().enumerate() {
-                    if let Some(&ahead) = ids.get(k + GATHER_AHEAD).filter(|&&a| a != u32::MAX) {
+                    // A culled entry (u32::MAX) lies past the end, where prefetch does nothing.
+                    if let Some(&ahead) = ids.get(k + GATHER_AHEAD) {
                         prefetch(&saved.splats, ahead as usize);
                         prefetch(&g2_splat, ahead as usize);
                     }

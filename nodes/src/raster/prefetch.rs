@@ -1,6 +1,9 @@
 //! Software prefetch of one element of a slice, for loops that read elements in an order the
 //! hardware prefetcher cannot follow (gathers through an index list).
 
+/// How many entries ahead a gather through an index list prefetches.
+pub const GATHER_AHEAD: usize = 16;
+
 /// Asks for the cache lines of `items[i]` (its first and last byte: an element may straddle two
 /// lines). A hint only: an index past the end does nothing, and nothing faults.
 #[inline(always)]

@@ -222,7 +222,8 @@ fn geometry<A: Arith>(
     let (v, cv) = clamp(t[1] / z, cam.lim_y);
     let o = A::lit(0.0);
     let j = [[cam.fx / z, o, -cam.fx * u / z], [o, cam.fy / z, -cam.fy * v / z]];
-    // cov2d = J Sigma_cam J^T + dilation I
+    // cov2d = J Sigma_cam J^T + dilation I. A counted loop: nested `array_of` closures were
+    // left out of line.
     let mut js = [[o; 3]; 2];
     for r in 0..2 {
         for c in 0..3 {

@@ -35,6 +35,7 @@ pub fn window() -> [f64; WINDOW] {
 /// not matter: both passes start every row from zero). Both passes are sums of shifted rows
 /// (axpy), which the compiler vectorises.
 fn blur<T: Real>(plane: &mut [T], w: usize, g: &[T; WINDOW], tmp: &mut [T]) {
+    let axpy = row_kernel::<T>();
     let src = &*plane;
     let r = WINDOW / 2;
     tmp.par_chunks_mut(w).zip(src.par_chunks(w)).with_min_len(4).for_each(|(out, row)| {
@@ -64,28 +65,34 @@ fn blur<T: Real>(plane: &mut [T], w: usize, g: &[T; WINDOW], tmp: &mut [T]) {
 }
 
 /// out[i] = out[i] + gk row[i], a multiply then an add (no fused multiply-add, so every vector
-/// width gives the same bits). Generic code is built for baseline x86-64 (4 f32 lanes); in f32
-/// on an AVX2 machine this runs 8 wide, which took L_GS (the blurs are most of it) from about
-/// 4.0 to 3.3 ms of a lego step (docs/benchmarks.md). `ICEG_SIMD=scalar` keeps the baseline.
-#[inline]
+/// width gives the same bits).
 fn axpy<T: Real>(out: &mut [T], row: &[T], gk: T) {
+    for (o, &v) in out.iter_mut().zip(row) {
+        *o = *o + gk * v;
+    }
+}
+
+/// The blur's row kernel, chosen once per blur. Generic code is built for baseline x86-64 (4
+/// f32 lanes); in f32 on an AVX2 machine [`axpy`] runs 8 wide, which took L_GS (the blurs are
+/// most of it) from about 4.0 to 3.3 ms of a lego step (docs/benchmarks.md).
+/// `ICEG_SIMD=scalar` keeps the baseline.
+fn row_kernel<T: Real>() -> fn(&mut [T], &[T], T) {
     #[cfg(target_arch = "x86_64")]
     if std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>()
         && simd::active() != Isa::Scalar
         && Isa::Avx2.supported()
     {
-        let n = out.len().min(row.len());
-        // SAFETY: T is f32, so the slices are f32 slices of n values; AVX2 is present.
-        unsafe {
-            let out = std::slice::from_raw_parts_mut(out.as_mut_ptr().cast::<f32>(), n);
-            let row = std::slice::from_raw_parts(row.as_ptr().cast::<f32>(), n);
-            axpy_avx2(out, row, *(&gk as *const T).cast::<f32>());
-        }
-        return;
+        // SAFETY: T is f32, so this casts fn(&mut [f32], &[f32], f32) to the same type.
+        return unsafe { std::mem::transmute::<fn(&mut [f32], &[f32], f32), fn(&mut [T], &[T], T)>(axpy_f32_wide) };
     }
-    for (o, &v) in out.iter_mut().zip(row) {
-        *o = *o + gk * v;
-    }
+    axpy::<T>
+}
+
+/// [`axpy`] in f32 on AVX2 (the caller checked the CPU).
+#[cfg(target_arch = "x86_64")]
+fn axpy_f32_wide(out: &mut [f32], row: &[f32], gk: f32) {
+    // SAFETY: `row_kernel` hands this out only where AVX2 is present.
+    unsafe { axpy_avx2(out, row, gk) }
 }
 
 #[cfg(target_arch = "x86_64")]
