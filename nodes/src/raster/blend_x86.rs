@@ -1126,8 +1126,12 @@ unsafe fn backward_window<V: Lanes, A: Access<V>>(
         if V::bits(active) == 0 {
             return;
         }
-        // Inactive lanes are discarded; zeros there keep their products out of the subnormal
-        // range, which costs a microcode assist per instruction.
+        // Zeros in inactive lanes keep their products out of the subnormal range (a microcode
+        // assist per instruction) and make every record term there +0 or -0 without a mask: w
+        // is +0, so w times a finite upstream gradient (`backward_tile` checked) is a zero, and
+        // v_alpha is zeroed where capped or inactive, so every term built on it is too (dx, dy,
+        // e and the conic, which the dilation bounds by 1 / 0.3, are finite). Adding a zero
+        // leaves a column sum as it was: sums start at +0 and so are never -0.
         let (alpha, e) = (V::select(active, alpha, zero), V::select(active, e, zero));
         let one_minus = V::sub(one, alpha);
         let inv = V::div(one, one_minus);
@@ -1139,7 +1143,7 @@ unsafe fn backward_window<V: Lanes, A: Access<V>>(
         for k in 0..3 {
             let q = k * TILE_PIXELS + p0;
             let vc = A::load(t.v_color.add(q));
-            sums[6 + k] = A::accumulate(sums[6 + k], V::select(active, V::mul(w, vc), zero));
+            sums[6 + k] = A::accumulate(sums[6 + k], V::mul(w, vc));
             let acc_behind = A::load(t.behind.add(q));
             let bh = V::add(acc_behind, V::mul(tf, V::splat(t.background[k])));
             let d = V::sub(V::mul(v.color[k], t_before), V::mul(bh, inv));
@@ -1155,7 +1159,7 @@ unsafe fn backward_window<V: Lanes, A: Access<V>>(
             for (k, &fk) in f.iter().enumerate() {
                 let q = k * TILE_PIXELS + p0;
                 let vk = A::load(vf.as_ptr().add(q));
-                A::accumulate_at(t.feat_cols.add(k * 16 + col0), V::select(active, V::mul(w, vk), zero));
+                A::accumulate_at(t.feat_cols.add(k * 16 + col0), V::mul(w, vk));
                 let fb = A::load(t.feat_behind.add(q));
                 let fk = V::splat(fk);
                 let d = V::sub(V::mul(fk, t_before), V::mul(fb, inv));
@@ -1165,6 +1169,7 @@ unsafe fn backward_window<V: Lanes, A: Access<V>>(
         }
         A::store_where(t.trans.add(p0), active, t_before, t_old);
         let uncapped = V::and(active, V::lt(V::mul(v.opacity, e), cap));
+        let v_alpha = V::select(uncapped, v_alpha, zero);
         let v_power = V::mul(v_alpha, alpha);
         let vp_half = V::mul(v_power, half);
         // The scalar code subtracts the first five; x - y is x + (-y) to the bit.
@@ -1176,10 +1181,8 @@ unsafe fn backward_window<V: Lanes, A: Access<V>>(
             V::neg(V::mul(V::mul(vp_half, dy_v), dy_v)),
             V::mul(v_alpha, e),
         ];
-        // Masked lanes add +0, which leaves a column sum unchanged (sums start at +0 and so
-        // are never -0).
         for (k, d) in grads.into_iter().enumerate() {
-            sums[k] = A::accumulate(sums[k], V::select(uncapped, d, zero));
+            sums[k] = A::accumulate(sums[k], d);
         }
     }
 }
@@ -1250,6 +1253,11 @@ pub fn forward_tile(
     }
 }
 
+/// No infinity or NaN in `v` (a fold, not `all`, so that it vectorises).
+fn all_finite(v: &[f32]) -> bool {
+    v.iter().fold(true, |ok, x| ok & x.is_finite())
+}
+
 /// composite::backward_tile for f32 on `isa`.
 pub fn backward_tile(
     isa: Isa,
@@ -1262,6 +1270,11 @@ pub fn backward_tile(
     out: &mut [f32],
 ) {
     assert!(isa.supported(), "this CPU cannot run the {} kernels", isa.name());
+    // The kernels leave inactive lanes unmasked, which is exact only for finite upstream
+    // gradients; a tile with an infinity or NaN in them takes the scalar code.
+    let ch = features.map_or(0, |(_, c)| c);
+    let finite = all_finite(g.v_color) && g.v_features.is_none_or(|f| all_finite(&f[..(ch * TILE_PIXELS).min(f.len())]));
+    let isa = if finite { isa } else { Isa::Scalar };
     match isa {
         // SAFETY: the CPU has the features (asserted above).
         Isa::Avx512 => unsafe { backward_avx512(r, list, splats, features, g, sc, out) },
@@ -1417,5 +1430,51 @@ mod tests {
         }
         assert!(capped > 20, "too few splats reach the alpha cap: {capped}");
         assert!(narrow.0 > 100 && narrow.1 > 5, "too few narrow boxes: {narrow:?}");
+    }
+
+    /// The kernels leave inactive lanes unmasked; an infinity or NaN among the upstream
+    /// gradients would leak from there into other splats' records, so such tiles must come
+    /// out as the scalar code's.
+    #[test]
+    fn backward_kernels_give_the_scalar_bits_for_non_finite_upstream_gradients() {
+        let (splats, features, tiles) = scene(400, 9, 30.0);
+        let f = Some((&features[..], CH));
+        let mut checked = 0;
+        for (r, list) in &tiles {
+            let mut sc = TileScratch::<f32>::new(CH);
+            super::super::composite::forward_tile_scalar(*r, list, &splats, f, &mut sc);
+            let (final_trans, last) = (sc.trans.to_vec(), sc.last.to_vec());
+            for (bad_pixel, bad) in [(37, f32::NAN), (120, f32::INFINITY), (200, f32::NEG_INFINITY)] {
+                for which in 0..3 {
+                    let mut v_color: Vec<f32> = (0..TILE_PIXELS * 3).map(|i| (i % 11) as f32 * 0.1 - 0.5).collect();
+                    let mut v_alpha: Vec<f32> = (0..TILE_PIXELS).map(|i| (i % 7) as f32 * 0.2 - 0.6).collect();
+                    let mut v_feat: Vec<f32> = (0..TILE_PIXELS * CH).map(|i| (i % 5) as f32 * 0.3 - 0.6).collect();
+                    match which {
+                        0 => v_color[TILE_PIXELS + bad_pixel] = bad,
+                        1 => v_alpha[bad_pixel] = bad,
+                        _ => v_feat[2 * TILE_PIXELS + bad_pixel] = bad,
+                    }
+                    let g = TileGradIn {
+                        final_trans: &final_trans,
+                        last: &last,
+                        v_color: &v_color,
+                        v_alpha: Some(&v_alpha[..]),
+                        v_features: Some(&v_feat[..]),
+                        background: [0.2, 0.5, 0.9],
+                    };
+                    let n = list.len() * (PAIR_GRAD_FIXED + CH);
+                    let mut want = vec![0.0; n];
+                    let mut scalar_sc = TileScratch::<f32>::new(CH);
+                    super::super::composite::backward_tile_scalar(*r, list, &splats, f, &g, &mut scalar_sc, &mut want);
+                    for isa in simd_isas() {
+                        let mut got = vec![0.0; n];
+                        backward_tile(isa, *r, list, &splats, f, &g, &mut TileScratch::<f32>::new(CH), &mut got);
+                        assert_eq!(bits(&got), bits(&want), "{} tile at {},{}, case {which} {bad}", isa.name(), r.x0, r.y0);
+                    }
+                    checked += want.iter().filter(|v| v.is_finite()).count();
+                }
+            }
+        }
+        assert!(checked > 1000, "too few finite record terms left to compare: {checked}");
     }
 }
