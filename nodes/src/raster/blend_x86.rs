@@ -866,7 +866,7 @@ unsafe fn forward_window<V: Lanes, A: Access<V>>(
         if V::bits(active) == 0 {
             return 0;
         }
-        // Zero where inactive: alpha t there may be subnormal (see backward_window).
+        // Zero where inactive: alpha t there may be subnormal (see backward_update).
         let alpha = V::select(active, alpha, V::splat(0.0));
         let tr = A::load(t.trans.add(p0));
         let next = V::mul(tr, V::sub(one, alpha));
@@ -1015,6 +1015,7 @@ unsafe fn backward_rows<V: Lanes>(
     let [_, b, c] = s.conic;
     unsafe {
         let v = Splat::<V>::new(s);
+        let mut pending: Option<Evaluated<V>> = None;
         for ly in y0..=y1 {
             let dy = row_dy(s, t.r, ly);
             let rows = RowTerms {
@@ -1027,8 +1028,15 @@ unsafe fn backward_rows<V: Lanes>(
                 let lanes = (box_bits >> col0) & lane_bits;
                 let dx = V::sub(v.mean_x, V::load(t.cx.0.as_ptr().add(col0)));
                 let p0 = ly as usize * TS + col0;
-                backward_window::<V, OneRow<V>>(t, &v, slot, feat, p0, col0, lanes, dx, &rows, &mut acc[wi]);
+                let next = backward_evaluate::<V, OneRow<V>>(t, &v, slot, p0, (col0, wi), lanes, dx, rows);
+                if let Some(w) = pending {
+                    backward_update::<V, OneRow<V>>(t, &v, feat, &w, &mut acc[w.wi]);
+                }
+                pending = next;
             }
+        }
+        if let Some(w) = pending {
+            backward_update::<V, OneRow<V>>(t, &v, feat, &w, &mut acc[w.wi]);
         }
     }
 }
@@ -1064,6 +1072,7 @@ unsafe fn backward_splat_two_rows<V: Lanes, A: PairedRows<V>>(
         let mut paired = [A::zero(); PAIR_GRAD_FIXED];
         let v = Splat::<V>::new(s);
         let dx = V::sub(v.mean_x, A::twice(t.cx.0.as_ptr().add(col0)));
+        let mut pending: Option<Evaluated<V>> = None;
         let mut ly = y0;
         while ly < y1 {
             let (dy0, dy1) = (row_dy(s, t.r, ly), row_dy(s, t.r, ly + 1));
@@ -1075,8 +1084,15 @@ unsafe fn backward_splat_two_rows<V: Lanes, A: PairedRows<V>>(
             };
             let p0 = ly as usize * TS + col0;
             let both = lanes | lanes << A::HALF;
-            backward_window::<V, A>(t, &v, slot, feat, p0, col0, both, dx, &rows, &mut paired);
+            let next = backward_evaluate::<V, A>(t, &v, slot, p0, (col0, 0), both, dx, rows);
+            if let Some(w) = pending {
+                backward_update::<V, A>(t, &v, feat, &w, &mut paired);
+            }
+            pending = next;
             ly += 2;
+        }
+        if let Some(w) = pending {
+            backward_update::<V, A>(t, &v, feat, &w, &mut paired);
         }
         let shift = col0 - x0.min(8) as usize;
         let mut acc = [[_mm256_setzero_ps(); PAIR_GRAD_FIXED]; 2];
@@ -1092,6 +1108,7 @@ unsafe fn backward_splat_two_rows<V: Lanes, A: PairedRows<V>>(
 
 /// Per-row values of the falloff and its gradient: dy, c dy dy, b dy and c dy (computed in
 /// scalar per row, the same rounding as per pixel).
+#[derive(Clone, Copy)]
 struct RowTerms<F> {
     dy: F,
     c_dy2: F,
@@ -1099,33 +1116,65 @@ struct RowTerms<F> {
     c_dy: F,
 }
 
-/// One window (lanes `lanes` of the box) of `backward_splat` at p0: updates the pixel state and
-/// adds the record terms into `sums`.
+/// A window whose falloff is evaluated, waiting for its pixel update: the kernels evaluate
+/// the next window before updating this one (software pipelining: the falloff's long exp
+/// chain of one window overlaps the update of the one before, which no out-of-order window
+/// reaches when each window's work runs start to end).
+#[derive(Clone, Copy)]
+struct Evaluated<V: Lanes> {
+    p0: usize,
+    col0: usize,
+    /// Which window of its row (the column sums it adds to).
+    wi: usize,
+    dx: V::F,
+    rows: RowTerms<V::F>,
+    alpha: V::F,
+    e: V::F,
+    active: V::M,
+}
+
+/// The falloff of one window (lanes `lanes` of the box) of `backward_splat` at p0, or None
+/// when no lane there is walked and kept. Reads no pixel state.
 #[inline(always)]
-unsafe fn backward_window<V: Lanes, A: Access<V>>(
+#[allow(clippy::too_many_arguments)]
+unsafe fn backward_evaluate<V: Lanes, A: Access<V>>(
     t: &BackwardTile,
     v: &Splat<V>,
     slot: u32,
-    feat: Option<&[f32]>,
     p0: usize,
-    col0: usize,
+    (col0, wi): (usize, usize),
     lanes: u32,
     dx: V::F,
-    rows: &RowTerms<V::F>,
-    sums: &mut [A::Acc; PAIR_GRAD_FIXED],
-) {
+    rows: RowTerms<V::F>,
+) -> Option<Evaluated<V>> {
     unsafe {
         let walked = V::and(A::below(slot, t.last.add(p0)), V::from_bits(lanes));
         if V::bits(walked) == 0 {
-            return;
+            return None;
         }
-        let (zero, one, half, cap) = (V::splat(0.0), V::splat(1.0), V::splat(0.5), V::splat(lit(ALPHA_CAP)));
-        let dy_v = rows.dy;
-        let (alpha, e, keep) = falloff::<V>(v, dx, dy_v, rows.c_dy2);
+        let (alpha, e, keep) = falloff::<V>(v, dx, rows.dy, rows.c_dy2);
         let active = V::and(walked, keep);
         if V::bits(active) == 0 {
-            return;
+            return None;
         }
+        Some(Evaluated { p0, col0, wi, dx, rows, alpha, e, active })
+    }
+}
+
+/// The pixel update of an evaluated window of `backward_splat`: updates the pixel state and
+/// adds the record terms into `sums`.
+#[inline(always)]
+unsafe fn backward_update<V: Lanes, A: Access<V>>(
+    t: &BackwardTile,
+    v: &Splat<V>,
+    feat: Option<&[f32]>,
+    w: &Evaluated<V>,
+    sums: &mut [A::Acc; PAIR_GRAD_FIXED],
+) {
+    let Evaluated { p0, col0, dx, ref rows, alpha, e, active, .. } = *w;
+    unsafe {
+        let (zero, one, half, cap) = (V::splat(0.0), V::splat(1.0), V::splat(0.5), V::splat(lit(ALPHA_CAP)));
+        let dy_v = rows.dy;
         // Zeros in inactive lanes keep their products out of the subnormal range (a microcode
         // assist per instruction) and make every record term there +0 or -0 without a mask: w
         // is +0, so w times a finite upstream gradient (`backward_tile` checked) is a zero, and
