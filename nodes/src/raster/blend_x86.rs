@@ -35,8 +35,10 @@ const TS: usize = TILE_SIZE as usize;
 
 /// The vector operations the kernels need, for one register width. Every method is unsafe:
 /// it must run inside a function compiled with the width's target features.
-trait Lanes {
+trait Lanes: Sized {
     const N: usize;
+    /// Two rows per register, for boxes narrower than half the lanes.
+    type Paired: PairedRows<Self>;
     type F: Copy;
     type M: Copy;
     unsafe fn splat(x: f32) -> Self::F;
@@ -86,14 +88,6 @@ trait Lanes {
         feat: Option<&[f32]>,
         bx: (u32, u32, u32, u32),
     ) -> usize;
-    /// The backward of one splat whose box is narrower than 8 columns.
-    unsafe fn backward_narrow(
-        t: &BackwardTile,
-        s: &Splat2d<f32>,
-        slot: u32,
-        feat: Option<&[f32]>,
-        bx: (u32, u32, u32, u32),
-    ) -> [f32; PAIR_GRAD_FIXED];
 }
 
 struct Avx512;
@@ -101,6 +95,7 @@ struct Avx2;
 
 impl Lanes for Avx512 {
     const N: usize = 16;
+    type Paired = TwoRows;
     type F = __m512;
     type M = __mmask16;
     #[inline(always)]
@@ -214,20 +209,11 @@ impl Lanes for Avx512 {
     ) -> usize {
         unsafe { forward_splat_two_rows::<Avx512, TwoRows>(t, done, s, slot, feat, bx) }
     }
-    #[inline(always)]
-    unsafe fn backward_narrow(
-        t: &BackwardTile,
-        s: &Splat2d<f32>,
-        slot: u32,
-        feat: Option<&[f32]>,
-        bx: (u32, u32, u32, u32),
-    ) -> [f32; PAIR_GRAD_FIXED] {
-        unsafe { backward_splat_two_rows::<Avx512, TwoRows>(t, s, slot, feat, bx) }
-    }
 }
 
 impl Lanes for Avx2 {
     const N: usize = 8;
+    type Paired = TwoHalfRows;
     type F = __m256;
     /// All-ones lanes where set.
     type M = __m256;
@@ -371,16 +357,6 @@ impl Lanes for Avx2 {
     ) -> usize {
         unsafe { forward_splat_two_rows::<Avx2, TwoHalfRows>(t, done, s, slot, feat, bx) }
     }
-    #[inline(always)]
-    unsafe fn backward_narrow(
-        t: &BackwardTile,
-        s: &Splat2d<f32>,
-        slot: u32,
-        feat: Option<&[f32]>,
-        bx: (u32, u32, u32, u32),
-    ) -> [f32; PAIR_GRAD_FIXED] {
-        unsafe { backward_splat_two_rows::<Avx2, TwoHalfRows>(t, s, slot, feat, bx) }
-    }
 }
 
 /// How a window's pixel state is reached: one tile row per register ([`OneRow`]) or, for boxes
@@ -404,6 +380,10 @@ trait Access<V: Lanes> {
     unsafe fn accumulate(acc: Self::Acc, v: V::F) -> Self::Acc;
     /// The same for column sums kept in memory at p.
     unsafe fn accumulate_at(p: *mut f32, v: V::F);
+    /// The pixel-centre x of the window's columns, from the tile's row of them at p.
+    unsafe fn centres(p: *const f32) -> V::F;
+    /// The backward's row terms of the window's rows from tile row ly.
+    unsafe fn row_terms(s: &Splat2d<f32>, r: TileRect, ly: u32) -> RowTerms<V::F>;
 }
 
 struct OneRow<V>(std::marker::PhantomData<V>);
@@ -433,6 +413,16 @@ impl<V: Lanes> Access<V> for OneRow<V> {
     #[inline(always)]
     unsafe fn accumulate_at(p: *mut f32, v: V::F) {
         unsafe { V::store(p, V::add(V::load(p), v)) }
+    }
+    #[inline(always)]
+    unsafe fn centres(p: *const f32) -> V::F {
+        unsafe { V::load(p) }
+    }
+    #[inline(always)]
+    unsafe fn row_terms(s: &Splat2d<f32>, r: TileRect, ly: u32) -> RowTerms<V::F> {
+        let [_, b, c] = s.conic;
+        let dy = row_dy(s, r, ly);
+        unsafe { RowTerms { dy: V::splat(dy), c_dy2: V::splat(c * dy * dy), b_dy: V::splat(b * dy), c_dy: V::splat(c * dy) } }
     }
 }
 
@@ -476,6 +466,14 @@ impl Access<Avx512> for TwoRows {
     unsafe fn accumulate_at(p: *mut f32, v: __m512) {
         unsafe { _mm256_storeu_ps(p, TwoRows::accumulate(_mm256_loadu_ps(p), v)) }
     }
+    #[inline(always)]
+    unsafe fn centres(p: *const f32) -> __m512 {
+        unsafe { TwoRows::twice(p) }
+    }
+    #[inline(always)]
+    unsafe fn row_terms(s: &Splat2d<f32>, r: TileRect, ly: u32) -> RowTerms<__m512> {
+        unsafe { paired_row_terms::<Avx512, TwoRows>(s, r, ly) }
+    }
 }
 
 /// An [`Access`] with two rows per register, `HALF` lanes each: what the two-rows paths need.
@@ -491,6 +489,21 @@ trait PairedRows<V: Lanes>: Access<V> {
     /// The HALF column sums as an 8-lane window starting `shift` columns to their left (+0 in
     /// the other lanes).
     unsafe fn as_window8(acc: Self::Acc, shift: usize) -> __m256;
+}
+
+/// Row terms of rows ly and ly + 1 in the two halves.
+#[inline(always)]
+unsafe fn paired_row_terms<V: Lanes, A: PairedRows<V>>(s: &Splat2d<f32>, r: TileRect, ly: u32) -> RowTerms<V::F> {
+    let [_, b, c] = s.conic;
+    let (dy0, dy1) = (row_dy(s, r, ly), row_dy(s, r, ly + 1));
+    unsafe {
+        RowTerms {
+            dy: A::halves(dy0, dy1),
+            c_dy2: A::halves(c * dy0 * dy0, c * dy1 * dy1),
+            b_dy: A::halves(b * dy0, b * dy1),
+            c_dy: A::halves(c * dy0, c * dy1),
+        }
+    }
 }
 
 impl PairedRows<Avx512> for TwoRows {
@@ -552,6 +565,14 @@ impl Access<Avx2> for TwoHalfRows {
     #[inline(always)]
     unsafe fn accumulate_at(p: *mut f32, v: __m256) {
         unsafe { _mm_storeu_ps(p, TwoHalfRows::accumulate(_mm_loadu_ps(p), v)) }
+    }
+    #[inline(always)]
+    unsafe fn centres(p: *const f32) -> __m256 {
+        unsafe { TwoHalfRows::twice(p) }
+    }
+    #[inline(always)]
+    unsafe fn row_terms(s: &Splat2d<f32>, r: TileRect, ly: u32) -> RowTerms<__m256> {
+        unsafe { paired_row_terms::<Avx2, TwoHalfRows>(s, r, ly) }
     }
 }
 
@@ -935,7 +956,6 @@ unsafe fn backward<V: Lanes>(
     assert!(g.final_trans.len() == TILE_PIXELS && g.last.len() == TILE_PIXELS && g.v_color.len() == 3 * TILE_PIXELS);
     assert!(g.v_alpha.is_none_or(|a| a.len() == TILE_PIXELS), "alpha gradient not one tile");
     assert!(g.v_features.is_none_or(|f| f.len() >= ch * TILE_PIXELS), "feature gradient not one tile");
-    let stride = PAIR_GRAD_FIXED + ch;
     out.fill(0.0);
     sc.trans.copy_from_slice(g.final_trans);
     sc.color.fill(0.0);
@@ -956,88 +976,209 @@ unsafe fn backward<V: Lanes>(
         background: g.background,
     };
     unsafe {
+        // Each splat's windows are evaluated before the splat behind it is updated (see
+        // `SplatWindows`); `ahead` indexes the buffer being evaluated.
+        let mut bufs = [SplatWindows::<V>::new(), SplatWindows::<V>::new()];
+        let (mut ahead, mut waiting) = (0, false);
         for slot in (0..max_last).rev() {
             prefetch_splat(splats, list, slot.wrapping_sub(PREFETCH_AHEAD));
-            let id = list[slot] as usize;
-            let s = &splats[id];
+            let s = &splats[list[slot] as usize];
             let Some(bx) = local_box(s, r) else {
                 continue;
             };
-            let feat = features.map(|(f, c)| &f[id * c..id * c + c]).filter(|_| g.v_features.is_some());
-            std::ptr::write_bytes(tile.feat_cols, 0, 16 * ch);
-            // Boxes narrower than half a register take two rows per register (half the
-            // divisions for the same pixels).
-            let sums = if bx.1 - bx.0 < (V::N / 2) as u32 {
-                V::backward_narrow(&tile, s, slot as u32, feat, bx)
-            } else {
-                backward_splat::<V>(&tile, s, slot as u32, feat, bx)
-            };
-            let rec = &mut out[slot * stride..(slot + 1) * stride];
-            rec[..PAIR_GRAD_FIXED].copy_from_slice(&sums);
-            for k in 0..ch {
-                rec[PAIR_GRAD_FIXED + k] = column_tree(std::slice::from_raw_parts(tile.feat_cols.add(16 * k), 16));
+            // A splat with no walked lane it keeps adds nothing: its record stays +0, which
+            // is what its column sums would give.
+            if !backward_evaluate_splat::<V>(&tile, s, slot as u32, bx, &mut bufs[ahead]) {
+                continue;
             }
+            if waiting {
+                backward_finish_splat::<V>(&tile, list, splats, features, &bufs[1 - ahead], out);
+            }
+            (ahead, waiting) = (1 - ahead, true);
+        }
+        if waiting {
+            backward_finish_splat::<V>(&tile, list, splats, features, &bufs[1 - ahead], out);
         }
     }
 }
 
-/// One splat's back-to-front step over its box in tile `t`: updates the pixel state and
-/// returns its record's sums (features land in `t.feat_cols` as column sums). The column sums
-/// stay in registers across the rows and are combined there in `column_tree`'s order.
+/// Updates the pixels of an evaluated splat and writes its record.
 #[inline(always)]
-unsafe fn backward_splat<V: Lanes>(
+unsafe fn backward_finish_splat<V: Lanes>(
     t: &BackwardTile,
-    s: &Splat2d<f32>,
-    slot: u32,
-    feat: Option<&[f32]>,
-    bx: (u32, u32, u32, u32),
-) -> [f32; PAIR_GRAD_FIXED] {
+    list: &[u32],
+    splats: &[Splat2d<f32>],
+    features: Option<(&[f32], usize)>,
+    w: &SplatWindows<V>,
+    out: &mut [f32],
+) {
+    let ch = features.map_or(0, |(_, c)| c);
+    let (slot, id) = (w.slot as usize, list[w.slot as usize] as usize);
+    let s = &splats[id];
+    let feat = features.map(|(f, c)| &f[id * c..id * c + c]).filter(|_| t.v_features.is_some());
     unsafe {
-        let mut acc = [[V::splat(0.0); PAIR_GRAD_FIXED]; 2];
-        backward_rows::<V>(t, s, slot, feat, bx, &mut acc);
-        column_sums::<V>(&acc, bx.0, bx.1)
+        std::ptr::write_bytes(t.feat_cols, 0, 16 * ch);
+        let sums = if w.narrow {
+            backward_update_narrow::<V, V::Paired>(t, s, feat, w)
+        } else {
+            backward_update_wide::<V>(t, s, feat, w)
+        };
+        let stride = PAIR_GRAD_FIXED + ch;
+        let rec = &mut out[slot * stride..(slot + 1) * stride];
+        rec[..PAIR_GRAD_FIXED].copy_from_slice(&sums);
+        for k in 0..ch {
+            rec[PAIR_GRAD_FIXED + k] = column_tree(std::slice::from_raw_parts(t.feat_cols.add(16 * k), 16));
+        }
     }
 }
 
-/// Rows y0..=y1 of `backward_splat`, adding into the column sums of each window of the box.
+/// Most windows a splat's box has in a tile: 16 rows of two 8-lane windows.
+const MAX_WINDOWS: usize = 2 * TS;
+
+/// One splat's evaluated windows in a tile, in the scalar code's order. The backward evaluates
+/// the falloff of every window of a splat before it updates the pixels for the splat behind it
+/// (software pipelining): the falloff's long exp chain reads no pixel state, and a window's
+/// work from start to end is longer than the out-of-order window, so without this the chains
+/// of one window hardly overlap anything (measured: 800x800 10k backward per tile 143 -> 112 ms
+/// pipelined within a splat).
+struct SplatWindows<V: Lanes> {
+    slot: u32,
+    bx: (u32, u32, u32, u32),
+    /// Two rows per register (`Lanes::Paired`): the box is narrower than half the lanes
+    /// (half the divisions for the same pixels).
+    narrow: bool,
+    n: usize,
+    windows: [Evaluated<V>; MAX_WINDOWS],
+    /// A narrow box's last odd row, alone in 8 lanes.
+    odd: Option<Evaluated<Avx2>>,
+}
+
+impl<V: Lanes> SplatWindows<V> {
+    #[inline(always)]
+    unsafe fn new() -> Self {
+        let none = unsafe { Evaluated::<V>::none() };
+        SplatWindows { slot: 0, bx: (0, 0, 0, 0), narrow: false, n: 0, windows: [none; MAX_WINDOWS], odd: None }
+    }
+
+    #[inline(always)]
+    fn push(&mut self, w: Option<Evaluated<V>>) {
+        if let Some(w) = w {
+            self.windows[self.n] = w;
+            self.n += 1;
+        }
+    }
+}
+
+/// Evaluates the windows of splat `s` (list entry `slot`, box `bx`) into `out`; false when no
+/// lane of them is walked and kept.
 #[inline(always)]
-unsafe fn backward_rows<V: Lanes>(
+unsafe fn backward_evaluate_splat<V: Lanes>(
     t: &BackwardTile,
     s: &Splat2d<f32>,
     slot: u32,
-    feat: Option<&[f32]>,
-    (x0, x1, y0, y1): (u32, u32, u32, u32),
-    acc: &mut [[V::F; PAIR_GRAD_FIXED]; 2],
-) {
-    let lane_bits = (1u32 << V::N) - 1;
+    bx: (u32, u32, u32, u32),
+    out: &mut SplatWindows<V>,
+) -> bool {
+    let (x0, x1, y0, y1) = bx;
     let box_bits = (2u32 << x1) - (1u32 << x0);
-    let (starts, n_windows) = windows::<V>(x0, x1);
-    let [_, b, c] = s.conic;
+    (out.slot, out.bx, out.n, out.odd) = (slot, bx, 0, None);
+    out.narrow = x1 - x0 < (V::N / 2) as u32;
     unsafe {
         let v = Splat::<V>::new(s);
-        let mut pending: Option<Evaluated<V>> = None;
-        for ly in y0..=y1 {
-            let dy = row_dy(s, t.r, ly);
-            let rows = RowTerms {
-                dy: V::splat(dy),
-                c_dy2: V::splat(c * dy * dy),
-                b_dy: V::splat(b * dy),
-                c_dy: V::splat(c * dy),
-            };
-            for (wi, &col0) in starts[..n_windows].iter().enumerate() {
-                let lanes = (box_bits >> col0) & lane_bits;
-                let dx = V::sub(v.mean_x, V::load(t.cx.0.as_ptr().add(col0)));
-                let p0 = ly as usize * TS + col0;
-                let next = backward_evaluate::<V, OneRow<V>>(t, &v, slot, p0, (col0, wi), lanes, dx, rows);
-                if let Some(w) = pending {
-                    backward_update::<V, OneRow<V>>(t, &v, feat, &w, &mut acc[w.wi]);
+        if out.narrow {
+            backward_evaluate_pairs::<V, V::Paired>(t, s, &v, slot, bx, out);
+            if (y1 - y0) % 2 == 0 {
+                let col0 = x0.min(8) as usize;
+                let v8 = Splat::<Avx2>::new(s);
+                let dx = Avx2::sub(v8.mean_x, Avx2::load(t.cx.0.as_ptr().add(col0)));
+                let rows = OneRow::<Avx2>::row_terms(s, t.r, y1);
+                let lanes = (box_bits >> col0) & 0xff;
+                out.odd = backward_evaluate::<Avx2, OneRow<Avx2>>(t, &v8, slot, y1 as usize * TS + col0, (col0, 0), lanes, dx, rows);
+            }
+        } else {
+            let lane_bits = (1u32 << V::N) - 1;
+            let (starts, n_windows) = windows::<V>(x0, x1);
+            for ly in y0..=y1 {
+                let rows = OneRow::<V>::row_terms(s, t.r, ly);
+                for (wi, &col0) in starts[..n_windows].iter().enumerate() {
+                    let lanes = (box_bits >> col0) & lane_bits;
+                    let dx = V::sub(v.mean_x, V::load(t.cx.0.as_ptr().add(col0)));
+                    let p0 = ly as usize * TS + col0;
+                    out.push(backward_evaluate::<V, OneRow<V>>(t, &v, slot, p0, (col0, wi), lanes, dx, rows));
                 }
-                pending = next;
             }
         }
-        if let Some(w) = pending {
-            backward_update::<V, OneRow<V>>(t, &v, feat, &w, &mut acc[w.wi]);
+    }
+    out.n > 0 || out.odd.is_some()
+}
+
+/// The row pairs of a narrow box (the `A::HALF` columns at min(x0, 16 - HALF)).
+#[inline(always)]
+unsafe fn backward_evaluate_pairs<V: Lanes, A: PairedRows<V>>(
+    t: &BackwardTile,
+    s: &Splat2d<f32>,
+    v: &Splat<V>,
+    slot: u32,
+    (x0, x1, y0, y1): (u32, u32, u32, u32),
+    out: &mut SplatWindows<V>,
+) {
+    let col0 = x0.min(TS as u32 - A::HALF) as usize;
+    let lanes = (((2u32 << x1) - (1u32 << x0)) >> col0) & ((1u32 << A::HALF) - 1);
+    let both = lanes | lanes << A::HALF;
+    unsafe {
+        let dx = V::sub(v.mean_x, A::centres(t.cx.0.as_ptr().add(col0)));
+        let mut ly = y0;
+        while ly < y1 {
+            let rows = A::row_terms(s, t.r, ly);
+            out.push(backward_evaluate::<V, A>(t, v, slot, ly as usize * TS + col0, (col0, 0), both, dx, rows));
+            ly += 2;
         }
+    }
+}
+
+/// The pixel updates of a splat evaluated as `narrow`: the row pairs' column sums, moved to
+/// the 8-lane window at min(x0, 8) for the last odd row; returns the record's sums. Every
+/// column keeps the scalar code's top-to-bottom order.
+#[inline(always)]
+unsafe fn backward_update_narrow<V: Lanes, A: PairedRows<V>>(
+    t: &BackwardTile,
+    s: &Splat2d<f32>,
+    feat: Option<&[f32]>,
+    w: &SplatWindows<V>,
+) -> [f32; PAIR_GRAD_FIXED] {
+    let (x0, x1, _, _) = w.bx;
+    unsafe {
+        let v = Splat::<V>::new(s);
+        let mut paired = [A::zero(); PAIR_GRAD_FIXED];
+        for e in &w.windows[..w.n] {
+            backward_update::<V, A>(t, (s, &v), feat, e, &mut paired);
+        }
+        let col0 = x0.min(TS as u32 - A::HALF) as usize;
+        let shift = col0 - x0.min(8) as usize;
+        let mut acc = [[_mm256_setzero_ps(); PAIR_GRAD_FIXED]; 2];
+        for k in 0..PAIR_GRAD_FIXED {
+            acc[0][k] = A::as_window8(paired[k], shift);
+        }
+        if let Some(e) = &w.odd {
+            let v8 = Splat::<Avx2>::new(s);
+            backward_update::<Avx2, OneRow<Avx2>>(t, (s, &v8), feat, e, &mut acc[0]);
+        }
+        column_sums::<Avx2>(&acc, x0, x1)
+    }
+}
+
+/// The pixel updates of a splat evaluated one row per register; returns the record's sums.
+/// The column sums stay in registers across the rows and are combined there in
+/// `column_tree`'s order.
+#[inline(always)]
+unsafe fn backward_update_wide<V: Lanes>(t: &BackwardTile, s: &Splat2d<f32>, feat: Option<&[f32]>, w: &SplatWindows<V>) -> [f32; PAIR_GRAD_FIXED] {
+    unsafe {
+        let v = Splat::<V>::new(s);
+        let mut acc = [[V::splat(0.0); PAIR_GRAD_FIXED]; 2];
+        for e in &w.windows[..w.n] {
+            backward_update::<V, OneRow<V>>(t, (s, &v), feat, e, &mut acc[e.wi]);
+        }
+        column_sums::<V>(&acc, w.bx.0, w.bx.1)
     }
 }
 
@@ -1053,59 +1194,6 @@ unsafe fn column_sums<V: Lanes>(acc: &[[V::F; PAIR_GRAD_FIXED]; 2], x0: u32, x1:
     sums
 }
 
-/// `backward_splat` for a box narrower than half the lanes: rows ly and ly + 1 in one register
-/// (column sums of the `A::HALF` columns at min(x0, 16 - HALF)), then a last odd row alone in
-/// 8 lanes, after the column sums moved to its window at min(x0, 8). Every column keeps the
-/// scalar code's top-to-bottom order.
-#[inline(always)]
-unsafe fn backward_splat_two_rows<V: Lanes, A: PairedRows<V>>(
-    t: &BackwardTile,
-    s: &Splat2d<f32>,
-    slot: u32,
-    feat: Option<&[f32]>,
-    (x0, x1, y0, y1): (u32, u32, u32, u32),
-) -> [f32; PAIR_GRAD_FIXED] {
-    let col0 = x0.min(TS as u32 - A::HALF) as usize;
-    let lanes = (((2u32 << x1) - (1u32 << x0)) >> col0) & ((1u32 << A::HALF) - 1);
-    let [_, b, c] = s.conic;
-    unsafe {
-        let mut paired = [A::zero(); PAIR_GRAD_FIXED];
-        let v = Splat::<V>::new(s);
-        let dx = V::sub(v.mean_x, A::twice(t.cx.0.as_ptr().add(col0)));
-        let mut pending: Option<Evaluated<V>> = None;
-        let mut ly = y0;
-        while ly < y1 {
-            let (dy0, dy1) = (row_dy(s, t.r, ly), row_dy(s, t.r, ly + 1));
-            let rows = RowTerms {
-                dy: A::halves(dy0, dy1),
-                c_dy2: A::halves(c * dy0 * dy0, c * dy1 * dy1),
-                b_dy: A::halves(b * dy0, b * dy1),
-                c_dy: A::halves(c * dy0, c * dy1),
-            };
-            let p0 = ly as usize * TS + col0;
-            let both = lanes | lanes << A::HALF;
-            let next = backward_evaluate::<V, A>(t, &v, slot, p0, (col0, 0), both, dx, rows);
-            if let Some(w) = pending {
-                backward_update::<V, A>(t, &v, feat, &w, &mut paired);
-            }
-            pending = next;
-            ly += 2;
-        }
-        if let Some(w) = pending {
-            backward_update::<V, A>(t, &v, feat, &w, &mut paired);
-        }
-        let shift = col0 - x0.min(8) as usize;
-        let mut acc = [[_mm256_setzero_ps(); PAIR_GRAD_FIXED]; 2];
-        for k in 0..PAIR_GRAD_FIXED {
-            acc[0][k] = A::as_window8(paired[k], shift);
-        }
-        if ly == y1 {
-            backward_rows::<Avx2>(t, s, slot, feat, (x0, x1, ly, ly), &mut acc);
-        }
-        column_sums::<Avx2>(&acc, x0, x1)
-    }
-}
-
 /// Per-row values of the falloff and its gradient: dy, c dy dy, b dy and c dy (computed in
 /// scalar per row, the same rounding as per pixel).
 #[derive(Clone, Copy)]
@@ -1116,21 +1204,34 @@ struct RowTerms<F> {
     c_dy: F,
 }
 
-/// A window whose falloff is evaluated, waiting for its pixel update: the kernels evaluate
-/// the next window before updating this one (software pipelining: the falloff's long exp
-/// chain of one window overlaps the update of the one before, which no out-of-order window
-/// reaches when each window's work runs start to end).
-#[derive(Clone, Copy)]
+/// A window whose falloff is evaluated, waiting for its pixel update (see `SplatWindows`). It
+/// keeps only the falloff's results: the update derives dx and the row terms again, which
+/// costs less than keeping them.
 struct Evaluated<V: Lanes> {
-    p0: usize,
+    ly: u32,
     col0: usize,
     /// Which window of its row (the column sums it adds to).
     wi: usize,
-    dx: V::F,
-    rows: RowTerms<V::F>,
     alpha: V::F,
     e: V::F,
     active: V::M,
+}
+
+// By hand: a derive would ask for V: Copy.
+impl<V: Lanes> Clone for Evaluated<V> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<V: Lanes> Copy for Evaluated<V> {}
+
+impl<V: Lanes> Evaluated<V> {
+    /// A placeholder (no lane active).
+    #[inline(always)]
+    unsafe fn none() -> Self {
+        unsafe { Evaluated { ly: 0, col0: 0, wi: 0, alpha: V::splat(0.0), e: V::splat(0.0), active: V::from_bits(0) } }
+    }
 }
 
 /// The falloff of one window (lanes `lanes` of the box) of `backward_splat` at p0, or None
@@ -1157,7 +1258,7 @@ unsafe fn backward_evaluate<V: Lanes, A: Access<V>>(
         if V::bits(active) == 0 {
             return None;
         }
-        Some(Evaluated { p0, col0, wi, dx, rows, alpha, e, active })
+        Some(Evaluated { ly: (p0 / TS) as u32, col0, wi, alpha, e, active })
     }
 }
 
@@ -1166,13 +1267,16 @@ unsafe fn backward_evaluate<V: Lanes, A: Access<V>>(
 #[inline(always)]
 unsafe fn backward_update<V: Lanes, A: Access<V>>(
     t: &BackwardTile,
-    v: &Splat<V>,
+    (s, v): (&Splat2d<f32>, &Splat<V>),
     feat: Option<&[f32]>,
     w: &Evaluated<V>,
     sums: &mut [A::Acc; PAIR_GRAD_FIXED],
 ) {
-    let Evaluated { p0, col0, dx, ref rows, alpha, e, active, .. } = *w;
+    let Evaluated { ly, col0, alpha, e, active, .. } = *w;
+    let p0 = ly as usize * TS + col0;
     unsafe {
+        let dx = V::sub(v.mean_x, A::centres(t.cx.0.as_ptr().add(col0)));
+        let rows = &A::row_terms(s, t.r, ly);
         let (zero, one, half, cap) = (V::splat(0.0), V::splat(1.0), V::splat(0.5), V::splat(lit(ALPHA_CAP)));
         let dy_v = rows.dy;
         // Zeros in inactive lanes keep their products out of the subnormal range (a microcode
