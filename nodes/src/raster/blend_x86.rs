@@ -422,7 +422,9 @@ impl<V: Lanes> Access<V> for OneRow<V> {
     unsafe fn row_terms(s: &Splat2d<f32>, r: TileRect, ly: u32) -> RowTerms<V::F> {
         let [_, b, c] = s.conic;
         let dy = row_dy(s, r, ly);
-        unsafe { RowTerms { dy: V::splat(dy), c_dy2: V::splat(c * dy * dy), b_dy: V::splat(b * dy), c_dy: V::splat(c * dy) } }
+        unsafe {
+            RowTerms { dy: V::splat(dy), c_dy2: V::splat(c * dy * dy), b_dy: V::splat(b * dy), c_dy: V::splat(c * dy) }
+        }
     }
 }
 
@@ -1093,7 +1095,16 @@ unsafe fn backward_evaluate_splat<V: Lanes>(
                 let dx = Avx2::sub(v8.mean_x, Avx2::load(t.cx.0.as_ptr().add(col0)));
                 let rows = OneRow::<Avx2>::row_terms(s, t.r, y1);
                 let lanes = (box_bits >> col0) & 0xff;
-                out.odd = backward_evaluate::<Avx2, OneRow<Avx2>>(t, &v8, slot, y1 as usize * TS + col0, (col0, 0), lanes, dx, rows);
+                out.odd = backward_evaluate::<Avx2, OneRow<Avx2>>(
+                    t,
+                    &v8,
+                    slot,
+                    y1 as usize * TS + col0,
+                    (col0, 0),
+                    lanes,
+                    dx,
+                    rows,
+                );
             }
         } else {
             let lane_bits = (1u32 << V::N) - 1;
@@ -1171,7 +1182,12 @@ unsafe fn backward_update_narrow<V: Lanes, A: PairedRows<V>>(
 /// The column sums stay in registers across the rows and are combined there in
 /// `column_tree`'s order.
 #[inline(always)]
-unsafe fn backward_update_wide<V: Lanes>(t: &BackwardTile, s: &Splat2d<f32>, feat: Option<&[f32]>, w: &SplatWindows<V>) -> [f32; PAIR_GRAD_FIXED] {
+unsafe fn backward_update_wide<V: Lanes>(
+    t: &BackwardTile,
+    s: &Splat2d<f32>,
+    feat: Option<&[f32]>,
+    w: &SplatWindows<V>,
+) -> [f32; PAIR_GRAD_FIXED] {
     unsafe {
         let v = Splat::<V>::new(s);
         let mut acc = [[V::splat(0.0); PAIR_GRAD_FIXED]; 2];
@@ -1426,7 +1442,8 @@ pub fn backward_tile(
     // The kernels leave inactive lanes unmasked, which is exact only for finite upstream
     // gradients; a tile with an infinity or NaN in them takes the scalar code.
     let ch = features.map_or(0, |(_, c)| c);
-    let finite = all_finite(g.v_color) && g.v_features.is_none_or(|f| all_finite(&f[..(ch * TILE_PIXELS).min(f.len())]));
+    let finite =
+        all_finite(g.v_color) && g.v_features.is_none_or(|f| all_finite(&f[..(ch * TILE_PIXELS).min(f.len())]));
     let isa = if finite { isa } else { Isa::Scalar };
     match isa {
         // SAFETY: the CPU has the features (asserted above).
@@ -1622,7 +1639,14 @@ mod tests {
                     for isa in simd_isas() {
                         let mut got = vec![0.0; n];
                         backward_tile(isa, *r, list, &splats, f, &g, &mut TileScratch::<f32>::new(CH), &mut got);
-                        assert_eq!(bits(&got), bits(&want), "{} tile at {},{}, case {which} {bad}", isa.name(), r.x0, r.y0);
+                        assert_eq!(
+                            bits(&got),
+                            bits(&want),
+                            "{} tile at {},{}, case {which} {bad}",
+                            isa.name(),
+                            r.x0,
+                            r.y0
+                        );
                     }
                     checked += want.iter().filter(|v| v.is_finite()).count();
                 }
