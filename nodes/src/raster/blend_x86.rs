@@ -1041,8 +1041,8 @@ const MAX_WINDOWS: usize = 2 * TS;
 /// the falloff of every window of a splat before it updates the pixels for the splat behind it
 /// (software pipelining): the falloff's long exp chain reads no pixel state, and a window's
 /// work from start to end is longer than the out-of-order window, so without this the chains
-/// of one window hardly overlap anything (measured: 800x800 10k backward per tile 143 -> 112 ms
-/// pipelined within a splat).
+/// of one window hardly overlap anything (measured on an idle Zen 2: 800x800 10k backward per
+/// tile 110 -> 73 ms).
 struct SplatWindows<V: Lanes> {
     slot: u32,
     bx: (u32, u32, u32, u32),
@@ -1063,10 +1063,13 @@ impl<V: Lanes> SplatWindows<V> {
     }
 
     #[inline(always)]
-    fn push(&mut self, w: Option<Evaluated<V>>) {
+    unsafe fn push(&mut self, w: Option<Evaluated<V>>) {
         if let Some(w) = w {
+            // Written always and kept where a lane is active: a branch there would wait for the
+            // end of the exp chain, and a mispredicted one discards the work behind it
+            // (cachegrind's model: a third fewer mispredicts, 1.6% more instructions).
             self.windows[self.n] = w;
-            self.n += 1;
+            self.n += (unsafe { V::bits(w.active) } != 0) as usize;
         }
     }
 }
@@ -1095,7 +1098,7 @@ unsafe fn backward_evaluate_splat<V: Lanes>(
                 let dx = Avx2::sub(v8.mean_x, Avx2::load(t.cx.0.as_ptr().add(col0)));
                 let rows = OneRow::<Avx2>::row_terms(s, t.r, y1);
                 let lanes = (box_bits >> col0) & 0xff;
-                out.odd = backward_evaluate::<Avx2, OneRow<Avx2>>(
+                let odd = backward_evaluate::<Avx2, OneRow<Avx2>>(
                     t,
                     &v8,
                     slot,
@@ -1105,6 +1108,11 @@ unsafe fn backward_evaluate_splat<V: Lanes>(
                     dx,
                     rows,
                 );
+                // A window without an active lane adds nothing, not even +0 to a -0 sum.
+                out.odd = match odd {
+                    Some(e) if Avx2::bits(e.active) != 0 => Some(e),
+                    _ => None,
+                };
             }
         } else {
             let lane_bits = (1u32 << V::N) - 1;
@@ -1251,7 +1259,7 @@ impl<V: Lanes> Evaluated<V> {
 }
 
 /// The falloff of one window (lanes `lanes` of the box) of `backward_splat` at p0, or None
-/// when no lane there is walked and kept. Reads no pixel state.
+/// when no lane there is walked. Reads no pixel state.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 unsafe fn backward_evaluate<V: Lanes, A: Access<V>>(
@@ -1271,9 +1279,6 @@ unsafe fn backward_evaluate<V: Lanes, A: Access<V>>(
         }
         let (alpha, e, keep) = falloff::<V>(v, dx, rows.dy, rows.c_dy2);
         let active = V::and(walked, keep);
-        if V::bits(active) == 0 {
-            return None;
-        }
         Some(Evaluated { ly: (p0 / TS) as u32, col0, wi, alpha, e, active })
     }
 }
