@@ -1069,7 +1069,7 @@ impl<V: Lanes> SplatWindows<V> {
             // end of the exp chain, and a mispredicted one discards the work behind it
             // (cachegrind's model: a third fewer mispredicts, 1.6% more instructions).
             self.windows[self.n] = w;
-            self.n += (unsafe { V::bits(w.active) } != 0) as usize;
+            self.n += unsafe { w.any_active() } as usize;
         }
     }
 }
@@ -1110,7 +1110,7 @@ unsafe fn backward_evaluate_splat<V: Lanes>(
                 );
                 // A window without an active lane adds nothing, not even +0 to a -0 sum.
                 out.odd = match odd {
-                    Some(e) if Avx2::bits(e.active) != 0 => Some(e),
+                    Some(e) if e.any_active() => Some(e),
                     _ => None,
                 };
             }
@@ -1255,6 +1255,12 @@ impl<V: Lanes> Evaluated<V> {
     #[inline(always)]
     unsafe fn none() -> Self {
         unsafe { Evaluated { ly: 0, col0: 0, wi: 0, alpha: V::splat(0.0), e: V::splat(0.0), active: V::from_bits(0) } }
+    }
+
+    /// Whether a lane is walked and kept: only such windows are updated.
+    #[inline(always)]
+    unsafe fn any_active(&self) -> bool {
+        unsafe { V::bits(self.active) != 0 }
     }
 }
 
