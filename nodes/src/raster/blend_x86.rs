@@ -23,6 +23,7 @@
 
 use std::arch::x86_64::*;
 
+use super::chords::{Chords, row_chords_avx2};
 use super::composite::{PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, column_tree, local_box};
 use super::consts::{ALPHA_CAP, ALPHA_MIN, TILE_SIZE, TRANSMITTANCE_MIN};
 use super::fastmath::{C6, C24, C120, C720, EXP_HI, EXP_LO, LN2_HI, LN2_LO, LOG2E, ROUND};
@@ -88,6 +89,9 @@ trait Lanes: Sized {
         feat: Option<&[f32]>,
         bx: (u32, u32, u32, u32),
     ) -> usize;
+    /// The columns of box `bx` each of its rows walks, as bits: its chord (see chords.rs) or
+    /// the whole box row.
+    unsafe fn row_spans(s: &Splat2d<f32>, r: TileRect, bx: (u32, u32, u32, u32)) -> Chords;
 }
 
 struct Avx512;
@@ -208,6 +212,12 @@ impl Lanes for Avx512 {
         bx: (u32, u32, u32, u32),
     ) -> usize {
         unsafe { forward_splat_two_rows::<Avx512, TwoRows>(t, done, s, slot, feat, bx) }
+    }
+    #[inline(always)]
+    unsafe fn row_spans(_: &Splat2d<f32>, _: TileRect, bx: (u32, u32, u32, u32)) -> Chords {
+        // A 16-lane window is a whole row: chords would skip only the rows left empty, which
+        // has not been measured (no AVX-512 CPU to hand).
+        Chords::whole_box(bx)
     }
 }
 
@@ -356,6 +366,10 @@ impl Lanes for Avx2 {
         bx: (u32, u32, u32, u32),
     ) -> usize {
         unsafe { forward_splat_two_rows::<Avx2, TwoHalfRows>(t, done, s, slot, feat, bx) }
+    }
+    #[inline(always)]
+    unsafe fn row_spans(s: &Splat2d<f32>, r: TileRect, bx: (u32, u32, u32, u32)) -> Chords {
+        unsafe { row_chords_avx2(s, r, bx) }
     }
 }
 
@@ -778,7 +792,8 @@ struct ForwardTile {
     features: *mut f32,
 }
 
-/// Blends splat `s` (list entry `slot`) into its box; returns how many pixels saturated.
+/// Blends splat `s` (list entry `slot`) into its box (each row's chord of it); returns how many
+/// pixels saturated.
 #[inline(always)]
 unsafe fn forward_splat<V: Lanes>(
     t: &ForwardTile,
@@ -789,13 +804,19 @@ unsafe fn forward_splat<V: Lanes>(
     (x0, x1, y0, y1): (u32, u32, u32, u32),
 ) -> usize {
     let lane_bits = (1u32 << V::N) - 1;
-    let box_bits = (2u32 << x1) - (1u32 << x0);
     let (starts, n_windows) = windows::<V>(x0, x1);
     let mut saturated_count = 0;
     unsafe {
+        // Chords from 4 rows up: below that they cost more than the windows they skip (a lego
+        // step's forward had 7.6% more instructions with them on every box, 0.6% with this).
+        let bx = (x0, x1, y0, y1);
+        let chords = if y1 - y0 >= 3 { V::row_spans(s, t.r, bx) } else { Chords::whole_box(bx) };
+        let Some((y0, y1)) = chords.row_range() else {
+            return 0;
+        };
         let v = Splat::<V>::new(s);
         for ly in y0..=y1 {
-            let open = box_bits & !(done[ly as usize] as u32);
+            let open = chords.spans[ly as usize] & !(done[ly as usize] as u32);
             if open == 0 {
                 continue;
             }
@@ -1115,6 +1136,9 @@ unsafe fn backward_evaluate_splat<V: Lanes>(
                 };
             }
         } else {
+            // Every window of the box, not only those meeting their row's chord as in the
+            // forward: the skipped falloffs saved less than the chords and the branches cost
+            // (backward per tile 3% slower at 800x800 100k).
             let lane_bits = (1u32 << V::N) - 1;
             let (starts, n_windows) = windows::<V>(x0, x1);
             for ly in y0..=y1 {

@@ -14,7 +14,7 @@ pub const TILE_PIXELS: usize = (TILE_SIZE * TILE_SIZE) as usize;
 pub const PAIR_GRAD_FIXED: usize = 9;
 
 /// Pixel rectangle of a tile: x0, y0 and its clipped size.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, Debug)]
 pub struct TileRect {
     pub x0: u32,
     pub y0: u32,

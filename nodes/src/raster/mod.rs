@@ -11,6 +11,7 @@ pub mod backend;
 pub mod bin;
 #[cfg(target_arch = "x86_64")]
 mod blend_x86;
+mod chords;
 pub mod composite;
 pub mod cpu;
 pub mod fastmath;

@@ -82,7 +82,7 @@ impl<A: Arith> Cam<A> {
 }
 
 /// What the rasteriser needs of one visible Gaussian.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug)]
 pub struct Splat2d<T> {
     pub mean: [T; 2],
     /// Inverse 2D covariance (a, b, c): power = -0.5 (a dx^2 + c dy^2) - b dx dy.
@@ -93,6 +93,26 @@ pub struct Splat2d<T> {
     pub radius: u32,
     /// Inclusive pixel box outside which alpha < ALPHA_MIN (used only to skip work).
     pub pixel_box: [i32; 4],
+    /// No pixel the f32 falloff keeps has d^T conic d above this (+inf: no bound known). The
+    /// SIMD kernels cut each box row to its chord of that ellipse (used only to skip work).
+    pub quad_max: T,
+}
+
+// By hand: a splat made without projection must not be cut to an empty ellipse.
+impl<T: Real> Default for Splat2d<T> {
+    fn default() -> Self {
+        let z = T::zero();
+        Splat2d {
+            mean: [z; 2],
+            conic: [z; 3],
+            depth: z,
+            opacity: z,
+            color: [z; 3],
+            radius: 0,
+            pixel_box: [0; 4],
+            quad_max: T::infinity(),
+        }
+    }
 }
 
 #[inline(always)]
@@ -330,6 +350,9 @@ pub(super) fn radius_on_screen<T: Real>(mean: [T; 2], det: T, lambda_max: T, wid
 /// half-width by 1e-4 of itself and 0.02 px. The result is also kept inside the box of the
 /// earlier rule (half-widths one pixel wider, rounded outwards), so that no pixel is
 /// evaluated that was not before: for every Gaussian the images and gradients keep their bits.
+///
+/// Also returns `Splat2d::quad_max`: twice the widened reach (rounded up), +inf where the
+/// tight rule does not apply.
 pub(super) fn pixel_box<T: Real>(
     mean: [T; 2],
     cov_diag: [T; 2],
@@ -337,15 +360,20 @@ pub(super) fn pixel_box<T: Real>(
     opacity: T,
     width: u32,
     height: u32,
-) -> [i32; 4] {
+) -> ([i32; 4], T) {
     let f = |v: T| v.to_f64().unwrap_or(f64::NAN);
     let (mx, my) = (f(mean[0]), f(mean[1]));
     let (w, h) = (width as f64, height as f64);
     let reach = (f(opacity) / consts::ALPHA_MIN).ln();
     if reach <= 0.0 {
-        return [0, -1, 0, -1];
+        return ([0, -1, 0, -1], T::zero());
     }
-    let ([wx, wy], tight) = box_half_widths(reach, [f(cov_diag[0]), f(cov_diag[1])], f(conic_a));
+    let var = [f(cov_diag[0]), f(cov_diag[1])];
+    let ([wx, wy], tight) = box_half_widths(reach, var, f(conic_a));
+    let quad_max = match tight {
+        Some(_) => lit::<T>(2.0 * reach * (1.0 + reach_margin(var, f(conic_a))) * (1.0 + 1e-6)),
+        None => T::infinity(),
+    };
     let wide = [
         floor_f64(mx - wx - 0.5).max(-1.0) as i32,
         ceil_f64(mx + wx - 0.5).min(w) as i32,
@@ -353,15 +381,21 @@ pub(super) fn pixel_box<T: Real>(
         ceil_f64(my + wy - 0.5).min(h) as i32,
     ];
     let Some([ex, ey]) = tight.filter(|_| mx.is_finite() && my.is_finite()) else {
-        return wide;
+        return (wide, quad_max);
     };
     // Pixel x is inside when its centre x + 0.5 is within the half-width of the mean.
-    [
+    let tight = [
         (ceil_f64(mx - ex - 0.5) as i32).max(wide[0]),
         (floor_f64(mx + ex - 0.5) as i32).min(wide[1]),
         (ceil_f64(my - ey - 0.5) as i32).max(wide[2]),
         (floor_f64(my + ey - 0.5) as i32).min(wide[3]),
-    ]
+    ];
+    (tight, quad_max)
+}
+
+/// The tight rule's relative widening u of the reach (see [`pixel_box`]).
+fn reach_margin(var: [f64; 2], conic_a: f64) -> f64 {
+    128.0 * f64::from(f32::EPSILON) * var[0] * conic_a + 1e-3
 }
 
 /// [`pixel_box`]'s half-widths for reach ln(opacity / ALPHA_MIN) > 0, the covariance's diagonal
@@ -372,7 +406,7 @@ pub(super) fn box_half_widths(reach: f64, var: [f64; 2], conic_a: f64) -> ([f64;
     // The reach grows by the factor 1 + u, so the half-widths by sqrt(1 + u) <= 1 + u / 2; the
     // condition a c / det is a times the conic's first entry, c / det (no division). Opacities
     // within 1% of ALPHA_MIN keep the earlier box: there 1e-5 is more than 1e-3 of the reach.
-    let u = 128.0 * f64::from(f32::EPSILON) * var[0] * conic_a + 1e-3;
+    let u = reach_margin(var, conic_a);
     let tight = (u.is_finite() && u > 0.0 && reach >= 0.01).then(|| {
         let grow = (1.0 + 0.5 * u) * (1.0 + 1e-4);
         array_of(|k| root[k] * grow + 0.02)
@@ -391,8 +425,8 @@ pub fn project<T: Real>(g: &GaussiansRef<'_, T>, i: usize, cam: &Cam<T>, degree:
     let s = screen(&geo, cam);
     let radius = radius_on_screen(s.mean, s.det, s.lambda_max, cam.width, cam.height)?;
     let (opacity, color) = shade(g, i, cam, degree, &e);
-    let pixel_box = pixel_box(s.mean, s.cov_diag, s.conic[0], opacity, cam.width, cam.height);
-    Some(Splat2d { mean: s.mean, conic: s.conic, depth: s.depth, opacity, color, radius, pixel_box })
+    let (pixel_box, quad_max) = pixel_box(s.mean, s.cov_diag, s.conic[0], opacity, cam.width, cam.height);
+    Some(Splat2d { mean: s.mean, conic: s.conic, depth: s.depth, opacity, color, radius, pixel_box, quad_max })
 }
 
 /// `out[k]` = [`project`] of Gaussian first + k, one at a time.
@@ -807,7 +841,7 @@ mod tests {
             if !(det > T::zero()) {
                 continue;
             }
-            s.pixel_box = pixel_box(s.mean, cov_diag, s.conic[0], s.opacity, w, h);
+            (s.pixel_box, s.quad_max) = pixel_box(s.mean, cov_diag, s.conic[0], s.opacity, w, h);
             let f = |v: T| v.to_f64().unwrap();
             let wide = wide_box(s.mean.map(f), cov_diag.map(f), f(s.opacity), w as f64, h as f64);
             let [x0, x1, y0, y1] = s.pixel_box;

@@ -134,6 +134,8 @@ fn project_chunks<const N: usize>(
                 radius_on_screen(mean, s.det.0[l], s.lambda_max.0[l], cam.width, cam.height).map(|radius| {
                     let opacity = opacity.0[l];
                     let cov_diag = [s.cov_diag[0].0[l], s.cov_diag[1].0[l]];
+                    let (pixel_box, quad_max) =
+                        pixel_box(mean, cov_diag, s.conic[0].0[l], opacity, cam.width, cam.height);
                     Splat2d {
                         mean,
                         conic: array_of(|k| s.conic[k].0[l]),
@@ -141,7 +143,8 @@ fn project_chunks<const N: usize>(
                         opacity,
                         color: array_of(|k| color[k].0[l]),
                         radius,
-                        pixel_box: pixel_box(mean, cov_diag, s.conic[0].0[l], opacity, cam.width, cam.height),
+                        pixel_box,
+                        quad_max,
                     }
                 })
             };
@@ -356,6 +359,7 @@ mod tests {
                             assert_eq!(a.depth.to_bits(), b.depth.to_bits(), "{name}");
                             assert_eq!(a.opacity.to_bits(), b.opacity.to_bits(), "{name}");
                             assert_eq!((a.radius, a.pixel_box), (b.radius, b.pixel_box), "{name}");
+                            assert_eq!(a.quad_max.to_bits(), b.quad_max.to_bits(), "{name}");
                         }
                         _ => panic!("{name}: culled in one build only"),
                     }
