@@ -7,16 +7,20 @@
 //!
 //! The chord of row dy solves d^T conic d <= quad_max for dx, in f64 from the stored f32
 //! values: a dx^2 + 2 b dy dx + c dy^2 <= q gives dx = (-b dy +- sqrt(a q - det dy^2)) / a
-//! with det = a c - b^2. `quad_max` already carries the f32 falloff's error (`pixel_box`); the
-//! half-width is widened by 1e-4 of itself and 0.02 px as the box's is, which also covers the
-//! f32 rounding of dx = mean - centre. dy is the kernels' own f32 value, so needs no margin.
+//! with det = a c - b^2. `quad_max` already carries the f32 falloff's error (`pixel_box`),
+//! including the f32 rounding of dx = mean - centre (2^-24 |dx| moves d^T conic d by at most
+//! 2^-23 sqrt(cond) of itself, inside quad_max's 128 eps cond). The half-width is widened as
+//! the box's is. dy is the kernels' own f32 value, so needs no margin.
 
 use super::composite::TileRect;
 use super::consts::TILE_SIZE;
-use super::project::Splat2d;
+use super::project::{HALF_WIDTH_WIDEN, HALF_WIDTH_WIDEN_PX, Splat2d};
 
-/// Rows of chord bits the SIMD version writes: a tile's rows rounded up to groups of 4.
+/// Rows of chord bits: the SIMD version writes groups of 4 from y0 <= 15, so up to row 18.
 pub(super) const CHORD_ROWS: usize = TILE_SIZE as usize + 4;
+
+// The vector code stores 4 rows from any row of a 16-row tile and loads rows 0..16.
+const _: () = assert!(TILE_SIZE == 16 && CHORD_ROWS >= TILE_SIZE as usize + 3);
 
 /// A box's chords in one tile.
 #[derive(Clone, Copy)]
@@ -73,8 +77,8 @@ impl ChordTerms {
     }
 }
 
-const WIDEN: f64 = 1.0 + 1e-4;
-const WIDEN_PX: f64 = 0.02;
+const WIDEN: f64 = 1.0 + HALF_WIDTH_WIDEN;
+const WIDEN_PX: f64 = HALF_WIDTH_WIDEN_PX;
 
 /// Columns x0..=x1 as bits.
 #[inline(always)]
@@ -96,21 +100,23 @@ fn row_chord(s: &Splat2d<f32>, r: TileRect, ly: u32, (x0, x1): (u32, u32)) -> u3
     }
     let half = (disc.sqrt() * k.inv_a).mul_add(WIDEN, WIDEN_PX);
     let centre = dy.mul_add(k.slope, k.centre0);
-    // max/min keep the box where the centre or the half-width is NaN.
-    let lo = (centre - half).max(f64::from(x0)).ceil();
-    let hi = (centre + half).min(f64::from(x1)).floor();
+    // max/min keep the box where the centre or the half-width is NaN; the outer min/max keep
+    // both ends in i32 range for the vector code's conversion.
+    let lo = (centre - half).max(f64::from(x0)).ceil().min(f64::from(x1) + 1.0);
+    let hi = (centre + half).min(f64::from(x1)).floor().max(-1.0);
     if lo > hi { 0 } else { span_bits(lo as u32, hi as u32) }
 }
 
 /// The chords (as `row_chord` computes each) of rows y0..=y1 of box `bx` (local), four rows per f64 register.
 ///
 /// # Safety
-/// The CPU must have AVX2 and FMA, and the caller must be compiled with them.
-#[cfg(target_arch = "x86_64")]
+/// The CPU must have AVX2 and FMA, and the caller must be compiled with them. `bx` is a local
+/// box of one tile (y0 <= y1 < 16, x0 <= x1 < 16), as `local_box` gives.
 #[inline(always)]
 pub(super) unsafe fn row_chords_avx2(s: &Splat2d<f32>, r: TileRect, bx: (u32, u32, u32, u32)) -> Chords {
     use std::arch::x86_64::*;
     let (x0, x1, y0, y1) = bx;
+    debug_assert!(x0 <= x1 && y0 <= y1 && x1 < TILE_SIZE && y1 < TILE_SIZE, "not a tile's box: {bx:?}");
     let Some(k) = ChordTerms::new(s, r) else {
         return Chords::whole_box(bx);
     };
@@ -119,6 +125,7 @@ pub(super) unsafe fn row_chords_avx2(s: &Splat2d<f32>, r: TileRect, bx: (u32, u3
         let (qa, det, inv_a) = (_mm256_set1_pd(k.qa), _mm256_set1_pd(k.det), _mm256_set1_pd(k.inv_a));
         let (slope, centre0) = (_mm256_set1_pd(k.slope), _mm256_set1_pd(k.centre0));
         let (x0f, x1f) = (_mm256_set1_pd(f64::from(x0)), _mm256_set1_pd(f64::from(x1)));
+        let (past_x1, minus_one) = (_mm256_set1_pd(f64::from(x1) + 1.0), _mm256_set1_pd(-1.0));
         let mean_y = _mm_set1_ps(s.mean[1]);
         let (one, two) = (_mm_set1_epi32(1), _mm_set1_epi32(2));
         let mut ly = y0;
@@ -138,11 +145,14 @@ pub(super) unsafe fn row_chords_avx2(s: &Splat2d<f32>, r: TileRect, bx: (u32, u3
             // maxpd/minpd return the second operand where either is NaN: the box's column.
             let lo = _mm256_ceil_pd(_mm256_max_pd(_mm256_sub_pd(centre, half), x0f));
             let hi = _mm256_floor_pd(_mm256_min_pd(_mm256_add_pd(centre, half), x1f));
-            let hi = _mm256_blendv_pd(hi, _mm256_set1_pd(-1.0), empty);
+            // In i32 range: a huge centre would convert to i32::MIN and pass the lo > hi test.
+            let (lo, hi) = (_mm256_min_pd(lo, past_x1), _mm256_max_pd(hi, minus_one));
+            let hi = _mm256_blendv_pd(hi, minus_one, empty);
             let (lo, hi) = (_mm256_cvtpd_epi32(lo), _mm256_cvtpd_epi32(hi));
             // A shift count of 32 or more (hi = -1) gives 0; lo > hi is masked either way.
             let bits = _mm_sub_epi32(_mm_sllv_epi32(two, hi), _mm_sllv_epi32(one, lo));
             let bits = _mm_andnot_si128(_mm_cmpgt_epi32(lo, hi), bits);
+            // Safety: ly <= y1 <= 15, so rows ly..ly + 4 are inside CHORD_ROWS.
             _mm_storeu_si128(out.spans.as_mut_ptr().add(ly as usize).cast(), bits);
             ly += 4;
         }
@@ -169,23 +179,46 @@ mod tests {
     use super::super::scene::{SceneSpec, camera, random_gaussians};
     use super::*;
 
-    #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn chords_avx2(s: &Splat2d<f32>, r: TileRect, bx: (u32, u32, u32, u32)) -> Chords {
         unsafe { row_chords_avx2(s, r, bx) }
     }
 
     /// The vector chords where this CPU can compute them.
-    #[cfg(target_arch = "x86_64")]
     fn vector_chords(s: &Splat2d<f32>, r: TileRect, bx: (u32, u32, u32, u32)) -> Option<Chords> {
         let avx2 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
         // Safety: the features were just detected.
         avx2.then(|| unsafe { chords_avx2(s, r, bx) })
     }
 
-    #[cfg(not(target_arch = "x86_64"))]
-    fn vector_chords(_: &Splat2d<f32>, _: TileRect, _: (u32, u32, u32, u32)) -> Option<Chords> {
-        None
+    /// Splats no projection makes, each over the whole 64x64 image: no bound, a non-positive or
+    /// NaN conic entry, det <= 0, a NaN mean, and centres far outside i32 pixels.
+    fn odd_splats() -> Vec<Splat2d<f32>> {
+        let base = Splat2d {
+            mean: [30.3, 31.7],
+            conic: [0.02, 0.015, 0.03],
+            opacity: 0.9,
+            pixel_box: [0, 63, 0, 63],
+            quad_max: 2.0 * (0.9f32 * 255.0).ln() * 1.01,
+            ..Default::default()
+        };
+        let with = |f: &dyn Fn(&mut Splat2d<f32>)| {
+            let mut s = base;
+            f(&mut s);
+            s
+        };
+        vec![
+            base,
+            with(&|s| s.quad_max = f32::INFINITY),
+            with(&|s| s.conic[0] = 0.0),
+            with(&|s| s.conic[0] = -0.02),
+            with(&|s| s.conic[1] = f32::NAN),
+            with(&|s| s.conic[1] = 0.05),
+            with(&|s| s.mean[0] = f32::NAN),
+            with(&|s| s.mean[0] = 3e9),
+            with(&|s| s.mean[0] = -3e9),
+            with(&|s| (s.conic, s.mean[0]) = ([1e-12, 0.0, 0.03], 3e9)),
+        ]
     }
 
     /// Projected splats over a 64x64 image: random scenes of round blobs to needles (as the
@@ -227,34 +260,35 @@ mod tests {
     fn every_pixel_the_falloff_keeps_lies_in_its_rows_chord_and_the_avx2_chords_match() {
         let (mut box_pixels, mut chord_pixels, mut kept, mut empty_rows) = (0u64, 0u64, 0u64, 0u64);
         let mut compared = 0u64;
-        for seed in [1, 2] {
-            for s in splats(seed) {
-                for (tx, ty) in (0..4).flat_map(|ty| (0..4).map(move |tx| (tx, ty))) {
-                    let r = TileRect { x0: tx * TILE_SIZE, y0: ty * TILE_SIZE, w: TILE_SIZE, h: TILE_SIZE };
-                    let Some((x0, x1, y0, y1)) = local_box(&s, r) else {
-                        continue;
-                    };
-                    let vector = vector_chords(&s, r, (x0, x1, y0, y1));
+        let all = splats(1).into_iter().chain(splats(2)).chain(odd_splats());
+        for s in all {
+            // The last column and row of tiles clipped, as at an image's edge.
+            for (tx, ty) in (0..4).flat_map(|ty| (0..4).map(move |tx| (tx, ty))) {
+                let clip = |t: u32| if t == 3 { TILE_SIZE - 5 } else { TILE_SIZE };
+                let r = TileRect { x0: tx * TILE_SIZE, y0: ty * TILE_SIZE, w: clip(tx), h: clip(ty) };
+                let Some((x0, x1, y0, y1)) = local_box(&s, r) else {
+                    continue;
+                };
+                let vector = vector_chords(&s, r, (x0, x1, y0, y1));
+                if let Some(v) = vector {
+                    assert_eq!(v.rows & !span_bits(y0, y1), 0, "{r:?}: {s:?}");
+                }
+                for ly in y0..=y1 {
+                    let chord = row_chord(&s, r, ly, (x0, x1));
                     if let Some(v) = vector {
-                        assert_eq!(v.rows & !span_bits(y0, y1), 0, "{r:?}: {s:?}");
+                        assert_eq!(v.spans[ly as usize], chord, "row {ly} of {r:?}: {s:?}");
+                        assert_eq!(v.rows >> ly & 1, u32::from(chord != 0), "row {ly} of {r:?}: {s:?}");
+                        compared += 1;
                     }
-                    for ly in y0..=y1 {
-                        let chord = row_chord(&s, r, ly, (x0, x1));
-                        if let Some(v) = vector {
-                            assert_eq!(v.spans[ly as usize], chord, "row {ly} of {r:?}: {s:?}");
-                            assert_eq!(v.rows >> ly & 1, u32::from(chord != 0), "row {ly} of {r:?}: {s:?}");
-                            compared += 1;
-                        }
-                        assert_eq!(chord & !span_bits(x0, x1), 0, "chord outside the box: {s:?}");
-                        box_pixels += u64::from(x1 - x0 + 1);
-                        chord_pixels += u64::from(chord.count_ones());
-                        empty_rows += u64::from(chord == 0);
-                        for lx in x0..=x1 {
-                            let centre = |p: u32| p as f32 + 0.5;
-                            if eval_alpha(&s, centre(r.x0 + lx), centre(r.y0 + ly)).is_some() {
-                                kept += 1;
-                                assert!(chord >> lx & 1 == 1, "column {lx} of row {ly} of {r:?} kept: {s:?}");
-                            }
+                    assert_eq!(chord & !span_bits(x0, x1), 0, "chord outside the box: {s:?}");
+                    box_pixels += u64::from(x1 - x0 + 1);
+                    chord_pixels += u64::from(chord.count_ones());
+                    empty_rows += u64::from(chord == 0);
+                    for lx in x0..=x1 {
+                        let centre = |p: u32| p as f32 + 0.5;
+                        if eval_alpha(&s, centre(r.x0 + lx), centre(r.y0 + ly)).is_some() {
+                            kept += 1;
+                            assert!(chord >> lx & 1 == 1, "column {lx} of row {ly} of {r:?} kept: {s:?}");
                         }
                     }
                 }

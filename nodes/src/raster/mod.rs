@@ -11,6 +11,7 @@ pub mod backend;
 pub mod bin;
 #[cfg(target_arch = "x86_64")]
 mod blend_x86;
+#[cfg(target_arch = "x86_64")]
 mod chords;
 pub mod composite;
 pub mod cpu;

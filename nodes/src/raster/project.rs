@@ -393,6 +393,11 @@ pub(super) fn pixel_box<T: Real>(
     (tight, quad_max)
 }
 
+/// The tight rule's widening of a half-width: this part of itself, then this many pixels (see
+/// [`pixel_box`]; the row chords widen theirs the same way).
+pub(super) const HALF_WIDTH_WIDEN: f64 = 1e-4;
+pub(super) const HALF_WIDTH_WIDEN_PX: f64 = 0.02;
+
 /// The tight rule's relative widening u of the reach (see [`pixel_box`]).
 fn reach_margin(var: [f64; 2], conic_a: f64) -> f64 {
     128.0 * f64::from(f32::EPSILON) * var[0] * conic_a + 1e-3
@@ -408,8 +413,8 @@ pub(super) fn box_half_widths(reach: f64, var: [f64; 2], conic_a: f64) -> ([f64;
     // within 1% of ALPHA_MIN keep the earlier box: there 1e-5 is more than 1e-3 of the reach.
     let u = reach_margin(var, conic_a);
     let tight = (u.is_finite() && u > 0.0 && reach >= 0.01).then(|| {
-        let grow = (1.0 + 0.5 * u) * (1.0 + 1e-4);
-        array_of(|k| root[k] * grow + 0.02)
+        let grow = (1.0 + 0.5 * u) * (1.0 + HALF_WIDTH_WIDEN);
+        array_of(|k| root[k] * grow + HALF_WIDTH_WIDEN_PX)
     });
     (array_of(|k| root[k] + 1.0), tight)
 }
