@@ -23,7 +23,7 @@
 
 use std::arch::x86_64::*;
 
-use super::chords::{Chords, row_chords_avx2};
+use super::chords::{Chords, row_chords_avx2, span_bits};
 use super::composite::{PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, column_tree, local_box};
 use super::consts::{ALPHA_CAP, ALPHA_MIN, TILE_SIZE, TRANSMITTANCE_MIN};
 use super::fastmath::{C6, C24, C120, C720, EXP_HI, EXP_LO, LN2_HI, LN2_LO, LOG2E, ROUND};
@@ -852,7 +852,7 @@ unsafe fn forward_splat_two_rows<V: Lanes, A: PairedRows<V>>(
     (x0, x1, y0, y1): (u32, u32, u32, u32),
 ) -> usize {
     let half_bits = (1u32 << A::HALF) - 1;
-    let box_bits = (2u32 << x1) - (1u32 << x0);
+    let box_bits = span_bits(x0, x1);
     let col0 = x0.min(TS as u32 - A::HALF) as usize;
     let mut saturated_count = 0;
     unsafe {
@@ -1106,7 +1106,7 @@ unsafe fn backward_evaluate_splat<V: Lanes>(
     out: &mut SplatWindows<V>,
 ) -> bool {
     let (x0, x1, y0, y1) = bx;
-    let box_bits = (2u32 << x1) - (1u32 << x0);
+    let box_bits = span_bits(x0, x1);
     (out.slot, out.bx, out.n, out.odd) = (slot, bx, 0, None);
     out.narrow = x1 - x0 < (V::N / 2) as u32;
     unsafe {
@@ -1166,7 +1166,7 @@ unsafe fn backward_evaluate_pairs<V: Lanes, A: PairedRows<V>>(
     out: &mut SplatWindows<V>,
 ) {
     let col0 = x0.min(TS as u32 - A::HALF) as usize;
-    let lanes = (((2u32 << x1) - (1u32 << x0)) >> col0) & ((1u32 << A::HALF) - 1);
+    let lanes = (span_bits(x0, x1) >> col0) & ((1u32 << A::HALF) - 1);
     let both = lanes | lanes << A::HALF;
     unsafe {
         let dx = V::sub(v.mean_x, A::centres(t.cx.0.as_ptr().add(col0)));
