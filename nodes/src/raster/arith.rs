@@ -3,6 +3,7 @@
 //! Branches become `pick`s, which give the same values. The method names differ from
 //! `num_traits::Float`'s so that code bounded by `Real` never sees two candidates.
 
+use std::mem::MaybeUninit;
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
 use super::lanes::{Lanes, Mask};
@@ -39,6 +40,14 @@ pub trait Arith:
     fn splat(x: Self::Scalar) -> Self;
     /// Lane l holds `f(at[l])`: its Gaussian's value.
     fn load(at: Self::Index, f: impl Fn(usize) -> Self::Scalar) -> Self;
+    /// Fills `out[m]` with each lane's `src[at * stride + m]` (a run of values its Gaussian
+    /// stores together: its SH row) and returns it.
+    fn load_runs<'a>(
+        at: Self::Index,
+        src: &[Self::Scalar],
+        stride: usize,
+        out: &'a mut [MaybeUninit<Self>],
+    ) -> &'a [Self];
     /// `f` on every lane (libm calls stay the scalar code's).
     fn each(self, f: impl Fn(Self::Scalar) -> Self::Scalar) -> Self;
     fn root(self) -> Self;
@@ -68,6 +77,16 @@ impl<T: Real> Arith for T {
     #[inline(always)]
     fn load(at: usize, f: impl Fn(usize) -> T) -> T {
         f(at)
+    }
+    #[inline(always)]
+    fn load_runs<'a>(at: usize, src: &[T], stride: usize, out: &'a mut [MaybeUninit<T>]) -> &'a [T] {
+        assert!(out.len() <= stride, "a run of {} values in rows of {stride}", out.len());
+        let run = &src[at * stride..][..out.len()];
+        for (o, &v) in out.iter_mut().zip(run) {
+            o.write(v);
+        }
+        // SAFETY: every entry was written above (`run` is as long as `out`).
+        unsafe { &*(out as *const [MaybeUninit<T>] as *const [T]) }
     }
     #[inline(always)]
     fn each(self, f: impl Fn(T) -> T) -> T {
@@ -122,6 +141,10 @@ impl<const N: usize> Arith for Lanes<N> {
     #[inline(always)]
     fn load(at: [usize; N], f: impl Fn(usize) -> f32) -> Self {
         Lanes::from_fn(|l| f(at[l]))
+    }
+    #[inline(always)]
+    fn load_runs<'a>(at: [usize; N], src: &[f32], stride: usize, out: &'a mut [MaybeUninit<Self>]) -> &'a [Self] {
+        Lanes::load_runs(at, src, stride, out)
     }
     #[inline(always)]
     fn each(self, f: impl Fn(f32) -> f32) -> Self {

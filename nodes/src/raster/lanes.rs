@@ -3,12 +3,16 @@
 //! instructions inside the `#[target_feature]` functions that call it, so one source serves
 //! AVX-512 (16 lanes) and AVX2 (8). Per lane it is exactly the scalar operation: IEEE add, sub,
 //! mul, div and sqrt, and no fused multiply-add (Rust never contracts), so the lanes give the
-//! scalar code's bits.
+//! scalar code's bits. The one hand-written part is `load_runs`' AVX2 transpose, which only
+//! moves values.
 
 // Lane-index loops over fixed-size arrays are the form LLVM turns into one vector instruction.
 #![allow(clippy::needless_range_loop)]
 
+use std::mem::MaybeUninit;
 use std::ops::{Add, Div, Mul, Neg, Sub};
+
+use super::arith::array_of;
 
 #[derive(Clone, Copy, Debug)]
 pub struct Lanes<const N: usize>(pub [f32; N]);
@@ -102,6 +106,75 @@ impl<const N: usize> Lanes<N> {
     }
 }
 
+impl<const N: usize> Lanes<N> {
+    /// Fills `out[m]` with, lane by lane, value m of that lane's run, `src[at[l] * stride + m]`,
+    /// and returns it. On AVX2 each lane's run is read 8 values at a time and transposed into
+    /// lanes, not gathered value by value (the SH rows, 48 values per Gaussian with one insert
+    /// each, were most of the projection's instructions). `out` starts uninitialised, so that
+    /// no pass zeroes what the loads overwrite.
+    #[inline(always)]
+    pub fn load_runs<'a>(at: [usize; N], src: &[f32], stride: usize, out: &'a mut [MaybeUninit<Self>]) -> &'a [Self] {
+        let len = out.len();
+        assert!(len <= stride, "a run of {len} values in rows of {stride}");
+        // One bounds check per lane; the loads below stay inside these runs.
+        let runs: [&[f32]; N] = array_of(|l| &src[at[l] * stride..][..len]);
+        let mut done = 0;
+        #[cfg(target_arch = "x86_64")]
+        if N == 8 && std::arch::is_x86_feature_detected!("avx2") {
+            while done + 8 <= len {
+                // SAFETY: the CPU has AVX2, N is 8, and every run holds values done..done + 8.
+                unsafe { transpose_8x8(&runs, done, &mut out[done..done + 8]) };
+                done += 8;
+            }
+        }
+        for m in done..len {
+            out[m].write(Lanes::from_fn(|l| runs[l][m]));
+        }
+        // SAFETY: every entry was written above (the transposes write all 8 of theirs).
+        unsafe { &*(out as *const [MaybeUninit<Self>] as *const [Self]) }
+    }
+}
+
+/// `out[j]` lane l = `runs[l][col + j]` for j < 8: an 8x8 transpose. Rows l and l + 4 share a
+/// register (one half each, loaded straight into place), so two in-lane 4x4 transposes finish it.
+///
+/// # Safety
+/// The CPU must have AVX; N must be 8, out must hold 8 entries and every run col + 8 values.
+/// Writes all 8 entries of `out`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn transpose_8x8<const N: usize>(runs: &[&[f32]; N], col: usize, out: &mut [MaybeUninit<Lanes<N>>]) {
+    use std::arch::x86_64::*;
+    debug_assert!(N == 8 && out.len() == 8 && runs.iter().all(|r| r.len() >= col + 8));
+    // No closures: one would be compiled without the caller's target features.
+    macro_rules! half {
+        // [run l values h*4..h*4+4 | run l+4 values h*4..h*4+4].
+        ($h:expr, $l:expr) => {
+            _mm256_insertf128_ps::<1>(
+                _mm256_castps128_ps256(_mm_loadu_ps(runs[$l].as_ptr().add(col + $h * 4))),
+                _mm_loadu_ps(runs[$l + 4].as_ptr().add(col + $h * 4)),
+            )
+        };
+    }
+    unsafe {
+        for h in 0..2 {
+            let (a, b, c, d) = (half!(h, 0), half!(h, 1), half!(h, 2), half!(h, 3));
+            // Per 128-bit half, the 4x4 transpose of rows a, b, c, d.
+            let (ab_lo, ab_hi) = (_mm256_unpacklo_ps(a, b), _mm256_unpackhi_ps(a, b));
+            let (cd_lo, cd_hi) = (_mm256_unpacklo_ps(c, d), _mm256_unpackhi_ps(c, d));
+            let cols = [
+                _mm256_shuffle_ps::<0x44>(ab_lo, cd_lo),
+                _mm256_shuffle_ps::<0xEE>(ab_lo, cd_lo),
+                _mm256_shuffle_ps::<0x44>(ab_hi, cd_hi),
+                _mm256_shuffle_ps::<0xEE>(ab_hi, cd_hi),
+            ];
+            for j in 0..4 {
+                _mm256_storeu_ps(out[h * 4 + j].as_mut_ptr().cast(), cols[j]);
+            }
+        }
+    }
+}
+
 macro_rules! lane_op {
     ($trait:ident, $method:ident, $op:tt) => {
         impl<const N: usize> $trait for Lanes<N> {
@@ -148,5 +221,32 @@ mod tests {
         let nan = Lanes::<4>::splat(f32::NAN);
         assert_eq!(nan.max(Lanes::splat(0.1)).0, [0.1; 4]);
         assert_eq!(nan.ge(Lanes::splat(0.0)), [false; 4]);
+    }
+
+    #[test]
+    fn load_runs_are_the_values_one_load_at_a_time() {
+        // Runs of SH rows (3 to 48 values) and shorter runs of longer rows (an active SH degree
+        // under the stored one), from scattered Gaussians, the last one included.
+        let src: Vec<f32> = (0..48 * 37).map(|v| v as f32 * 0.25 - 3.0).collect();
+        for (stride, len) in [(48, 48), (48, 27), (48, 12), (27, 27), (12, 12), (12, 3), (3, 3), (48, 0), (9, 8)] {
+            let count = src.len() / stride;
+            let at: [usize; 8] = std::array::from_fn(|l| (l * 11 + 5) % count);
+            let at = [at[0], at[1], at[2], count - 1, at[4], at[5], at[6], at[7]];
+            let mut buf = [MaybeUninit::uninit(); 48];
+            let got = Lanes::<8>::load_runs(at, &src, stride, &mut buf[..len]);
+            let mut buf16 = [MaybeUninit::uninit(); 48];
+            let at16: [usize; 16] = std::array::from_fn(|l| at[l % 8]);
+            let got16 = Lanes::<16>::load_runs(at16, &src, stride, &mut buf16[..len]);
+            assert_eq!(got.len(), len);
+            for m in 0..len {
+                for l in 0..16 {
+                    let want = src[at16[l] * stride + m];
+                    assert_eq!(got16[m].0[l], want, "16 lanes, stride {stride} len {len} value {m} lane {l}");
+                    if l < 8 {
+                        assert_eq!(got[m].0[l], want, "stride {stride} len {len} value {m} lane {l}");
+                    }
+                }
+            }
+        }
     }
 }

@@ -270,11 +270,13 @@ fn view_dir<A: Arith>(g: &GaussiansRef<'_, A::Scalar>, i: A::Index, cam: &Cam<A>
 /// Colour before the clamp: sum_k b_k sh_k + 0.5, per channel.
 #[inline(always)]
 fn raw_color<A: Arith>(g: &GaussiansRef<'_, A::Scalar>, i: A::Index, degree: u32, basis: &[A; 16]) -> [A; 3] {
-    let k_all = g.coeffs_per_channel();
+    let count = sh::sh_count(degree);
+    let mut buf = [MaybeUninit::uninit(); 48];
+    let sh = A::load_runs(i, g.sh, g.coeffs_per_channel() * 3, &mut buf[..count * 3]);
     let mut c = [A::lit(0.5); 3];
-    for k in 0..sh::sh_count(degree) {
+    for k in 0..count {
         for ch in 0..3 {
-            c[ch] = c[ch] + basis[k] * A::load(i, |j| g.sh[j * k_all * 3 + k * 3 + ch]);
+            c[ch] = c[ch] + basis[k] * sh[k * 3 + ch];
         }
     }
     c
@@ -530,10 +532,11 @@ pub(super) fn backward_lanes<A: Arith>(
     if degree > 0 {
         let mut dbas = [[zero; 3]; 16];
         sh::basis_grad(degree, n, &mut dbas);
-        let k_all = g.coeffs_per_channel();
+        let mut buf = [MaybeUninit::uninit(); 48];
+        let sh = A::load_runs(i, g.sh, g.coeffs_per_channel() * 3, &mut buf[..count * 3]);
         let mut v_n = [zero; 3];
         for (k, db) in dbas.iter().enumerate().take(count).skip(1) {
-            let sh = |ch: usize| A::load(i, |j| g.sh[j * k_all * 3 + k * 3 + ch]);
+            let sh = |ch: usize| sh[k * 3 + ch];
             let s = zero + v_raw[0] * sh(0) + v_raw[1] * sh(1) + v_raw[2] * sh(2);
             for a in 0..3 {
                 v_n[a] = v_n[a] + s * db[a];

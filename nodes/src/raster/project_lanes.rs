@@ -9,6 +9,7 @@
 
 use super::arith::array_of;
 use super::lanes::Lanes;
+use super::prefetch::{prefetch, prefetch_run};
 use super::project::{
     BackwardIn, Cam, Grad2d, RawGrad, RawGradOut, Splat2d, backward_lanes, backward_range_scalar, pixel_box,
     project_lanes, project_range_scalar, radius_on_screen,
@@ -171,7 +172,14 @@ fn backward_chunks<const N: usize>(
     // Lanes are independent, so which Gaussians share a vector changes no bits.
     let mut batch = [(0usize, Grad2d::<f32>::default(), [0.0f32; 3]); N];
     let mut used = 0;
+    let len = sh::sh_count(degree) * 3;
     for j in 0..n {
+        // The SH rows (192 bytes at degree 3) and 2D gradients of the Gaussians two batches on:
+        // these streams missed the cache most (the hardware prefetcher follows only so many).
+        let ahead = first + j + 2 * N;
+        prefetch_run(g.sh, ahead * row, len);
+        prefetch(inp.g2, ahead);
+        prefetch(inp.colors, ahead);
         match inp.active(first + j) {
             None => out.put_zero(j, row),
             Some((d, color)) => {
