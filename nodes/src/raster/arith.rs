@@ -24,6 +24,16 @@ pub fn array_of<T: Copy, const M: usize>(mut f: impl FnMut(usize) -> T) -> [T; M
     out
 }
 
+/// `out` as the values written into it.
+///
+/// # Safety
+/// Every entry of `out` must have been written.
+#[inline(always)]
+pub unsafe fn assume_written<T>(out: &[MaybeUninit<T>]) -> &[T] {
+    // SAFETY: MaybeUninit<T> has the layout of T, and the caller says every entry holds one.
+    unsafe { &*(out as *const [MaybeUninit<T>] as *const [T]) }
+}
+
 pub trait Arith:
     Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self> + Neg<Output = Self>
 {
@@ -86,7 +96,7 @@ impl<T: Real> Arith for T {
             o.write(v);
         }
         // SAFETY: every entry was written above (`run` is as long as `out`).
-        unsafe { &*(out as *const [MaybeUninit<T>] as *const [T]) }
+        unsafe { assume_written(out) }
     }
     #[inline(always)]
     fn each(self, f: impl Fn(T) -> T) -> T {

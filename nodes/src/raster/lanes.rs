@@ -12,7 +12,7 @@
 use std::mem::MaybeUninit;
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
-use super::arith::array_of;
+use super::arith::{array_of, assume_written};
 
 #[derive(Clone, Copy, Debug)]
 pub struct Lanes<const N: usize>(pub [f32; N]);
@@ -104,9 +104,7 @@ impl<const N: usize> Lanes<N> {
         }
         Lanes(out)
     }
-}
 
-impl<const N: usize> Lanes<N> {
     /// Fills `out[m]` with, lane by lane, value m of that lane's run, `src[at[l] * stride + m]`,
     /// and returns it. On AVX2 each lane's run is read 8 values at a time and transposed into
     /// lanes, not gathered value by value (the SH rows, 48 values per Gaussian with one insert
@@ -131,7 +129,7 @@ impl<const N: usize> Lanes<N> {
             out[m].write(Lanes::from_fn(|l| runs[l][m]));
         }
         // SAFETY: every entry was written above (the transposes write all 8 of theirs).
-        unsafe { &*(out as *const [MaybeUninit<Self>] as *const [Self]) }
+        unsafe { assume_written(out) }
     }
 }
 

@@ -8,19 +8,11 @@ pub const GATHER_AHEAD: usize = 16;
 /// lines). A hint only: an index past the end does nothing, and nothing faults.
 #[inline(always)]
 pub fn prefetch<T>(items: &[T], i: usize) {
-    #[cfg(target_arch = "x86_64")]
     if i < items.len() {
-        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
         let p = items.as_ptr().wrapping_add(i) as *const i8;
-        // SAFETY: prefetch never faults and reads nothing the program sees; SSE is baseline
-        // on x86_64.
-        unsafe {
-            _mm_prefetch::<_MM_HINT_T0>(p);
-            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(size_of::<T>() - 1));
-        }
+        prefetch_byte(p);
+        prefetch_byte(p.wrapping_add(size_of::<T>() - 1));
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = (items, i);
 }
 
 /// Asks for the cache lines of `items[start..start + len]` (every line from its first byte to its
