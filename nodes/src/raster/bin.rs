@@ -87,22 +87,21 @@ pub fn depth_key(d: f64) -> u64 {
     if bits >> 63 == 1 { !bits } else { bits | 1 << 63 }
 }
 
-/// Scene indices of the visible (`Some`) entries of `projected`, front to back: by depth, ties
-/// by scene index. Gathered in this order, the splats are what [`bin`] takes.
-pub fn depth_order<T: Real>(projected: &[Option<Splat2d<T>>]) -> Vec<u32> {
+/// Scene indices of the `visible` entries of `projected` (scene order), front to back: by
+/// depth, ties by scene index. Gathered in this order, the splats are what [`bin`] takes.
+pub fn depth_order<T: Real>(projected: &[Splat2d<T>], visible: &[bool]) -> Vec<u32> {
+    assert_eq!(projected.len(), visible.len(), "one visibility flag per splat");
     // Compacted per chunk, then concatenated: an unindexed parallel collect (filter_map, unzip)
     // took 1.4 ms of a lego view here, this about 0.9 with the depth keys.
     const CHUNK: usize = 4096;
-    let per_chunk: Vec<Vec<u32>> = projected
+    let per_chunk: Vec<Vec<u32>> = visible
         .par_chunks(CHUNK)
         .enumerate()
-        .map(|(c, chunk)| (0..chunk.len()).filter(|&k| chunk[k].is_some()).map(|k| (c * CHUNK + k) as u32).collect())
+        .map(|(c, chunk)| (0..chunk.len()).filter(|&k| chunk[k]).map(|k| (c * CHUNK + k) as u32).collect())
         .collect();
     let ids = per_chunk.concat();
-    let depths: Vec<u64> = ids
-        .par_iter()
-        .map(|&i| projected[i as usize].as_ref().map_or(0, |s| depth_key(s.depth.to_f64().unwrap_or(f64::NAN))))
-        .collect();
+    let depths: Vec<u64> =
+        ids.par_iter().map(|&i| depth_key(projected[i as usize].depth.to_f64().unwrap_or(f64::NAN))).collect();
     front_to_back(&depths, &ids, |&i| i)
 }
 
@@ -142,7 +141,7 @@ const GATHER_BLOCK: usize = 256;
 /// in flight), then its rectangles are computed while it is in cache (a pass of their own
 /// over the gathered array took 1.8 ms).
 pub fn gather_front_to_back<T: Real>(
-    projected: &[Option<Splat2d<T>>],
+    projected: &[Splat2d<T>],
     order: &[u32],
     width: u32,
     height: u32,
@@ -159,7 +158,7 @@ pub fn gather_front_to_back<T: Real>(
                 if let Some(&ahead) = ids.get(k + GATHER_AHEAD) {
                     prefetch(projected, ahead as usize);
                 }
-                dst.write(projected[i as usize].unwrap_or_default());
+                dst.write(projected[i as usize]);
             }
             for (dst, s) in rects.iter_mut().zip(splats.iter()) {
                 // SAFETY: the loop above wrote every splat of this block.
@@ -439,12 +438,13 @@ mod tests {
         w: u32,
         h: u32,
     ) -> (Vec<Splat2d<f32>>, Vec<[u32; 4]>, Vec<u32>) {
-        let mut projected = vec![None; ids.iter().max().map_or(0, |&m| m as usize + 1)];
-        let mut k_of = vec![u32::MAX; projected.len()];
+        let len = ids.iter().max().map_or(0, |&m| m as usize + 1);
+        let (mut projected, mut visible) = (vec![Splat2d::default(); len], vec![false; len]);
+        let mut k_of = vec![u32::MAX; len];
         for (k, &i) in ids.iter().enumerate() {
-            (projected[i as usize], k_of[i as usize]) = (Some(s[k]), k as u32);
+            (projected[i as usize], visible[i as usize], k_of[i as usize]) = (s[k], true, k as u32);
         }
-        let order = depth_order(&projected);
+        let order = depth_order(&projected, &visible);
         assert_eq!(order.len(), s.len(), "every splat, and nothing for the empty entries");
         let (sorted, rects) = gather_front_to_back(&projected, &order, w, h);
         (sorted, rects, order.iter().map(|&i| k_of[i as usize]).collect())

@@ -15,7 +15,7 @@ use super::composite::{
 };
 use super::consts::TILE_SIZE;
 use super::prefetch::{GATHER_AHEAD, prefetch};
-use super::project::{BackwardIn, Cam, Grad2d, RawGradOut, Splat2d};
+use super::project::{BackwardIn, Cam, Grad2d, ProjectedMut, RawGradOut, Splat2d};
 use super::simd;
 use super::{ApplyGrads, GaussianGrads, OutputGrads, Rasterizer, Real, RenderSettings, Rendered, lit};
 use crate::camera::Camera;
@@ -584,15 +584,22 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
         let degree = settings.sh_degree(gaussians.sh_degree);
         let isa = simd::active();
         let n = gaussians.len();
-        let mut projected: Vec<Option<Splat2d<T>>> = Vec::with_capacity(n);
-        projected.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK).enumerate().for_each(|(c, out)| {
-            T::project_kernel(isa, &gaussians.view(), c * PROJECT_CHUNK, &cam, degree, init(out, None));
-        });
-        // SAFETY: the chunks cover entries 0..n, each initialised by `init`.
-        unsafe { projected.set_len(n) };
+        let (mut projected, mut visible): (Vec<Splat2d<T>>, Vec<bool>) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        projected.spare_capacity_mut()[..n]
+            .par_chunks_mut(PROJECT_CHUNK)
+            .zip(visible.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
+            .enumerate()
+            .for_each(|(c, (splats, flags))| {
+                let out = ProjectedMut { splats: init(splats, Splat2d::default()), visible: init(flags, false) };
+                T::project_kernel(isa, &gaussians.view(), c * PROJECT_CHUNK, &cam, degree, out);
+            });
+        // SAFETY: the chunks cover entries 0..n of both, each initialised by `init`.
+        unsafe {
+            projected.set_len(n);
+            visible.set_len(n);
+        }
         let t_project = Instant::now();
-        let visible: Vec<bool> = projected.par_iter().map(Option::is_some).collect();
-        let scene_ids = depth_order(&projected);
+        let scene_ids = depth_order(&projected, &visible);
         let (splats, rects) = gather_front_to_back(&projected, &scene_ids, camera.width, camera.height);
         drop(projected);
         let mut splat_of_scene = vec![u32::MAX; gaussians.len()];

@@ -79,7 +79,7 @@ pub trait Real:
         first: usize,
         cam: &Cam<Self>,
         degree: u32,
-        out: &mut [Option<Splat2d<Self>>],
+        out: project::ProjectedMut<'_, Self>,
     ) {
         let _ = isa;
         project::project_range_scalar(g, first, cam, degree, out)
@@ -147,7 +147,7 @@ impl Real for f32 {
         first: usize,
         cam: &Cam<f32>,
         degree: u32,
-        out: &mut [Option<Splat2d<f32>>],
+        out: project::ProjectedMut<'_, f32>,
     ) {
         project_lanes::project_range(isa, g, first, cam, degree, out)
     }

@@ -82,7 +82,12 @@ impl<A: Arith> Cam<A> {
 }
 
 /// What the rasteriser needs of one visible Gaussian.
+///
+/// Aligned to a cache line: at f32 it is 64 bytes, and a Vec's buffer is only 16-aligned, so
+/// unaligned every splat read from a tile list or a gather touched two lines (a lego step's
+/// composite, per-tile backward and reduction ran 7 to 30% slower).
 #[derive(Clone, Copy, Debug)]
+#[repr(align(64))]
 pub struct Splat2d<T> {
     pub mean: [T; 2],
     /// Inverse 2D covariance (a, b, c): power = -0.5 (a dx^2 + c dy^2) - b dx dy.
@@ -436,16 +441,47 @@ pub fn project<T: Real>(g: &GaussiansRef<'_, T>, i: usize, cam: &Cam<T>, degree:
     Some(Splat2d { mean: s.mean, conic: s.conic, depth: s.depth, opacity, color, radius, pixel_box, quad_max })
 }
 
-/// `out[k]` = [`project`] of Gaussian first + k, one at a time.
+/// Where a range of Gaussians is projected: splat k and whether it is visible, as two arrays.
+/// (`Option<Splat2d>` would add a tag beside each cache-line-sized splat: twice the bytes,
+/// and two lines per read.) A culled Gaussian's splat is the default.
+pub struct ProjectedMut<'a, T> {
+    pub splats: &'a mut [Splat2d<T>],
+    pub visible: &'a mut [bool],
+}
+
+impl<T: Real> ProjectedMut<'_, T> {
+    pub fn len(&self) -> usize {
+        self.splats.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.splats.is_empty()
+    }
+
+    /// Entry k set to [`project`]'s answer.
+    #[inline(always)]
+    pub fn put(&mut self, k: usize, projected: Option<Splat2d<T>>) {
+        self.visible[k] = projected.is_some();
+        self.splats[k] = projected.unwrap_or_default();
+    }
+
+    /// The entries from `at` on.
+    pub fn tail(&mut self, at: usize) -> ProjectedMut<'_, T> {
+        ProjectedMut { splats: &mut self.splats[at..], visible: &mut self.visible[at..] }
+    }
+}
+
+/// Entry k of `out` = [`project`] of Gaussian first + k, one at a time.
 pub fn project_range_scalar<T: Real>(
     g: &GaussiansRef<'_, T>,
     first: usize,
     cam: &Cam<T>,
     degree: u32,
-    out: &mut [Option<Splat2d<T>>],
+    mut out: ProjectedMut<'_, T>,
 ) {
-    for (k, slot) in out.iter_mut().enumerate() {
-        *slot = project(g, first + k, cam, degree);
+    assert_eq!(out.splats.len(), out.visible.len(), "one visibility flag per splat");
+    for k in 0..out.len() {
+        out.put(k, project(g, first + k, cam, degree));
     }
 }
 

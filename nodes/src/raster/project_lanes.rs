@@ -11,21 +11,21 @@ use super::arith::array_of;
 use super::lanes::Lanes;
 use super::prefetch::{prefetch, prefetch_run};
 use super::project::{
-    BackwardIn, Cam, Grad2d, RawGrad, RawGradOut, Splat2d, backward_lanes, backward_range_scalar, pixel_box,
-    project_lanes, project_range_scalar, radius_on_screen,
+    BackwardIn, Cam, Grad2d, ProjectedMut, RawGrad, RawGradOut, Splat2d, backward_lanes, backward_range_scalar,
+    pixel_box, project_lanes, project_range_scalar, radius_on_screen,
 };
 use super::sh;
 use super::simd::Isa;
 use crate::splat::GaussiansRef;
 
-/// `out[k]` = `project(g, first + k, ..)` for every k.
+/// Entry k of `out` = `project(g, first + k, ..)` for every k.
 pub fn project_range(
     isa: Isa,
     g: &GaussiansRef<'_, f32>,
     first: usize,
     cam: &Cam<f32>,
     degree: u32,
-    out: &mut [Option<Splat2d<f32>>],
+    out: ProjectedMut<'_, f32>,
 ) {
     assert!(isa.supported(), "this CPU cannot run the {} kernels", isa.name());
     match isa {
@@ -64,25 +64,13 @@ pub fn backward_range(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,fma")]
-fn project_avx512(
-    g: &GaussiansRef<'_, f32>,
-    first: usize,
-    cam: &Cam<f32>,
-    degree: u32,
-    out: &mut [Option<Splat2d<f32>>],
-) {
+fn project_avx512(g: &GaussiansRef<'_, f32>, first: usize, cam: &Cam<f32>, degree: u32, out: ProjectedMut<'_, f32>) {
     project_chunks::<16>(g, first, cam, degree, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn project_avx2(
-    g: &GaussiansRef<'_, f32>,
-    first: usize,
-    cam: &Cam<f32>,
-    degree: u32,
-    out: &mut [Option<Splat2d<f32>>],
-) {
+fn project_avx2(g: &GaussiansRef<'_, f32>, first: usize, cam: &Cam<f32>, degree: u32, out: ProjectedMut<'_, f32>) {
     project_chunks::<8>(g, first, cam, degree, out)
 }
 
@@ -118,18 +106,18 @@ fn project_chunks<const N: usize>(
     first: usize,
     cam: &Cam<f32>,
     degree: u32,
-    out: &mut [Option<Splat2d<f32>>],
+    mut out: ProjectedMut<'_, f32>,
 ) {
     let lanes_cam = Cam::<Lanes<N>>::splat(cam);
+    assert_eq!(out.splats.len(), out.visible.len(), "one visibility flag per splat");
     let full = out.len() / N * N;
-    let (body, tail) = out.split_at_mut(full);
     assert!(first + full <= g.len());
-    for (c, chunk) in body.chunks_exact_mut(N).enumerate() {
+    for c in 0..full / N {
         let i = first + c * N;
         let (front, s, opacity, color) = project_lanes::<Lanes<N>>(g, array_of(|l| i + l), &lanes_cam, degree);
-        for (l, slot) in chunk.iter_mut().enumerate() {
+        for (l, &in_front) in front.iter().enumerate() {
             let mean = [s.mean[0].0[l], s.mean[1].0[l]];
-            *slot = if !front[l] {
+            let projected = if !in_front {
                 None
             } else {
                 radius_on_screen(mean, s.det.0[l], s.lambda_max.0[l], cam.width, cam.height).map(|radius| {
@@ -149,9 +137,10 @@ fn project_chunks<const N: usize>(
                     }
                 })
             };
+            out.put(c * N + l, projected);
         }
     }
-    project_range_scalar(g, first + full, cam, degree, tail);
+    project_range_scalar(g, first + full, cam, degree, out.tail(full));
 }
 
 #[inline(always)]
@@ -304,8 +293,27 @@ mod tests {
             let inp = BackwardIn { g2: &g2, colors: &colors, visible: &visible };
             let row = g.coeffs_per_channel() * 3;
             let run = |isa: Isa| {
-                let mut got = vec![None; n];
-                project_range(isa, &g.view(), 0, &cam, degree, &mut got);
+                // Garbage first, as below: an entry the projection failed to write would show.
+                let unwritten = Splat2d { mean: [f32::NAN; 2], radius: 7, ..Default::default() };
+                let (mut splats, mut visible) = (vec![unwritten; n], vec![true; n]);
+                project_range(
+                    isa,
+                    &g.view(),
+                    0,
+                    &cam,
+                    degree,
+                    ProjectedMut { splats: &mut splats, visible: &mut visible },
+                );
+                for (i, s) in splats.iter().enumerate().filter(|&(i, _)| !visible[i]) {
+                    let default = Splat2d::<f32>::default();
+                    assert_eq!(
+                        (bits(s.mean), s.radius, s.quad_max),
+                        (bits(default.mean), 0, f32::INFINITY),
+                        "culled {i}"
+                    );
+                }
+                let got: Vec<Option<Splat2d<f32>>> =
+                    splats.into_iter().zip(visible).map(|(s, v)| v.then_some(s)).collect();
                 // NaN everywhere first: an entry the backward failed to write would show.
                 fn garbage<U: Copy>(v: U, len: usize) -> Vec<MaybeUninit<U>> {
                     vec![MaybeUninit::new(v); len]

@@ -389,8 +389,8 @@ fn the_reduction_finds_every_pair_and_adds_in_the_cpu_order_bit_for_bit() {
         })
         .collect();
     // Front to back, as the rasteriser stores them (ties by index).
-    let projected: Vec<Option<Splat2d<f32>>> = splats.into_iter().map(Some).collect();
-    let (splats, rects) = gather_front_to_back(&projected, &depth_order(&projected), w, h);
+    let visible = vec![true; splats.len()];
+    let (splats, rects) = gather_front_to_back(&splats, &depth_order(&splats, &visible), w, h);
     let bins = bin_rects(&rects, w, h);
     let pairs = bins.ids.len();
     let records: Vec<f32> = (0..pairs * PAIR_GRAD_FIXED)
