@@ -32,75 +32,152 @@ pub fn window() -> [f64; WINDOW] {
 }
 
 /// Zero-padded separable Gaussian blur of a w*h plane, in place, via `tmp` (whose contents do
-/// not matter: both passes start every row from zero). Both passes are sums of shifted rows
-/// (axpy), which the compiler vectorises.
+/// not matter). Every output is its window's products g[k] v added in tap order to a zero,
+/// multiply then add (no fused multiply-add, so every vector width gives the same bits), kept
+/// in registers across the taps: an axpy per tap took each output row through memory 11 times.
+/// Taps outside the plane read zeros. A sum started from +0 is never -0, so adding their +0
+/// products gives the bits of leaving those taps out.
 fn blur<T: Real>(plane: &mut [T], w: usize, g: &[T; WINDOW], tmp: &mut [T]) {
-    let axpy = row_kernel::<T>();
-    let src = &*plane;
+    blur_with(&row_kernels::<T>(), plane, w, g, tmp)
+}
+
+fn blur_with<T: Real>(kernels: &RowKernels<T>, plane: &mut [T], w: usize, g: &[T; WINDOW], tmp: &mut [T]) {
     let r = WINDOW / 2;
-    tmp.par_chunks_mut(w).zip(src.par_chunks(w)).with_min_len(4).for_each(|(out, row)| {
-        out.fill(T::zero());
-        for (k, &gk) in g.iter().enumerate() {
-            // out[x] += gk * row[x + k - r] where 0 <= x + k - r < w.
-            let x0 = r.saturating_sub(k);
-            let x1 = (w + r).saturating_sub(k).min(w);
-            if x0 >= x1 {
-                continue;
-            }
-            let s0 = x0 + k - r;
-            axpy(&mut out[x0..x1], &row[s0..s0 + (x1 - x0)], gk);
-        }
-    });
+    let src = &*plane;
+    tmp.par_chunks_mut(w).zip(src.par_chunks(w)).with_min_len(4).for_each_init(
+        || vec![T::zero(); w + 2 * r],
+        |padded, (out, row)| {
+            padded[r..r + w].copy_from_slice(row);
+            (kernels.horizontal)(out, padded, g);
+        },
+    );
     let h = src.len() / w;
-    let tmp = &*tmp;
+    let (tmp, zeros) = (&*tmp, vec![T::zero(); w]);
     plane.par_chunks_mut(w).enumerate().with_min_len(4).for_each(|(y, out)| {
-        out.fill(T::zero());
-        let lo = y.saturating_sub(r);
-        let hi = (y + r).min(h - 1);
-        for yi in lo..=hi {
-            let gk = g[yi + r - y];
-            axpy(out, &tmp[yi * w..yi * w + w], gk);
-        }
+        let rows: [&[T]; WINDOW] = std::array::from_fn(|k| match (y + k).checked_sub(r) {
+            Some(yi) if yi < h => &tmp[yi * w..yi * w + w],
+            _ => &zeros[..],
+        });
+        (kernels.vertical)(out, &rows, g);
     });
 }
 
-/// out[i] = out[i] + gk row[i], a multiply then an add (no fused multiply-add, so every vector
-/// width gives the same bits).
-fn axpy<T: Real>(out: &mut [T], row: &[T], gk: T) {
-    for (o, &v) in out.iter_mut().zip(row) {
-        *o = *o + gk * v;
+/// out[x] = sum over k of g[k] padded[x + k] (`padded` is the row with WINDOW / 2 zeros each side).
+type HorizontalRow<T> = fn(&mut [T], &[T], &[T; WINDOW]);
+/// out[x] = sum over k of g[k] rows[k][x].
+type VerticalRow<T> = fn(&mut [T], &[&[T]; WINDOW], &[T; WINDOW]);
+
+struct RowKernels<T> {
+    horizontal: HorizontalRow<T>,
+    vertical: VerticalRow<T>,
+}
+
+/// Sums of `B` neighbouring outputs at once: B / 8 independent chains of adds per AVX2
+/// register, so the adds' latency overlaps.
+#[inline(always)]
+fn horizontal_block<T: Real, const B: usize>(out: &mut [T], padded: &[T], g: &[T; WINDOW]) {
+    let mut acc = [T::zero(); B];
+    for (k, &gk) in g.iter().enumerate() {
+        let src = &padded[k..k + B];
+        for j in 0..B {
+            acc[j] = acc[j] + gk * src[j];
+        }
+    }
+    out[..B].copy_from_slice(&acc);
+}
+
+#[inline(always)]
+fn horizontal_row<T: Real>(out: &mut [T], padded: &[T], g: &[T; WINDOW]) {
+    assert_eq!(padded.len(), out.len() + WINDOW - 1, "a row padded by the window's half each side");
+    let mut x = 0;
+    while x + 32 <= out.len() {
+        horizontal_block::<T, 32>(&mut out[x..], &padded[x..], g);
+        x += 32;
+    }
+    while x + 8 <= out.len() {
+        horizontal_block::<T, 8>(&mut out[x..], &padded[x..], g);
+        x += 8;
+    }
+    while x < out.len() {
+        horizontal_block::<T, 1>(&mut out[x..], &padded[x..], g);
+        x += 1;
     }
 }
 
-/// The blur's row kernel, chosen once per blur. Generic code is built for baseline x86-64 (4
-/// f32 lanes); in f32 on an AVX2 machine [`axpy`] runs 8 wide, which took L_GS (the blurs are
-/// most of it) from about 4.0 to 3.3 ms of a lego step (docs/benchmarks.md).
-/// `ICEG_SIMD=scalar` keeps the baseline.
-fn row_kernel<T: Real>() -> fn(&mut [T], &[T], T) {
+#[inline(always)]
+fn vertical_block<T: Real, const B: usize>(out: &mut [T], rows: &[&[T]; WINDOW], x: usize, g: &[T; WINDOW]) {
+    let mut acc = [T::zero(); B];
+    for (row, &gk) in rows.iter().zip(g) {
+        let src = &row[x..x + B];
+        for j in 0..B {
+            acc[j] = acc[j] + gk * src[j];
+        }
+    }
+    out[x..x + B].copy_from_slice(&acc);
+}
+
+#[inline(always)]
+fn vertical_row<T: Real>(out: &mut [T], rows: &[&[T]; WINDOW], g: &[T; WINDOW]) {
+    assert!(rows.iter().all(|r| r.len() == out.len()), "window rows as long as the output");
+    let mut x = 0;
+    while x + 32 <= out.len() {
+        vertical_block::<T, 32>(out, rows, x, g);
+        x += 32;
+    }
+    while x + 8 <= out.len() {
+        vertical_block::<T, 8>(out, rows, x, g);
+        x += 8;
+    }
+    while x < out.len() {
+        vertical_block::<T, 1>(out, rows, x, g);
+        x += 1;
+    }
+}
+
+/// The blur's row kernels, chosen once per blur. Generic code is built for baseline x86-64 (4
+/// f32 lanes); in f32 on an AVX2 machine they run 8 wide. `ICEG_SIMD=scalar` keeps the
+/// baseline.
+fn row_kernels<T: Real>() -> RowKernels<T> {
     #[cfg(target_arch = "x86_64")]
     if std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>()
         && simd::active() != Isa::Scalar
         && Isa::Avx2.supported()
     {
-        // SAFETY: T is f32, so this casts fn(&mut [f32], &[f32], f32) to the same type.
-        return unsafe { std::mem::transmute::<fn(&mut [f32], &[f32], f32), fn(&mut [T], &[T], T)>(axpy_f32_wide) };
+        // SAFETY: T is f32, so these cast the f32 kernels to the same types.
+        return unsafe {
+            RowKernels {
+                horizontal: std::mem::transmute::<HorizontalRow<f32>, HorizontalRow<T>>(horizontal_f32_wide),
+                vertical: std::mem::transmute::<VerticalRow<f32>, VerticalRow<T>>(vertical_f32_wide),
+            }
+        };
     }
-    axpy::<T>
+    RowKernels { horizontal: horizontal_row::<T>, vertical: vertical_row::<T> }
 }
 
-/// [`axpy`] in f32 on AVX2 (the caller checked the CPU).
+/// [`horizontal_row`] in f32 on AVX2 (the caller checked the CPU).
 #[cfg(target_arch = "x86_64")]
-fn axpy_f32_wide(out: &mut [f32], row: &[f32], gk: f32) {
-    // SAFETY: `row_kernel` hands this out only where AVX2 is present.
-    unsafe { axpy_avx2(out, row, gk) }
+fn horizontal_f32_wide(out: &mut [f32], padded: &[f32], g: &[f32; WINDOW]) {
+    // SAFETY: `row_kernels` hands this out only where AVX2 is present.
+    unsafe { horizontal_avx2(out, padded, g) }
+}
+
+/// [`vertical_row`] in f32 on AVX2 (the caller checked the CPU).
+#[cfg(target_arch = "x86_64")]
+fn vertical_f32_wide(out: &mut [f32], rows: &[&[f32]; WINDOW], g: &[f32; WINDOW]) {
+    // SAFETY: as above.
+    unsafe { vertical_avx2(out, rows, g) }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn axpy_avx2(out: &mut [f32], row: &[f32], gk: f32) {
-    for (o, &v) in out.iter_mut().zip(row) {
-        *o += gk * v;
-    }
+fn horizontal_avx2(out: &mut [f32], padded: &[f32], g: &[f32; WINDOW]) {
+    horizontal_row(out, padded, g)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn vertical_avx2(out: &mut [f32], rows: &[&[f32]; WINDOW], g: &[f32; WINDOW]) {
+    vertical_row(out, rows, g)
 }
 
 /// Weighted mean SSIM of `x` against `y` (both h*w*3 interleaved); adds
@@ -227,41 +304,67 @@ mod tests {
         (0..n).map(|_| rng.random::<f64>()).collect()
     }
 
-    #[test]
-    #[cfg(target_arch = "x86_64")]
-    fn the_avx2_axpy_gives_the_bits_of_the_plain_loop() {
-        if !Isa::Avx2.supported() {
-            eprintln!("no AVX2 on this machine: only the plain loop exists here");
-            return;
+    /// The blur as one axpy per tap, skipping taps outside the plane (the former code, kept
+    /// as the reference for the bits).
+    fn blur_by_taps(plane: &[f32], w: usize, h: usize, g: &[f32; WINDOW], fused: bool) -> Vec<f32> {
+        let r = WINDOW as isize / 2;
+        let add = |o: f32, gk: f32, v: f32| if fused { gk.mul_add(v, o) } else { o + gk * v };
+        let mut tmp = vec![0.0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                for (k, &gk) in g.iter().enumerate() {
+                    let xs = x as isize + k as isize - r;
+                    if (0..w as isize).contains(&xs) {
+                        tmp[y * w + x] = add(tmp[y * w + x], gk, plane[y * w + xs as usize]);
+                    }
+                }
+            }
         }
+        let mut out = vec![0.0f32; w * h];
+        for y in 0..h {
+            for (k, &gk) in g.iter().enumerate() {
+                let ys = y as isize + k as isize - r;
+                if (0..h as isize).contains(&ys) {
+                    for x in 0..w {
+                        out[y * w + x] = add(out[y * w + x], gk, tmp[ys as usize * w + x]);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn every_blur_build_gives_the_bits_of_one_axpy_per_tap() {
+        let g = window().map(|v| v as f32);
         let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
-        // Lengths around the vector width and its multiples, values of mixed sign and scale.
-        for len in [1, 7, 8, 9, 31, 200, 203] {
-            let row: Vec<f32> =
-                (0..len).map(|_| rng.random_range(-3.0f32..3.0) * 10f32.powi(rng.random_range(-6..3))).collect();
-            let start: Vec<f32> = (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect();
-            let gk = rng.random_range(0.0f32..0.3);
-            let mut plain = start.clone();
-            for (o, &v) in plain.iter_mut().zip(&row) {
-                *o += gk * v;
+        let mut builds: Vec<(&str, RowKernels<f32>)> =
+            vec![("baseline", RowKernels { horizontal: horizontal_row::<f32>, vertical: vertical_row::<f32> })];
+        #[cfg(target_arch = "x86_64")]
+        if Isa::Avx2.supported() {
+            builds.push(("avx2", RowKernels { horizontal: horizontal_f32_wide, vertical: vertical_f32_wide }));
+        }
+        // Widths below the window, around the 8 and 32 blocks and their sums; values of mixed
+        // sign and scale, with zeros of both signs.
+        for (w, h) in [(1, 1), (3, 17), (10, 4), (8, 9), (33, 12), (47, 6), (200, 15), (203, 13)] {
+            let plane: Vec<f32> = (0..w * h)
+                .map(|_| match rng.random_range(0..10) {
+                    0 => 0.0,
+                    1 => -0.0,
+                    _ => rng.random_range(-3.0f32..3.0) * 10f32.powi(rng.random_range(-6..3)),
+                })
+                .collect();
+            let want: Vec<u32> = blur_by_taps(&plane, w, h, &g, false).iter().map(|v| v.to_bits()).collect();
+            for (name, kernels) in &builds {
+                let mut got = plane.clone();
+                blur_with(kernels, &mut got, w, &g, &mut vec![f32::NAN; w * h]);
+                assert_eq!(got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), want, "{name} {w}x{h}");
             }
-            let mut wide = start.clone();
-            // SAFETY: AVX2 is present (checked above).
-            unsafe { axpy_avx2(&mut wide, &row, gk) };
-            assert_eq!(
-                wide.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                plain.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
-            );
-            if len < 200 {
-                continue;
+            if w * h >= 200 {
+                // A fused multiply-add would round once and differ somewhere in these.
+                let fused: Vec<u32> = blur_by_taps(&plane, w, h, &g, true).iter().map(|v| v.to_bits()).collect();
+                assert_ne!(fused, want, "{w}x{h}: cannot tell fused from plain");
             }
-            // A fused multiply-add would round once and differ somewhere in these.
-            let fused: Vec<u32> = start.iter().zip(&row).map(|(&o, &v)| gk.mul_add(v, o).to_bits()).collect();
-            assert_ne!(
-                fused,
-                wide.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                "len {len}: cannot tell fused from plain"
-            );
         }
     }
 
