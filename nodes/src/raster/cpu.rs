@@ -590,7 +590,7 @@ impl<T: Real> Rasterizer<T> for CpuRasterizer {
             .zip(visible.spare_capacity_mut()[..n].par_chunks_mut(PROJECT_CHUNK))
             .enumerate()
             .for_each(|(c, (splats, flags))| {
-                let out = ProjectedMut { splats: init(splats, Splat2d::default()), visible: init(flags, false) };
+                let out = ProjectedMut::new(init(splats, Splat2d::default()), init(flags, false));
                 T::project_kernel(isa, &gaussians.view(), c * PROJECT_CHUNK, &cam, degree, out);
             });
         // SAFETY: the chunks cover entries 0..n of both, each initialised by `init`.

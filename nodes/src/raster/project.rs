@@ -445,11 +445,16 @@ pub fn project<T: Real>(g: &GaussiansRef<'_, T>, i: usize, cam: &Cam<T>, degree:
 /// (`Option<Splat2d>` would add a tag beside each cache-line-sized splat: twice the bytes,
 /// and two lines per read.) A culled Gaussian's splat is the default.
 pub struct ProjectedMut<'a, T> {
-    pub splats: &'a mut [Splat2d<T>],
-    pub visible: &'a mut [bool],
+    splats: &'a mut [Splat2d<T>],
+    visible: &'a mut [bool],
 }
 
-impl<T: Real> ProjectedMut<'_, T> {
+impl<'a, T: Real> ProjectedMut<'a, T> {
+    pub fn new(splats: &'a mut [Splat2d<T>], visible: &'a mut [bool]) -> Self {
+        assert_eq!(splats.len(), visible.len(), "one visibility flag per splat");
+        ProjectedMut { splats, visible }
+    }
+
     pub fn len(&self) -> usize {
         self.splats.len()
     }
@@ -479,7 +484,6 @@ pub fn project_range_scalar<T: Real>(
     degree: u32,
     mut out: ProjectedMut<'_, T>,
 ) {
-    assert_eq!(out.splats.len(), out.visible.len(), "one visibility flag per splat");
     for k in 0..out.len() {
         out.put(k, project(g, first + k, cam, degree));
     }

@@ -109,7 +109,6 @@ fn project_chunks<const N: usize>(
     mut out: ProjectedMut<'_, f32>,
 ) {
     let lanes_cam = Cam::<Lanes<N>>::splat(cam);
-    assert_eq!(out.splats.len(), out.visible.len(), "one visibility flag per splat");
     let full = out.len() / N * N;
     assert!(first + full <= g.len());
     for c in 0..full / N {
@@ -296,14 +295,7 @@ mod tests {
                 // Garbage first, as below: an entry the projection failed to write would show.
                 let unwritten = Splat2d { mean: [f32::NAN; 2], radius: 7, ..Default::default() };
                 let (mut splats, mut visible) = (vec![unwritten; n], vec![true; n]);
-                project_range(
-                    isa,
-                    &g.view(),
-                    0,
-                    &cam,
-                    degree,
-                    ProjectedMut { splats: &mut splats, visible: &mut visible },
-                );
+                project_range(isa, &g.view(), 0, &cam, degree, ProjectedMut::new(&mut splats, &mut visible));
                 for (i, s) in splats.iter().enumerate().filter(|&(i, _)| !visible[i]) {
                     let default = Splat2d::<f32>::default();
                     assert_eq!(

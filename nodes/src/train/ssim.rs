@@ -38,17 +38,19 @@ pub fn window() -> [f64; WINDOW] {
 /// Taps outside the plane read zeros. A sum started from +0 is never -0, so adding their +0
 /// products gives the bits of leaving those taps out.
 fn blur<T: Real>(plane: &mut [T], w: usize, g: &[T; WINDOW], tmp: &mut [T]) {
-    blur_with(&row_kernels::<T>(), plane, w, g, tmp)
+    blur_with(row_kernel::<T>(), plane, w, g, tmp)
 }
 
-fn blur_with<T: Real>(kernels: &RowKernels<T>, plane: &mut [T], w: usize, g: &[T; WINDOW], tmp: &mut [T]) {
+fn blur_with<T: Real>(kernels: WeightedRows<T>, plane: &mut [T], w: usize, g: &[T; WINDOW], tmp: &mut [T]) {
     let r = WINDOW / 2;
     let src = &*plane;
     tmp.par_chunks_mut(w).zip(src.par_chunks(w)).with_min_len(4).for_each_init(
         || vec![T::zero(); w + 2 * r],
         |padded, (out, row)| {
+            // Horizontally the window's rows are the padded row shifted by each tap.
             padded[r..r + w].copy_from_slice(row);
-            (kernels.horizontal)(out, padded, g);
+            let shifted: [&[T]; WINDOW] = std::array::from_fn(|k| &padded[k..k + w]);
+            kernels(out, &shifted, g);
         },
     );
     let h = src.len() / w;
@@ -58,54 +60,17 @@ fn blur_with<T: Real>(kernels: &RowKernels<T>, plane: &mut [T], w: usize, g: &[T
             Some(yi) if yi < h => &tmp[yi * w..yi * w + w],
             _ => &zeros[..],
         });
-        (kernels.vertical)(out, &rows, g);
+        kernels(out, &rows, g);
     });
 }
 
-/// out[x] = sum over k of g[k] padded[x + k] (`padded` is the row with WINDOW / 2 zeros each side).
-type HorizontalRow<T> = fn(&mut [T], &[T], &[T; WINDOW]);
-/// out[x] = sum over k of g[k] rows[k][x].
-type VerticalRow<T> = fn(&mut [T], &[&[T]; WINDOW], &[T; WINDOW]);
-
-struct RowKernels<T> {
-    horizontal: HorizontalRow<T>,
-    vertical: VerticalRow<T>,
-}
+/// out[x] = sum over k of g[k] rows[k][x]: both passes of the blur.
+type WeightedRows<T> = fn(&mut [T], &[&[T]; WINDOW], &[T; WINDOW]);
 
 /// Sums of `B` neighbouring outputs at once: B / 8 independent chains of adds per AVX2
 /// register, so the adds' latency overlaps.
 #[inline(always)]
-fn horizontal_block<T: Real, const B: usize>(out: &mut [T], padded: &[T], g: &[T; WINDOW]) {
-    let mut acc = [T::zero(); B];
-    for (k, &gk) in g.iter().enumerate() {
-        let src = &padded[k..k + B];
-        for j in 0..B {
-            acc[j] = acc[j] + gk * src[j];
-        }
-    }
-    out[..B].copy_from_slice(&acc);
-}
-
-#[inline(always)]
-fn horizontal_row<T: Real>(out: &mut [T], padded: &[T], g: &[T; WINDOW]) {
-    assert_eq!(padded.len(), out.len() + WINDOW - 1, "a row padded by the window's half each side");
-    let mut x = 0;
-    while x + 32 <= out.len() {
-        horizontal_block::<T, 32>(&mut out[x..], &padded[x..], g);
-        x += 32;
-    }
-    while x + 8 <= out.len() {
-        horizontal_block::<T, 8>(&mut out[x..], &padded[x..], g);
-        x += 8;
-    }
-    while x < out.len() {
-        horizontal_block::<T, 1>(&mut out[x..], &padded[x..], g);
-        x += 1;
-    }
-}
-
-#[inline(always)]
-fn vertical_block<T: Real, const B: usize>(out: &mut [T], rows: &[&[T]; WINDOW], x: usize, g: &[T; WINDOW]) {
+fn weighted_block<T: Real, const B: usize>(out: &mut [T], rows: &[&[T]; WINDOW], x: usize, g: &[T; WINDOW]) {
     let mut acc = [T::zero(); B];
     for (row, &gk) in rows.iter().zip(g) {
         let src = &row[x..x + B];
@@ -117,67 +82,49 @@ fn vertical_block<T: Real, const B: usize>(out: &mut [T], rows: &[&[T]; WINDOW],
 }
 
 #[inline(always)]
-fn vertical_row<T: Real>(out: &mut [T], rows: &[&[T]; WINDOW], g: &[T; WINDOW]) {
+fn weighted_rows<T: Real>(out: &mut [T], rows: &[&[T]; WINDOW], g: &[T; WINDOW]) {
     assert!(rows.iter().all(|r| r.len() == out.len()), "window rows as long as the output");
     let mut x = 0;
     while x + 32 <= out.len() {
-        vertical_block::<T, 32>(out, rows, x, g);
+        weighted_block::<T, 32>(out, rows, x, g);
         x += 32;
     }
     while x + 8 <= out.len() {
-        vertical_block::<T, 8>(out, rows, x, g);
+        weighted_block::<T, 8>(out, rows, x, g);
         x += 8;
     }
     while x < out.len() {
-        vertical_block::<T, 1>(out, rows, x, g);
+        weighted_block::<T, 1>(out, rows, x, g);
         x += 1;
     }
 }
 
-/// The blur's row kernels, chosen once per blur. Generic code is built for baseline x86-64 (4
-/// f32 lanes); in f32 on an AVX2 machine they run 8 wide. `ICEG_SIMD=scalar` keeps the
+/// The blur's row kernel, chosen once per blur. Generic code is built for baseline x86-64 (4
+/// f32 lanes); in f32 on an AVX2 machine it runs 8 wide. `ICEG_SIMD=scalar` keeps the
 /// baseline.
-fn row_kernels<T: Real>() -> RowKernels<T> {
+fn row_kernel<T: Real>() -> WeightedRows<T> {
     #[cfg(target_arch = "x86_64")]
     if std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>()
         && simd::active() != Isa::Scalar
         && Isa::Avx2.supported()
     {
-        // SAFETY: T is f32, so these cast the f32 kernels to the same types.
-        return unsafe {
-            RowKernels {
-                horizontal: std::mem::transmute::<HorizontalRow<f32>, HorizontalRow<T>>(horizontal_f32_wide),
-                vertical: std::mem::transmute::<VerticalRow<f32>, VerticalRow<T>>(vertical_f32_wide),
-            }
-        };
+        // SAFETY: T is f32, so this casts the f32 kernel to the same type.
+        return unsafe { std::mem::transmute::<WeightedRows<f32>, WeightedRows<T>>(weighted_rows_f32_wide) };
     }
-    RowKernels { horizontal: horizontal_row::<T>, vertical: vertical_row::<T> }
+    weighted_rows::<T>
 }
 
-/// [`horizontal_row`] in f32 on AVX2 (the caller checked the CPU).
+/// [`weighted_rows`] in f32 on AVX2 (the caller checked the CPU).
 #[cfg(target_arch = "x86_64")]
-fn horizontal_f32_wide(out: &mut [f32], padded: &[f32], g: &[f32; WINDOW]) {
-    // SAFETY: `row_kernels` hands this out only where AVX2 is present.
-    unsafe { horizontal_avx2(out, padded, g) }
-}
-
-/// [`vertical_row`] in f32 on AVX2 (the caller checked the CPU).
-#[cfg(target_arch = "x86_64")]
-fn vertical_f32_wide(out: &mut [f32], rows: &[&[f32]; WINDOW], g: &[f32; WINDOW]) {
-    // SAFETY: as above.
-    unsafe { vertical_avx2(out, rows, g) }
+fn weighted_rows_f32_wide(out: &mut [f32], rows: &[&[f32]; WINDOW], g: &[f32; WINDOW]) {
+    // SAFETY: `row_kernel` hands this out only where AVX2 is present.
+    unsafe { weighted_rows_avx2(out, rows, g) }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn horizontal_avx2(out: &mut [f32], padded: &[f32], g: &[f32; WINDOW]) {
-    horizontal_row(out, padded, g)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn vertical_avx2(out: &mut [f32], rows: &[&[f32]; WINDOW], g: &[f32; WINDOW]) {
-    vertical_row(out, rows, g)
+fn weighted_rows_avx2(out: &mut [f32], rows: &[&[f32]; WINDOW], g: &[f32; WINDOW]) {
+    weighted_rows(out, rows, g)
 }
 
 /// Weighted mean SSIM of `x` against `y` (both h*w*3 interleaved); adds
@@ -338,11 +285,10 @@ mod tests {
     fn every_blur_build_gives_the_bits_of_one_axpy_per_tap() {
         let g = window().map(|v| v as f32);
         let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
-        let mut builds: Vec<(&str, RowKernels<f32>)> =
-            vec![("baseline", RowKernels { horizontal: horizontal_row::<f32>, vertical: vertical_row::<f32> })];
+        let mut builds: Vec<(&str, WeightedRows<f32>)> = vec![("baseline", weighted_rows::<f32>)];
         #[cfg(target_arch = "x86_64")]
         if Isa::Avx2.supported() {
-            builds.push(("avx2", RowKernels { horizontal: horizontal_f32_wide, vertical: vertical_f32_wide }));
+            builds.push(("avx2", weighted_rows_f32_wide));
         }
         // Widths below the window, around the 8 and 32 blocks and their sums; values of mixed
         // sign and scale, with zeros of both signs.
@@ -357,7 +303,7 @@ mod tests {
             let want: Vec<u32> = blur_by_taps(&plane, w, h, &g, false).iter().map(|v| v.to_bits()).collect();
             for (name, kernels) in &builds {
                 let mut got = plane.clone();
-                blur_with(kernels, &mut got, w, &g, &mut vec![f32::NAN; w * h]);
+                blur_with(*kernels, &mut got, w, &g, &mut vec![f32::NAN; w * h]);
                 assert_eq!(got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), want, "{name} {w}x{h}");
             }
             if w * h >= 200 {
