@@ -38,6 +38,24 @@ pub fn ceil_f64(v: f64) -> f64 {
     if t < v { t + 1.0 } else { t }
 }
 
+/// 2^63, where `v as i64` saturates.
+const TWO_63: f64 = 9_223_372_036_854_775_808.0;
+
+/// [`floor_f64`] to the bit, for every input, as a rounding instruction that vectorises inside
+/// the SIMD kernels (AVX2 has no f64 to i64 conversion, so `floor_f64` takes one scalar
+/// conversion per lane there). Outside the kernels `floor` may be a libm call.
+#[inline(always)]
+pub fn floor_f64_lanes(v: f64) -> f64 {
+    // + 0.0 turns -0 into +0, as the integer round trip does.
+    if v.is_nan() { 0.0 } else { v.floor().clamp(-TWO_63, TWO_63) + 0.0 }
+}
+
+/// [`ceil_f64`] to the bit, as [`floor_f64_lanes`] is to `floor_f64`.
+#[inline(always)]
+pub fn ceil_f64_lanes(v: f64) -> f64 {
+    if v.is_nan() { 0.0 } else { v.ceil().clamp(-TWO_63, TWO_63) + 0.0 }
+}
+
 pub const EXP_LO: f32 = -87.0;
 pub const EXP_HI: f32 = 88.0;
 pub const LOG2E: f32 = std::f32::consts::LOG2_E;
@@ -67,6 +85,39 @@ mod tests {
         // Out of range and NaN: values that clamp like std's.
         assert!(floor_f64(f64::INFINITY) > 9e18 && ceil_f64(f64::NEG_INFINITY) < -9e18);
         assert_eq!(floor_f64(f64::NAN), 0.0);
+    }
+
+    #[test]
+    fn the_lane_floor_and_ceil_give_the_bits_of_the_integer_round_trip() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+        let mut v = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            -1e-300,
+            1e-300,
+            f64::MIN_POSITIVE,
+            4.5e15,
+            -4.5e15 - 0.5,
+            TWO_63,
+            -TWO_63,
+            TWO_63 * 1.5,
+            -TWO_63 * 1.5,
+            f64::MAX,
+            f64::MIN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            -f64::NAN,
+        ];
+        v.extend((0..20_000).map(|_| rng.random_range(-1.0f64..1.0) * 10f64.powi(rng.random_range(-30..25))));
+        v.extend((-3000..3000).map(|k| k as f64 * 0.25));
+        for x in v {
+            assert_eq!(floor_f64_lanes(x).to_bits(), floor_f64(x).to_bits(), "floor({x})");
+            assert_eq!(ceil_f64_lanes(x).to_bits(), ceil_f64(x).to_bits(), "ceil({x})");
+        }
     }
 
     #[test]

@@ -13,7 +13,7 @@ use std::mem::MaybeUninit;
 use num_traits::Float;
 
 use super::arith::{Arith, array_of};
-use super::fastmath::{ceil_f64, floor_f64};
+use super::fastmath::{ceil_f64, ceil_f64_lanes, floor_f64_lanes};
 use super::sh;
 use super::{Real, consts, lit};
 use crate::camera::Camera;
@@ -368,36 +368,85 @@ pub(super) fn pixel_box<T: Real>(
     width: u32,
     height: u32,
 ) -> ([i32; 4], T) {
-    let f = |v: T| v.to_f64().unwrap_or(f64::NAN);
-    let (mx, my) = (f(mean[0]), f(mean[1]));
-    let (w, h) = (width as f64, height as f64);
-    let reach = (f(opacity) / consts::ALPHA_MIN).ln();
-    if reach <= 0.0 {
-        return ([0, -1, 0, -1], T::zero());
+    let f = |v: T| [v.to_f64().unwrap_or(f64::NAN)];
+    let (boxes, quad_max) = pixel_boxes::<1>(mean.map(f), cov_diag.map(f), f(conic_a), f(opacity), width, height);
+    (boxes[0], lit(quad_max[0]))
+}
+
+/// [`pixel_box`] of N Gaussians at once, from their values in f64 (and `quad_max` in f64, to be
+/// rounded to the splat's type). Each step is one loop over the lanes and the one-Gaussian
+/// rule's branches are selects, so inside the SIMD projection LLVM makes each step vector
+/// instructions (the logarithm stays a libm call per lane). Every lane computes every branch's
+/// values with the same operations and keeps the branch the rule takes: the bits are the
+/// rule's whatever N is.
+#[inline(always)]
+pub(super) fn pixel_boxes<const N: usize>(
+    mean: [[f64; N]; 2],
+    var: [[f64; N]; 2],
+    conic_a: [f64; N],
+    opacity: [f64; N],
+    width: u32,
+    height: u32,
+) -> ([[i32; 4]; N], [f64; N]) {
+    let ratio: [f64; N] = each(|l| opacity[l] / consts::ALPHA_MIN);
+    let reach: [f64; N] = each(|l| ratio[l].ln());
+    let hw = half_widths(reach, var, conic_a);
+    // Per axis, the earlier rule's bounds (clipped to -1 and the image size), then the tight
+    // rule's inside them.
+    let limit = [width as f64, height as f64];
+    let mut bounds = [[[0i32; N]; 4]; 2];
+    for k in 0..2 {
+        let m = mean[k];
+        let (w, e) = (hw.wide[k], hw.tight[k]);
+        let lo: [i32; N] = each(|l| to_i32(floor_f64_lanes(m[l] - w[l] - 0.5).max(-1.0)));
+        let hi: [i32; N] = each(|l| to_i32(ceil_f64_lanes(m[l] + w[l] - 0.5).min(limit[k])));
+        let cut_lo: [i32; N] = each(|l| to_i32(ceil_f64_lanes(m[l] - e[l] - 0.5)).max(lo[l]));
+        let cut_hi: [i32; N] = each(|l| to_i32(floor_f64_lanes(m[l] + e[l] - 0.5)).min(hi[l]));
+        bounds[0][2 * k] = lo;
+        bounds[0][2 * k + 1] = hi;
+        bounds[1][2 * k] = cut_lo;
+        bounds[1][2 * k + 1] = cut_hi;
     }
-    let var = [f(cov_diag[0]), f(cov_diag[1])];
-    let ([wx, wy], tight) = box_half_widths(reach, var, f(conic_a));
-    let quad_max = match tight {
-        Some(_) => lit::<T>(2.0 * reach * (1.0 + reach_margin(var, f(conic_a))) * (1.0 + 1e-6)),
-        None => T::infinity(),
-    };
-    let wide = [
-        floor_f64(mx - wx - 0.5).max(-1.0) as i32,
-        ceil_f64(mx + wx - 0.5).min(w) as i32,
-        floor_f64(my - wy - 0.5).max(-1.0) as i32,
-        ceil_f64(my + wy - 0.5).min(h) as i32,
-    ];
-    let Some([ex, ey]) = tight.filter(|_| mx.is_finite() && my.is_finite()) else {
-        return (wide, quad_max);
-    };
-    // Pixel x is inside when its centre x + 0.5 is within the half-width of the mean.
-    let tight = [
-        (ceil_f64(mx - ex - 0.5) as i32).max(wide[0]),
-        (floor_f64(mx + ex - 0.5) as i32).min(wide[1]),
-        (ceil_f64(my - ey - 0.5) as i32).max(wide[2]),
-        (floor_f64(my + ey - 0.5) as i32).min(wide[3]),
-    ];
-    (tight, quad_max)
+    // The tight box needs a finite mean; no box at all where the reach is not positive.
+    let cut: [bool; N] = each(|l| hw.applies[l] && mean[0][l].is_finite() && mean[1][l].is_finite());
+    let reaches: [bool; N] = each(|l| !(reach[l] <= 0.0));
+    let empty = [0, -1, 0, -1];
+    let boxes = each(|l| {
+        let rule = if cut[l] { 1 } else { 0 };
+        let b: [i32; 4] = array_of(|j| bounds[rule][j][l]);
+        if reaches[l] { b } else { empty }
+    });
+    let quad_max = each(|l| {
+        let bound = 2.0 * reach[l] * (1.0 + hw.margin[l]) * (1.0 + 1e-6);
+        if !reaches[l] {
+            0.0
+        } else if hw.applies[l] {
+            bound
+        } else {
+            f64::INFINITY
+        }
+    });
+    (boxes, quad_max)
+}
+
+/// `v as i32` (NaN to 0, out of range to the nearest bound) in a form that vectorises (the
+/// saturating cast stays one scalar conversion per lane).
+#[inline(always)]
+fn to_i32(v: f64) -> i32 {
+    let clamped = if v.is_nan() { 0.0 } else { v.clamp(i32::MIN as f64, i32::MAX as f64) };
+    // SAFETY: `clamped` is finite and within the i32 range.
+    unsafe { clamped.to_int_unchecked() }
+}
+
+/// `[f(0), .., f(N - 1)]` as one loop over lanes (the form LLVM vectorises).
+#[inline(always)]
+fn each<T: Copy + Default, const N: usize>(f: impl Fn(usize) -> T) -> [T; N] {
+    let mut out = [T::default(); N];
+    #[allow(clippy::needless_range_loop)]
+    for l in 0..N {
+        out[l] = f(l);
+    }
+    out
 }
 
 /// The tight rule's widening of a half-width: this part of itself, then this many pixels (see
@@ -406,24 +455,45 @@ pub(super) const HALF_WIDTH_WIDEN: f64 = 1e-4;
 pub(super) const HALF_WIDTH_WIDEN_PX: f64 = 0.02;
 
 /// The tight rule's relative widening u of the reach (see [`pixel_box`]).
+#[inline(always)]
 fn reach_margin(var: [f64; 2], conic_a: f64) -> f64 {
     128.0 * f64::from(f32::EPSILON) * var[0] * conic_a + 1e-3
 }
 
 /// [`pixel_box`]'s half-widths for reach ln(opacity / ALPHA_MIN) > 0, the covariance's diagonal
 /// `var` and the conic's first entry: the earlier rule's, and the tight rule's where its margin
-/// is finite and the opacity not within 1% of ALPHA_MIN.
+/// is finite and the opacity not within 1% of ALPHA_MIN. (The GPU parity check's view of the
+/// rule; the projection takes [`half_widths`] of its lanes.)
+#[cfg(test)]
 pub(super) fn box_half_widths(reach: f64, var: [f64; 2], conic_a: f64) -> ([f64; 2], Option<[f64; 2]>) {
-    let root: [f64; 2] = array_of(|k| (2.0 * reach * var[k]).sqrt());
+    let hw = half_widths([reach], var.map(|v| [v]), [conic_a]);
+    (hw.wide.map(|w| w[0]), hw.applies[0].then(|| hw.tight.map(|t| t[0])))
+}
+
+/// [`box_half_widths`] of N lanes: per axis the earlier rule's half-widths and the tight rule's
+/// (meaningful where `applies`), and the reach's margin u.
+struct HalfWidths<const N: usize> {
+    wide: [[f64; N]; 2],
+    tight: [[f64; N]; 2],
+    applies: [bool; N],
+    margin: [f64; N],
+}
+
+#[inline(always)]
+fn half_widths<const N: usize>(reach: [f64; N], var: [[f64; N]; 2], conic_a: [f64; N]) -> HalfWidths<N> {
+    let root: [[f64; N]; 2] = array_of(|k| each(|l| (2.0 * reach[l] * var[k][l]).sqrt()));
     // The reach grows by the factor 1 + u, so the half-widths by sqrt(1 + u) <= 1 + u / 2; the
     // condition a c / det is a times the conic's first entry, c / det (no division). Opacities
     // within 1% of ALPHA_MIN keep the earlier box: there 1e-5 is more than 1e-3 of the reach.
-    let u = reach_margin(var, conic_a);
-    let tight = (u.is_finite() && u > 0.0 && reach >= 0.01).then(|| {
-        let grow = (1.0 + 0.5 * u) * (1.0 + HALF_WIDTH_WIDEN);
-        array_of(|k| root[k] * grow + HALF_WIDTH_WIDEN_PX)
-    });
-    (array_of(|k| root[k] + 1.0), tight)
+    let margin: [f64; N] = each(|l| reach_margin([var[0][l], var[1][l]], conic_a[l]));
+    let applies = each(|l| margin[l].is_finite() && margin[l] > 0.0 && reach[l] >= 0.01);
+    let grow: [f64; N] = each(|l| (1.0 + 0.5 * margin[l]) * (1.0 + HALF_WIDTH_WIDEN));
+    HalfWidths {
+        wide: array_of(|k| each(|l| root[k][l] + 1.0)),
+        tight: array_of(|k| each(|l| root[k][l] * grow[l] + HALF_WIDTH_WIDEN_PX)),
+        applies,
+        margin,
+    }
 }
 
 /// Projects Gaussian `i`; None when culled (behind the near plane, degenerate, or off-screen).
@@ -842,6 +912,93 @@ mod tests {
             (mean[1] - ey - 0.5).floor().max(-1.0) as i32,
             (mean[1] + ey - 0.5).ceil().min(h) as i32,
         ]
+    }
+
+    /// The one-Gaussian box rule as it was written before `pixel_boxes` (branches, the integer
+    /// round-trip floor), kept as the reference the lane form must match bit for bit.
+    fn former_pixel_box(mean: [f64; 2], var: [f64; 2], conic_a: f64, opacity: f64, w: u32, h: u32) -> ([i32; 4], f64) {
+        use super::super::fastmath::floor_f64;
+        let (mx, my) = (mean[0], mean[1]);
+        let reach = (opacity / consts::ALPHA_MIN).ln();
+        if reach <= 0.0 {
+            return ([0, -1, 0, -1], 0.0);
+        }
+        let root = [(2.0 * reach * var[0]).sqrt(), (2.0 * reach * var[1]).sqrt()];
+        let u = 128.0 * f64::from(f32::EPSILON) * var[0] * conic_a + 1e-3;
+        let tight = (u.is_finite() && u > 0.0 && reach >= 0.01).then(|| {
+            let grow = (1.0 + 0.5 * u) * (1.0 + 1e-4);
+            [root[0] * grow + 0.02, root[1] * grow + 0.02]
+        });
+        let [wx, wy] = [root[0] + 1.0, root[1] + 1.0];
+        let quad_max = if tight.is_some() { 2.0 * reach * (1.0 + u) * (1.0 + 1e-6) } else { f64::INFINITY };
+        let wide = [
+            floor_f64(mx - wx - 0.5).max(-1.0) as i32,
+            ceil_f64(mx + wx - 0.5).min(w as f64) as i32,
+            floor_f64(my - wy - 0.5).max(-1.0) as i32,
+            ceil_f64(my + wy - 0.5).min(h as f64) as i32,
+        ];
+        let Some([ex, ey]) = tight.filter(|_| mx.is_finite() && my.is_finite()) else {
+            return (wide, quad_max);
+        };
+        let cut = [
+            (ceil_f64(mx - ex - 0.5) as i32).max(wide[0]),
+            (floor_f64(mx + ex - 0.5) as i32).min(wide[1]),
+            (ceil_f64(my - ey - 0.5) as i32).max(wide[2]),
+            (floor_f64(my + ey - 0.5) as i32).min(wide[3]),
+        ];
+        (cut, quad_max)
+    }
+
+    /// Compares `pixel_boxes::<N>` with the former rule on `inputs`, N at a time.
+    fn check_lanes<const N: usize>(inputs: &[([f64; 2], [f64; 2], f64, f64)]) {
+        for group in inputs.chunks_exact(N) {
+            let lane = |f: &dyn Fn(usize) -> f64| -> [f64; N] { std::array::from_fn(f) };
+            let (boxes, quad) = pixel_boxes::<N>(
+                [lane(&|l| group[l].0[0]), lane(&|l| group[l].0[1])],
+                [lane(&|l| group[l].1[0]), lane(&|l| group[l].1[1])],
+                lane(&|l| group[l].2),
+                lane(&|l| group[l].3),
+                200,
+                120,
+            );
+            for (l, &(mean, var, conic_a, opacity)) in group.iter().enumerate() {
+                let (want_box, want_quad) = former_pixel_box(mean, var, conic_a, opacity, 200, 120);
+                let at = format!("N={N} mean {mean:?} var {var:?} conic_a {conic_a} opacity {opacity}");
+                assert_eq!(boxes[l], want_box, "box, {at}");
+                assert_eq!(quad[l].to_bits(), want_quad.to_bits(), "quad_max, {at}");
+            }
+        }
+    }
+
+    #[test]
+    fn pixel_boxes_of_every_width_give_the_former_rules_bits() {
+        let mut rng = Pcg64::seed_from_u64(21);
+        let odd = [0.0, -0.0, -3.0, 1e-300, 1e300, f64::INFINITY, f64::NEG_INFINITY, f64::NAN, 5e9, -5e9];
+        let opacities =
+            [0.0, consts::ALPHA_MIN, consts::ALPHA_MIN * 1.005, consts::ALPHA_MIN * 1.02, 1.0, 2.0, f64::NAN];
+        let mut inputs = Vec::new();
+        for i in 0..40_000 {
+            let mut mean = [rng.random_range(-300.0..500.0), rng.random_range(-300.0..400.0)];
+            let mut var = [10f64.powf(rng.random_range(-2.0..4.0)), 10f64.powf(rng.random_range(-2.0..4.0))];
+            let mut conic_a = 1.0 / var[0] * rng.random_range(1.0..1e4);
+            let mut opacity = rng.random_range(0.0..1.0);
+            if i % 7 == 0 {
+                // Pixel centres, so the floor and ceil land on integers.
+                mean = mean.map(|m: f64| m.round() + 0.5);
+            }
+            if i % 5 == 0 {
+                match rng.random_range(0..5) {
+                    0 => mean[rng.random_range(0..2)] = odd[rng.random_range(0..odd.len())],
+                    1 => var[rng.random_range(0..2)] = odd[rng.random_range(0..odd.len())],
+                    2 => conic_a = odd[rng.random_range(0..odd.len())],
+                    _ => opacity = opacities[rng.random_range(0..opacities.len())],
+                }
+            }
+            inputs.push((mean, var, conic_a, opacity));
+        }
+        check_lanes::<1>(&inputs);
+        check_lanes::<8>(&inputs);
+        check_lanes::<16>(&inputs);
     }
 
     /// Splats as `screen` makes them (dilated covariance, its det and conic in T), from

@@ -12,7 +12,7 @@ use super::lanes::Lanes;
 use super::prefetch::{prefetch, prefetch_run};
 use super::project::{
     BackwardIn, Cam, Grad2d, ProjectedMut, RawGrad, RawGradOut, Splat2d, backward_lanes, backward_range_scalar,
-    pixel_box, project_lanes, project_range_scalar, radius_on_screen,
+    pixel_boxes, project_lanes, project_range_scalar, radius_on_screen,
 };
 use super::sh;
 use super::simd::Isa;
@@ -114,26 +114,30 @@ fn project_chunks<const N: usize>(
     for c in 0..full / N {
         let i = first + c * N;
         let (front, s, opacity, color) = project_lanes::<Lanes<N>>(g, array_of(|l| i + l), &lanes_cam, degree);
+        // Every lane's box, culled or not: in lanes that costs less than a call per splat.
+        let wide = |v: &Lanes<N>| array_of(|l| v.0[l] as f64);
+        let (boxes, quad_max) = pixel_boxes::<N>(
+            [wide(&s.mean[0]), wide(&s.mean[1])],
+            [wide(&s.cov_diag[0]), wide(&s.cov_diag[1])],
+            wide(&s.conic[0]),
+            wide(&opacity),
+            cam.width,
+            cam.height,
+        );
         for (l, &in_front) in front.iter().enumerate() {
             let mean = [s.mean[0].0[l], s.mean[1].0[l]];
             let projected = if !in_front {
                 None
             } else {
-                radius_on_screen(mean, s.det.0[l], s.lambda_max.0[l], cam.width, cam.height).map(|radius| {
-                    let opacity = opacity.0[l];
-                    let cov_diag = [s.cov_diag[0].0[l], s.cov_diag[1].0[l]];
-                    let (pixel_box, quad_max) =
-                        pixel_box(mean, cov_diag, s.conic[0].0[l], opacity, cam.width, cam.height);
-                    Splat2d {
-                        mean,
-                        conic: array_of(|k| s.conic[k].0[l]),
-                        depth: s.depth.0[l],
-                        opacity,
-                        color: array_of(|k| color[k].0[l]),
-                        radius,
-                        pixel_box,
-                        quad_max,
-                    }
+                radius_on_screen(mean, s.det.0[l], s.lambda_max.0[l], cam.width, cam.height).map(|radius| Splat2d {
+                    mean,
+                    conic: array_of(|k| s.conic[k].0[l]),
+                    depth: s.depth.0[l],
+                    opacity: opacity.0[l],
+                    color: array_of(|k| color[k].0[l]),
+                    radius,
+                    pixel_box: boxes[l],
+                    quad_max: quad_max[l] as f32,
                 })
             };
             out.put(c * N + l, projected);
