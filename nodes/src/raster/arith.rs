@@ -60,6 +60,8 @@ pub trait Arith:
     ) -> &'a [Self];
     /// `f` on every lane (libm calls stay the scalar code's).
     fn each(self, f: impl Fn(Self::Scalar) -> Self::Scalar) -> Self;
+    /// e^x on every lane, with the bits of libm's exp of the scalar type.
+    fn exp_each(self) -> Self;
     fn root(self) -> Self;
     /// `Float::max` per lane (the other value where one is NaN).
     fn max_of(self, b: Self) -> Self;
@@ -101,6 +103,10 @@ impl<T: Real> Arith for T {
     #[inline(always)]
     fn each(self, f: impl Fn(T) -> T) -> T {
         f(self)
+    }
+    #[inline(always)]
+    fn exp_each(self) -> T {
+        self.exp()
     }
     #[inline(always)]
     fn root(self) -> T {
@@ -159,6 +165,10 @@ impl<const N: usize> Arith for Lanes<N> {
     #[inline(always)]
     fn each(self, f: impl Fn(f32) -> f32) -> Self {
         self.map(f)
+    }
+    #[inline(always)]
+    fn exp_each(self) -> Self {
+        self.exp()
     }
     #[inline(always)]
     fn root(self) -> Self {

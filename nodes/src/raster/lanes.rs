@@ -13,6 +13,7 @@ use std::mem::MaybeUninit;
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
 use super::arith::{array_of, assume_written};
+use super::expf_lanes::{exp_main_path, on_main_path};
 
 #[derive(Clone, Copy, Debug)]
 pub struct Lanes<const N: usize>(pub [f32; N]);
@@ -63,6 +64,26 @@ impl<const N: usize> Lanes<N> {
             out[l] = f(self.0[l], b.0[l]);
         }
         out
+    }
+
+    /// libm's `expf` per lane: glibc's main path inlined (expf_lanes.rs), libm itself for the
+    /// lanes off it.
+    #[inline(always)]
+    pub fn exp(self) -> Self {
+        let mut out = [0.0; N];
+        let mut all_main = true;
+        for l in 0..N {
+            out[l] = exp_main_path(self.0[l]);
+            all_main &= on_main_path(self.0[l]);
+        }
+        if !all_main {
+            for l in 0..N {
+                if !on_main_path(self.0[l]) {
+                    out[l] = self.0[l].exp();
+                }
+            }
+        }
+        Lanes(out)
     }
 
     #[inline(always)]

@@ -15,6 +15,7 @@ mod blend_x86;
 mod chords;
 pub mod composite;
 pub mod cpu;
+mod expf_lanes;
 pub mod fastmath;
 pub mod gpu;
 mod lanes;

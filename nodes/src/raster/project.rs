@@ -10,8 +10,6 @@
 
 use std::mem::MaybeUninit;
 
-use num_traits::Float;
-
 use super::arith::{Arith, array_of};
 use super::fastmath::{ceil_f64, ceil_f64_lanes, floor_f64_lanes};
 use super::sh;
@@ -204,9 +202,17 @@ struct Exps<A> {
 #[inline(always)]
 fn exps<A: Arith>(g: &GaussiansRef<'_, A::Scalar>, i: A::Index) -> Exps<A> {
     Exps {
-        scale: array_of(|k| A::load(i, |j| g.log_scales[j][k]).each(Float::exp)),
-        neg_logit: A::load(i, |j| -g.opacity_logits[j]).each(Float::exp),
+        // Written out, not through a closure: with the exp inlined the closure would be left out
+        // of line, compiled for the baseline CPU.
+        scale: [scale_exp(g, i, 0), scale_exp(g, i, 1), scale_exp(g, i, 2)],
+        neg_logit: A::load(i, |j| -g.opacity_logits[j]).exp_each(),
     }
+}
+
+/// e^(log scale k) of Gaussian `i`.
+#[inline(always)]
+fn scale_exp<A: Arith>(g: &GaussiansRef<'_, A::Scalar>, i: A::Index, k: usize) -> A {
+    A::load(i, |j| g.log_scales[j][k]).exp_each()
 }
 
 /// sigmoid(logit) = 1 / (1 + e^-logit).
