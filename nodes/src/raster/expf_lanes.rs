@@ -123,7 +123,7 @@ mod tests {
         assert!(on_main_path(87.99) && on_main_path(-87.99) && on_main_path(0.0) && on_main_path(-0.0));
     }
 
-    /// Every f32 on the main path (2.2 billion), in parallel: about a minute on two cores.
+    /// Every f32 on the main path (2.24 billion), in parallel: about 30 s on two cores.
     #[test]
     #[ignore = "exhaustive: every f32 on the main path; run with --ignored"]
     fn every_main_path_input_gives_libms_bits() {
