@@ -1,5 +1,5 @@
-//! e^x in f32 with the bits of glibc's `expf` (glibc 2.28 and later, the build it picks on CPUs
-//! with FMA), written so that the SIMD projection can inline it per lane instead of calling
+//! e^x in f32 with the bits of glibc's `expf` (the algorithm of glibc 2.28 on, checked against
+//! glibc 2.36's build for CPUs with FMA), written so that the SIMD projection can inline it per lane instead of calling
 //! libm per lane (a call per lane spilled the vector registers around it). glibc's main path
 //! works in f64: x N / ln 2 = k + r with N = 32, e^x = 2^(k / N) 2^(r / N), the first from a
 //! 32-entry table and the exponent bits, the second by a degree-3 polynomial, with the same

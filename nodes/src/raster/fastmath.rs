@@ -41,9 +41,9 @@ pub fn ceil_f64(v: f64) -> f64 {
 /// 2^63, where `v as i64` saturates.
 const TWO_63: f64 = 9_223_372_036_854_775_808.0;
 
-/// [`floor_f64`] to the bit, for every input, as a rounding instruction that vectorises inside
-/// the SIMD kernels (AVX2 has no f64 to i64 conversion, so `floor_f64` takes one scalar
-/// conversion per lane there). Outside the kernels `floor` may be a libm call.
+/// [`floor_f64`] to the bit, for every input, as one rounding instruction inside the SIMD
+/// kernels (SSE4.1 and up) instead of an integer round trip and a compare (AVX2 has no packed
+/// f64 to i64 conversion). Outside the kernels `floor` may be a libm call.
 #[inline(always)]
 pub fn floor_f64_lanes(v: f64) -> f64 {
     // + 0.0 turns -0 into +0, as the integer round trip does.

@@ -381,10 +381,10 @@ pub(super) fn pixel_box<T: Real>(
 
 /// [`pixel_box`] of N Gaussians at once, from their values in f64 (and `quad_max` in f64, to be
 /// rounded to the splat's type). Each step is one loop over the lanes and the one-Gaussian
-/// rule's branches are selects, so inside the SIMD projection LLVM makes each step vector
-/// instructions (the logarithm stays a libm call per lane). Every lane computes every branch's
-/// values with the same operations and keeps the branch the rule takes: the bits are the
-/// rule's whatever N is.
+/// rule's branches are selects, inlined into the SIMD projection and so built for its CPU
+/// features (LLVM makes the square roots vector instructions; the bounds stay per lane, and
+/// the logarithm a libm call per lane). Every lane computes every branch's values with the
+/// same operations and keeps the branch the rule takes: the bits are the rule's whatever N is.
 #[inline(always)]
 pub(super) fn pixel_boxes<const N: usize>(
     mean: [[f64; N]; 2],
@@ -394,8 +394,8 @@ pub(super) fn pixel_boxes<const N: usize>(
     width: u32,
     height: u32,
 ) -> ([[i32; 4]; N], [f64; N]) {
-    let ratio: [f64; N] = each(|l| opacity[l] / consts::ALPHA_MIN);
-    let reach: [f64; N] = each(|l| ratio[l].ln());
+    let ratio: [f64; N] = array_of(|l| opacity[l] / consts::ALPHA_MIN);
+    let reach: [f64; N] = array_of(|l| ratio[l].ln());
     let hw = half_widths(reach, var, conic_a);
     // Per axis, the earlier rule's bounds (clipped to -1 and the image size), then the tight
     // rule's inside them.
@@ -404,25 +404,25 @@ pub(super) fn pixel_boxes<const N: usize>(
     for k in 0..2 {
         let m = mean[k];
         let (w, e) = (hw.wide[k], hw.tight[k]);
-        let lo: [i32; N] = each(|l| to_i32(floor_f64_lanes(m[l] - w[l] - 0.5).max(-1.0)));
-        let hi: [i32; N] = each(|l| to_i32(ceil_f64_lanes(m[l] + w[l] - 0.5).min(limit[k])));
-        let cut_lo: [i32; N] = each(|l| to_i32(ceil_f64_lanes(m[l] - e[l] - 0.5)).max(lo[l]));
-        let cut_hi: [i32; N] = each(|l| to_i32(floor_f64_lanes(m[l] + e[l] - 0.5)).min(hi[l]));
+        let lo: [i32; N] = array_of(|l| to_i32(floor_f64_lanes(m[l] - w[l] - 0.5).max(-1.0)));
+        let hi: [i32; N] = array_of(|l| to_i32(ceil_f64_lanes(m[l] + w[l] - 0.5).min(limit[k])));
+        let cut_lo: [i32; N] = array_of(|l| to_i32(ceil_f64_lanes(m[l] - e[l] - 0.5)).max(lo[l]));
+        let cut_hi: [i32; N] = array_of(|l| to_i32(floor_f64_lanes(m[l] + e[l] - 0.5)).min(hi[l]));
         bounds[0][2 * k] = lo;
         bounds[0][2 * k + 1] = hi;
         bounds[1][2 * k] = cut_lo;
         bounds[1][2 * k + 1] = cut_hi;
     }
     // The tight box needs a finite mean; no box at all where the reach is not positive.
-    let cut: [bool; N] = each(|l| hw.applies[l] && mean[0][l].is_finite() && mean[1][l].is_finite());
-    let reaches: [bool; N] = each(|l| !(reach[l] <= 0.0));
+    let cut: [bool; N] = array_of(|l| hw.applies[l] && mean[0][l].is_finite() && mean[1][l].is_finite());
+    let reaches: [bool; N] = array_of(|l| !(reach[l] <= 0.0));
     let empty = [0, -1, 0, -1];
-    let boxes = each(|l| {
+    let boxes = array_of(|l| {
         let rule = if cut[l] { 1 } else { 0 };
         let b: [i32; 4] = array_of(|j| bounds[rule][j][l]);
         if reaches[l] { b } else { empty }
     });
-    let quad_max = each(|l| {
+    let quad_max = array_of(|l| {
         let bound = 2.0 * reach[l] * (1.0 + hw.margin[l]) * (1.0 + 1e-6);
         if !reaches[l] {
             0.0
@@ -435,24 +435,13 @@ pub(super) fn pixel_boxes<const N: usize>(
     (boxes, quad_max)
 }
 
-/// `v as i32` (NaN to 0, out of range to the nearest bound) in a form that vectorises (the
-/// saturating cast stays one scalar conversion per lane).
+/// `v as i32` (NaN to 0, out of range to the nearest bound) without the saturating cast's
+/// branches (cachegrind, 4 lego steps: the projection's mispredicts 0.82 M -> 0.59 M).
 #[inline(always)]
 fn to_i32(v: f64) -> i32 {
     let clamped = if v.is_nan() { 0.0 } else { v.clamp(i32::MIN as f64, i32::MAX as f64) };
     // SAFETY: `clamped` is finite and within the i32 range.
     unsafe { clamped.to_int_unchecked() }
-}
-
-/// `[f(0), .., f(N - 1)]` as one loop over lanes (the form LLVM vectorises).
-#[inline(always)]
-fn each<T: Copy + Default, const N: usize>(f: impl Fn(usize) -> T) -> [T; N] {
-    let mut out = [T::default(); N];
-    #[allow(clippy::needless_range_loop)]
-    for l in 0..N {
-        out[l] = f(l);
-    }
-    out
 }
 
 /// The tight rule's widening of a half-width: this part of itself, then this many pixels (see
@@ -487,16 +476,16 @@ struct HalfWidths<const N: usize> {
 
 #[inline(always)]
 fn half_widths<const N: usize>(reach: [f64; N], var: [[f64; N]; 2], conic_a: [f64; N]) -> HalfWidths<N> {
-    let root: [[f64; N]; 2] = array_of(|k| each(|l| (2.0 * reach[l] * var[k][l]).sqrt()));
+    let root: [[f64; N]; 2] = array_of(|k| array_of(|l| (2.0 * reach[l] * var[k][l]).sqrt()));
     // The reach grows by the factor 1 + u, so the half-widths by sqrt(1 + u) <= 1 + u / 2; the
     // condition a c / det is a times the conic's first entry, c / det (no division). Opacities
     // within 1% of ALPHA_MIN keep the earlier box: there 1e-5 is more than 1e-3 of the reach.
-    let margin: [f64; N] = each(|l| reach_margin([var[0][l], var[1][l]], conic_a[l]));
-    let applies = each(|l| margin[l].is_finite() && margin[l] > 0.0 && reach[l] >= 0.01);
-    let grow: [f64; N] = each(|l| (1.0 + 0.5 * margin[l]) * (1.0 + HALF_WIDTH_WIDEN));
+    let margin: [f64; N] = array_of(|l| reach_margin([var[0][l], var[1][l]], conic_a[l]));
+    let applies = array_of(|l| margin[l].is_finite() && margin[l] > 0.0 && reach[l] >= 0.01);
+    let grow: [f64; N] = array_of(|l| (1.0 + 0.5 * margin[l]) * (1.0 + HALF_WIDTH_WIDEN));
     HalfWidths {
-        wide: array_of(|k| each(|l| root[k][l] + 1.0)),
-        tight: array_of(|k| each(|l| root[k][l] * grow[l] + HALF_WIDTH_WIDEN_PX)),
+        wide: array_of(|k| array_of(|l| root[k][l] + 1.0)),
+        tight: array_of(|k| array_of(|l| root[k][l] * grow[l] + HALF_WIDTH_WIDEN_PX)),
         applies,
         margin,
     }
