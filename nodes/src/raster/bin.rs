@@ -13,11 +13,11 @@
 
 use rayon::prelude::*;
 
-use super::Real;
 use super::consts::TILE_SIZE;
 use super::fastmath::{ceil_f64, floor_f64};
 use super::prefetch::{GATHER_AHEAD, prefetch};
 use super::project::Splat2d;
+use super::{Real, simd};
 
 /// Per-tile lists of splat indices in one flat array; tile t owns
 /// `ids[offsets[t]..offsets[t + 1]]`, ascending (front to back). Also the transpose the
@@ -48,23 +48,31 @@ impl TileBins {
 /// Tile range [x0, x1) x [y0, y1) of a splat: the tiles its radius box (gsplat's rule) covers,
 /// less those its pixel box (alpha >= 1/255) misses, where it could add nothing (12% of a
 /// random scene's pairs, 17% of a trained lego's). Empty for an empty pixel box.
+#[inline(always)]
 pub fn tile_rect<T: Real>(s: &Splat2d<T>, tiles_x: u32, tiles_y: u32) -> [u32; 4] {
     let r = radius_tile_rect(s, tiles_x, tiles_y);
     let [bx0, bx1, by0, by1] = s.pixel_box;
     if bx0 > bx1 || by0 > by1 {
         return [0; 4];
     }
-    // Tiles holding pixels lo..=hi: lo div 16 ..= hi div 16 (floor division).
-    let ts = TILE_SIZE as i32;
-    let span = |lo: i32, hi: i32, n: u32| {
-        [lo.div_euclid(ts).clamp(0, n as i32) as u32, (hi.div_euclid(ts) + 1).clamp(0, n as i32) as u32]
-    };
-    let (px, py) = (span(bx0, bx1, tiles_x), span(by0, by1, tiles_y));
+    let (px, py) = (tile_span(bx0, bx1, tiles_x), tile_span(by0, by1, tiles_y));
     let (x0, y0) = (r[0].max(px[0]), r[2].max(py[0]));
     [x0, r[1].min(px[1]).max(x0), y0, r[3].min(py[1]).max(y0)]
 }
 
+/// Tiles [first, last + 1) holding pixels lo..=hi, clamped to 0..=n: floor division by the
+/// tile size as an arithmetic shift. (As `div_euclid` in a closure it was left out of line with
+/// the divisor an argument: four `idiv`s per splat; without them a late lego step's gather on
+/// one thread went from 7.0 to 6.4 ms.)
+#[inline(always)]
+fn tile_span(lo: i32, hi: i32, n: u32) -> [u32; 2] {
+    const SHIFT: u32 = TILE_SIZE.trailing_zeros();
+    const _: () = assert!(TILE_SIZE.is_power_of_two());
+    [(lo >> SHIFT).clamp(0, n as i32) as u32, ((hi >> SHIFT) + 1).clamp(0, n as i32) as u32]
+}
+
 /// The tiles of a splat's radius box, [floor((m - r) / 16), ceil((m + r) / 16)) per axis.
+#[inline(always)]
 pub fn radius_tile_rect<T: Real>(s: &Splat2d<T>, tiles_x: u32, tiles_y: u32) -> [u32; 4] {
     // Times 1/16 is division by 16 exactly (a power of two), without a division.
     const PER_TILE: f64 = 1.0 / TILE_SIZE as f64;
@@ -139,7 +147,8 @@ const GATHER_BLOCK: usize = 256;
 /// ready for [`bin_rects`]. Block by block: a block's scattered loads go out together (a
 /// gather whose loop also computed the rectangle ran 4 ms slower on a lego view: fewer loads
 /// in flight), then its rectangles are computed while it is in cache (a pass of their own
-/// over the gathered array took 1.8 ms).
+/// over the gathered array took 1.8 ms), four at a time in SIMD where the CPU has it
+/// (bin_x86.rs: a late lego step's gather 4.2 -> 1.7 to 2.0 ms on two threads).
 pub fn gather_front_to_back<T: Real>(
     projected: &[Splat2d<T>],
     order: &[u32],
@@ -148,6 +157,7 @@ pub fn gather_front_to_back<T: Real>(
 ) -> (Vec<Splat2d<T>>, Vec<[u32; 4]>) {
     let (tiles_x, tiles_y) = tile_grid(width, height);
     let n = order.len();
+    let isa = simd::active();
     let (mut splats, mut rects) = (Vec::with_capacity(n), Vec::with_capacity(n));
     splats.spare_capacity_mut()[..n]
         .par_chunks_mut(GATHER_BLOCK)
@@ -160,10 +170,9 @@ pub fn gather_front_to_back<T: Real>(
                 }
                 dst.write(projected[i as usize]);
             }
-            for (dst, s) in rects.iter_mut().zip(splats.iter()) {
-                // SAFETY: the loop above wrote every splat of this block.
-                dst.write(tile_rect(unsafe { s.assume_init_ref() }, tiles_x, tiles_y));
-            }
+            // SAFETY: the loop above wrote every splat of this block.
+            let splats = unsafe { splats.assume_init_ref() };
+            T::tile_rects_kernel(isa, splats, tiles_x, tiles_y, rects);
         });
     // SAFETY: the blocks cover entries 0..n of both, and every entry was written.
     unsafe {

@@ -10,6 +10,8 @@ mod arith;
 pub mod backend;
 pub mod bin;
 #[cfg(target_arch = "x86_64")]
+mod bin_x86;
+#[cfg(target_arch = "x86_64")]
 mod blend_x86;
 #[cfg(target_arch = "x86_64")]
 mod chords;
@@ -71,6 +73,22 @@ pub trait Real:
     ) {
         let _ = isa;
         composite::backward_tile_scalar(r, list, splats, features, g, sc, out)
+    }
+
+    /// `out[k] = bin::tile_rect(&splats[k], ..)` for every k: the scalar rule unless a SIMD
+    /// build exists.
+    fn tile_rects_kernel(
+        isa: simd::Isa,
+        splats: &[Splat2d<Self>],
+        tiles_x: u32,
+        tiles_y: u32,
+        out: &mut [std::mem::MaybeUninit<[u32; 4]>],
+    ) {
+        let _ = isa;
+        assert_eq!(splats.len(), out.len(), "one rectangle per splat");
+        for (dst, s) in out.iter_mut().zip(splats) {
+            dst.write(bin::tile_rect(s, tiles_x, tiles_y));
+        }
     }
 
     /// `project::project_range_scalar` for this float type, unless a SIMD build exists.
@@ -140,6 +158,17 @@ impl Real for f32 {
         out: &mut [f32],
     ) {
         blend_x86::backward_tile(isa, r, list, splats, features, g, sc, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    fn tile_rects_kernel(
+        isa: simd::Isa,
+        splats: &[Splat2d<f32>],
+        tiles_x: u32,
+        tiles_y: u32,
+        out: &mut [std::mem::MaybeUninit<[u32; 4]>],
+    ) {
+        bin_x86::tile_rects(isa, splats, tiles_x, tiles_y, out)
     }
 
     fn project_kernel(
