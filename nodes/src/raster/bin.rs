@@ -99,18 +99,56 @@ pub fn depth_key(d: f64) -> u64 {
 /// depth, ties by scene index. Gathered in this order, the splats are what [`bin`] takes.
 pub fn depth_order<T: Real>(projected: &[Splat2d<T>], visible: &[bool]) -> Vec<u32> {
     assert_eq!(projected.len(), visible.len(), "one visibility flag per splat");
-    // Compacted per chunk, then concatenated: an unindexed parallel collect (filter_map, unzip)
-    // took 1.4 ms of a lego view here, this about 0.9 with the depth keys.
+    assert!(projected.len() <= u32::MAX as usize, "more than 2^32 splats to sort");
+    // Compacted per chunk, with the depth keys and their OR and AND (the bits where keys differ
+    // are OR & !AND), then packed: an unindexed parallel collect (filter_map, unzip) took 1.4 ms
+    // of a lego view here, compacting per chunk and concatenating about 0.9.
     const CHUNK: usize = 4096;
-    let per_chunk: Vec<Vec<u32>> = visible
+    let chunks: Vec<VisibleKeys> = visible
         .par_chunks(CHUNK)
         .enumerate()
-        .map(|(c, chunk)| (0..chunk.len()).filter(|&k| chunk[k]).map(|k| (c * CHUNK + k) as u32).collect())
+        .map(|(c, flags)| {
+            let mut out = VisibleKeys { ids: Vec::new(), keys: Vec::new(), any: 0, all: u64::MAX };
+            for (k, _) in flags.iter().enumerate().filter(|&(_, &v)| v) {
+                let i = c * CHUNK + k;
+                let key = depth_key(projected[i].depth.to_f64().unwrap_or(f64::NAN));
+                (out.any, out.all) = (out.any | key, out.all & key);
+                out.ids.push(i as u32);
+                out.keys.push(key);
+            }
+            out
+        })
         .collect();
-    let ids = per_chunk.concat();
-    let depths: Vec<u64> =
-        ids.par_iter().map(|&i| depth_key(projected[i as usize].depth.to_f64().unwrap_or(f64::NAN))).collect();
-    front_to_back(&depths, &ids, |&i| i)
+    let varying = chunks.iter().fold(0, |a, c| a | c.any) & !chunks.iter().fold(u64::MAX, |a, c| a & c.all);
+    let low = varying.trailing_zeros().min(63);
+    let span = if varying == 0 { 0 } else { 64 - varying.leading_zeros() - low };
+    if span > 32 {
+        let ids: Vec<u32> = chunks.iter().flat_map(|c| c.ids.iter().copied()).collect();
+        let keys: Vec<u64> = chunks.iter().flat_map(|c| c.keys.iter().copied()).collect();
+        return front_to_back(&keys, &ids, |&i| i);
+    }
+    // Key bits that vary (f32 depths in any sane range: at most 32) in the high half, the scene
+    // index in the low. The indices ascend and the radix sort is stable, so equal keys keep
+    // scene order, the tie-break, without a sort of their own.
+    let n = chunks.iter().map(|c| c.ids.len()).sum();
+    let mut packed: Vec<u64> = Vec::with_capacity(n);
+    let pieces = split_lengths(&mut packed.spare_capacity_mut()[..n], chunks.iter().map(|c| c.ids.len()));
+    pieces.into_par_iter().zip(&chunks).for_each(|(dst, c)| {
+        for (d, (&i, &k)) in dst.iter_mut().zip(c.ids.iter().zip(&c.keys)) {
+            d.write(((k >> low) & 0xffff_ffff) << 32 | i as u64);
+        }
+    });
+    // SAFETY: the pieces cover entries 0..n, and every entry was written.
+    unsafe { packed.set_len(n) };
+    radix_sort_by(packed, |p| p >> 32, (varying >> low) & 0xffff_ffff).into_par_iter().map(|p| p as u32).collect()
+}
+
+/// One chunk's visible scene indices (ascending), their depth keys, and the keys' OR and AND.
+struct VisibleKeys {
+    ids: Vec<u32>,
+    keys: Vec<u64>,
+    any: u64,
+    all: u64,
 }
 
 /// Bins `splats` (all visible), which lie front to back as [`depth_order`] orders them: each
@@ -472,6 +510,36 @@ mod tests {
                 assert_eq!(got.offsets, offsets, "n {n}, {threads} threads");
                 assert_eq!(got_ids, want, "n {n}, {threads} threads");
                 assert!(got.offsets.windows(2).all(|t| got.ids[t[0]..t[1]].is_sorted()), "lists ascend");
+            }
+        }
+    }
+
+    #[test]
+    fn depth_order_is_a_stable_sort_by_depth_then_scene_index_for_any_thread_count() {
+        let mut rng = Pcg64::seed_from_u64(17);
+        let odd = [0.0, -0.0, -2.5, 1e-30, 1e30, f32::INFINITY, f32::NEG_INFINITY, f32::NAN];
+        let few = [3.25f32, 3.5, 4.0, 7.75, 12.0];
+        // Depths whose keys vary in at most 32 bits (the packed sort: few values, so many ties),
+        // in more (the general sort), and all equal.
+        let kinds: [&dyn Fn(&mut Pcg64) -> f32; 4] = [
+            &|r| few[r.random_range(0..few.len())],
+            &|r| r.random_range(2.0..6.0),
+            &|r| if r.random_range(0..4) == 0 { odd[r.random_range(0..odd.len())] } else { r.random_range(0.1..1e4) },
+            &|_| 5.0,
+        ];
+        for (kind, depth) in kinds.iter().enumerate() {
+            for n in [0, 1, 4097, 30_000] {
+                let mut projected = vec![Splat2d::<f32>::default(); n];
+                let visible: Vec<bool> = (0..n).map(|_| rng.random_range(0..10) < 7).collect();
+                for s in &mut projected {
+                    s.depth = depth(&mut rng);
+                }
+                let mut want: Vec<u32> = (0..n as u32).filter(|&i| visible[i as usize]).collect();
+                want.sort_by_key(|&i| (depth_key(projected[i as usize].depth as f64), i));
+                for threads in [1, 2, 3] {
+                    let got = pool(threads).install(|| depth_order(&projected, &visible));
+                    assert_eq!(got, want, "depths of kind {kind}, n {n}, {threads} threads");
+                }
             }
         }
     }
