@@ -127,9 +127,9 @@ pub fn depth_order<T: Real>(projected: &[Splat2d<T>], visible: &[bool]) -> Vec<u
         let keys: Vec<u64> = chunks.iter().flat_map(|c| c.keys.iter().copied()).collect();
         return front_to_back(&keys, &ids, |&i| i);
     }
-    // Key bits that vary (f32 depths in any sane range: at most 32) in the high half, the scene
-    // index in the low. The indices ascend and the radix sort is stable, so equal keys keep
-    // scene order, the tie-break, without a sort of their own.
+    // The key bits that vary (at most 32 here; depths on both sides of 2.0 vary in 34) in the
+    // high half, the scene index in the low. The indices ascend and the radix sort is stable,
+    // so equal keys keep scene order, the tie-break, without a sort of their own.
     let n = chunks.iter().map(|c| c.ids.len()).sum();
     let mut packed: Vec<u64> = Vec::with_capacity(n);
     let pieces = split_lengths(&mut packed.spare_capacity_mut()[..n], chunks.iter().map(|c| c.ids.len()));
