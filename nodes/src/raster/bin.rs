@@ -60,6 +60,20 @@ pub fn tile_rect<T: Real>(s: &Splat2d<T>, tiles_x: u32, tiles_y: u32) -> [u32; 4
     [x0, r[1].min(px[1]).max(x0), y0, r[3].min(py[1]).max(y0)]
 }
 
+/// `out[k] = tile_rect(&splats[k], ..)` for every k: the scalar path of `Real::tile_rects_kernel`
+/// (bin_x86.rs computes the same four splats at a time).
+pub fn tile_rects_scalar<T: Real>(
+    splats: &[Splat2d<T>],
+    tiles_x: u32,
+    tiles_y: u32,
+    out: &mut [std::mem::MaybeUninit<[u32; 4]>],
+) {
+    assert_eq!(splats.len(), out.len(), "one rectangle per splat");
+    for (dst, s) in out.iter_mut().zip(splats) {
+        dst.write(tile_rect(s, tiles_x, tiles_y));
+    }
+}
+
 /// Tiles [first, last + 1) holding pixels lo..=hi, clamped to 0..=n: floor division by the
 /// tile size as an arithmetic shift. (As `div_euclid` in a closure it was left out of line with
 /// the divisor an argument: four `idiv`s per splat; without them a late lego step's gather on

@@ -1,4 +1,4 @@
-//! [`tile_rect`] of four splats at a time in AVX2: the radius box in f64 lanes, the pixel box
+//! [`tile_rect`](super::bin::tile_rect) of four splats at a time in AVX2: the radius box in f64 lanes, the pixel box
 //! in i32 lanes, with the scalar rule's bits for every input. Built for the baseline CPU, the
 //! scalar rule is a chain of about 120 instructions per splat (integer round trips for floor and
 //! ceiling, saturating casts), and it ran on every visible splat of every view.
@@ -6,7 +6,7 @@
 use std::arch::x86_64::*;
 use std::mem::MaybeUninit;
 
-use super::bin::tile_rect;
+use super::bin::tile_rects_scalar;
 use super::consts::TILE_SIZE;
 use super::project::Splat2d;
 use super::simd::Isa;
@@ -19,15 +19,13 @@ pub(super) fn tile_rects(
     tiles_y: u32,
     out: &mut [MaybeUninit<[u32; 4]>],
 ) {
-    assert_eq!(splats.len(), out.len(), "one rectangle per splat");
     match isa {
-        // SAFETY: these ISAs are only chosen on CPUs that have AVX2 (simd::Isa::supported).
-        Isa::Avx2 | Isa::Avx512 => unsafe { tile_rects_avx2(splats, tiles_x, tiles_y, out) },
-        Isa::Scalar => {
-            for (dst, s) in out.iter_mut().zip(splats) {
-                dst.write(tile_rect(s, tiles_x, tiles_y));
-            }
+        Isa::Avx2 | Isa::Avx512 => {
+            assert_eq!(splats.len(), out.len(), "one rectangle per splat");
+            // SAFETY: these ISAs are only chosen on CPUs that have AVX2 (simd::Isa::supported).
+            unsafe { tile_rects_avx2(splats, tiles_x, tiles_y, out) }
         }
+        Isa::Scalar => tile_rects_scalar(splats, tiles_x, tiles_y, out),
     }
 }
 
@@ -39,9 +37,7 @@ fn tile_rects_avx2(splats: &[Splat2d<f32>], tiles_x: u32, tiles_y: u32, out: &mu
         unsafe { rects4([&s[0], &s[1], &s[2], &s[3]], tiles_x, tiles_y, dst.as_mut_ptr().cast()) };
     }
     let rest = splats.len() / 4 * 4;
-    for (dst, s) in quads.into_remainder().iter_mut().zip(&splats[rest..]) {
-        dst.write(tile_rect(s, tiles_x, tiles_y));
-    }
+    tile_rects_scalar(&splats[rest..], tiles_x, tiles_y, quads.into_remainder());
 }
 
 /// The four splats' rectangles, stored as `[x0, x1, y0, y1]` each at `out` (64 bytes).
@@ -135,6 +131,7 @@ mod tests {
     use rand_pcg::Pcg64;
 
     use super::*;
+    use crate::raster::bin::tile_rect;
 
     #[test]
     fn four_at_a_time_gives_the_scalar_rules_rectangles() {

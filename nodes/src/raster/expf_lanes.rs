@@ -1,10 +1,10 @@
 //! e^x in f32 with the bits of glibc's `expf` (the algorithm of glibc 2.28 on, checked against
-//! glibc 2.36's build for CPUs with FMA), written so that the SIMD projection can inline it per lane instead of calling
-//! libm per lane (a call per lane spilled the vector registers around it). glibc's main path
-//! works in f64: x N / ln 2 = k + r with N = 32, e^x = 2^(k / N) 2^(r / N), the first from a
-//! 32-entry table and the exponent bits, the second by a degree-3 polynomial, with the same
-//! fused multiply-adds in the same order here. The constants are glibc's values; inputs off the
-//! main path (|x| of 88 and above, NaN) are left to libm. The tests compare with libm's `expf`.
+//! glibc 2.36's build for CPUs with FMA), written so that the SIMD projection can inline it per
+//! lane instead of calling libm per lane (a call per lane spilled the vector registers around it).
+//! glibc's main path works in f64: x N / ln 2 = k + r with N = 32, e^x = 2^(k / N) 2^(r / N), the
+//! first from a 32-entry table and the exponent bits, the second by a degree-3 polynomial, with the
+//! same fused multiply-adds in the same order here. The constants are glibc's values; inputs off
+//! the main path (|x| of 88 and above, NaN) are left to libm. The tests compare with libm's `expf`.
 
 /// Bits of 2^(i / 32), rounded to nearest.
 const POW2_BITS: [u64; 32] = [

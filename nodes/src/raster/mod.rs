@@ -85,10 +85,7 @@ pub trait Real:
         out: &mut [std::mem::MaybeUninit<[u32; 4]>],
     ) {
         let _ = isa;
-        assert_eq!(splats.len(), out.len(), "one rectangle per splat");
-        for (dst, s) in out.iter_mut().zip(splats) {
-            dst.write(bin::tile_rect(s, tiles_x, tiles_y));
-        }
+        bin::tile_rects_scalar(splats, tiles_x, tiles_y, out)
     }
 
     /// `project::project_range_scalar` for this float type, unless a SIMD build exists.
