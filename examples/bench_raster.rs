@@ -2,7 +2,11 @@
 //! scene-like Gaussians, the blends per second that means, a per-stage split and the
 //! fraction of the two-core floating-point peak reached.
 //!
-//!   [ICEG_SIMD=scalar|avx2|avx512] cargo run --release --example bench_raster -- [--quick] [--reps N] [--threads N] [--ghz F] [--only SIZE:COUNT]
+//!   [ICEG_SIMD=scalar|avx2|avx512] cargo run --release --example bench_raster -- [--quick] [--reps N] [--threads N] [--ghz F] [--only SIZE:COUNT] [--splat FILE]...
+//!
+//! `--splat FILE` (repeatable) adds a row for a real splat (any format iceg reads) at 800x800,
+//! seen from an orbit camera framing its bounding box as tests/raster_real.rs does. `--only`
+//! filters only the random rows (`--only none` drops them all).
 //!
 //! "walked" counts, per pixel, the tile-list entries visited up to its last contributor
 //! (the work a GPU rasteriser does); "evaluated" counts the (pixel, Gaussian) pairs inside
@@ -85,6 +89,38 @@ struct Row {
     size: u32,
     count: usize,
     overdraw: f64,
+    /// A real splat instead of random Gaussians.
+    splat: Option<std::path::PathBuf>,
+}
+
+/// The scene and camera of a row: random scene-like Gaussians in front of a pinhole, or a real
+/// splat from an orbit camera at 1.2 times its bounding box's largest side (20 degrees of azimuth,
+/// 15 of elevation).
+fn scene(row: &Row) -> (iceg_nodes::splat::Gaussians<f32>, iceg_nodes::camera::Camera) {
+    let size = row.size;
+    let Some(path) = &row.splat else {
+        let cam = camera(size, size, size as f64 * 0.9);
+        let g = random_gaussians(&cam, &SceneSpec::covering(&cam, row.count, row.overdraw, 3), 1).map(|v| v as f32);
+        return (g, cam);
+    };
+    let (g, _) = iceg_nodes::splat::read(path).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+    let b = g.bounds().expect("a splat with Gaussians");
+    let center = [0, 1, 2].map(|a| (b.min[a] as f64 + b.max[a] as f64) / 2.0);
+    let side = (0..3).map(|a| (b.max[a] - b.min[a]) as f64).fold(0.0, f64::max);
+    let spec = iceg_nodes::camera::OrbitSpec {
+        center,
+        up: [0.0, -1.0, 0.0],
+        distance: side * 1.2,
+        count: 1,
+        elevation_deg: 15.0,
+        elevation_max_deg: None,
+        start_azimuth_deg: 20.0,
+        width: size,
+        height: size,
+        fov_x: 1.0,
+    };
+    let cam = iceg_nodes::camera::orbit_cameras(&spec).expect("orbit camera").remove(0);
+    (g, cam)
 }
 
 /// Writes the image and every gradient as little-endian f32, for comparing two builds
@@ -128,31 +164,38 @@ fn main() {
     let mut rows = Vec::new();
     for &size in if quick { &[256][..] } else { &[256, 800][..] } {
         for &count in if quick { &[10_000, 100_000][..] } else { &[10_000, 100_000, 1_000_000][..] } {
-            rows.push(Row { label: String::new(), size, count, overdraw: 20.0 });
+            rows.push(Row { label: String::new(), size, count, overdraw: 20.0, splat: None });
         }
     }
     if !quick {
-        rows.push(Row { label: " dense".into(), size: 800, count: 200_000, overdraw: 100.0 });
+        rows.push(Row { label: " dense".into(), size: 800, count: 200_000, overdraw: 100.0, splat: None });
     }
+    let splats: Vec<&String> = args.windows(2).filter(|w| w[0] == "--splat").map(|w| &w[1]).collect();
     // --only SIZE:COUNT (repeatable) keeps just those rows, e.g. --only 256:1000000.
     let only: Vec<&String> = args.windows(2).filter(|w| w[0] == "--only").map(|w| &w[1]).collect();
     if !only.is_empty() {
         rows.retain(|r| only.iter().any(|o| **o == format!("{}:{}", r.size, r.count)));
+    }
+    for path in splats {
+        let name = std::path::Path::new(path).file_name().map_or(path.clone(), |n| n.to_string_lossy().into_owned());
+        let row = Row { label: format!(" {name}"), size: 800, count: 0, overdraw: f64::NAN, splat: Some(path.into()) };
+        rows.push(row);
     }
     println!(
         "threads {threads}, SH degree 3, minimum of {reps}; peak {peak_gflops:.1} GFLOP/s ({threads} cores x {ghz} GHz x {lanes} lanes x {per_lane}); tile kernels: {} (ICEG_SIMD=scalar|avx2|avx512)",
         isa.name()
     );
     let mut stage_lines = Vec::new();
+    let mut notes = Vec::new();
     println!(
         "| image | Gaussians | overdraw | fwd ms | fwd+bwd ms | fwd CPU ms | fwd+bwd CPU ms | pairs | walked M | evaluated M | blended M | evaluated M/s | walked M/s | evaluated M/CPU-s | fwd % of peak | fwd+bwd % of peak |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     let settings = RenderSettings { background: [0.0; 3], active_sh_degree: None };
     for row in &rows {
-        let (size, n) = (row.size, row.count);
-        let cam = camera(size, size, size as f64 * 0.9);
-        let g = random_gaussians(&cam, &SceneSpec::covering(&cam, n, row.overdraw, 3), 1).map(|v| v as f32);
+        let size = row.size;
+        let (g, cam) = scene(row);
+        let n = g.len();
         let v_color: Vec<f32> = (0..(size * size * 3) as usize).map(|i| ((i % 7) as f32 - 3.0) * 1e-3).collect();
         let (mut fwd, mut both, mut fwd_cpu, mut both_cpu) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let (mut ftimes, mut btimes): (Vec<ForwardTimes>, Vec<BackwardTimes>) = (Vec::new(), Vec::new());
@@ -185,6 +228,10 @@ fn main() {
             both.push((t2 - t0).as_secs_f64() * 1e3);
             ftimes.push(saved.times);
             btimes.push(bt);
+            if row.splat.is_some() && stats.is_none() {
+                let (near, far) = saved.splats.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), s| (a.min(s.depth), b.max(s.depth)));
+                notes.push(format!("- {}: {} of {n} Gaussians visible, depths {near:.3} to {far:.3}", row.label.trim(), saved.splats.len()));
+            }
             stats.get_or_insert_with(|| (saved.pair_count(), work(&saved, size, size)));
         }
         let (pairs, (walked, eval, blended)) = stats.unwrap();
@@ -196,7 +243,7 @@ fn main() {
         println!(
             "| {size}x{size}{} | {n} | {} | {f:.1} | {b:.1} | {fc:.0} | {bc:.0} | {pairs} | {:.1} | {:.1} | {:.1} | {:.0} | {:.0} | {:.0} | {:.1} | {:.1} |",
             row.label,
-            row.overdraw,
+            if row.splat.is_some() { "real".to_string() } else { row.overdraw.to_string() },
             walked as f64 / 1e6,
             eval as f64 / 1e6,
             blended as f64 / 1e6,
@@ -226,5 +273,11 @@ fn main() {
     println!("|---|---|---|---|---|---|---|---|---|");
     for l in stage_lines {
         println!("{l}");
+    }
+    if !notes.is_empty() {
+        println!();
+        for n in notes {
+            println!("{n}");
+        }
     }
 }

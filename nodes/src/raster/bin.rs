@@ -109,6 +109,16 @@ pub fn depth_key(d: f64) -> u64 {
     if bits >> 63 == 1 { !bits } else { bits | 1 << 63 }
 }
 
+/// [`depth_key`] in 32 bits for an f32 depth: the same order and the same ties as
+/// `depth_key(d as f64)`. Widening is exact and monotone; `+ 0.0` merges the zeros and quiets a
+/// signalling NaN as the widening does, so NaNs tie and order as their f64 images do. An f32
+/// key always fits the packed sort of [`depth_order`], where the f64 key of depths on both sides
+/// of 2.0 varies in 34 bits (every exponent bit flips) and took the general sort.
+pub fn depth_key_f32(d: f32) -> u32 {
+    let bits = (d + 0.0).to_bits();
+    if bits >> 31 == 1 { !bits } else { bits | 1 << 31 }
+}
+
 /// Scene indices of the `visible` entries of `projected` (scene order), front to back: by
 /// depth, ties by scene index. Gathered in this order, the splats are what [`bin`] takes.
 pub fn depth_order<T: Real>(projected: &[Splat2d<T>], visible: &[bool]) -> Vec<u32> {
@@ -125,7 +135,7 @@ pub fn depth_order<T: Real>(projected: &[Splat2d<T>], visible: &[bool]) -> Vec<u
             let mut out = VisibleKeys { ids: Vec::new(), keys: Vec::new(), any: 0, all: u64::MAX };
             for (k, _) in flags.iter().enumerate().filter(|&(_, &v)| v) {
                 let i = c * CHUNK + k;
-                let key = depth_key(projected[i].depth.to_f64().unwrap_or(f64::NAN));
+                let key = projected[i].depth.depth_sort_key();
                 (out.any, out.all) = (out.any | key, out.all & key);
                 out.ids.push(i as u32);
                 out.keys.push(key);
@@ -141,8 +151,8 @@ pub fn depth_order<T: Real>(projected: &[Splat2d<T>], visible: &[bool]) -> Vec<u
         let keys: Vec<u64> = chunks.iter().flat_map(|c| c.keys.iter().copied()).collect();
         return front_to_back(&keys, &ids, |&i| i);
     }
-    // The key bits that vary (at most 32 here; depths on both sides of 2.0 vary in 34) in the
-    // high half, the scene index in the low. The indices ascend and the radix sort is stable,
+    // The key bits that vary (at most 32 here, always for f32 keys) in the high half, the scene
+    // index in the low. The indices ascend and the radix sort is stable,
     // so equal keys keep scene order, the tie-break, without a sort of their own.
     let n = chunks.iter().map(|c| c.ids.len()).sum();
     let mut packed: Vec<u64> = Vec::with_capacity(n);
@@ -550,11 +560,48 @@ mod tests {
                 }
                 let mut want: Vec<u32> = (0..n as u32).filter(|&i| visible[i as usize]).collect();
                 want.sort_by_key(|&i| (depth_key(projected[i as usize].depth as f64), i));
+                // f64 splats key in 64 bits, so depths of kind 2 take the general sort there.
+                let projected64: Vec<Splat2d<f64>> =
+                    projected.iter().map(|s| Splat2d { depth: s.depth as f64, ..Default::default() }).collect();
                 for threads in [1, 2, 3] {
                     let got = pool(threads).install(|| depth_order(&projected, &visible));
                     assert_eq!(got, want, "depths of kind {kind}, n {n}, {threads} threads");
+                    let got = pool(threads).install(|| depth_order(&projected64, &visible));
+                    assert_eq!(got, want, "f64 depths of kind {kind}, n {n}, {threads} threads");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn the_f32_depth_key_orders_and_ties_as_the_f64_key_of_the_widened_depth() {
+        let mut rng = Pcg64::seed_from_u64(23);
+        // Bit patterns of every class: zeros, subnormals, normals on both sides of 2.0,
+        // infinities, quiet and signalling NaNs of both signs with random payloads.
+        let special = [0x0000_0000u32, 0x8000_0000, 0x0000_0001, 0x807f_ffff, 0x3fff_ffff, 0x4000_0000, 0x7f80_0000, 0xff80_0000];
+        let value = |r: &mut Pcg64| -> f32 {
+            let bits = match r.random_range(0..4) {
+                0 => special[r.random_range(0..special.len())],
+                1 => (r.random::<u32>() & 0x803f_ffff) | 0x7f80_0001, // signalling NaN
+                2 => r.random::<u32>() | 0x7fc0_0000,                 // quiet NaN
+                _ => r.random::<u32>(),
+            };
+            f32::from_bits(bits)
+        };
+        let mut ties = 0;
+        for _ in 0..200_000 {
+            let (a, b) = (value(&mut rng), value(&mut rng));
+            let want = depth_key(a as f64).cmp(&depth_key(b as f64));
+            assert_eq!(depth_key_f32(a).cmp(&depth_key_f32(b)), want, "{:#x} against {:#x}", a.to_bits(), b.to_bits());
+            ties += want.is_eq() as usize;
+        }
+        assert!(ties > 1000, "{ties} ties");
+        // Pairs that tie with different bits: the zeros, and a signalling NaN with its quiet
+        // twin (a key without `+ 0.0` splits those).
+        for (a, b) in [(0x0000_0000, 0x8000_0000), (0x7f80_0001, 0x7fc0_0001), (0xffa0_0003, 0xffe0_0003)] {
+            let (a, b) = (f32::from_bits(a), f32::from_bits(b));
+            assert_eq!(depth_key(a as f64), depth_key(b as f64));
+            assert_eq!(depth_key_f32(a), depth_key_f32(b), "{a:?} {b:?}");
         }
     }
 

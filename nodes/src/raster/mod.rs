@@ -75,6 +75,14 @@ pub trait Real:
         composite::backward_tile_scalar(r, list, splats, features, g, sc, out)
     }
 
+    /// A key whose order and ties over values of this type are those of `bin::depth_key` of
+    /// the value as f64, in as few low bits as the type allows (the depth sort packs it with
+    /// the scene index).
+    #[inline(always)]
+    fn depth_sort_key(self) -> u64 {
+        bin::depth_key(self.to_f64().unwrap_or(f64::NAN))
+    }
+
     /// `out[k] = bin::tile_rect(&splats[k], ..)` for every k: the scalar rule unless a SIMD
     /// build exists.
     fn tile_rects_kernel(
@@ -155,6 +163,11 @@ impl Real for f32 {
         out: &mut [f32],
     ) {
         blend_x86::backward_tile(isa, r, list, splats, features, g, sc, out)
+    }
+
+    #[inline(always)]
+    fn depth_sort_key(self) -> u64 {
+        bin::depth_key_f32(self) as u64
     }
 
     #[cfg(target_arch = "x86_64")]
