@@ -229,8 +229,15 @@ fn main() {
             ftimes.push(saved.times);
             btimes.push(bt);
             if row.splat.is_some() && stats.is_none() {
-                let (near, far) = saved.splats.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), s| (a.min(s.depth), b.max(s.depth)));
-                notes.push(format!("- {}: {} of {n} Gaussians visible, depths {near:.3} to {far:.3}", row.label.trim(), saved.splats.len()));
+                let (near, far) = saved
+                    .splats
+                    .iter()
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), s| (a.min(s.depth), b.max(s.depth)));
+                notes.push(format!(
+                    "- {}: {} of {n} Gaussians visible, depths {near:.3} to {far:.3}",
+                    row.label.trim(),
+                    saved.splats.len()
+                ));
             }
             stats.get_or_insert_with(|| (saved.pair_count(), work(&saved, size, size)));
         }

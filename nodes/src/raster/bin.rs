@@ -578,7 +578,8 @@ mod tests {
         let mut rng = Pcg64::seed_from_u64(23);
         // Bit patterns of every class: zeros, subnormals, normals on both sides of 2.0,
         // infinities, quiet and signalling NaNs of both signs with random payloads.
-        let special = [0x0000_0000u32, 0x8000_0000, 0x0000_0001, 0x807f_ffff, 0x3fff_ffff, 0x4000_0000, 0x7f80_0000, 0xff80_0000];
+        let special =
+            [0x0000_0000u32, 0x8000_0000, 0x0000_0001, 0x807f_ffff, 0x3fff_ffff, 0x4000_0000, 0x7f80_0000, 0xff80_0000];
         let value = |r: &mut Pcg64| -> f32 {
             let bits = match r.random_range(0..4) {
                 0 => special[r.random_range(0..special.len())],

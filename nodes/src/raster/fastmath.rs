@@ -47,13 +47,20 @@ const TWO_63: f64 = 9_223_372_036_854_775_808.0;
 #[inline(always)]
 pub fn floor_f64_lanes(v: f64) -> f64 {
     // + 0.0 turns -0 into +0, as the integer round trip does.
-    if v.is_nan() { 0.0 } else { v.floor().clamp(-TWO_63, TWO_63) + 0.0 }
+    zero_where_nan(v, v.floor().clamp(-TWO_63, TWO_63) + 0.0)
 }
 
 /// [`ceil_f64`] to the bit, as [`floor_f64_lanes`] is to `floor_f64`.
 #[inline(always)]
 pub fn ceil_f64_lanes(v: f64) -> f64 {
-    if v.is_nan() { 0.0 } else { v.ceil().clamp(-TWO_63, TWO_63) + 0.0 }
+    zero_where_nan(v, v.ceil().clamp(-TWO_63, TWO_63) + 0.0)
+}
+
+/// `if v.is_nan() { 0.0 } else { x }` as a compare and a bitwise and: LLVM compiled the `if` as
+/// a branch per lane, which kept every loop that used it one lane at a time.
+#[inline(always)]
+pub fn zero_where_nan(v: f64, x: f64) -> f64 {
+    f64::from_bits(x.to_bits() & ((v == v) as u64).wrapping_neg())
 }
 
 pub const EXP_LO: f32 = -87.0;

@@ -11,7 +11,7 @@
 use std::mem::MaybeUninit;
 
 use super::arith::{Arith, array_of};
-use super::fastmath::{ceil_f64, ceil_f64_lanes, floor_f64_lanes};
+use super::fastmath::{ceil_f64, ceil_f64_lanes, floor_f64_lanes, zero_where_nan};
 use super::sh;
 use super::{Real, consts, lit};
 use crate::camera::Camera;
@@ -351,6 +351,31 @@ pub(super) fn radius_on_screen<T: Real>(mean: [T; 2], det: T, lambda_max: T, wid
     Some(r as u32)
 }
 
+/// [`radius_on_screen`] of N f32 Gaussians (lane l: `Some(radius[l])` where `on_screen[l]`), to
+/// the bit, without branches so the kernels run it in lanes: `ceil_f64_lanes` (one rounding
+/// instruction) for `ceil_f64`, masks for the tests, and the radius, an integer in [0, 2^63],
+/// clamped to u32 as the saturating cast does.
+#[inline(always)]
+pub(super) fn radii_on_screen<const N: usize>(
+    mean: [&[f32; N]; 2],
+    det: &[f32; N],
+    lambda_max: &[f32; N],
+    width: u32,
+    height: u32,
+) -> ([u32; N], [bool; N]) {
+    // Index loops over arrays: the form LLVM vectorises (`array_of` stayed one lane at a time).
+    let (w, h) = (width as f64, height as f64);
+    let (mut radius, mut on_screen) = ([0u32; N], [false; N]);
+    for l in 0..N {
+        let r = ceil_f64_lanes((3.0f32 * lambda_max[l].sqrt()) as f64);
+        let (mx, my) = (mean[0][l] as f64, mean[1][l] as f64);
+        on_screen[l] = (det[l] > 0.0) & (mx + r > 0.0) & (mx - r < w) & (my + r > 0.0) & (my - r < h);
+        // SAFETY: min keeps r (never NaN, never negative) within u32.
+        radius[l] = unsafe { r.min(u32::MAX as f64).to_int_unchecked::<u32>() };
+    }
+    (radius, on_screen)
+}
+
 /// The pixels whose centres lie in the ellipse where opacity * exp(power) >= ALPHA_MIN,
 /// 0.5 d^T conic d <= ln(255 opacity), as an inclusive box clipped to the image (f64, per
 /// Gaussian; `conic_a` is the conic's first entry). Outside it the f32 falloff is below
@@ -439,7 +464,7 @@ pub(super) fn pixel_boxes<const N: usize>(
 /// branches (cachegrind, 4 lego steps: the projection's mispredicts 0.82 M -> 0.59 M).
 #[inline(always)]
 fn to_i32(v: f64) -> i32 {
-    let clamped = if v.is_nan() { 0.0 } else { v.clamp(i32::MIN as f64, i32::MAX as f64) };
+    let clamped = zero_where_nan(v, v.clamp(i32::MIN as f64, i32::MAX as f64));
     // SAFETY: `clamped` is finite and within the i32 range.
     unsafe { clamped.to_int_unchecked() }
 }
@@ -994,6 +1019,53 @@ mod tests {
         check_lanes::<1>(&inputs);
         check_lanes::<8>(&inputs);
         check_lanes::<16>(&inputs);
+    }
+
+    fn check_radii<const N: usize>(inputs: &[([f32; 2], f32, f32)]) {
+        for group in inputs.chunks_exact(N) {
+            let mean: [[f32; N]; 2] = [0, 1].map(|k| std::array::from_fn(|l| group[l].0[k]));
+            let det: [f32; N] = std::array::from_fn(|l| group[l].1);
+            let lambda: [f32; N] = std::array::from_fn(|l| group[l].2);
+            let (radius, on_screen) = radii_on_screen::<N>([&mean[0], &mean[1]], &det, &lambda, 200, 120);
+            for (l, &(mean, det, lambda)) in group.iter().enumerate() {
+                let want = radius_on_screen(mean, det, lambda, 200, 120);
+                assert_eq!(on_screen[l].then_some(radius[l]), want, "N={N} mean {mean:?} det {det} lambda {lambda}");
+            }
+        }
+    }
+
+    #[test]
+    fn radii_on_screen_of_every_width_give_the_scalar_rules_answers() {
+        let mut rng = Pcg64::seed_from_u64(29);
+        let odd = [0.0, -0.0, -3.0, 1e-30, 1e30, 3e38, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, 5e9, -5e9];
+        let (mut kept, mut radii_over_u32) = (0, 0);
+        let mut inputs = Vec::new();
+        for i in 0..40_000 {
+            let mut mean = [rng.random_range(-300.0..500.0f32), rng.random_range(-300.0..400.0f32)];
+            let mut det = rng.random_range(-0.1..2.0f32);
+            // Radii from under a pixel to past the image, and (1 in 20) past u32.
+            let mut lambda = 10f32.powf(rng.random_range(-3.0..5.0));
+            if i % 20 == 0 {
+                lambda = 10f32.powf(rng.random_range(19.0..30.0));
+            }
+            if i % 5 == 0 {
+                let v = odd[rng.random_range(0..odd.len())];
+                match rng.random_range(0..4) {
+                    0 => mean[rng.random_range(0..2)] = v,
+                    1 => det = v,
+                    _ => lambda = v,
+                }
+            }
+            if let Some(r) = radius_on_screen(mean, det, lambda, 200, 120) {
+                kept += 1;
+                radii_over_u32 += (r == u32::MAX) as usize;
+            }
+            inputs.push((mean, det, lambda));
+        }
+        assert!(kept > 5_000 && radii_over_u32 > 100, "{kept} on screen, {radii_over_u32} radii at u32::MAX");
+        check_radii::<1>(&inputs);
+        check_radii::<8>(&inputs);
+        check_radii::<16>(&inputs);
     }
 
     /// Splats as `screen` makes them (dilated covariance, its det and conic in T), from

@@ -2,8 +2,8 @@
 //! with AVX2: the same generic source instantiated on `Lanes`, inside functions compiled for
 //! the extension, so every operation becomes one vector instruction for all lanes. Lanes
 //! read their Gaussian's parameters with per-lane loads (the layout is one Gaussian after
-//! another); libm calls (exp) and the f64 screen tail stay per lane, so the bits are the
-//! scalar code's. The forward takes Gaussians in order (a range's last partial chunk runs the
+//! another); libm calls (ln, the exps off glibc's main path) stay per lane, so the bits are the
+//! scalar code's. The f64 screen tail (radius, pixel box) runs in f64 lanes. The forward takes Gaussians in order (a range's last partial chunk runs the
 //! scalar code); the backward packs each run's active Gaussians into the lanes, since most
 //! Gaussians of a view get no gradient.
 
@@ -12,7 +12,7 @@ use super::lanes::Lanes;
 use super::prefetch::{prefetch, prefetch_run};
 use super::project::{
     BackwardIn, Cam, Grad2d, ProjectedMut, RawGrad, RawGradOut, Splat2d, backward_lanes, backward_range_scalar,
-    pixel_boxes, project_lanes, project_range_scalar, radius_on_screen,
+    pixel_boxes, project_lanes, project_range_scalar, radii_on_screen,
 };
 use super::sh;
 use super::simd::Isa;
@@ -124,22 +124,19 @@ fn project_chunks<const N: usize>(
             cam.width,
             cam.height,
         );
+        let (radius, on_screen) =
+            radii_on_screen::<N>([&s.mean[0].0, &s.mean[1].0], &s.det.0, &s.lambda_max.0, cam.width, cam.height);
         for (l, &in_front) in front.iter().enumerate() {
-            let mean = [s.mean[0].0[l], s.mean[1].0[l]];
-            let projected = if !in_front {
-                None
-            } else {
-                radius_on_screen(mean, s.det.0[l], s.lambda_max.0[l], cam.width, cam.height).map(|radius| Splat2d {
-                    mean,
-                    conic: array_of(|k| s.conic[k].0[l]),
-                    depth: s.depth.0[l],
-                    opacity: opacity.0[l],
-                    color: array_of(|k| color[k].0[l]),
-                    radius,
-                    pixel_box: boxes[l],
-                    quad_max: quad_max[l] as f32,
-                })
-            };
+            let projected = (in_front && on_screen[l]).then(|| Splat2d {
+                mean: [s.mean[0].0[l], s.mean[1].0[l]],
+                conic: array_of(|k| s.conic[k].0[l]),
+                depth: s.depth.0[l],
+                opacity: opacity.0[l],
+                color: array_of(|k| color[k].0[l]),
+                radius: radius[l],
+                pixel_box: boxes[l],
+                quad_max: quad_max[l] as f32,
+            });
             out.put(c * N + l, projected);
         }
     }
