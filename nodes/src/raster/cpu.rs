@@ -94,12 +94,6 @@ fn tile_rect(camera: &Camera, t: usize, tiles_x: u32) -> TileRect {
     TileRect { x0, y0, w: TILE_SIZE.min(camera.width - x0), h: TILE_SIZE.min(camera.height - y0) }
 }
 
-/// `n` copies of `value`, written by every thread (a serial fill of a buffer the size of the
-/// scene leaves the other core waiting).
-fn filled<U: Copy + Send>(value: U, n: usize) -> Vec<U> {
-    rayon::iter::repeat_n(value, n).collect()
-}
-
 /// `v` set to `value` and handed back as initialised values (per work item, while its
 /// memory is in cache, instead of a pass over a whole buffer before the work).
 fn init<U: Copy>(v: &mut [MaybeUninit<U>], value: U) -> &mut [U] {
@@ -285,32 +279,49 @@ fn add_record<T: Real>(d: &mut Grad2d<T>, features: &mut [T], rec: &[T]) {
     }
 }
 
-/// Per splat (the order of `saved.splats`), the sum of its per-(tile, Gaussian) records
-/// (stride PAIR_GRAD_FIXED + channels, laid out like `bins.ids`) in ascending tile order: the
-/// same additions in the same order as one sequential pass over the pairs, so the same bits.
-/// Splat order is the order the pairs were emitted in, so the reads advance through each
-/// tile's records.
+/// One splat's reduced 2D gradient beside the two things the pass back to scene order also
+/// reads from the splat, on one cache line: that pass reads them at random, and reading the
+/// gradient (36 bytes, straddling lines) and the splat apart cost it two or three lines.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
+struct Reduced<T> {
+    d: Grad2d<T>,
+    color: [T; 3],
+    radius: u32,
+}
+
+/// Per splat (the order of `splats`, which `bins` binned), the sum of its per-(tile, Gaussian)
+/// records (stride PAIR_GRAD_FIXED + channels, laid out like `bins.ids`) in ascending tile
+/// order: the same additions in the same order as one sequential pass over the pairs, so the
+/// same bits. Splat order is the order the pairs were emitted in, so the reads advance through
+/// each tile's records.
 fn reduce_pairs<T: Real>(
     bins: &TileBins,
-    n_splats: usize,
+    splats: &[Splat2d<T>],
     pair_grads: &[T],
     channels: usize,
-) -> (Vec<Grad2d<T>>, Vec<T>) {
+) -> (Vec<Reduced<T>>, Vec<T>) {
     let stride = PAIR_GRAD_FIXED + channels;
-    let mut g2 = filled(Grad2d::<T>::default(), n_splats);
-    let mut feature_grads = vec![T::zero(); n_splats * channels];
-    let sum = |i: usize, d: &mut Grad2d<T>, f: &mut [T]| {
+    let n = splats.len();
+    let mut reduced = Vec::with_capacity(n);
+    let mut feature_grads = vec![T::zero(); n * channels];
+    let sum = |i: usize, out: &mut MaybeUninit<Reduced<T>>, f: &mut [T]| {
+        let mut d = Grad2d::default();
         for &pos in bins.pairs_of(i) {
             let at = pos as usize * stride;
-            add_record(d, f, &pair_grads[at..at + stride]);
+            add_record(&mut d, f, &pair_grads[at..at + stride]);
         }
+        out.write(Reduced { d, color: splats[i].color, radius: splats[i].radius });
     };
+    let out = &mut reduced.spare_capacity_mut()[..n];
     if channels == 0 {
-        g2.par_iter_mut().enumerate().for_each(|(i, d)| sum(i, d, &mut []));
+        out.par_iter_mut().enumerate().for_each(|(i, r)| sum(i, r, &mut []));
     } else {
-        g2.par_iter_mut().zip(feature_grads.par_chunks_mut(channels)).enumerate().for_each(|(i, (d, f))| sum(i, d, f));
+        out.par_iter_mut().zip(feature_grads.par_chunks_mut(channels)).enumerate().for_each(|(i, (r, f))| sum(i, r, f));
     }
-    (g2, feature_grads)
+    // SAFETY: every entry 0..n was written above.
+    unsafe { reduced.set_len(n) };
+    (reduced, feature_grads)
 }
 
 /// What the backward's tile and reduction stages hand to the projection backward, in scene order.
@@ -487,11 +498,11 @@ impl CpuRasterizer {
         unsafe { pair_grads.set_len(pair_len) };
         let t_tiles = Instant::now();
 
-        let (g2_splat, feat_splat) = reduce_pairs(bins, saved.splats.len(), &pair_grads, ch);
+        let (reduced, feat_splat) = reduce_pairs(bins, &saved.splats, &pair_grads, ch);
         drop(pair_grads);
-        // Back to scene order (zero for culled Gaussians), in one pass with what else reads the
-        // splat there: the projected colour (the projection's backward needs it), the radius
-        // and the 2D gradient's norm (density control's).
+        // Back to scene order (zero for culled Gaussians), with what else comes from the splat
+        // (`Reduced`): the projected colour (the projection's backward needs it), the radius and
+        // the 2D gradient's norm (density control's).
         let n = saved.splat_of_scene.len();
         let mut g2 = Vec::with_capacity(n);
         let mut colors = Vec::with_capacity(n);
@@ -507,14 +518,13 @@ impl CpuRasterizer {
                 for (k, &i) in ids.iter().enumerate() {
                     // A culled entry (u32::MAX) lies past the end, where prefetch does nothing.
                     if let Some(&ahead) = ids.get(k + GATHER_AHEAD) {
-                        prefetch(&saved.splats, ahead as usize);
-                        prefetch(&g2_splat, ahead as usize);
+                        prefetch(&reduced, ahead as usize);
                     }
                     let (d, c, r) = if i == u32::MAX {
                         (Grad2d::default(), [T::zero(); 3], T::zero())
                     } else {
-                        let s = &saved.splats[i as usize];
-                        (g2_splat[i as usize], s.color, lit(s.radius as f64))
+                        let s = &reduced[i as usize];
+                        (s.d, s.color, lit(s.radius as f64))
                     };
                     g2[k].write(d);
                     colors[k].write(c);
@@ -734,8 +744,12 @@ mod tests {
         let (want, want_f) = reduce_sequentially(&saved, &pair_grads, ch);
         for threads in [1, 2, 3] {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            let (got, got_f) = pool.install(|| reduce_pairs(&saved.bins, saved.splats.len(), &pair_grads, ch));
-            assert_eq!(bits(&got), bits(&want), "{threads} threads");
+            let (got, got_f) = pool.install(|| reduce_pairs(&saved.bins, &saved.splats, &pair_grads, ch));
+            let got_d: Vec<Grad2d<f32>> = got.iter().map(|r| r.d).collect();
+            assert_eq!(bits(&got_d), bits(&want), "{threads} threads");
+            for (r, s) in got.iter().zip(&saved.splats) {
+                assert!(r.color == s.color && r.radius == s.radius, "each splat's colour and radius beside its sum");
+            }
             let fbits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(fbits(&got_f), fbits(&want_f), "{threads} threads");
         }
