@@ -171,6 +171,7 @@ fn main() {
         rows.push(Row { label: " dense".into(), size: 800, count: 200_000, overdraw: 100.0, splat: None });
     }
     let splats: Vec<&String> = args.windows(2).filter(|w| w[0] == "--splat").map(|w| &w[1]).collect();
+    assert!(args.last().is_none_or(|a| a != "--splat"), "--splat needs a file");
     // --only SIZE:COUNT (repeatable) keeps just those rows, e.g. --only 256:1000000.
     let only: Vec<&String> = args.windows(2).filter(|w| w[0] == "--only").map(|w| &w[1]).collect();
     if !only.is_empty() {
@@ -182,7 +183,7 @@ fn main() {
         rows.push(row);
     }
     println!(
-        "threads {threads}, SH degree 3, minimum of {reps}; peak {peak_gflops:.1} GFLOP/s ({threads} cores x {ghz} GHz x {lanes} lanes x {per_lane}); tile kernels: {} (ICEG_SIMD=scalar|avx2|avx512)",
+        "threads {threads}, SH degree 3 (random rows; real splats their own), minimum of {reps}; peak {peak_gflops:.1} GFLOP/s ({threads} cores x {ghz} GHz x {lanes} lanes x {per_lane}); tile kernels: {} (ICEG_SIMD=scalar|avx2|avx512)",
         isa.name()
     );
     let mut stage_lines = Vec::new();

@@ -543,8 +543,9 @@ mod tests {
         let mut rng = Pcg64::seed_from_u64(17);
         let odd = [0.0, -0.0, -2.5, 1e-30, 1e30, f32::INFINITY, f32::NEG_INFINITY, f32::NAN];
         let few = [3.25f32, 3.5, 4.0, 7.75, 12.0];
-        // Depths whose keys vary in at most 32 bits (the packed sort: few values, so many ties),
-        // in more (the general sort), and all equal.
+        // Few values (so many ties), a narrow range, a wide one with special values whose f64
+        // keys vary in more than 32 bits (the general sort for f64 splats; every f32 key packs),
+        // and all equal.
         let kinds: [&dyn Fn(&mut Pcg64) -> f32; 4] = [
             &|r| few[r.random_range(0..few.len())],
             &|r| r.random_range(2.0..6.0),

@@ -280,8 +280,9 @@ fn add_record<T: Real>(d: &mut Grad2d<T>, features: &mut [T], rec: &[T]) {
 }
 
 /// One splat's reduced 2D gradient beside the two things the pass back to scene order also
-/// reads from the splat, on one cache line: that pass reads them at random, and reading the
-/// gradient (36 bytes, straddling lines) and the splat apart cost it two or three lines.
+/// reads from the splat, on one cache line in f32 (two in f64): that pass reads them at random,
+/// and reading the gradient (36 bytes, straddling lines) and the splat apart cost it two or
+/// three lines.
 #[derive(Clone, Copy, Debug, Default)]
 #[repr(C, align(64))]
 struct Reduced<T> {
@@ -292,8 +293,8 @@ struct Reduced<T> {
 
 /// Per splat (the order of `splats`, which `bins` binned), the sum of its per-(tile, Gaussian)
 /// records (stride PAIR_GRAD_FIXED + channels, laid out like `bins.ids`) in ascending tile
-/// order: the same additions in the same order as one sequential pass over the pairs, so the
-/// same bits. Splat order is the order the pairs were emitted in, so the reads advance through
+/// order, with its colour and radius (`Reduced`), and the feature sums (n x channels): the same
+/// additions in the same order as one sequential pass over the pairs, so the same bits. Splat order is the order the pairs were emitted in, so the reads advance through
 /// each tile's records.
 fn reduce_pairs<T: Real>(
     bins: &TileBins,
@@ -734,24 +735,29 @@ mod tests {
     fn parallel_reduction_has_the_bits_of_the_sequential_one() {
         let (cam, g) = scene(1500);
         let (_, saved) = CpuRasterizer.forward(&g, &cam, &RenderSettings::default(), None);
-        let ch = 2;
         let mut rng = Pcg64::seed_from_u64(5);
-        // Values of mixed magnitude so that a different summation order would show.
-        let pair_grads: Vec<f32> = (0..saved.pair_count() * (PAIR_GRAD_FIXED + ch))
-            .map(|_| rng.random_range(-1.0f32..1.0) * 10f32.powi(rng.random_range(-6..4)))
-            .collect();
         assert!(saved.pair_count() > 2 * saved.splats.len(), "Gaussians should span several tiles");
-        let (want, want_f) = reduce_sequentially(&saved, &pair_grads, ch);
-        for threads in [1, 2, 3] {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            let (got, got_f) = pool.install(|| reduce_pairs(&saved.bins, &saved.splats, &pair_grads, ch));
-            let got_d: Vec<Grad2d<f32>> = got.iter().map(|r| r.d).collect();
-            assert_eq!(bits(&got_d), bits(&want), "{threads} threads");
-            for (r, s) in got.iter().zip(&saved.splats) {
-                assert!(r.color == s.color && r.radius == s.radius, "each splat's colour and radius beside its sum");
+        // Without features and with (the two branches of reduce_pairs).
+        for ch in [0, 2] {
+            // Values of mixed magnitude so that a different summation order would show.
+            let pair_grads: Vec<f32> = (0..saved.pair_count() * (PAIR_GRAD_FIXED + ch))
+                .map(|_| rng.random_range(-1.0f32..1.0) * 10f32.powi(rng.random_range(-6..4)))
+                .collect();
+            let (want, want_f) = reduce_sequentially(&saved, &pair_grads, ch);
+            for threads in [1, 2, 3] {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                let (got, got_f) = pool.install(|| reduce_pairs(&saved.bins, &saved.splats, &pair_grads, ch));
+                let got_d: Vec<Grad2d<f32>> = got.iter().map(|r| r.d).collect();
+                assert_eq!(bits(&got_d), bits(&want), "{ch} channels, {threads} threads");
+                for (r, s) in got.iter().zip(&saved.splats) {
+                    assert!(
+                        r.color == s.color && r.radius == s.radius,
+                        "each splat's colour and radius beside its sum"
+                    );
+                }
+                let fbits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(fbits(&got_f), fbits(&want_f), "{ch} channels, {threads} threads");
             }
-            let fbits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(fbits(&got_f), fbits(&want_f), "{threads} threads");
         }
     }
 

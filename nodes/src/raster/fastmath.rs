@@ -60,7 +60,7 @@ pub fn ceil_f64_lanes(v: f64) -> f64 {
 /// a branch per lane, which kept every loop that used it one lane at a time.
 #[inline(always)]
 pub fn zero_where_nan(v: f64, x: f64) -> f64 {
-    f64::from_bits(x.to_bits() & ((v == v) as u64).wrapping_neg())
+    f64::from_bits(x.to_bits() & ((!v.is_nan()) as u64).wrapping_neg())
 }
 
 pub const EXP_LO: f32 = -87.0;

@@ -407,9 +407,10 @@ pub(super) fn pixel_box<T: Real>(
 /// [`pixel_box`] of N Gaussians at once, from their values in f64 (and `quad_max` in f64, to be
 /// rounded to the splat's type). Each step is one loop over the lanes and the one-Gaussian
 /// rule's branches are selects, inlined into the SIMD projection and so built for its CPU
-/// features (LLVM makes the square roots vector instructions; the bounds stay per lane, and
-/// the logarithm a libm call per lane). Every lane computes every branch's values with the
-/// same operations and keeps the branch the rule takes: the bits are the rule's whatever N is.
+/// features (LLVM makes the square roots, roundings and bounds vector instructions, as long as
+/// no step branches: see `fastmath::zero_where_nan`; the logarithm stays a libm call per lane).
+/// Every lane computes every branch's values with the same operations and keeps the branch the
+/// rule takes: the bits are the rule's whatever N is.
 #[inline(always)]
 pub(super) fn pixel_boxes<const N: usize>(
     mean: [[f64; N]; 2],

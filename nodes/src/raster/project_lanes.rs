@@ -3,9 +3,9 @@
 //! the extension, so every operation becomes one vector instruction for all lanes. Lanes
 //! read their Gaussian's parameters with per-lane loads (the layout is one Gaussian after
 //! another); libm calls (ln, the exps off glibc's main path) stay per lane, so the bits are the
-//! scalar code's. The f64 screen tail (radius, pixel box) runs in f64 lanes. The forward takes Gaussians in order (a range's last partial chunk runs the
-//! scalar code); the backward packs each run's active Gaussians into the lanes, since most
-//! Gaussians of a view get no gradient.
+//! scalar code's. The f64 screen tail (radius, pixel box) runs in f64 lanes. The forward takes
+//! Gaussians in order (a range's last partial chunk runs the scalar code); the backward packs
+//! each run's active Gaussians into the lanes, since most Gaussians of a view get no gradient.
 
 use super::arith::array_of;
 use super::lanes::Lanes;
