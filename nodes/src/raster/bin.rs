@@ -152,8 +152,8 @@ pub fn depth_order<T: Real>(projected: &[Splat2d<T>], visible: &[bool]) -> Vec<u
         return front_to_back(&keys, &ids, |&i| i);
     }
     // The key bits that vary (at most 32 here, always for f32 keys) in the high half, the scene
-    // index in the low. The indices ascend and the radix sort is stable,
-    // so equal keys keep scene order, the tie-break, without a sort of their own.
+    // index in the low. The indices ascend and the radix sort is stable, so equal keys keep
+    // scene order, the tie-break, without a sort of their own.
     let n = chunks.iter().map(|c| c.ids.len()).sum();
     let mut packed: Vec<u64> = Vec::with_capacity(n);
     let pieces = split_lengths(&mut packed.spare_capacity_mut()[..n], chunks.iter().map(|c| c.ids.len()));
@@ -244,27 +244,18 @@ pub fn gather_front_to_back<T: Real>(
     (splats, rects)
 }
 
-/// `items` ordered by (depth key, tie): a stable radix sort of slice positions on the depths
-/// (equal depths keep slice order), then each run of equal depths is sorted by its ties (runs
-/// are rare and short, and this keeps the scene-index tie-break without sorting on it), then
-/// one gather. Positions travel instead of items so every pass moves 8 bytes per item.
+/// `items` ordered by (depth key, tie): a stable radix sort of (key, slice position) on the
+/// keys' varying bits (equal keys keep slice order), then each run of equal keys is sorted by
+/// its ties (runs are rare and short, and this keeps the scene-index tie-break without sorting
+/// on it), then one gather. The general sort: [`depth_order`] packs keys that vary in at most
+/// 32 bits with the scene index itself and comes here only for wider f64 keys.
 pub fn front_to_back<V: Copy + Send + Sync>(depths: &[u64], items: &[V], tie: impl Fn(&V) -> u32 + Sync) -> Vec<V> {
     assert_eq!(depths.len(), items.len(), "one depth per item");
     assert!(items.len() <= u32::MAX as usize, "more than 2^32 items to sort");
     let varying = depths.first().map_or(0, |&k0| depths.par_iter().map(|&k| k ^ k0).reduce(|| 0, |a, b| a | b));
-    let low = varying.trailing_zeros().min(63);
-    // Depth keys whose varying bits fit 32 (f32 depths in any sane range) share a u64 with the
-    // position: key in the high half.
-    let span = if varying == 0 { 0 } else { 64 - varying.leading_zeros() - low };
-    let (mut order, keys): (Vec<u32>, Vec<u64>) = if span <= 32 {
-        let packed: Vec<u64> =
-            depths.par_iter().enumerate().map(|(i, &d)| ((d >> low) & 0xffff_ffff) << 32 | i as u64).collect();
-        let sorted = radix_sort_by(packed, |p| p >> 32, (varying >> low) & 0xffff_ffff);
-        sorted.par_iter().map(|&p| (p as u32, p >> 32)).unzip()
-    } else {
-        let keyed: Vec<(u64, u32)> = depths.par_iter().enumerate().map(|(i, &d)| (d, i as u32)).collect();
-        radix_sort_by(keyed, |(d, _)| d, varying).into_par_iter().map(|(d, i)| (i, d)).unzip()
-    };
+    let keyed: Vec<(u64, u32)> = depths.par_iter().enumerate().map(|(i, &d)| (d, i as u32)).collect();
+    let (mut order, keys): (Vec<u32>, Vec<u64>) =
+        radix_sort_by(keyed, |(d, _)| d, varying).into_par_iter().map(|(d, i)| (i, d)).unzip();
     let mut at = 0;
     for run in keys.chunk_by(|a, b| a == b) {
         if run.len() > 1 {

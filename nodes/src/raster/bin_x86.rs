@@ -1,7 +1,8 @@
-//! [`tile_rect`](super::bin::tile_rect) of four splats at a time in AVX2: the radius box in f64 lanes, the pixel box
-//! in i32 lanes, with the scalar rule's bits for every input. Built for the baseline CPU, the
-//! scalar rule is a chain of about 120 instructions per splat (integer round trips for floor and
-//! ceiling, saturating casts), and it ran on every visible splat of every view.
+//! [`tile_rect`](super::bin::tile_rect) of four splats at a time in AVX2: the radius box in f64
+//! lanes, the pixel box in i32 lanes, with the scalar rule's bits for every input. Built for the
+//! baseline CPU, the scalar rule is a chain of about 120 instructions per splat (integer round
+//! trips for floor and ceiling, saturating casts), and it ran on every visible splat of every
+//! view.
 
 use std::arch::x86_64::*;
 use std::mem::MaybeUninit;

@@ -294,8 +294,9 @@ struct Reduced<T> {
 /// Per splat (the order of `splats`, which `bins` binned), the sum of its per-(tile, Gaussian)
 /// records (stride PAIR_GRAD_FIXED + channels, laid out like `bins.ids`) in ascending tile
 /// order, with its colour and radius (`Reduced`), and the feature sums (n x channels): the same
-/// additions in the same order as one sequential pass over the pairs, so the same bits. Splat order is the order the pairs were emitted in, so the reads advance through
-/// each tile's records.
+/// additions in the same order as one sequential pass over the pairs, so the same bits. Splat
+/// order is the order the pairs were emitted in, so the reads advance through each tile's
+/// records.
 fn reduce_pairs<T: Real>(
     bins: &TileBins,
     splats: &[Splat2d<T>],
