@@ -397,7 +397,7 @@ trait Access<V: Lanes> {
     /// The pixel-centre x of the window's columns, from the tile's row of them at p.
     unsafe fn centres(p: *const f32) -> V::F;
     /// The backward's row terms of the window's rows from tile row ly.
-    unsafe fn row_terms(s: &Splat2d<f32>, r: TileRect, ly: u32) -> RowTerms<V::F>;
+    unsafe fn row_terms(s: &Splat2d<f32>, cy: &Row, ly: u32) -> RowTerms<V::F>;
 }
 
 struct OneRow<V>(std::marker::PhantomData<V>);
@@ -433,9 +433,9 @@ impl<V: Lanes> Access<V> for OneRow<V> {
         unsafe { V::load(p) }
     }
     #[inline(always)]
-    unsafe fn row_terms(s: &Splat2d<f32>, r: TileRect, ly: u32) -> RowTerms<V::F> {
+    unsafe fn row_terms(s: &Splat2d<f32>, cy: &Row, ly: u32) -> RowTerms<V::F> {
         let [_, b, c] = s.conic;
-        let dy = row_dy(s, r, ly);
+        let dy = row_dy(s, cy, ly);
         unsafe {
             RowTerms { dy: V::splat(dy), c_dy2: V::splat(c * dy * dy), b_dy: V::splat(b * dy), c_dy: V::splat(c * dy) }
         }
@@ -487,8 +487,8 @@ impl Access<Avx512> for TwoRows {
         unsafe { TwoRows::twice(p) }
     }
     #[inline(always)]
-    unsafe fn row_terms(s: &Splat2d<f32>, r: TileRect, ly: u32) -> RowTerms<__m512> {
-        unsafe { paired_row_terms::<Avx512, TwoRows>(s, r, ly) }
+    unsafe fn row_terms(s: &Splat2d<f32>, cy: &Row, ly: u32) -> RowTerms<__m512> {
+        unsafe { paired_row_terms::<Avx512, TwoRows>(s, cy, ly) }
     }
 }
 
@@ -509,9 +509,9 @@ trait PairedRows<V: Lanes>: Access<V> {
 
 /// Row terms of rows ly and ly + 1 in the two halves.
 #[inline(always)]
-unsafe fn paired_row_terms<V: Lanes, A: PairedRows<V>>(s: &Splat2d<f32>, r: TileRect, ly: u32) -> RowTerms<V::F> {
+unsafe fn paired_row_terms<V: Lanes, A: PairedRows<V>>(s: &Splat2d<f32>, cy: &Row, ly: u32) -> RowTerms<V::F> {
     let [_, b, c] = s.conic;
-    let (dy0, dy1) = (row_dy(s, r, ly), row_dy(s, r, ly + 1));
+    let (dy0, dy1) = (row_dy(s, cy, ly), row_dy(s, cy, ly + 1));
     unsafe {
         RowTerms {
             dy: A::halves(dy0, dy1),
@@ -587,8 +587,8 @@ impl Access<Avx2> for TwoHalfRows {
         unsafe { TwoHalfRows::twice(p) }
     }
     #[inline(always)]
-    unsafe fn row_terms(s: &Splat2d<f32>, r: TileRect, ly: u32) -> RowTerms<__m256> {
-        unsafe { paired_row_terms::<Avx2, TwoHalfRows>(s, r, ly) }
+    unsafe fn row_terms(s: &Splat2d<f32>, cy: &Row, ly: u32) -> RowTerms<__m256> {
+        unsafe { paired_row_terms::<Avx2, TwoHalfRows>(s, cy, ly) }
     }
 }
 
@@ -715,6 +715,11 @@ fn centres_x(r: TileRect) -> Row {
     Row(std::array::from_fn(|k| lit((r.x0 + k as u32) as f64 + 0.5)))
 }
 
+/// Pixel-centre y of every tile row, once per tile rather than a conversion per row and splat.
+fn centres_y(r: TileRect) -> Row {
+    Row(std::array::from_fn(|k| lit((r.y0 + k as u32) as f64 + 0.5)))
+}
+
 /// The buffer lengths the raw-pointer accesses rely on.
 fn check_lengths(sc: &TileScratch<f32>, channels: usize) {
     assert!(
@@ -751,6 +756,7 @@ unsafe fn forward<V: Lanes>(
     let tile = ForwardTile {
         r,
         cx: centres_x(r),
+        cy: centres_y(r),
         trans: sc.trans.as_mut_ptr(),
         last: sc.last.as_mut_ptr(),
         depth: sc.depth.as_mut_ptr(),
@@ -785,6 +791,8 @@ unsafe fn forward<V: Lanes>(
 struct ForwardTile {
     r: TileRect,
     cx: Row,
+    /// Pixel-centre y of every tile row.
+    cy: Row,
     trans: *mut f32,
     last: *mut u32,
     depth: *mut f32,
@@ -820,7 +828,7 @@ unsafe fn forward_splat<V: Lanes>(
             if open == 0 {
                 continue;
             }
-            let dy = row_dy(s, t.r, ly);
+            let dy = row_dy(s, &t.cy, ly);
             let (dy_v, c_dy2) = (V::splat(dy), V::splat(s.conic[2] * dy * dy));
             for &col0 in &starts[..n_windows] {
                 let lanes = (open >> col0) & lane_bits;
@@ -840,8 +848,8 @@ unsafe fn forward_splat<V: Lanes>(
     saturated_count
 }
 
-/// `forward_splat` for a box narrower than half the lanes: rows ly and ly + 1 in one register
-/// (the window of `A::HALF` columns at min(x0, 16 - HALF)), a last odd row alone in 8 lanes.
+/// `forward_splat` for a box narrower than half the lanes: two rows in one register (the
+/// window of `A::HALF` columns at min(x0, 16 - HALF)), pairs as `row_pair` gives them.
 #[inline(always)]
 unsafe fn forward_splat_two_rows<V: Lanes, A: PairedRows<V>>(
     t: &ForwardTile,
@@ -860,12 +868,14 @@ unsafe fn forward_splat_two_rows<V: Lanes, A: PairedRows<V>>(
         let dx = V::sub(v.mean_x, A::twice(t.cx.0.as_ptr().add(col0)));
         let c = s.conic[2];
         let mut ly = y0;
-        while ly < y1 {
-            let (r0, r1) = (ly as usize, ly as usize + 1);
-            let open = [r0, r1].map(|r| ((box_bits & !(done[r] as u32)) >> col0) & half_bits);
+        while ly <= y1 {
+            let (top, in_box) = row_pair(ly, y1);
+            let (r0, r1) = (top as usize, top as usize + 1);
+            let open = [(r0, in_box[0]), (r1, in_box[1])]
+                .map(|(r, walk)| ((box_bits & !(done[r] as u32)) >> col0) & half_bits & (walk as u32).wrapping_neg());
             let lanes = open[0] | open[1] << A::HALF;
             if lanes != 0 {
-                let (dy0, dy1) = (row_dy(s, t.r, ly), row_dy(s, t.r, ly + 1));
+                let (dy0, dy1) = (row_dy(s, &t.cy, top), row_dy(s, &t.cy, top + 1));
                 let (dy_v, c_dy2) = (A::halves(dy0, dy1), A::halves(c * dy0 * dy0, c * dy1 * dy1));
                 let p0 = r0 * TS + col0;
                 let sat = forward_window::<V, A>(t, &v, slot, feat, p0, lanes, dx, dy_v, c_dy2);
@@ -877,17 +887,25 @@ unsafe fn forward_splat_two_rows<V: Lanes, A: PairedRows<V>>(
             }
             ly += 2;
         }
-        if ly == y1 {
-            saturated_count += forward_splat::<Avx2>(t, done, s, slot, feat, (x0, x1, ly, ly));
-        }
     }
     saturated_count
 }
 
-/// Pixel-centre dy of tile row ly (the scalar code's rounding).
+/// The pair of rows a narrow box walks from its row ly (y1 its last row): rows top and
+/// top + 1, and whether each is to be walked. An odd count's last row pairs with the row
+/// below, or at the tile's last row with the row above, and that row's lanes stay closed, so
+/// every row of a narrow box takes the two-rows path (a lane closed there adds +0 to a column
+/// sum, which leaves it as it is).
 #[inline(always)]
-fn row_dy(s: &Splat2d<f32>, r: TileRect, ly: u32) -> f32 {
-    s.mean[1] - lit::<f32>((r.y0 + ly) as f64 + 0.5)
+fn row_pair(ly: u32, y1: u32) -> (u32, [bool; 2]) {
+    let top = ly.min(TS as u32 - 2);
+    (top, [top == ly, top < y1])
+}
+
+/// Pixel-centre dy of tile row ly (the scalar code's rounding), from the tile's `centres_y`.
+#[inline(always)]
+fn row_dy(s: &Splat2d<f32>, cy: &Row, ly: u32) -> f32 {
+    s.mean[1] - cy.0[ly as usize]
 }
 
 /// Blends one window (lanes `lanes` open) at p0; returns the lanes that saturated.
@@ -939,8 +957,9 @@ unsafe fn forward_window<V: Lanes, A: Access<V>>(
 /// Where the backward of one tile keeps its state (raw pointers into buffers whose lengths
 /// `backward` asserted), so each splat's pass can pick its own lane width.
 struct BackwardTile<'a> {
-    r: TileRect,
     cx: Row,
+    /// Pixel-centre y of every tile row.
+    cy: Row,
     trans: *mut f32,
     behind: *mut f32,
     feat_behind: *mut f32,
@@ -985,8 +1004,8 @@ unsafe fn backward<V: Lanes>(
     sc.features.fill(0.0);
     let max_last = g.last.iter().copied().max().unwrap_or(0) as usize;
     let tile = BackwardTile {
-        r,
         cx: centres_x(r),
+        cy: centres_y(r),
         trans: sc.trans.as_mut_ptr(),
         behind: sc.color.as_mut_ptr(),
         feat_behind: sc.features.as_mut_ptr(),
@@ -1040,7 +1059,10 @@ unsafe fn backward_finish_splat<V: Lanes>(
     let s = &splats[id];
     let feat = features.map(|(f, c)| &f[id * c..id * c + c]).filter(|_| t.v_features.is_some());
     unsafe {
-        std::ptr::write_bytes(t.feat_cols, 0, 16 * ch);
+        if ch > 0 {
+            // No memset call per record when there are no feature channels.
+            std::ptr::write_bytes(t.feat_cols, 0, 16 * ch);
+        }
         let sums = if w.narrow {
             backward_update_narrow::<V, V::Paired>(t, s, feat, w)
         } else {
@@ -1072,15 +1094,13 @@ struct SplatWindows<V: Lanes> {
     narrow: bool,
     n: usize,
     windows: [Evaluated<V>; MAX_WINDOWS],
-    /// A narrow box's last odd row, alone in 8 lanes.
-    odd: Option<Evaluated<Avx2>>,
 }
 
 impl<V: Lanes> SplatWindows<V> {
     #[inline(always)]
     unsafe fn new() -> Self {
         let none = unsafe { Evaluated::<V>::none() };
-        SplatWindows { slot: 0, bx: (0, 0, 0, 0), narrow: false, n: 0, windows: [none; MAX_WINDOWS], odd: None }
+        SplatWindows { slot: 0, bx: (0, 0, 0, 0), narrow: false, n: 0, windows: [none; MAX_WINDOWS] }
     }
 
     #[inline(always)]
@@ -1107,34 +1127,12 @@ unsafe fn backward_evaluate_splat<V: Lanes>(
 ) -> bool {
     let (x0, x1, y0, y1) = bx;
     let box_bits = span_bits(x0, x1);
-    (out.slot, out.bx, out.n, out.odd) = (slot, bx, 0, None);
+    (out.slot, out.bx, out.n) = (slot, bx, 0);
     out.narrow = x1 - x0 < (V::N / 2) as u32;
     unsafe {
         let v = Splat::<V>::new(s);
         if out.narrow {
             backward_evaluate_pairs::<V, V::Paired>(t, s, &v, slot, bx, out);
-            if (y1 - y0) % 2 == 0 {
-                let col0 = x0.min(8) as usize;
-                let v8 = Splat::<Avx2>::new(s);
-                let dx = Avx2::sub(v8.mean_x, Avx2::load(t.cx.0.as_ptr().add(col0)));
-                let rows = OneRow::<Avx2>::row_terms(s, t.r, y1);
-                let lanes = (box_bits >> col0) & 0xff;
-                let odd = backward_evaluate::<Avx2, OneRow<Avx2>>(
-                    t,
-                    &v8,
-                    slot,
-                    y1 as usize * TS + col0,
-                    (col0, 0),
-                    lanes,
-                    dx,
-                    rows,
-                );
-                // A window without an active lane adds nothing, not even +0 to a -0 sum.
-                out.odd = match odd {
-                    Some(e) if e.any_active() => Some(e),
-                    _ => None,
-                };
-            }
         } else {
             // Every window of the box, not only those meeting their row's chord as in the
             // forward: the skipped falloffs saved less than the chords and the branches cost
@@ -1142,7 +1140,7 @@ unsafe fn backward_evaluate_splat<V: Lanes>(
             let lane_bits = (1u32 << V::N) - 1;
             let (starts, n_windows) = windows::<V>(x0, x1);
             for ly in y0..=y1 {
-                let rows = OneRow::<V>::row_terms(s, t.r, ly);
+                let rows = OneRow::<V>::row_terms(s, &t.cy, ly);
                 for (wi, &col0) in starts[..n_windows].iter().enumerate() {
                     let lanes = (box_bits >> col0) & lane_bits;
                     let dx = V::sub(v.mean_x, V::load(t.cx.0.as_ptr().add(col0)));
@@ -1152,10 +1150,11 @@ unsafe fn backward_evaluate_splat<V: Lanes>(
             }
         }
     }
-    out.n > 0 || out.odd.is_some()
+    out.n > 0
 }
 
-/// The row pairs of a narrow box (the `A::HALF` columns at min(x0, 16 - HALF)).
+/// The row pairs of a narrow box (the `A::HALF` columns at min(x0, 16 - HALF)), as `row_pair`
+/// gives them.
 #[inline(always)]
 unsafe fn backward_evaluate_pairs<V: Lanes, A: PairedRows<V>>(
     t: &BackwardTile,
@@ -1167,21 +1166,23 @@ unsafe fn backward_evaluate_pairs<V: Lanes, A: PairedRows<V>>(
 ) {
     let col0 = x0.min(TS as u32 - A::HALF) as usize;
     let lanes = (span_bits(x0, x1) >> col0) & ((1u32 << A::HALF) - 1);
-    let both = lanes | lanes << A::HALF;
     unsafe {
         let dx = V::sub(v.mean_x, A::centres(t.cx.0.as_ptr().add(col0)));
         let mut ly = y0;
-        while ly < y1 {
-            let rows = A::row_terms(s, t.r, ly);
-            out.push(backward_evaluate::<V, A>(t, v, slot, ly as usize * TS + col0, (col0, 0), both, dx, rows));
+        while ly <= y1 {
+            let (top, in_box) = row_pair(ly, y1);
+            let walked =
+                lanes & (in_box[0] as u32).wrapping_neg() | lanes << A::HALF & (in_box[1] as u32).wrapping_neg();
+            let rows = A::row_terms(s, &t.cy, top);
+            out.push(backward_evaluate::<V, A>(t, v, slot, top as usize * TS + col0, (col0, 0), walked, dx, rows));
             ly += 2;
         }
     }
 }
 
 /// The pixel updates of a splat evaluated as `narrow`: the row pairs' column sums, moved to
-/// the 8-lane window at min(x0, 8) for the last odd row; returns the record's sums. Every
-/// column keeps the scalar code's top-to-bottom order.
+/// the 8-lane window at min(x0, 8) for `column_sums`; returns the record's sums. Every column
+/// keeps the scalar code's top-to-bottom order.
 #[inline(always)]
 unsafe fn backward_update_narrow<V: Lanes, A: PairedRows<V>>(
     t: &BackwardTile,
@@ -1201,10 +1202,6 @@ unsafe fn backward_update_narrow<V: Lanes, A: PairedRows<V>>(
         let mut acc = [[_mm256_setzero_ps(); PAIR_GRAD_FIXED]; 2];
         for k in 0..PAIR_GRAD_FIXED {
             acc[0][k] = A::as_window8(paired[k], shift);
-        }
-        if let Some(e) = &w.odd {
-            let v8 = Splat::<Avx2>::new(s);
-            backward_update::<Avx2, OneRow<Avx2>>(t, (s, &v8), feat, e, &mut acc[0]);
         }
         column_sums::<Avx2>(&acc, x0, x1)
     }
@@ -1327,7 +1324,7 @@ unsafe fn backward_update<V: Lanes, A: Access<V>>(
     let p0 = ly as usize * TS + col0;
     unsafe {
         let dx = V::sub(v.mean_x, A::centres(t.cx.0.as_ptr().add(col0)));
-        let rows = &A::row_terms(s, t.r, ly);
+        let rows = &A::row_terms(s, &t.cy, ly);
         let (zero, one, half, cap) = (V::splat(0.0), V::splat(1.0), V::splat(0.5), V::splat(lit(ALPHA_CAP)));
         let dy_v = rows.dy;
         // Zeros in inactive lanes keep their products out of the subnormal range (a microcode
@@ -1530,11 +1527,13 @@ mod tests {
     }
 
     /// (tile, splat) pairs whose box takes the two-rows paths on every width (under 4 columns,
-    /// an odd row count from 3 up), and those of them in the tile's last 4 columns.
-    fn narrow_pairs(splats: &[Splat2d<f32>], tiles: &[(TileRect, Vec<u32>)]) -> (usize, usize) {
+    /// an odd row count from 3 up), those of them in the tile's last 4 columns, and those whose
+    /// last row is the tile's last (its pair is the row above with that row closed).
+    fn narrow_pairs(splats: &[Splat2d<f32>], tiles: &[(TileRect, Vec<u32>)]) -> (usize, usize, usize) {
         let boxes = tiles.iter().flat_map(|(r, list)| list.iter().filter_map(|&i| local_box(&splats[i as usize], *r)));
         let narrow: Vec<_> = boxes.filter(|b| b.1 - b.0 < 4 && (b.3 - b.2) % 2 == 0 && b.3 > b.2).collect();
-        (narrow.len(), narrow.iter().filter(|b| b.0 > 12).count())
+        let last_row = narrow.iter().filter(|b| b.3 == TS as u32 - 1).count();
+        (narrow.len(), narrow.iter().filter(|b| b.0 > 12).count(), last_row)
     }
 
     fn simd_isas() -> Vec<Isa> {
@@ -1558,11 +1557,11 @@ mod tests {
 
     #[test]
     fn forward_kernels_give_the_bits_of_the_scalar_code() {
-        let (mut saturated, mut blended, mut narrow) = (0, 0, (0, 0));
+        let (mut saturated, mut blended, mut narrow) = (0, 0, (0, 0, 0));
         for (seed, overdraw) in [(3, 30.0), (4, 4.0), (5, 80.0)] {
             let (splats, features, tiles) = scene(400, seed, overdraw);
             let n = narrow_pairs(&splats, &tiles);
-            narrow = (narrow.0 + n.0, narrow.1 + n.1);
+            narrow = (narrow.0 + n.0, narrow.1 + n.1, narrow.2 + n.2);
             for with_features in [false, true] {
                 let feat = with_features.then_some((&features[..], CH));
                 let ch = if with_features { CH } else { 0 };
@@ -1580,16 +1579,16 @@ mod tests {
             }
         }
         assert!(saturated > 500 && blended > 3000, "scenes too thin: {saturated} done, {blended} blended");
-        assert!(narrow.0 > 100 && narrow.1 > 5, "too few narrow boxes: {narrow:?}");
+        assert!(narrow.0 > 100 && narrow.1 > 5 && narrow.2 > 5, "too few narrow boxes: {narrow:?}");
     }
 
     #[test]
     fn backward_kernels_give_the_bits_of_the_scalar_code() {
-        let (mut capped, mut narrow) = (0, (0, 0));
+        let (mut capped, mut narrow) = (0, (0, 0, 0));
         for (seed, overdraw) in [(6, 30.0), (7, 4.0), (8, 80.0)] {
             let (splats, features, tiles) = scene(400, seed, overdraw);
             let n = narrow_pairs(&splats, &tiles);
-            narrow = (narrow.0 + n.0, narrow.1 + n.1);
+            narrow = (narrow.0 + n.0, narrow.1 + n.1, narrow.2 + n.2);
             let mut sc = TileScratch::<f32>::new(CH);
             for (r, list) in &tiles {
                 super::super::composite::forward_tile_scalar(*r, list, &splats, Some((&features, CH)), &mut sc);
@@ -1634,7 +1633,7 @@ mod tests {
             }
         }
         assert!(capped > 20, "too few splats reach the alpha cap: {capped}");
-        assert!(narrow.0 > 100 && narrow.1 > 5, "too few narrow boxes: {narrow:?}");
+        assert!(narrow.0 > 100 && narrow.1 > 5 && narrow.2 > 5, "too few narrow boxes: {narrow:?}");
     }
 
     /// The kernels leave inactive lanes unmasked; an infinity or NaN among the upstream
