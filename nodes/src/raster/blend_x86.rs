@@ -25,7 +25,7 @@ use std::arch::x86_64::*;
 
 use super::chords::{Chords, row_chords_avx2, span_bits};
 use super::composite::{PAIR_GRAD_FIXED, TILE_PIXELS, TileGradIn, TileRect, TileScratch, column_tree, local_box};
-use super::consts::{ALPHA_CAP, ALPHA_MIN, TILE_SIZE, TRANSMITTANCE_MIN};
+use super::consts::{ALPHA_CAP, ALPHA_MIN, POWER_MIN, TILE_SIZE, TRANSMITTANCE_MIN};
 use super::fastmath::{C6, C24, C120, C720, EXP_HI, EXP_LO, LN2_HI, LN2_LO, LOG2E, ROUND};
 use super::lit;
 use super::prefetch::prefetch;
@@ -648,11 +648,14 @@ impl<V: Lanes> Splat<V> {
     }
 }
 
-/// `fastmath::exp_f32` lane-wise.
+/// `fastmath::exp_f32` lane-wise for x >= POWER_MIN (the falloff's bound), where its lower clamp
+/// at EXP_LO is the identity and is left out: it sat on the falloff's dependency chain, which
+/// is what the tile kernels wait for.
 #[inline(always)]
-unsafe fn exp<V: Lanes>(x: V::F) -> V::F {
+unsafe fn exp_above_lo<V: Lanes>(x: V::F) -> V::F {
+    const { assert!(EXP_LO <= FALLOFF_POWER_MIN) };
     unsafe {
-        let x = V::min(V::max(x, V::splat(EXP_LO)), V::splat(EXP_HI));
+        let x = V::min(x, V::splat(EXP_HI));
         let shifted = V::add(V::mul(x, V::splat(LOG2E)), V::splat(ROUND));
         let n = V::sub(shifted, V::splat(ROUND));
         let r = V::sub(V::sub(x, V::mul(n, V::splat(LN2_HI))), V::mul(n, V::splat(LN2_LO)));
@@ -667,6 +670,9 @@ unsafe fn exp<V: Lanes>(x: V::F) -> V::F {
     }
 }
 
+/// `consts::POWER_MIN` as the kernels' f32 (exact).
+const FALLOFF_POWER_MIN: f32 = POWER_MIN as f32;
+
 /// composite.rs `falloff` lane-wise at dx (per lane) and dy: (alpha, exp(power), keep). `c_dy2` is
 /// c dy dy, computed once per row in scalar (the same rounding as per pixel).
 #[inline(always)]
@@ -674,8 +680,10 @@ unsafe fn falloff<V: Lanes>(s: &Splat<V>, dx: V::F, dy: V::F, c_dy2: V::F) -> (V
     unsafe {
         let quad = V::fma(V::mul(s.a, dx), dx, c_dy2);
         let cross = V::mul(V::mul(s.b, dx), dy);
-        let power = V::sub(V::neg(V::mul(V::splat(0.5), quad)), cross);
-        let e = exp::<V>(V::max(power, V::splat(-80.0)));
+        // (-0.5) quad is -(0.5 quad) to the bit (rounding is symmetric in sign) one operation
+        // sooner; only a NaN's sign differs, and a NaN power is never kept and maps to POWER_MIN.
+        let power = V::sub(V::mul(V::splat(-0.5), quad), cross);
+        let e = exp_above_lo::<V>(V::max(power, V::splat(FALLOFF_POWER_MIN)));
         let alpha = V::min(V::mul(s.opacity, e), V::splat(lit(ALPHA_CAP)));
         let keep = V::and(V::le(power, V::splat(0.0)), V::ge(alpha, V::splat(lit(ALPHA_MIN))));
         (alpha, e, keep)

@@ -4,7 +4,7 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use super::consts::{ALPHA_CAP, ALPHA_MIN, TILE_SIZE, TRANSMITTANCE_MIN};
+use super::consts::{ALPHA_CAP, ALPHA_MIN, POWER_MIN, TILE_SIZE, TRANSMITTANCE_MIN};
 use super::project::Splat2d;
 use super::simd::Isa;
 use super::{Real, lit};
@@ -40,7 +40,7 @@ fn falloff<T: Real>(s: &Splat2d<T>, dx: T, dy: T) -> (T, T) {
     let [a, b, c] = s.conic;
     let half: T = lit(0.5);
     let power = -(half * (a * dx).mul_add(dx, c * dy * dy)) - b * dx * dy;
-    let e = power.max(lit(-80.0)).exp_fast();
+    let e = power.max(lit(POWER_MIN)).exp_fast();
     let alpha = (s.opacity * e).min(lit(ALPHA_CAP));
     let keep = power <= T::zero() && alpha >= lit(ALPHA_MIN);
     (if keep { alpha } else { T::zero() }, e)

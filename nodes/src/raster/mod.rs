@@ -226,6 +226,9 @@ pub mod consts {
     pub const ALPHA_CAP: f64 = 0.99;
     pub const ALPHA_MIN: f64 = 1.0 / 255.0;
     pub const TRANSMITTANCE_MIN: f64 = 1e-4;
+    /// The falloff's power is raised to this before exp (exp stays a normal number; such a
+    /// pixel is below ALPHA_MIN anyway).
+    pub const POWER_MIN: f64 = -80.0;
     pub const NEAR_PLANE: f64 = 0.01;
     pub const TILE_SIZE: u32 = 16;
 }
