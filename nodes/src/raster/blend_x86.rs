@@ -1,22 +1,25 @@
 //! The f32 tile kernels of composite.rs in explicit x86 SIMD: a tile row of 16 pixels is one
 //! AVX-512 vector or two AVX2 ones, with lane masks for "outside the box", "alpha below
 //! 1/255" (or power > 0), "done" (forward) and "past its last contributor" (backward). On
-//! AVX-512 a box under 8 columns puts two rows of 8 in one vector (`TwoRows`), on AVX2 a box
-//! under 4 columns two rows of 4 (`TwoHalfRows`).
+//! AVX-512 a box of at most 8 columns puts two rows of 8 in one vector (`TwoRows`), on AVX2 a
+//! box of at most 4 columns two rows of 4 (`TwoHalfRows`).
 //!
 //! Same bytes as the scalar code: per lane the same operations in the same order (a fused
 //! multiply-add exactly where the scalar code calls `mul_add`: the exp polynomial, the falloff's
 //! quadratic and the forward's blend; elsewhere separate multiply and add; IEEE division;
 //! `fastmath::exp_f32` step by step; min/max with the constant second so NaN resolves as Rust's
-//! f32::min/max do). The backward keeps one sum per tile column in a lane, adding rows top to
-//! bottom as the scalar loop does, and combines the columns in `column_tree`'s order (masked
-//! lanes add +0, which leaves a sum unchanged: the sums start at +0 and so are never -0).
+//! f32::min/max do). Two steps are folded where the result is the same bits: -(0.5 quad) as
+//! (-0.5) quad, and exp's lower clamp, which the falloff's bound makes the identity. The
+//! backward keeps one sum per tile column in a lane, adding rows top to bottom as the scalar loop
+//! does, and combines the columns in `column_tree`'s order (masked lanes add +0 or -0, which
+//! leaves a sum unchanged: the sums start at +0 and so are never -0).
 //!
 //! Safety: every `unsafe` here is either a call of a `#[target_feature]` function, made only
 //! after `Isa::supported` confirmed the CPU has the feature, or a vector load/store at
 //! `p0 + lane` where p0 = row * 16 + window start and window start + lane count <= 16 (for
-//! `TwoRows` and `TwoHalfRows` also at p0 + 16 + lane, the next row, which is inside the box), into
-//! per-tile buffers whose lengths `check_lengths` and `backward` assert first (prefetch hints
+//! `TwoRows` and `TwoHalfRows` also at p0 + 16 + lane, the next row: `row_pair` keeps the first
+//! row at most 14, so both rows are inside the tile, and lanes outside the box are masked and
+//! written back with their old bits), into per-tile buffers whose lengths `check_lengths` and `backward` assert first (prefetch hints
 //! never fault).
 
 #![allow(clippy::too_many_arguments)]
@@ -80,7 +83,7 @@ trait Lanes: Sized {
     /// The first level of `column_tree` (column k plus column k + 8, k < 8) of a record term
     /// whose column sums sit in the lanes of windows `starts[..n]` (other columns +0).
     unsafe fn column_pairs(acc: &[Self::F; 2], starts: [usize; 2], n: usize) -> __m256;
-    /// The forward of one splat whose box is narrower than 8 columns.
+    /// The forward of one splat whose box is narrower than half the lanes.
     unsafe fn forward_narrow(
         t: &ForwardTile,
         done: &mut [u16; TS],
@@ -902,8 +905,8 @@ unsafe fn forward_splat_two_rows<V: Lanes, A: PairedRows<V>>(
 /// The pair of rows a narrow box walks from its row ly (y1 its last row): rows top and
 /// top + 1, and whether each is to be walked. An odd count's last row pairs with the row
 /// below, or at the tile's last row with the row above, and that row's lanes stay closed, so
-/// every row of a narrow box takes the two-rows path (a lane closed there adds +0 to a column
-/// sum, which leaves it as it is).
+/// every row of a narrow box takes the two-rows path (a lane closed there adds +0 or -0 to a
+/// column sum, which leaves it as it is).
 #[inline(always)]
 fn row_pair(ly: u32, y1: u32) -> (u32, [bool; 2]) {
     let top = ly.min(TS as u32 - 2);
@@ -1534,14 +1537,27 @@ mod tests {
         v.iter().map(|x| x.to_bits()).collect()
     }
 
-    /// (tile, splat) pairs whose box takes the two-rows paths on every width (under 4 columns,
-    /// an odd row count from 3 up), those of them in the tile's last 4 columns, and those whose
-    /// last row is the tile's last (its pair is the row above with that row closed).
-    fn narrow_pairs(splats: &[Splat2d<f32>], tiles: &[(TileRect, Vec<u32>)]) -> (usize, usize, usize) {
+    /// (tile, splat) pairs whose box takes the two-rows paths on every width (at most 4
+    /// columns, an odd row count from 3 up), and those of them in the tile's last 4 columns.
+    fn narrow_pairs(splats: &[Splat2d<f32>], tiles: &[(TileRect, Vec<u32>)]) -> (usize, usize) {
         let boxes = tiles.iter().flat_map(|(r, list)| list.iter().filter_map(|&i| local_box(&splats[i as usize], *r)));
         let narrow: Vec<_> = boxes.filter(|b| b.1 - b.0 < 4 && (b.3 - b.2) % 2 == 0 && b.3 > b.2).collect();
-        let last_row = narrow.iter().filter(|b| b.3 == TS as u32 - 1).count();
-        (narrow.len(), narrow.iter().filter(|b| b.0 > 12).count(), last_row)
+        (narrow.len(), narrow.iter().filter(|b| b.0 > 12).count())
+    }
+
+    /// List entries of tile `r` whose box has at most 4 columns, an odd row count (one
+    /// included) and the tile's last row as its last, with a pixel of that row still open when
+    /// the entry is reached (its slot below the pixel's `last`): the pairs that walk rows 14 and
+    /// 15 with row 14 closed, on every width.
+    fn walked_last_row_pairs(splats: &[Splat2d<f32>], r: TileRect, list: &[u32], last: &[u32]) -> usize {
+        let walked = |slot: usize, (x0, x1, y0, y1): (u32, u32, u32, u32)| {
+            x1 - x0 < 4
+                && (y1 - y0) % 2 == 0
+                && y1 == TS as u32 - 1
+                && (x0..=x1).any(|x| (slot as u32) < last[y1 as usize * TS + x as usize])
+        };
+        let boxes = list.iter().map(|&i| local_box(&splats[i as usize], r));
+        boxes.enumerate().filter(|&(slot, b)| b.is_some_and(|b| walked(slot, b))).count()
     }
 
     fn simd_isas() -> Vec<Isa> {
@@ -1565,11 +1581,11 @@ mod tests {
 
     #[test]
     fn forward_kernels_give_the_bits_of_the_scalar_code() {
-        let (mut saturated, mut blended, mut narrow) = (0, 0, (0, 0, 0));
+        let (mut saturated, mut blended, mut narrow, mut last_row) = (0, 0, (0, 0), 0);
         for (seed, overdraw) in [(3, 30.0), (4, 4.0), (5, 80.0)] {
             let (splats, features, tiles) = scene(400, seed, overdraw);
             let n = narrow_pairs(&splats, &tiles);
-            narrow = (narrow.0 + n.0, narrow.1 + n.1, narrow.2 + n.2);
+            narrow = (narrow.0 + n.0, narrow.1 + n.1);
             for with_features in [false, true] {
                 let feat = with_features.then_some((&features[..], CH));
                 let ch = if with_features { CH } else { 0 };
@@ -1582,25 +1598,28 @@ mod tests {
                         assert!(forward_state(&got) == forward_state(&want), "{what}");
                     }
                     saturated += (0..TILE_PIXELS).filter(|&p| want.done[p / 16] >> (p % 16) & 1 != 0).count();
+                    last_row += walked_last_row_pairs(&splats, *r, list, &want.last);
                     blended += want.last.iter().filter(|&&l| l > 0).count();
                 }
             }
         }
         assert!(saturated > 500 && blended > 3000, "scenes too thin: {saturated} done, {blended} blended");
-        assert!(narrow.0 > 100 && narrow.1 > 5 && narrow.2 > 5, "too few narrow boxes: {narrow:?}");
+        assert!(narrow.0 > 100 && narrow.1 > 5, "too few narrow boxes: {narrow:?}");
+        assert!(last_row > 5, "too few walked pairs of rows 14 and 15: {last_row}");
     }
 
     #[test]
     fn backward_kernels_give_the_bits_of_the_scalar_code() {
-        let (mut capped, mut narrow) = (0, (0, 0, 0));
+        let (mut capped, mut narrow, mut last_row) = (0, (0, 0), 0);
         for (seed, overdraw) in [(6, 30.0), (7, 4.0), (8, 80.0)] {
             let (splats, features, tiles) = scene(400, seed, overdraw);
             let n = narrow_pairs(&splats, &tiles);
-            narrow = (narrow.0 + n.0, narrow.1 + n.1, narrow.2 + n.2);
+            narrow = (narrow.0 + n.0, narrow.1 + n.1);
             let mut sc = TileScratch::<f32>::new(CH);
             for (r, list) in &tiles {
                 super::super::composite::forward_tile_scalar(*r, list, &splats, Some((&features, CH)), &mut sc);
                 let (final_trans, last) = (sc.trans.to_vec(), sc.last.to_vec());
+                last_row += walked_last_row_pairs(&splats, *r, list, &last);
                 // Mixed signs and magnitudes, so a changed summation order would show.
                 let pattern = |n: usize, k: usize| {
                     (0..n).map(|i| ((i * k % 13) as f32 - 6.0) * 10f32.powi((i % 5) as i32 - 3)).collect::<Vec<f32>>()
@@ -1641,7 +1660,8 @@ mod tests {
             }
         }
         assert!(capped > 20, "too few splats reach the alpha cap: {capped}");
-        assert!(narrow.0 > 100 && narrow.1 > 5 && narrow.2 > 5, "too few narrow boxes: {narrow:?}");
+        assert!(narrow.0 > 100 && narrow.1 > 5, "too few narrow boxes: {narrow:?}");
+        assert!(last_row > 5, "too few walked pairs of rows 14 and 15: {last_row}");
     }
 
     /// The kernels leave inactive lanes unmasked; an infinity or NaN among the upstream
