@@ -19,8 +19,8 @@
 //! `p0 + lane` where p0 = row * 16 + window start and window start + lane count <= 16 (for
 //! `TwoRows` and `TwoHalfRows` also at p0 + 16 + lane, the next row: `row_pair` keeps the first
 //! row at most 14, so both rows are inside the tile, and lanes outside the box are masked and
-//! written back with their old bits), into per-tile buffers whose lengths `check_lengths` and `backward` assert first (prefetch hints
-//! never fault).
+//! written back with their old bits), into per-tile buffers whose lengths `check_lengths` and
+//! `backward` assert first (prefetch hints never fault).
 
 #![allow(clippy::too_many_arguments)]
 
