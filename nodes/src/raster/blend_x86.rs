@@ -218,8 +218,8 @@ impl Lanes for Avx512 {
     }
     #[inline(always)]
     unsafe fn row_spans(_: &Splat2d<f32>, _: TileRect, bx: (u32, u32, u32, u32)) -> Chords {
-        // A 16-lane window is a whole row: chords would skip only the rows left empty, which
-        // has not been measured (no AVX-512 CPU to hand).
+        // A 16-lane window is a whole row, so chords skip only the rows left empty: with them
+        // the composite at 800x800 100k went from 37-40 to 42 ms (Zen 5).
         Chords::whole_box(bx)
     }
 }
@@ -936,9 +936,9 @@ unsafe fn forward_window<V: Lanes, A: Access<V>>(
         let (one, t_min) = (V::splat(1.0), V::splat(lit(TRANSMITTANCE_MIN)));
         let (alpha, _, keep) = falloff::<V>(v, dx, dy_v, c_dy2);
         let active = V::and(keep, V::from_bits(lanes));
-        if V::bits(active) == 0 {
-            return 0;
-        }
+        // No early return where no lane blends: closed lanes are written back with their old
+        // bits, and that branch waits for the end of the falloff's chain and often mispredicts
+        // (lego, cachegrind's model: forward mispredicts -13%, instructions +3%).
         // Zero where inactive: alpha t there may be subnormal (see backward_update).
         let alpha = V::select(active, alpha, V::splat(0.0));
         let tr = A::load(t.trans.add(p0));
@@ -946,9 +946,6 @@ unsafe fn forward_window<V: Lanes, A: Access<V>>(
         let saturated = V::and(active, V::lt(next, t_min));
         let blend = V::and_not(active, saturated);
         let sat_bits = V::bits(saturated);
-        if V::bits(blend) == 0 {
-            return sat_bits;
-        }
         let w = V::mul(alpha, tr);
         for c in 0..3 {
             blend_into::<V, A>(t.color.add(c * TILE_PIXELS + p0), blend, w, v.color[c]);
@@ -1399,7 +1396,9 @@ unsafe fn backward_update<V: Lanes, A: Access<V>>(
     }
 }
 
-#[target_feature(enable = "avx2,fma")]
+// The scalar bit instructions too (`simd::Isa::supported` checks them): without them the
+// saturated-lane count was a dozen instructions instead of one popcnt.
+#[target_feature(enable = "avx2,fma,popcnt,bmi1,bmi2,lzcnt")]
 unsafe fn forward_avx2(
     r: TileRect,
     list: &[u32],
@@ -1410,7 +1409,7 @@ unsafe fn forward_avx2(
     unsafe { forward::<Avx2>(r, list, splats, features, sc) }
 }
 
-#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,fma")]
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,fma,popcnt,bmi1,bmi2,lzcnt")]
 unsafe fn forward_avx512(
     r: TileRect,
     list: &[u32],
@@ -1421,7 +1420,7 @@ unsafe fn forward_avx512(
     unsafe { forward::<Avx512>(r, list, splats, features, sc) }
 }
 
-#[target_feature(enable = "avx2,fma")]
+#[target_feature(enable = "avx2,fma,popcnt,bmi1,bmi2,lzcnt")]
 unsafe fn backward_avx2(
     r: TileRect,
     list: &[u32],
@@ -1434,7 +1433,7 @@ unsafe fn backward_avx2(
     unsafe { backward::<Avx2>(r, list, splats, features, g, sc, out) }
 }
 
-#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,fma")]
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,fma,popcnt,bmi1,bmi2,lzcnt")]
 unsafe fn backward_avx512(
     r: TileRect,
     list: &[u32],

@@ -35,7 +35,9 @@ impl Isa {
         match self {
             Isa::Scalar => true,
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma"),
+            Isa::Avx2 => {
+                std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") && bit_ops()
+            }
             #[cfg(target_arch = "x86_64")]
             Isa::Avx512 => {
                 std::arch::is_x86_feature_detected!("avx512f")
@@ -43,6 +45,7 @@ impl Isa {
                     && std::arch::is_x86_feature_detected!("avx512bw")
                     && std::arch::is_x86_feature_detected!("avx512dq")
                     && std::arch::is_x86_feature_detected!("avx512vl")
+                    && bit_ops()
             }
             #[cfg(not(target_arch = "x86_64"))]
             _ => false,
@@ -53,6 +56,16 @@ impl Isa {
     pub fn best() -> Isa {
         [Isa::Avx512, Isa::Avx2].into_iter().find(|i| i.supported()).unwrap_or(Isa::Scalar)
     }
+}
+
+/// The scalar bit instructions the tile kernels are also compiled with (popcnt, tzcnt, shlx):
+/// every AVX2 CPU has them, but a virtual machine may hide them.
+#[cfg(target_arch = "x86_64")]
+fn bit_ops() -> bool {
+    std::arch::is_x86_feature_detected!("popcnt")
+        && std::arch::is_x86_feature_detected!("bmi1")
+        && std::arch::is_x86_feature_detected!("bmi2")
+        && std::arch::is_x86_feature_detected!("lzcnt")
 }
 
 /// 0 = not chosen yet, else 1 + index into `Isa::ALL`.
