@@ -3,8 +3,8 @@
 //! instructions inside the `#[target_feature]` functions that call it, so one source serves
 //! AVX-512 (16 lanes) and AVX2 (8). Per lane it is exactly the scalar operation: IEEE add, sub,
 //! mul, div and sqrt, and no fused multiply-add (Rust never contracts), so the lanes give the
-//! scalar code's bits. The one hand-written part is `load_runs`' AVX2 transpose, which only
-//! moves values.
+//! scalar code's bits. The one hand-written part is `load_runs`' 8x8 transpose (AVX2, twice
+//! side by side for 16 lanes), which only moves values.
 
 // Lane-index loops over fixed-size arrays are the form LLVM turns into one vector instruction.
 #![allow(clippy::needless_range_loop)]
@@ -139,10 +139,15 @@ impl<const N: usize> Lanes<N> {
         let runs: [&[f32]; N] = array_of(|l| &src[at[l] * stride..][..len]);
         let mut done = 0;
         #[cfg(target_arch = "x86_64")]
-        if N == 8 && std::arch::is_x86_feature_detected!("avx2") {
+        if (N == 8 || N == 16) && std::arch::is_x86_feature_detected!("avx2") {
             while done + 8 <= len {
-                // SAFETY: the CPU has AVX2, N is 8, and every run holds values done..done + 8.
-                unsafe { transpose_8x8(&runs, done, &mut out[done..done + 8]) };
+                // Lanes 8..16 are a second 8x8 block: gathered, as they were, they took most of
+                // a lego step's projection on Zen 5.
+                for first in (0..N).step_by(8) {
+                    // SAFETY: the CPU has AVX2, first + 8 <= N, and every run holds values
+                    // done..done + 8.
+                    unsafe { transpose_8x8(&runs, first, done, &mut out[done..done + 8]) };
+                }
                 done += 8;
             }
         }
@@ -154,24 +159,30 @@ impl<const N: usize> Lanes<N> {
     }
 }
 
-/// `out[j]` lane l = `runs[l][col + j]` for j < 8: an 8x8 transpose. Rows l and l + 4 share a
-/// register (one half each, loaded straight into place), so two in-lane 4x4 transposes finish it.
+/// `out[j]` lane first + l = `runs[first + l][col + j]` for j, l < 8: an 8x8 transpose. Rows l
+/// and l + 4 share a register (one half each, loaded straight into place), so two in-lane 4x4
+/// transposes finish it.
 ///
 /// # Safety
-/// The CPU must have AVX; N must be 8, out must hold 8 entries and every run col + 8 values.
-/// Writes all 8 entries of `out`.
+/// The CPU must have AVX; first + 8 <= N, out must hold 8 entries and every run col + 8
+/// values. Writes lanes first..first + 8 of all 8 entries of `out`.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn transpose_8x8<const N: usize>(runs: &[&[f32]; N], col: usize, out: &mut [MaybeUninit<Lanes<N>>]) {
+unsafe fn transpose_8x8<const N: usize>(
+    runs: &[&[f32]; N],
+    first: usize,
+    col: usize,
+    out: &mut [MaybeUninit<Lanes<N>>],
+) {
     use std::arch::x86_64::*;
-    debug_assert!(N == 8 && out.len() == 8 && runs.iter().all(|r| r.len() >= col + 8));
+    debug_assert!(first + 8 <= N && out.len() == 8 && runs.iter().all(|r| r.len() >= col + 8));
     // No closures: one would be compiled without the caller's target features.
     macro_rules! half {
         // [run l values h*4..h*4+4 | run l+4 values h*4..h*4+4].
         ($h:expr, $l:expr) => {
             _mm256_insertf128_ps::<1>(
-                _mm256_castps128_ps256(_mm_loadu_ps(runs[$l].as_ptr().add(col + $h * 4))),
-                _mm_loadu_ps(runs[$l + 4].as_ptr().add(col + $h * 4)),
+                _mm256_castps128_ps256(_mm_loadu_ps(runs[first + $l].as_ptr().add(col + $h * 4))),
+                _mm_loadu_ps(runs[first + $l + 4].as_ptr().add(col + $h * 4)),
             )
         };
     }
@@ -188,7 +199,7 @@ unsafe fn transpose_8x8<const N: usize>(runs: &[&[f32]; N], col: usize, out: &mu
                 _mm256_shuffle_ps::<0xEE>(ab_hi, cd_hi),
             ];
             for j in 0..4 {
-                _mm256_storeu_ps(out[h * 4 + j].as_mut_ptr().cast(), cols[j]);
+                _mm256_storeu_ps(out[h * 4 + j].as_mut_ptr().cast::<f32>().add(first), cols[j]);
             }
         }
     }
@@ -254,16 +265,18 @@ mod tests {
             let mut buf = [MaybeUninit::uninit(); 48];
             let got = Lanes::<8>::load_runs(at, &src, stride, &mut buf[..len]);
             let mut buf16 = [MaybeUninit::uninit(); 48];
-            let at16: [usize; 16] = std::array::from_fn(|l| at[l % 8]);
+            // Lanes 8..16 (the second transposed block) from other Gaussians than lanes 0..8.
+            let at16: [usize; 16] = std::array::from_fn(|l| if l == 12 { count - 1 } else { (l * 7 + 3) % count });
             let got16 = Lanes::<16>::load_runs(at16, &src, stride, &mut buf16[..len]);
             assert_eq!(got.len(), len);
             for m in 0..len {
                 for l in 0..16 {
                     let want = src[at16[l] * stride + m];
                     assert_eq!(got16[m].0[l], want, "16 lanes, stride {stride} len {len} value {m} lane {l}");
-                    if l < 8 {
-                        assert_eq!(got[m].0[l], want, "stride {stride} len {len} value {m} lane {l}");
-                    }
+                }
+                for l in 0..8 {
+                    let want = src[at[l] * stride + m];
+                    assert_eq!(got[m].0[l], want, "stride {stride} len {len} value {m} lane {l}");
                 }
             }
         }
