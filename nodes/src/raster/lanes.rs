@@ -15,7 +15,9 @@ use std::ops::{Add, Div, Mul, Neg, Sub};
 use super::arith::{array_of, assume_written};
 use super::expf_lanes::{exp_main_path, on_main_path};
 
+/// `repr(transparent)`: `load_runs`' transpose writes lane k at float k of an entry.
 #[derive(Clone, Copy, Debug)]
+#[repr(transparent)]
 pub struct Lanes<const N: usize>(pub [f32; N]);
 
 /// A per-lane condition.
@@ -154,7 +156,7 @@ impl<const N: usize> Lanes<N> {
         for m in done..len {
             out[m].write(Lanes::from_fn(|l| runs[l][m]));
         }
-        // SAFETY: every entry was written above (the transposes write all 8 of theirs).
+        // SAFETY: every entry was written above (the N / 8 transposes together write every lane of theirs).
         unsafe { assume_written(out) }
     }
 }

@@ -58,7 +58,7 @@ impl Isa {
     }
 }
 
-/// The scalar bit instructions the tile kernels are also compiled with (popcnt, tzcnt, shlx):
+/// The scalar bit instructions the tile kernels are also compiled with (popcnt, tzcnt, shlx, lzcnt):
 /// every AVX2 CPU has them, but a virtual machine may hide them.
 #[cfg(target_arch = "x86_64")]
 fn bit_ops() -> bool {
