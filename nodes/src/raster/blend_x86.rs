@@ -1536,22 +1536,27 @@ mod tests {
         v.iter().map(|x| x.to_bits()).collect()
     }
 
-    /// (tile, splat) pairs whose box takes the two-rows paths on every width (at most 4
-    /// columns, an odd row count from 3 up), and those of them in the tile's last 4 columns.
+    /// Whether a local box takes the two-rows paths on every width (at most 4 columns) with an
+    /// odd row count (one included), so that its last row pairs with a closed row.
+    fn narrow_odd((x0, x1, y0, y1): (u32, u32, u32, u32)) -> bool {
+        x1 - x0 < 4 && (y1 - y0) % 2 == 0
+    }
+
+    /// (tile, splat) pairs whose box is `narrow_odd` with 3 rows or more, and those of them in
+    /// the tile's last 4 columns.
     fn narrow_pairs(splats: &[Splat2d<f32>], tiles: &[(TileRect, Vec<u32>)]) -> (usize, usize) {
         let boxes = tiles.iter().flat_map(|(r, list)| list.iter().filter_map(|&i| local_box(&splats[i as usize], *r)));
-        let narrow: Vec<_> = boxes.filter(|b| b.1 - b.0 < 4 && (b.3 - b.2) % 2 == 0 && b.3 > b.2).collect();
+        let narrow: Vec<_> = boxes.filter(|&b| narrow_odd(b) && b.3 > b.2).collect();
         (narrow.len(), narrow.iter().filter(|b| b.0 > 12).count())
     }
 
-    /// List entries of tile `r` whose box has at most 4 columns, an odd row count (one
-    /// included) and the tile's last row as its last, with a pixel of that row still open when
-    /// the entry is reached (its slot below the pixel's `last`): the pairs that walk rows 14 and
-    /// 15 with row 14 closed, on every width.
+    /// List entries of tile `r` whose box is `narrow_odd` and ends at the tile's last row, with
+    /// a pixel of that row still open when the entry is reached (its slot below the pixel's
+    /// `last`): the pairs that walk rows 14 and 15 with row 14 closed, on every width.
     fn walked_last_row_pairs(splats: &[Splat2d<f32>], r: TileRect, list: &[u32], last: &[u32]) -> usize {
-        let walked = |slot: usize, (x0, x1, y0, y1): (u32, u32, u32, u32)| {
-            x1 - x0 < 4
-                && (y1 - y0) % 2 == 0
+        let walked = |slot: usize, b: (u32, u32, u32, u32)| {
+            let (x0, x1, _, y1) = b;
+            narrow_odd(b)
                 && y1 == TS as u32 - 1
                 && (x0..=x1).any(|x| (slot as u32) < last[y1 as usize * TS + x as usize])
         };
