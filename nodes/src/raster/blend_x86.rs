@@ -63,9 +63,14 @@ trait Lanes: Sized {
     unsafe fn lt(a: Self::F, b: Self::F) -> Self::M;
     unsafe fn le(a: Self::F, b: Self::F) -> Self::M;
     unsafe fn ge(a: Self::F, b: Self::F) -> Self::M;
+    /// m and a < b, m and a <= b, m and a >= b, m and not a < b: one masked compare on
+    /// AVX-512, which keeps the masks in mask registers (written as an `and`, the compiler
+    /// moved them through general registers and back, on the falloff's chain).
+    unsafe fn lt_where(m: Self::M, a: Self::F, b: Self::F) -> Self::M;
+    unsafe fn le_where(m: Self::M, a: Self::F, b: Self::F) -> Self::M;
+    unsafe fn ge_where(m: Self::M, a: Self::F, b: Self::F) -> Self::M;
+    unsafe fn not_lt_where(m: Self::M, a: Self::F, b: Self::F) -> Self::M;
     unsafe fn and(a: Self::M, b: Self::M) -> Self::M;
-    /// a and not b.
-    unsafe fn and_not(a: Self::M, b: Self::M) -> Self::M;
     /// m ? yes : no per lane.
     unsafe fn select(m: Self::M, yes: Self::F, no: Self::F) -> Self::F;
     /// `v`, hidden from the optimiser: a `select` against a load of p, stored back to p, stays a
@@ -162,12 +167,24 @@ impl Lanes for Avx512 {
         unsafe { _mm512_cmp_ps_mask::<_CMP_GE_OQ>(a, b) }
     }
     #[inline(always)]
-    unsafe fn and(a: __mmask16, b: __mmask16) -> __mmask16 {
-        a & b
+    unsafe fn lt_where(m: __mmask16, a: __m512, b: __m512) -> __mmask16 {
+        unsafe { _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(m, a, b) }
     }
     #[inline(always)]
-    unsafe fn and_not(a: __mmask16, b: __mmask16) -> __mmask16 {
-        a & !b
+    unsafe fn le_where(m: __mmask16, a: __m512, b: __m512) -> __mmask16 {
+        unsafe { _mm512_mask_cmp_ps_mask::<_CMP_LE_OQ>(m, a, b) }
+    }
+    #[inline(always)]
+    unsafe fn ge_where(m: __mmask16, a: __m512, b: __m512) -> __mmask16 {
+        unsafe { _mm512_mask_cmp_ps_mask::<_CMP_GE_OQ>(m, a, b) }
+    }
+    #[inline(always)]
+    unsafe fn not_lt_where(m: __mmask16, a: __m512, b: __m512) -> __mmask16 {
+        unsafe { _mm512_mask_cmp_ps_mask::<_CMP_NLT_UQ>(m, a, b) }
+    }
+    #[inline(always)]
+    unsafe fn and(a: __mmask16, b: __mmask16) -> __mmask16 {
+        a & b
     }
     #[inline(always)]
     unsafe fn opaque(v: __m512) -> __m512 {
@@ -287,12 +304,24 @@ impl Lanes for Avx2 {
         unsafe { _mm256_cmp_ps::<_CMP_GE_OQ>(a, b) }
     }
     #[inline(always)]
-    unsafe fn and(a: __m256, b: __m256) -> __m256 {
-        unsafe { _mm256_and_ps(a, b) }
+    unsafe fn lt_where(m: __m256, a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_and_ps(m, Self::lt(a, b)) }
     }
     #[inline(always)]
-    unsafe fn and_not(a: __m256, b: __m256) -> __m256 {
-        unsafe { _mm256_andnot_ps(b, a) }
+    unsafe fn le_where(m: __m256, a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_and_ps(m, Self::le(a, b)) }
+    }
+    #[inline(always)]
+    unsafe fn ge_where(m: __m256, a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_and_ps(m, Self::ge(a, b)) }
+    }
+    #[inline(always)]
+    unsafe fn not_lt_where(m: __m256, a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_andnot_ps(Self::lt(a, b), m) }
+    }
+    #[inline(always)]
+    unsafe fn and(a: __m256, b: __m256) -> __m256 {
+        unsafe { _mm256_and_ps(a, b) }
     }
     // `inline`, not `inline(always)`, which target_feature forbids; callers have AVX, so it
     // inlines.
@@ -676,10 +705,11 @@ unsafe fn exp_above_lo<V: Lanes>(x: V::F) -> V::F {
 /// `consts::POWER_MIN` as the kernels' f32 (exact).
 const FALLOFF_POWER_MIN: f32 = POWER_MIN as f32;
 
-/// composite.rs `falloff` lane-wise at dx (per lane) and dy: (alpha, exp(power), keep). `c_dy2` is
-/// c dy dy, computed once per row in scalar (the same rounding as per pixel).
+/// composite.rs `falloff` lane-wise at dx (per lane) and dy, for the lanes of `lanes`: (alpha,
+/// exp(power), keep and in `lanes`). `c_dy2` is c dy dy, computed once per row in scalar (the
+/// same rounding as per pixel).
 #[inline(always)]
-unsafe fn falloff<V: Lanes>(s: &Splat<V>, dx: V::F, dy: V::F, c_dy2: V::F) -> (V::F, V::F, V::M) {
+unsafe fn falloff<V: Lanes>(s: &Splat<V>, dx: V::F, dy: V::F, c_dy2: V::F, lanes: V::M) -> (V::F, V::F, V::M) {
     unsafe {
         let quad = V::fma(V::mul(s.a, dx), dx, c_dy2);
         let cross = V::mul(V::mul(s.b, dx), dy);
@@ -688,7 +718,7 @@ unsafe fn falloff<V: Lanes>(s: &Splat<V>, dx: V::F, dy: V::F, c_dy2: V::F) -> (V
         let power = V::sub(V::mul(V::splat(-0.5), quad), cross);
         let e = exp_above_lo::<V>(V::max(power, V::splat(FALLOFF_POWER_MIN)));
         let alpha = V::min(V::mul(s.opacity, e), V::splat(lit(ALPHA_CAP)));
-        let keep = V::and(V::le(power, V::splat(0.0)), V::ge(alpha, V::splat(lit(ALPHA_MIN))));
+        let keep = V::ge_where(V::le_where(lanes, power, V::splat(0.0)), alpha, V::splat(lit(ALPHA_MIN)));
         (alpha, e, keep)
     }
 }
@@ -934,8 +964,7 @@ unsafe fn forward_window<V: Lanes, A: Access<V>>(
 ) -> u32 {
     unsafe {
         let (one, t_min) = (V::splat(1.0), V::splat(lit(TRANSMITTANCE_MIN)));
-        let (alpha, _, keep) = falloff::<V>(v, dx, dy_v, c_dy2);
-        let active = V::and(keep, V::from_bits(lanes));
+        let (alpha, _, active) = falloff::<V>(v, dx, dy_v, c_dy2, V::from_bits(lanes));
         // No early return where no lane blends: closed lanes are written back with their old
         // bits, and that branch waits for the end of the falloff's chain and often mispredicts
         // (lego, cachegrind's model: forward mispredicts -13%, instructions +3%).
@@ -943,8 +972,8 @@ unsafe fn forward_window<V: Lanes, A: Access<V>>(
         let alpha = V::select(active, alpha, V::splat(0.0));
         let tr = A::load(t.trans.add(p0));
         let next = V::mul(tr, V::sub(one, alpha));
-        let saturated = V::and(active, V::lt(next, t_min));
-        let blend = V::and_not(active, saturated);
+        let saturated = V::lt_where(active, next, t_min);
+        let blend = V::not_lt_where(active, next, t_min);
         let sat_bits = V::bits(saturated);
         let w = V::mul(alpha, tr);
         for c in 0..3 {
@@ -1312,8 +1341,7 @@ unsafe fn backward_evaluate<V: Lanes, A: Access<V>>(
         if V::bits(walked) == 0 {
             return None;
         }
-        let (alpha, e, keep) = falloff::<V>(v, dx, rows.dy, rows.c_dy2);
-        let active = V::and(walked, keep);
+        let (alpha, e, active) = falloff::<V>(v, dx, rows.dy, rows.c_dy2, walked);
         Some(Evaluated { ly: (p0 / TS) as u32, col0, wi, alpha, e, active })
     }
 }
@@ -1377,7 +1405,7 @@ unsafe fn backward_update<V: Lanes, A: Access<V>>(
             }
         }
         A::store_where(t.trans.add(p0), active, t_before, t_old);
-        let uncapped = V::and(active, V::lt(V::mul(v.opacity, e), cap));
+        let uncapped = V::lt_where(active, V::mul(v.opacity, e), cap);
         let v_alpha = V::select(uncapped, v_alpha, zero);
         let v_power = V::mul(v_alpha, alpha);
         let vp_half = V::mul(v_power, half);
