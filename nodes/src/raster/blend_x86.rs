@@ -60,9 +60,6 @@ trait Lanes: Sized {
     unsafe fn max(a: Self::F, b: Self::F) -> Self::F;
     /// Sign flipped (exact, like scalar negation).
     unsafe fn neg(a: Self::F) -> Self::F;
-    unsafe fn lt(a: Self::F, b: Self::F) -> Self::M;
-    unsafe fn le(a: Self::F, b: Self::F) -> Self::M;
-    unsafe fn ge(a: Self::F, b: Self::F) -> Self::M;
     /// m and a < b, m and a <= b, m and a >= b, m and not a < b: one masked compare on
     /// AVX-512, which keeps the masks in mask registers (written as an `and`, the compiler
     /// moved them through general registers and back, on the falloff's chain).
@@ -153,18 +150,6 @@ impl Lanes for Avx512 {
     #[inline(always)]
     unsafe fn neg(a: __m512) -> __m512 {
         unsafe { _mm512_xor_ps(a, _mm512_set1_ps(-0.0)) }
-    }
-    #[inline(always)]
-    unsafe fn lt(a: __m512, b: __m512) -> __mmask16 {
-        unsafe { _mm512_cmp_ps_mask::<_CMP_LT_OQ>(a, b) }
-    }
-    #[inline(always)]
-    unsafe fn le(a: __m512, b: __m512) -> __mmask16 {
-        unsafe { _mm512_cmp_ps_mask::<_CMP_LE_OQ>(a, b) }
-    }
-    #[inline(always)]
-    unsafe fn ge(a: __m512, b: __m512) -> __mmask16 {
-        unsafe { _mm512_cmp_ps_mask::<_CMP_GE_OQ>(a, b) }
     }
     #[inline(always)]
     unsafe fn lt_where(m: __mmask16, a: __m512, b: __m512) -> __mmask16 {
@@ -292,32 +277,20 @@ impl Lanes for Avx2 {
         unsafe { _mm256_xor_ps(a, _mm256_set1_ps(-0.0)) }
     }
     #[inline(always)]
-    unsafe fn lt(a: __m256, b: __m256) -> __m256 {
-        unsafe { _mm256_cmp_ps::<_CMP_LT_OQ>(a, b) }
-    }
-    #[inline(always)]
-    unsafe fn le(a: __m256, b: __m256) -> __m256 {
-        unsafe { _mm256_cmp_ps::<_CMP_LE_OQ>(a, b) }
-    }
-    #[inline(always)]
-    unsafe fn ge(a: __m256, b: __m256) -> __m256 {
-        unsafe { _mm256_cmp_ps::<_CMP_GE_OQ>(a, b) }
-    }
-    #[inline(always)]
     unsafe fn lt_where(m: __m256, a: __m256, b: __m256) -> __m256 {
-        unsafe { _mm256_and_ps(m, Self::lt(a, b)) }
+        unsafe { _mm256_and_ps(m, _mm256_cmp_ps::<_CMP_LT_OQ>(a, b)) }
     }
     #[inline(always)]
     unsafe fn le_where(m: __m256, a: __m256, b: __m256) -> __m256 {
-        unsafe { _mm256_and_ps(m, Self::le(a, b)) }
+        unsafe { _mm256_and_ps(m, _mm256_cmp_ps::<_CMP_LE_OQ>(a, b)) }
     }
     #[inline(always)]
     unsafe fn ge_where(m: __m256, a: __m256, b: __m256) -> __m256 {
-        unsafe { _mm256_and_ps(m, Self::ge(a, b)) }
+        unsafe { _mm256_and_ps(m, _mm256_cmp_ps::<_CMP_GE_OQ>(a, b)) }
     }
     #[inline(always)]
     unsafe fn not_lt_where(m: __m256, a: __m256, b: __m256) -> __m256 {
-        unsafe { _mm256_andnot_ps(Self::lt(a, b), m) }
+        unsafe { _mm256_andnot_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(a, b), m) }
     }
     #[inline(always)]
     unsafe fn and(a: __m256, b: __m256) -> __m256 {
